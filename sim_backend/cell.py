@@ -1,0 +1,235 @@
+"""The PyBullet mock of the cell behind the `robot` interfaces (DIRECT mode, no display).
+
+One floating jaw gripper serves as both arms: the main arm refuses targets outside its reach
+region (as a real arm's IK would), the support arm reaches the whole box. Success signals
+are the gripper's own (its jaws stopped on something); nothing here reads ground truth.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as pb
+
+from robot.interfaces import Arm, Cell, Gripper
+from robot.types import Pose, Primitive, PrimitiveResult, RobotError
+from robot.workspace import Workspace
+from sim_backend import scenes
+from sim_backend.cameras import OrthoDepthCamera, SimSideCamera
+from sim_backend.jaw_gripper import SIM_HZ, JawGripper
+
+APPROACH_Z_M = 0.22  # TCP height for free-space moves: clears anything in the 0.2 m box
+OBJECT_MIN_WIDTH_M = 0.004  # jaws stopped wider than this: an object is between them
+CONTACT_MARGIN_M = 0.006  # descent stopped this far above its target: contact
+DESCEND_MPS, TRANSPORT_MPS, PUSH_MPS = 0.5, 1.0, 0.25
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    seed: int = 0
+    scene: str = "single-block"
+    placement: str = "any"
+    pregrasp_width_m: float = 0.085
+
+
+class SimGripper(Gripper):
+    def __init__(self, cell: "SimCell") -> None:
+        self._cell = cell
+
+    def width_m(self) -> float:
+        return self._cell.jaws.opening_m()
+
+    def object_detected(self) -> bool:
+        return self._cell.jaws.opening_m() > OBJECT_MIN_WIDTH_M and self._cell.jaws_closed
+
+
+class SimArm(Arm):
+    def __init__(self, cell: "SimCell", limited_reach: bool) -> None:
+        super().__init__(cell.workspace)
+        self.cell = cell
+        self.limited_reach = limited_reach
+
+    # -- helpers -------------------------------------------------------------------------------
+    def _refuse_unreachable(self, primitive: Primitive, pose: Pose) -> PrimitiveResult | None:
+        if self.limited_reach and not scenes.within_reach(self.workspace, pose.x_m, pose.y_m):
+            return PrimitiveResult(primitive, completed=False,
+                                   fault="target outside the main arm's reach")
+        return None
+
+    def _descend(self, pose: Pose) -> bool:
+        """From above the pose straight down; True when it stopped on something."""
+        jaws = self.cell.jaws
+        if self.cell.holding:
+            jaws.move_linear((pose.x_m, pose.y_m, APPROACH_Z_M), TRANSPORT_MPS)
+        else:
+            jaws.teleport((pose.x_m, pose.y_m, APPROACH_Z_M), pose.yaw_rad)
+        jaws.move_linear((pose.x_m, pose.y_m, pose.z_m), DESCEND_MPS)
+        x, y, z, _ = jaws.tcp()
+        if z > pose.z_m + CONTACT_MARGIN_M:
+            # A force-limited descent stops on contact: stop pressing where it stopped.
+            jaws.move_linear((x, y, z + 0.002), DESCEND_MPS, settle_steps=2)
+            return True
+        return False
+
+    def _result(self, primitive: Primitive, t0: float, **kw) -> PrimitiveResult:
+        return PrimitiveResult(primitive, completed=kw.pop("completed", True),
+                               gripper_width_m=self.cell.jaws.opening_m(),
+                               motion_s=time.perf_counter() - t0, **kw)
+
+    def _pre_contact(self, primitive: Primitive, pose: Pose) -> PrimitiveResult:
+        t0 = time.perf_counter()
+        if refused := self._refuse_unreachable(primitive, pose):
+            return refused
+        cell = self.cell
+        if not cell.holding:
+            cell.jaws.set_opening(0.0, instant=True)
+            cell.jaws_closed = True
+        contact = self._descend(pose)
+        cell.pre_primitive = primitive
+        return self._result(primitive, t0, contact=contact)
+
+    def _lateral(self, primitive: Primitive, needs: Primitive, pose: Pose,
+                 press_m: float) -> PrimitiveResult:
+        t0 = time.perf_counter()
+        cell = self.cell
+        if cell.pre_primitive is not needs:
+            return PrimitiveResult(primitive, completed=False,
+                                   fault=f"{primitive.value} needs a {needs.value} first")
+        if refused := self._refuse_unreachable(primitive, pose):
+            return refused
+        z = cell.jaws.tcp()[2] - press_m
+        cell.jaws.move_linear((pose.x_m, pose.y_m, z), PUSH_MPS)
+        cell.pre_primitive = None
+        self.home()
+        return self._result(primitive, t0)
+
+    # -- primitives ----------------------------------------------------------------------------
+    def _pick(self, pose: Pose) -> PrimitiveResult:
+        t0 = time.perf_counter()
+        if refused := self._refuse_unreachable(Primitive.PICK, pose):
+            return refused
+        cell = self.cell
+        if cell.holding:
+            raise RobotError("pick while already holding an object; place it first")
+        cell.jaws.set_opening(cell.config.pregrasp_width_m, instant=True)
+        cell.jaws_closed = False
+        contact = self._descend(pose)
+        cell.jaws.set_opening(0.0)
+        cell.jaws_closed = True
+        detected_closed = cell.gripper.object_detected()
+        cell.jaws.move_linear((pose.x_m, pose.y_m, APPROACH_Z_M), DESCEND_MPS)
+        held = detected_closed and cell.gripper.object_detected()  # re-check after the lift
+        cell.holding = held
+        self.home()
+        return self._result(Primitive.PICK, t0, contact=contact, object_detected=held)
+
+    def _place(self, pose: Pose) -> PrimitiveResult:
+        t0 = time.perf_counter()
+        if refused := self._refuse_unreachable(Primitive.PLACE, pose):
+            return refused
+        cell = self.cell
+        contact = self._descend(pose)
+        cell.jaws.set_opening(cell.config.pregrasp_width_m)
+        cell.jaws_closed = False
+        cell.holding = False
+        self.home()
+        return self._result(Primitive.PLACE, t0, contact=contact)
+
+    def _pre_push(self, pose: Pose) -> PrimitiveResult:
+        return self._pre_contact(Primitive.PRE_PUSH, pose)
+
+    def _push(self, pose: Pose) -> PrimitiveResult:
+        return self._lateral(Primitive.PUSH, Primitive.PRE_PUSH, pose, press_m=0.0)
+
+    def _pre_drag(self, pose: Pose) -> PrimitiveResult:
+        return self._pre_contact(Primitive.PRE_DRAG, pose)
+
+    def _drag(self, pose: Pose) -> PrimitiveResult:
+        # Pressing a little below the contact height gives the friction that drags.
+        return self._lateral(Primitive.DRAG, Primitive.PRE_DRAG, pose, press_m=0.004)
+
+    def home(self) -> PrimitiveResult:
+        t0 = time.perf_counter()
+        cell = self.cell
+        x, y, z, _ = cell.jaws.tcp()
+        cell.pre_primitive = None
+        if cell.holding:
+            cell.jaws.move_linear((x, y, APPROACH_Z_M), DESCEND_MPS, settle_steps=0)
+            cell.jaws.move_linear(cell.home_xyz, TRANSPORT_MPS)
+        else:
+            if z < APPROACH_Z_M - 0.01:
+                cell.jaws.move_linear((x, y, z + 0.03), DESCEND_MPS, settle_steps=0)
+            cell.jaws.teleport(cell.home_xyz, 0.0)
+        return PrimitiveResult(Primitive.PICK, completed=True,
+                               gripper_width_m=cell.jaws.opening_m(),
+                               motion_s=time.perf_counter() - t0)
+
+
+class SimCell(Cell):
+    """The mock cell. `request_scene` is its automatic operator: it rebuilds the scene."""
+
+    def __init__(self, workspace: Workspace, config: SimConfig = SimConfig()) -> None:
+        if config.scene not in scenes.SCENES:
+            raise RobotError(f"unknown sim scene {config.scene!r}; "
+                             f"choose one of: {', '.join(scenes.SCENES)}")
+        if config.placement not in scenes.PLACEMENTS:
+            raise RobotError(f"unknown placement {config.placement!r}; "
+                             f"choose one of: {', '.join(scenes.PLACEMENTS)}")
+        self.workspace = workspace
+        self.config = config
+        self.rng = np.random.default_rng(config.seed)
+        self.client = pb.connect(pb.DIRECT)
+        self.home_xyz = (workspace.center_x_m - 0.32, workspace.center_y_m,
+                         workspace.table_z_m + 0.30)
+        self.gripper = SimGripper(self)
+        self.main_arm = SimArm(self, limited_reach=True)
+        self.support_arm = SimArm(self, limited_reach=False)
+        self.objects: list[int] = []
+        self._build(placement=config.placement)
+
+    def _build(self, placement: str) -> None:
+        c = self.client
+        pb.resetSimulation(physicsClientId=c)
+        pb.setGravity(0, 0, -9.81, physicsClientId=c)
+        pb.setTimeStep(1.0 / SIM_HZ, physicsClientId=c)
+        scenes.build_static(c, self.workspace)
+        self.jaws = JawGripper(c, self.home_xyz)
+        self.jaws_closed = False
+        self.holding = False
+        self.pre_primitive: Primitive | None = None
+        self.depth_camera = OrthoDepthCamera(c, self.workspace)
+        self.side_camera = SimSideCamera(c, self.home_xyz)
+        self.objects = scenes.SCENES[self.config.scene](c, self.workspace, self.rng, placement)
+        for _ in range(30):  # let the objects settle on the table
+            pb.stepSimulation(physicsClientId=c)
+
+    def request_scene(self, instruction: str) -> None:
+        self._build(placement=self.config.placement)
+
+    def sample_placement(self, placement: str = "any") -> scenes.PlanarPose:
+        """Used by tests: a pose drawn like the scene generator's."""
+        return scenes.sample_block_pose(self.rng, self.workspace, placement)  # type: ignore[arg-type]
+
+    def close(self) -> None:
+        if pb.isConnected(self.client):
+            pb.disconnect(self.client)
+
+    # -- for tests and scene descriptions only (never for success) ------------------------------
+    def object_poses(self) -> list[tuple[tuple[float, float, float], float]]:
+        out = []
+        for body in self.objects:
+            pos, orn = pb.getBasePositionAndOrientation(body, physicsClientId=self.client)
+            out.append((pos, pb.getEulerFromQuaternion(orn)[2]))
+        return out
+
+    def set_object_pose(self, index: int, pose: scenes.PlanarPose) -> None:
+        body = self.objects[index]
+        aabb = pb.getAABB(body, physicsClientId=self.client)
+        z = self.workspace.table_z_m + (aabb[1][2] - aabb[0][2]) / 2 + 1e-4
+        pb.resetBasePositionAndOrientation(body, (pose.x_m, pose.y_m, z),
+                                           pb.getQuaternionFromEuler((0, 0, pose.yaw_rad)),
+                                           physicsClientId=self.client)
+        for _ in range(10):
+            pb.stepSimulation(physicsClientId=self.client)
