@@ -14,6 +14,7 @@ import numpy as np
 import pybullet as pb
 
 from robot.interfaces import Arm, Cell, Gripper
+from robot.placement import PLACEMENTS, PlacementRegion
 from robot.types import Pose, Primitive, PrimitiveResult, RobotError
 from robot.workspace import Workspace
 from sim_backend import scenes
@@ -31,6 +32,7 @@ class SimConfig:
     seed: int = 0
     scene: str = "single-block"
     placement: str = "any"
+    region: PlacementRegion = PlacementRegion()
     pregrasp_width_m: float = 0.085
 
 
@@ -53,7 +55,8 @@ class SimArm(Arm):
 
     # -- helpers -------------------------------------------------------------------------------
     def _refuse_unreachable(self, primitive: Primitive, pose: Pose) -> PrimitiveResult | None:
-        if self.limited_reach and not scenes.within_reach(self.workspace, pose.x_m, pose.y_m):
+        region = self.cell.config.region
+        if self.limited_reach and not region.in_inner(self.workspace, pose.x_m, pose.y_m):
             return PrimitiveResult(primitive, completed=False,
                                    fault="target outside the main arm's reach")
         return None
@@ -174,9 +177,9 @@ class SimCell(Cell):
         if config.scene not in scenes.SCENES:
             raise RobotError(f"unknown sim scene {config.scene!r}; "
                              f"choose one of: {', '.join(scenes.SCENES)}")
-        if config.placement not in scenes.PLACEMENTS:
+        if config.placement not in PLACEMENTS:
             raise RobotError(f"unknown placement {config.placement!r}; "
-                             f"choose one of: {', '.join(scenes.PLACEMENTS)}")
+                             f"choose one of: {', '.join(PLACEMENTS)}")
         self.workspace = workspace
         self.config = config
         self.rng = np.random.default_rng(config.seed)
@@ -201,16 +204,13 @@ class SimCell(Cell):
         self.pre_primitive: Primitive | None = None
         self.depth_camera = OrthoDepthCamera(c, self.workspace)
         self.side_camera = SimSideCamera(c, self.home_xyz)
-        self.objects = scenes.SCENES[self.config.scene](c, self.workspace, self.rng, placement)
+        self.objects = scenes.SCENES[self.config.scene](c, self.workspace, self.rng,
+                                                        self.config.region, placement)
         for _ in range(30):  # let the objects settle on the table
             pb.stepSimulation(physicsClientId=c)
 
     def request_scene(self, instruction: str) -> None:
         self._build(placement=self.config.placement)
-
-    def sample_placement(self, placement: str = "any") -> scenes.PlanarPose:
-        """Used by tests: a pose drawn like the scene generator's."""
-        return scenes.sample_block_pose(self.rng, self.workspace, placement)  # type: ignore[arg-type]
 
     def close(self) -> None:
         if pb.isConnected(self.client):

@@ -1,28 +1,19 @@
 """Task scenes of the mock cell, rebuilt from a seeded generator (same seed, same scene).
 
-Geometry of the single-block tasks (Block-Pick, Block-Push): block centres are drawn in a
-square of half-side `SAMPLE_HALF_M` around the workspace centre; the main arm reaches only
-the central square of half-side `SAMPLE_HALF_M / sqrt(2)`, which holds half of that area, so
-a uniformly placed block is out of the main arm's reach 50 % of the time (paper Fig. 4a).
-The reach region is symmetric under 90-degree turns, as a C4-equivariant policy needs.
+The single-block tasks (Block-Pick, Block-Push) draw the block from the task's
+`robot.placement.PlacementRegion`; the mock's main arm reaches only its easy square.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 import pybullet as pb
 
+from robot.placement import Placement, PlacementRegion
 from robot.workspace import Workspace
 
-Placement = Literal["any", "reachable", "unreachable"]
-PLACEMENTS: tuple[str, ...] = ("any", "reachable", "unreachable")
-
-SAMPLE_HALF_M = 0.15
-REACH_HALF_M = SAMPLE_HALF_M / math.sqrt(2)
 BLOCK_SIZE_M = (0.10, 0.035, 0.035)  # long enough that a 90-degree-off grasp cannot close on it
 BLOCK_MASS_KG = 0.08
 WALL_HEIGHT_M = 0.06
@@ -33,22 +24,6 @@ class PlanarPose:
     x_m: float
     y_m: float
     yaw_rad: float
-
-
-def within_reach(workspace: Workspace, x_m: float, y_m: float) -> bool:
-    return (abs(x_m - workspace.center_x_m) <= REACH_HALF_M
-            and abs(y_m - workspace.center_y_m) <= REACH_HALF_M)
-
-
-def sample_block_pose(rng: np.random.Generator, workspace: Workspace,
-                      placement: Placement = "any") -> PlanarPose:
-    """A uniform pose in the sampling square, optionally restricted to (un)reachable."""
-    while True:
-        dx, dy = rng.uniform(-SAMPLE_HALF_M, SAMPLE_HALF_M, size=2)
-        x, y = workspace.center_x_m + dx, workspace.center_y_m + dy
-        reach = within_reach(workspace, x, y)
-        if placement == "any" or (placement == "reachable") == reach:
-            return PlanarPose(float(x), float(y), float(rng.uniform(0.0, math.pi)))
 
 
 def build_static(client: int, workspace: Workspace) -> None:
@@ -90,8 +65,8 @@ def spawn_block(client: int, workspace: Workspace, pose: PlanarPose,
 
 
 def single_block(client: int, workspace: Workspace, rng: np.random.Generator,
-                 placement: Placement) -> list[int]:
-    return [spawn_block(client, workspace, sample_block_pose(rng, workspace, placement))]
+                 region: PlacementRegion, placement: Placement) -> list[int]:
+    return [spawn_block(client, workspace, PlanarPose(*region.sample(rng, workspace, placement)))]
 
 
 SCENES = {"single-block": single_block}

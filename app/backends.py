@@ -1,0 +1,34 @@
+"""The one registry of cell backends, chosen by name (`--backend sim|...`).
+
+Backends are imported lazily so that a missing optional SDK only matters when its backend
+is asked for. No other module branches on which backend runs.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+from app.tasks import TaskSpec
+from robot.interfaces import Cell
+from robot.types import RobotError
+from robot.workspace import Workspace
+
+
+def _sim(workspace: Workspace, task: TaskSpec, seed: int, options: dict[str, Any]) -> Cell:
+    from sim_backend.cell import SimCell, SimConfig
+
+    unknown = set(options) - {"placement"}
+    if unknown:
+        raise RobotError(f"the sim backend has no option(s) {', '.join(sorted(unknown))}")
+    return SimCell(workspace, SimConfig(seed=seed, scene=task.scene,
+                                        region=task.region, **options))
+
+
+BACKENDS: dict[str, Callable[[Workspace, TaskSpec, int, dict[str, Any]], Cell]] = {"sim": _sim}
+
+
+def make_cell(name: str, workspace: Workspace, task: TaskSpec, seed: int,
+              options: dict[str, Any] | None = None) -> Cell:
+    if name not in BACKENDS:
+        raise RobotError(f"unknown backend {name!r}; choose one of: {', '.join(BACKENDS)}")
+    return BACKENDS[name](workspace, task, seed, options or {})

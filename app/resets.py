@@ -1,0 +1,76 @@
+"""Autonomous resets written against the HAL, as on the real cell (paper §VI-B).
+
+Block tasks: if the gripper holds the block, place it at a random pose; otherwise find the
+block in the heightmap, grasp it at its centroid along its principal axis, and place it at
+a random pose. When that fails the cell is asked for a fresh scene (an operator on the real
+cell; the mock's automatic operator).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.tasks import TaskSpec
+from robot.interfaces import Cell
+from robot.types import Pose
+
+OBJECT_MIN_HEIGHT_M = 0.01
+GRASP_DEPTH_M = 0.02  # fingertips this far below the local top of the object
+MIN_TCP_Z_M = 0.005  # never drive the fingertips into the table
+
+
+@dataclass(frozen=True)
+class ResetOutcome:
+    placed: bool
+    regrasps: int
+    scene_requested: bool
+
+
+def grasp_z(top_m: float) -> float:
+    return max(top_m - GRASP_DEPTH_M, MIN_TCP_Z_M)
+
+
+def blob_grasp(heightmap: np.ndarray, cell: Cell) -> Pose | None:
+    """Centroid and principal axis of everything above the table (image moments)."""
+    mask = heightmap > OBJECT_MIN_HEIGHT_M
+    if mask.sum() < 4:
+        return None
+    rows, cols = np.nonzero(mask)
+    r0, c0 = rows.mean(), cols.mean()
+    cov = np.cov(np.stack([rows - r0, cols - c0]))
+    yaw = 0.5 * math.atan2(2 * cov[0, 1], cov[0, 0] - cov[1, 1])  # long axis in (x, y)
+    ws = cell.workspace
+    x, y = ws.pixel_to_world(r0, c0)
+    top = ws.grasp_height(heightmap, int(round(r0)), int(round(c0)))
+    return Pose(x, y, grasp_z(top), yaw % math.pi)
+
+
+def random_place_pose(task: TaskSpec, cell: Cell, rng: np.random.Generator,
+                      release_z_m: float) -> Pose:
+    x, y, yaw = task.region.sample(rng, cell.workspace)
+    return Pose(x, y, release_z_m, yaw)
+
+
+def reset_block(task: TaskSpec, cell: Cell, rng: np.random.Generator,
+                held_at_z_m: float | None, attempts: int = 3) -> ResetOutcome:
+    """`held_at_z_m`: the TCP height of the grasp that holds the block now, if any."""
+    regrasps = 0
+    while held_at_z_m is None or not cell.gripper.object_detected():
+        if regrasps == attempts:
+            cell.request_scene("put one block in the bin, clear of the walls")
+            return ResetOutcome(placed=False, regrasps=regrasps, scene_requested=True)
+        regrasps += 1
+        pose = blob_grasp(cell.heightmap(), cell)
+        if pose is None:
+            cell.request_scene("put one block in the bin, clear of the walls")
+            return ResetOutcome(placed=False, regrasps=regrasps, scene_requested=True)
+        if cell.support_arm.pick(pose).object_detected:
+            held_at_z_m = pose.z_m
+    cell.support_arm.place(random_place_pose(task, cell, rng, held_at_z_m + 0.003))
+    return ResetOutcome(placed=True, regrasps=regrasps, scene_requested=False)
+
+
+RESETS = {"block-centroid": reset_block}

@@ -1,0 +1,158 @@
+"""Run directories: config.toml, checkpoints/ (atomic, last N), metrics.csv."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+import torch
+
+from learning.agent import AgentConfig
+from learning.networks import NetConfig
+
+
+class RunError(Exception):
+    """A run directory that cannot be used as asked; the message says what to do."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything needed to rebuild a run: written to config.toml."""
+
+    task: str
+    backend: str = "sim"
+    seed: int = 0
+    steps: int = 1500
+    epsilon_start: float = 0.5
+    epsilon_end: float = 0.05
+    epsilon_decay_steps: int = 500
+    train_start: int = 8  # transitions in replay before the first update
+    checkpoint_every: int = 250
+    keep_checkpoints: int = 3
+    rolling_window: int = 50
+    backend_options: dict[str, Any] = field(default_factory=dict)
+    agent: AgentConfig = field(default_factory=AgentConfig)
+
+    def epsilon(self, step: int) -> float:
+        f = min(step / max(self.epsilon_decay_steps, 1), 1.0)
+        return self.epsilon_start + f * (self.epsilon_end - self.epsilon_start)
+
+
+def _plain(value: Any) -> Any:
+    if dataclasses.is_dataclass(value):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)
+                if getattr(value, f.name) is not None}
+    if isinstance(value, tuple):
+        return list(value)
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
+
+
+def config_to_toml(config: RunConfig) -> str:
+    return tomli_w.dumps(_plain(config))
+
+
+def config_from_toml(text: str, source: str = "config.toml") -> RunConfig:
+    try:
+        raw = tomllib.loads(text)
+        agent_raw = dict(raw.pop("agent", {}))
+        net = NetConfig(**{k: tuple(v) if isinstance(v, list) else v
+                           for k, v in agent_raw.pop("net", {}).items()})
+        agent_raw.setdefault("mask_min_height_m", None)
+        return RunConfig(**raw, agent=AgentConfig(**agent_raw, net=net))
+    except (tomllib.TOMLDecodeError, TypeError, ValueError) as exc:
+        raise RunError(f"{source} is malformed: {exc}") from None
+
+
+CSV_FIELDS = ("step", "episode", "policy", "primitive", "row", "col", "rotation_bin", "reward",
+              "success", "explored", "epsilon", "value", "loss_q1", "loss_q2", "compute_ms",
+              "motion_ms", "rolling_success", "fault")
+
+
+class RunDir:
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self.config_path = self.path / "config.toml"
+        self.checkpoints = self.path / "checkpoints"
+        self.metrics_path = self.path / "metrics.csv"
+
+    @classmethod
+    def create(cls, path: Path, config: RunConfig) -> "RunDir":
+        path = Path(path)
+        if path.exists() and any(path.iterdir()):
+            raise RunError(f"run directory {path} already exists; choose another --run-dir "
+                           "(an existing run is never overwritten)")
+        run = cls(path)
+        run.checkpoints.mkdir(parents=True, exist_ok=True)
+        _atomic_write(run.config_path, config_to_toml(config).encode())
+        with run.metrics_path.open("w", newline="") as f:
+            csv.writer(f).writerow(CSV_FIELDS)
+        return run
+
+    @classmethod
+    def open(cls, path: Path) -> "RunDir":
+        run = cls(Path(path))
+        if not run.config_path.is_file():
+            raise RunError(f"{path} is not a run directory (no config.toml)")
+        return run
+
+    def config(self) -> RunConfig:
+        return config_from_toml(self.config_path.read_text(), str(self.config_path))
+
+    # -- metrics -------------------------------------------------------------------------------
+    def append_metrics(self, row: dict[str, Any]) -> None:
+        with self.metrics_path.open("a", newline="") as f:
+            csv.DictWriter(f, CSV_FIELDS, extrasaction="ignore").writerow(row)
+
+    # -- checkpoints ---------------------------------------------------------------------------
+    def save_checkpoint(self, step: int, state: dict[str, Any]) -> Path:
+        buf = io.BytesIO()
+        torch.save({"step": step, **state}, buf)
+        path = self.checkpoints / f"step_{step:07d}.pt"
+        _atomic_write(path, buf.getvalue())
+        for old in self.checkpoint_files()[:-self._keep()]:
+            old.unlink()
+        return path
+
+    def _keep(self) -> int:
+        try:
+            return max(1, self.config().keep_checkpoints)
+        except RunError:
+            return 3
+
+    def checkpoint_files(self) -> list[Path]:
+        return sorted(self.checkpoints.glob("step_*.pt"))
+
+    def load_latest_checkpoint(self) -> tuple[dict[str, Any], list[str]]:
+        """The newest readable checkpoint, and a warning for each newer one that was not."""
+        files = self.checkpoint_files()
+        if not files:
+            raise RunError(f"{self.path} has no checkpoint yet; train first")
+        warnings = []
+        for path in reversed(files):
+            try:
+                state = torch.load(path, map_location="cpu", weights_only=False)
+                if not isinstance(state, dict) or "agent" not in state:
+                    raise ValueError("not a symrl-robot checkpoint")
+                return state, warnings
+            except Exception as exc:  # any unreadable file: say which, try the previous one
+                warnings.append(f"checkpoint {path} is corrupt or truncated ({type(exc).__name__})")
+        raise RunError("; ".join(warnings) + "; no usable checkpoint left")
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    """Write to a temporary file, fsync, rename: a crash leaves the old file or the new one."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)

@@ -1,0 +1,140 @@
+"""The ASR DQN agent: epsilon-greedy (x, y) from Q1, then psi from Q2; Huber loss on both.
+
+Readable top to bottom, CleanRL style: hyper-parameters in one dataclass, the update rule in
+`update`. With gamma = 0 (the main policy's bandit setting: the episode ends after each
+pick) the target is the reward and no target network is needed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from learning.networks import NetConfig, QNetwork
+from learning.replay import Batch
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    lr: float = 3e-4
+    batch_size: int = 8
+    gamma: float = 0.0  # 0: bandit main policy; 0.9-0.95 for the multi-step supporting one
+    target_update_steps: int = 100
+    huber_delta: float = 1.0
+    # Grasping actions only where something stands (Wang et al.): pixels above this height.
+    # None lets the policy choose any pixel (pushes may start on the empty table).
+    mask_min_height_m: float | None = 0.01
+    net: NetConfig = field(default_factory=NetConfig)
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What the agent chose, with the maps the console shows."""
+
+    pixel: tuple[int, int]
+    rotation_bin: int
+    q1_map: np.ndarray  # [H, W] float32
+    q2: np.ndarray  # [rotations] float32 at the chosen pixel
+    value: float  # max of Q1 over the allowed pixels: the policy's confidence V(s)
+    explored: bool
+
+
+class ASRAgent:
+    def __init__(self, config: AgentConfig = AgentConfig(), seed: int = 0) -> None:
+        self.config = config
+        torch.manual_seed(seed)
+        self.net = QNetwork(config.net)
+        self.target = QNetwork(config.net) if config.gamma > 0 else None
+        if self.target is not None:
+            self.target.load_state_dict(self.net.state_dict())
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.lr)
+        self.rng = np.random.default_rng(seed)
+        self.updates = 0
+
+    # -- acting --------------------------------------------------------------------------------
+    def action_mask(self, heightmap: np.ndarray) -> np.ndarray:
+        if self.config.mask_min_height_m is None:
+            return np.ones(heightmap.shape, dtype=bool)
+        mask = heightmap > self.config.mask_min_height_m
+        return mask if mask.any() else np.ones(heightmap.shape, dtype=bool)
+
+    @torch.no_grad()
+    def q1_map(self, heightmap: np.ndarray, flag: int) -> np.ndarray:
+        hm = torch.from_numpy(np.ascontiguousarray(heightmap, dtype=np.float32)).unsqueeze(0)
+        return self.net.q1_map(hm, torch.tensor([float(flag)]))[0].numpy()
+
+    def value(self, heightmap: np.ndarray, flag: int) -> float:
+        """V(s) = max over allowed pixels of the Q1 map."""
+        return float(self.q1_map(heightmap, flag)[self.action_mask(heightmap)].max())
+
+    @torch.no_grad()
+    def act(self, heightmap: np.ndarray, flag: int, epsilon: float) -> Decision:
+        q1 = self.q1_map(heightmap, flag)
+        mask = self.action_mask(heightmap)
+        masked = np.where(mask, q1, -np.inf)
+        value = float(masked.max())
+        explored = bool(self.rng.random() < epsilon)
+        if explored:
+            rows, cols = np.nonzero(mask)
+            k = int(self.rng.integers(len(rows)))
+            pixel = (int(rows[k]), int(cols[k]))
+        else:
+            pixel = tuple(int(v) for v in np.unravel_index(int(np.argmax(masked)), q1.shape))
+        hm = torch.from_numpy(np.ascontiguousarray(heightmap, dtype=np.float32)).unsqueeze(0)
+        q2 = self.net.q2_values(hm, torch.tensor([float(flag)]),
+                                torch.tensor([pixel]))[0].numpy()
+        rotation = int(self.rng.integers(len(q2))) if explored else int(np.argmax(q2))
+        return Decision(pixel, rotation, q1, q2, value, explored)  # type: ignore[arg-type]
+
+    # -- learning ------------------------------------------------------------------------------
+    def update(self, batch: Batch) -> dict[str, float]:
+        """One gradient step on Huber(Q1(s, x, y), y) + Huber(Q2(s, psi | x, y), y)."""
+        cfg = self.config
+        hm = torch.from_numpy(batch.heightmaps)
+        flags = torch.from_numpy(batch.flags)
+        pixels = torch.from_numpy(batch.pixels)
+        rewards = torch.from_numpy(batch.rewards)
+        target = rewards
+        if self.target is not None:
+            target = rewards + cfg.gamma * (1 - torch.from_numpy(batch.dones)) * self._next_value(batch)
+        b = torch.arange(len(rewards))
+        q1 = self.net.q1_map(hm, flags)[b, pixels[:, 0], pixels[:, 1]]
+        q2 = self.net.q2_values(hm, flags, pixels)[b, torch.from_numpy(batch.rotation_bins)]
+        loss1 = F.huber_loss(q1, target, delta=cfg.huber_delta)
+        loss2 = F.huber_loss(q2, target, delta=cfg.huber_delta)
+        self.optimizer.zero_grad(set_to_none=True)
+        (loss1 + loss2).backward()
+        self.optimizer.step()
+        self.updates += 1
+        if self.target is not None and self.updates % cfg.target_update_steps == 0:
+            self.target.load_state_dict(self.net.state_dict())
+        return {"loss_q1": loss1.item(), "loss_q2": loss2.item()}
+
+    @torch.no_grad()
+    def _next_value(self, batch: Batch) -> torch.Tensor:
+        """max_a' Q_target(s', a'): the greedy pixel of Q1, then the best rotation there."""
+        assert self.target is not None
+        hm = torch.from_numpy(batch.next_heightmaps)
+        flags = torch.from_numpy(batch.next_flags)
+        q1 = self.target.q1_map(hm, flags)
+        masks = torch.from_numpy(np.stack([self.action_mask(h) for h in batch.next_heightmaps]))
+        flat = torch.where(masks, q1, torch.full_like(q1, -torch.inf)).flatten(1).argmax(1)
+        pixels = torch.stack([flat // q1.shape[-1], flat % q1.shape[-1]], 1)
+        return self.target.q2_values(hm, flags, pixels).amax(1)
+
+    # -- persistence ---------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {"net": self.net.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "target": None if self.target is None else self.target.state_dict(),
+                "updates": self.updates, "rng": self.rng.bit_generator.state}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.net.load_state_dict(state["net"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        if self.target is not None and state.get("target") is not None:
+            self.target.load_state_dict(state["target"])
+        self.updates = int(state["updates"])
+        self.rng.bit_generator.state = state["rng"]

@@ -1,0 +1,142 @@
+"""The ASR Q-networks: Q1 (pixel map) and Q2 (16 rotations from a crop), both C4-equivariant.
+
+Q1 is a UNet of total stride 16 (128 -> 8) on the heightmap plus a constant plane holding the
+state flag; its output is one invariant channel, the 128 x 128 Q-map.
+
+Q2 scores rotations psi_k = k*pi/16, k = 0..15, at a chosen pixel. A parallel gripper looks
+the same after a half turn, so the four outputs of a C4 net on one crop fold into two angles
+(0 and pi/2 relative to the crop). Crops taken at the eight sub-rotations j*pi/16 therefore
+cover all 16 bins: bin j from crop j's (g0 + g2), bin j + 8 from its (g1 + g3). Turning the
+heightmap by 90 degrees swaps the two, so the bins shift by exactly 8.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from learning.c4 import GROUP, GroupConv, LiftConv, group_pool
+
+
+@dataclass(frozen=True)
+class NetConfig:
+    widths: tuple[int, ...] = (4, 8, 16, 32, 32)  # regular fields at strides 1, 2, 4, 8, 16
+    crop_px: int = 40  # Q2 crop side at heightmap resolution (12.5 cm at 3.125 mm/px)
+    crop_widths: tuple[int, ...] = (4, 8, 8, 16)
+    rotations: int = 16
+    height_scale: float = 10.0  # heights in metres are ~0.03: scale them to order 0.3
+
+
+class EquiUNet(nn.Module):
+    """Q1: [B, 2, 128, 128] (heights, flag plane) -> [B, 128, 128].
+
+    Encoder: lift, then a 3x3 group conv after each 2x2 max-pool (strides 2..16). Decoder:
+    each level adds the upsampled coarser features (through a 1x1 group conv, applied at the
+    coarse resolution where it is cheap) to the skip and refines them with a 3x3 group conv.
+    Additive skips instead of concatenation halve the decoder's cost on two CPU cores.
+    """
+
+    def __init__(self, widths: tuple[int, ...] = NetConfig.widths, in_channels: int = 2):
+        super().__init__()
+        w = widths
+        self.lift = LiftConv(in_channels, w[0])
+        self.down = nn.ModuleList(GroupConv(w[i], w[i + 1]) for i in range(len(w) - 1))
+        self.mid = GroupConv(w[-1], w[-1])
+        self.lateral = nn.ModuleList(GroupConv(w[i + 1], w[i], kernel=1)
+                                     for i in range(len(w) - 1))
+        self.refine = nn.ModuleList(GroupConv(w[i], w[i]) for i in range(len(w) - 1))
+        self.head = GroupConv(w[0], 1, kernel=1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        skips = [F.relu(self.lift(x))]
+        for conv in self.down:
+            skips.append(F.relu(conv(F.max_pool2d(skips[-1], 2))))
+        h = F.relu(self.mid(skips.pop()))
+        for level in reversed(range(len(skips))):
+            up = F.interpolate(self.lateral[level](h), scale_factor=2.0)
+            h = F.relu(self.refine[level](F.relu(up + skips[level])))
+        return group_pool(self.head(h)).squeeze(1)
+
+
+class EquiRotationNet(nn.Module):
+    """Q2 trunk: crops [N, 2, S, S] -> regular output [N, 4]."""
+
+    def __init__(self, widths: tuple[int, ...] = NetConfig.crop_widths, in_channels: int = 2):
+        super().__init__()
+        self.lift = LiftConv(in_channels, widths[0])
+        self.convs = nn.ModuleList(GroupConv(widths[i], widths[i + 1])
+                                   for i in range(len(widths) - 1))
+        self.head = GroupConv(widths[-1], 1, kernel=1)
+
+    def forward(self, crops: torch.Tensor) -> torch.Tensor:
+        h = F.relu(self.lift(crops))
+        for conv in self.convs:
+            h = F.relu(conv(F.max_pool2d(h, 2)))
+        h = torch.amax(h, dim=(-2, -1), keepdim=True)  # global max: invariant to turns
+        return self.head(h).flatten(1)  # [N, 4], one per rotation of the crop
+
+
+def crop_offsets(crop_px: int, sub_rotations: int) -> torch.Tensor:
+    """[R, S, S, 2] (row, col) offsets in pixels of each crop's samples from its centre.
+
+    Offsets sit on the half-integer grid, symmetric about the centre, so a 90-degree turn
+    of the heightmap maps sample points onto sample points and crops turn exactly."""
+    d = torch.arange(crop_px, dtype=torch.float64) - (crop_px - 1) / 2
+    dr, dc = torch.meshgrid(d, d, indexing="ij")
+    out = []
+    for j in range(sub_rotations):
+        t = j * math.pi / (2 * sub_rotations)
+        cos, sin = math.cos(t), math.sin(t)
+        out.append(torch.stack([cos * dr - sin * dc, sin * dr + cos * dc], -1))
+    return torch.stack(out).float()
+
+
+class QNetwork(nn.Module):
+    """The ASR pair (Q1, Q2) for one policy."""
+
+    def __init__(self, config: NetConfig = NetConfig()):
+        super().__init__()
+        if config.rotations % 2:
+            raise ValueError("rotation bins must be even: half come from each crop's two axes")
+        self.config = config
+        self.sub_rotations = config.rotations // 2
+        self.q1 = EquiUNet(config.widths)
+        self.q2 = EquiRotationNet(config.crop_widths)
+        self.register_buffer("offsets", crop_offsets(config.crop_px, self.sub_rotations),
+                             persistent=False)
+
+    def _input(self, heightmaps: torch.Tensor, flags: torch.Tensor) -> torch.Tensor:
+        b, h, w = heightmaps.shape
+        plane = flags.to(heightmaps.dtype).view(b, 1, 1, 1).expand(b, 1, h, w)
+        return torch.cat([heightmaps.unsqueeze(1) * self.config.height_scale, plane], 1)
+
+    def q1_map(self, heightmaps: torch.Tensor, flags: torch.Tensor) -> torch.Tensor:
+        """[B, H, W] heights (m), [B] flags -> [B, H, W] Q-values."""
+        return self.q1(self._input(heightmaps, flags))
+
+    def crops(self, heightmaps: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
+        """[B, H, W], [B, 2] (row, col) -> [B * R, 1, S, S] crops at the sub-rotations."""
+        b, h, w = heightmaps.shape
+        r, s = self.sub_rotations, self.config.crop_px
+        centre = pixels.to(torch.float32).view(b, 1, 1, 1, 2) + 0.5
+        pts = centre + self.offsets.unsqueeze(0)  # [B, R, S, S, (row, col)]
+        # grid_sample wants (x = col, y = row) normalised to [-1, 1] over the pixel edges.
+        grid = torch.stack([pts[..., 1] / w, pts[..., 0] / h], -1) * 2 - 1
+        out = F.grid_sample(heightmaps.unsqueeze(1), grid.view(b, r * s, s, 2),
+                            mode="bilinear", padding_mode="zeros", align_corners=False)
+        return out.view(b, 1, r, s, s).transpose(1, 2).reshape(b * r, 1, s, s)
+
+    def q2_values(self, heightmaps: torch.Tensor, flags: torch.Tensor,
+                  pixels: torch.Tensor) -> torch.Tensor:
+        """[B, H, W], [B], [B, 2] -> [B, rotations] Q-values over psi in [0, pi)."""
+        b = heightmaps.shape[0]
+        r, s = self.sub_rotations, self.config.crop_px
+        crops = self.crops(heightmaps, pixels) * self.config.height_scale
+        plane = flags.to(crops.dtype).repeat_interleave(r).view(b * r, 1, 1, 1)
+        g = self.q2(torch.cat([crops, plane.expand(b * r, 1, s, s)], 1)).view(b, r, GROUP)
+        # Half-turn symmetry of the jaws: g and g + 2 are the same grasp.
+        return torch.cat([(g[..., 0] + g[..., 2]) / 2, (g[..., 1] + g[..., 3]) / 2], 1)

@@ -1,0 +1,116 @@
+"""Replay memory that keeps heightmaps compact: 0.1 mm uint16 + zlib (a few KB each).
+
+A 128 x 128 float32 heightmap is 64 KB; a transition holds two. Quantised to 0.1 mm and
+deflated, a mostly flat table scene takes 1-5 KB, inside the 40 KB per transition budget.
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+HEIGHT_QUANTUM_M = 1e-4
+
+
+def encode_heightmap(heightmap: np.ndarray) -> bytes:
+    q = np.clip(np.rint(np.asarray(heightmap) / HEIGHT_QUANTUM_M), 0, 65535).astype("<u2")
+    return zlib.compress(q.tobytes(), 1)
+
+
+def decode_heightmap(blob: bytes, pixels: int) -> np.ndarray:
+    q = np.frombuffer(zlib.decompress(blob), dtype="<u2").reshape(pixels, pixels)
+    return q.astype(np.float32) * np.float32(HEIGHT_QUANTUM_M)
+
+
+@dataclass(frozen=True)
+class Transition:
+    """One step of one policy, as the agent sees it (arrays, no robot types)."""
+
+    heightmap: np.ndarray
+    flag: int
+    pixel: tuple[int, int]
+    rotation_bin: int
+    reward: float
+    next_heightmap: np.ndarray
+    next_flag: int
+    done: bool
+    primitive: int = 0
+
+
+@dataclass(frozen=True)
+class Batch:
+    heightmaps: np.ndarray  # [B, H, W] float32
+    flags: np.ndarray  # [B] float32
+    pixels: np.ndarray  # [B, 2] int64
+    rotation_bins: np.ndarray  # [B] int64
+    rewards: np.ndarray  # [B] float32
+    next_heightmaps: np.ndarray
+    next_flags: np.ndarray
+    dones: np.ndarray  # [B] float32
+
+
+@dataclass(frozen=True)
+class _Stored:
+    heightmap: bytes
+    flag: int
+    pixel: tuple[int, int]
+    rotation_bin: int
+    reward: float
+    next_heightmap: bytes
+    next_flag: int
+    done: bool
+    primitive: int
+
+    @property
+    def nbytes(self) -> int:
+        return len(self.heightmap) + len(self.next_heightmap) + 64
+
+
+class ReplayMemory:
+    def __init__(self, pixels: int = 128, capacity: int = 100_000) -> None:
+        self.pixels = pixels
+        self.capacity = capacity
+        self._items: list[_Stored] = []
+        self._next = 0
+        self._last = -1
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def add(self, t: Transition) -> None:
+        item = _Stored(encode_heightmap(t.heightmap), int(t.flag), (int(t.pixel[0]), int(t.pixel[1])),
+                       int(t.rotation_bin), float(t.reward), encode_heightmap(t.next_heightmap),
+                       int(t.next_flag), bool(t.done), int(t.primitive))
+        if len(self._items) < self.capacity:
+            self._last = len(self._items)
+            self._items.append(item)
+        else:  # ring buffer: overwrite the oldest
+            self._last = self._next
+            self._items[self._next] = item
+            self._next = (self._next + 1) % self.capacity
+
+    def relabel_last(self, reward: float) -> None:
+        """An operator corrected the last success label."""
+        if not self._items:
+            raise IndexError("replay memory is empty")
+        self._items[self._last] = replace(self._items[self._last], reward=float(reward))
+
+    def bytes_per_transition(self) -> float:
+        return sum(i.nbytes for i in self._items) / max(len(self._items), 1)
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
+        idx = rng.integers(0, len(self._items), size=batch_size)
+        items = [self._items[i] for i in idx]
+        px = self.pixels
+        return Batch(
+            heightmaps=np.stack([decode_heightmap(i.heightmap, px) for i in items]),
+            flags=np.array([i.flag for i in items], dtype=np.float32),
+            pixels=np.array([i.pixel for i in items], dtype=np.int64),
+            rotation_bins=np.array([i.rotation_bin for i in items], dtype=np.int64),
+            rewards=np.array([i.reward for i in items], dtype=np.float32),
+            next_heightmaps=np.stack([decode_heightmap(i.next_heightmap, px) for i in items]),
+            next_flags=np.array([i.next_flag for i in items], dtype=np.float32),
+            dones=np.array([i.done for i in items], dtype=np.float32),
+        )
