@@ -65,7 +65,8 @@ class SimArm(Arm):
         """From above the pose straight down; True when it stopped on something."""
         jaws = self.cell.jaws
         if self.cell.holding:
-            jaws.move_linear((pose.x_m, pose.y_m, APPROACH_Z_M), TRANSPORT_MPS)
+            jaws.move_linear((pose.x_m, pose.y_m, APPROACH_Z_M), TRANSPORT_MPS,
+                             yaw_rad=pose.yaw_rad)
         else:
             jaws.teleport((pose.x_m, pose.y_m, APPROACH_Z_M), pose.yaw_rad)
         jaws.move_linear((pose.x_m, pose.y_m, pose.z_m), DESCEND_MPS)

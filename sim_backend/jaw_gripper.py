@@ -63,15 +63,17 @@ class JawGripper:
         self._hold(palm, yaw_rad)
 
     def move_linear(self, tcp_xyz: tuple[float, float, float], speed_mps: float,
-                    settle_steps: int = 6) -> None:
-        """Move the TCP target along a straight line at constant yaw, stepping physics."""
-        start = self._target_palm
+                    settle_steps: int = 6, yaw_rad: float | None = None) -> None:
+        """Move the TCP target along a straight line (turning to `yaw_rad` on the way, else
+        at constant yaw), stepping physics."""
+        start, yaw0 = self._target_palm, self._target_yaw
         goal = (tcp_xyz[0], tcp_xyz[1], tcp_xyz[2] + TCP_BELOW_PALM_M)
-        dist = math.dist(start, goal)
+        turn = 0.0 if yaw_rad is None else (yaw_rad - yaw0 + math.pi) % (2 * math.pi) - math.pi
+        dist = max(math.dist(start, goal), abs(turn) * 0.05)  # 1 rad counts as 5 cm
         steps = max(1, math.ceil(dist / (speed_mps / SIM_HZ)))
         for i in range(1, steps + 1):
             f = i / steps
-            self._hold(tuple(s + f * (g - s) for s, g in zip(start, goal)), self._target_yaw)
+            self._hold(tuple(s + f * (g - s) for s, g in zip(start, goal)), yaw0 + f * turn)
             self.step()
         for _ in range(settle_steps):
             self.step()

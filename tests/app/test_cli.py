@@ -1,0 +1,82 @@
+"""CLI flows: good paths end to end, bad input as one line and a non-zero exit."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from app.cli import main
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def run_cli(*args, cwd=None):
+    """The installed console script if present, else the module: a real process."""
+    exe = Path(sys.executable).with_name("symrl-robot")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "app.cli"]
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    return subprocess.run(cmd + list(args), capture_output=True, text=True, cwd=cwd, env=env,
+                          timeout=300)
+
+
+def test_tasks_lists_both_block_tasks(capsys):
+    assert main(["tasks"]) == 0
+    text = capsys.readouterr().out
+    assert "block-pick" in text and "block-push" in text and "pre-push -> push" in text
+
+
+def test_train_then_eval_end_to_end(tmp_path):
+    run_dir = tmp_path / "run"
+    done = run_cli("train", "block-pick", "--steps", "10", "--seed", "3", "--run-dir", str(run_dir))
+    assert done.returncode == 0, done.stderr
+    assert "10/10" in done.stdout and "run directory" in done.stdout
+    assert (run_dir / "config.toml").is_file() and (run_dir / "metrics.csv").is_file()
+    assert list((run_dir / "checkpoints").glob("step_0000010.pt"))
+    evaluated = run_cli("eval", str(run_dir), "--episodes", "4", "--json",
+                        "--placement", "reachable")
+    assert evaluated.returncode == 0, evaluated.stderr
+    result = json.loads(evaluated.stdout)
+    assert result["episodes"] == 4 and result["checkpoint_step"] == 10
+    assert 0.0 <= result["ci95"][0] <= result["success_rate"] <= result["ci95"][1] <= 1.0
+    # an existing run directory is never overwritten
+    again = run_cli("train", "block-pick", "--steps", "2", "--run-dir", str(run_dir))
+    assert again.returncode == 1 and "already exists" in again.stderr
+    assert len(again.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("argv,code,needle", [
+    (["train", "block-stack"], 1, "unknown task 'block-stack'; choose one of: block-pick, block-push"),
+    (["train", "block-pick", "--backend", "ur3"], 1, "unknown backend 'ur3'; choose one of: sim"),
+    (["train", "block-pick", "--steps", "0"], 2, "--steps"),
+    (["train", "block-pick", "--steps", "many"], 2, "--steps"),
+    (["train", "block-pick", "--frobnicate"], 2, "No such option"),
+    (["eval", "/nonexistent/run"], 1, "not a run directory"),
+])
+def test_bad_input_is_one_line_and_non_zero(capsys, argv, code, needle):
+    assert main(argv) == code
+    err = capsys.readouterr().err.strip()
+    assert needle in err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+
+
+def test_eval_names_a_corrupt_checkpoint_and_a_malformed_config(tmp_path, capsys):
+    from app.runs import RunConfig, RunDir
+
+    run = RunDir.create(tmp_path / "r", RunConfig(task="block-pick"))
+    (run.checkpoints / "step_0000005.pt").write_bytes(b"not a checkpoint")
+    assert main(["eval", str(run.path), "--episodes", "1"]) == 1
+    err = capsys.readouterr().err
+    assert "step_0000005.pt is corrupt or truncated" in err and len(err.strip().splitlines()) == 1
+    run.config_path.write_text("task = [unclosed")
+    assert main(["eval", str(run.path)]) == 1
+    assert "config.toml is malformed" in capsys.readouterr().err
+
+
+def test_eval_on_a_placement_the_sim_does_not_know(tmp_path, capsys):
+    assert main(["train", "block-pick", "--steps", "1", "--run-dir", str(tmp_path / "r")]) == 0
+    capsys.readouterr()
+    assert main(["eval", str(tmp_path / "r"), "--placement", "on-the-moon"]) == 1
+    assert "unknown placement 'on-the-moon'" in capsys.readouterr().err
