@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
 import typer
 from typer.exceptions import TyperException
 from rich.console import Console
@@ -15,8 +16,9 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from rich.table import Table
 
 from app.backends import BACKENDS, make_cell
-from app.runs import RunConfig, RunDir, RunError
-from app.tasks import TASKS, TaskError, get_task
+from app.runs import STAGES, SUPPORT_REWARDS, RunConfig, RunDir, RunError
+from app.tasks import SUPPORT_GAMMA, TASKS, TaskError, agent_config, get_task
+from learning.agent import AgentConfig
 from robot.types import RobotError
 from robot.workspace import Workspace
 
@@ -46,93 +48,199 @@ def tasks() -> None:
         out.print(f"[bold]{t.name}[/]: {t.summary}")
 
 
+def _progress(label: str, total: int) -> Progress:
+    columns = (TextColumn("[bold]{task.description}"), BarColumn(),
+               TextColumn("{task.completed}/{task.total} steps"),
+               TextColumn("success {task.fields[success]:.2f}"),
+               TextColumn("eps {task.fields[eps]:.2f}"),
+               TextColumn("V {task.fields[value]:.2f}"),
+               TimeElapsedColumn(), TimeRemainingColumn())
+    return Progress(*columns, console=out, transient=False)
+
+
+def _run_stage(label: str, total: int, trainer) -> None:
+    with _progress(label, total) as progress:
+        bar = progress.add_task(label, total=total, success=0.0, eps=1.0, value=0.0)
+
+        def show(record) -> None:
+            progress.update(bar, completed=record.step, success=record.rolling_success,
+                            eps=record.epsilon, value=record.main_value)
+
+        trainer.train(show)
+
+
+def _load_agent(run: RunDir, stage: str, config: AgentConfig, seed: int):
+    from learning.agent import ASRAgent
+
+    state, warnings = run.load_latest_checkpoint(stage)
+    for w in warnings:
+        out.print(f"[yellow]warning:[/] {w}", highlight=False)
+    agent = ASRAgent(config, seed=seed)
+    try:
+        agent.load_state_dict(state["agent"])
+    except (KeyError, RuntimeError, ValueError) as exc:
+        raise RunError(f"the {stage} checkpoint in {run.path} does not fit this task's "
+                       f"network ({type(exc).__name__})") from None
+    return agent, state["step"]
+
+
+def _main_source(run: RunDir, config: RunConfig) -> RunDir:
+    return RunDir.open(Path(config.main_from)) if config.main_from else run
+
+
 @cli.command()
 def train(
     task: str = typer.Argument(..., help=f"one of: {', '.join(TASKS)}"),
     backend: str = typer.Option("sim", help=f"one of: {', '.join(BACKENDS)}"),
-    steps: int = typer.Option(1500, min=1, help="main-policy training steps (picks)"),
-    seed: int = typer.Option(0, help="seeds the scenes, the network and exploration"),
+    stage: str = typer.Option("all", help="all (main, then support) | main | support"),
+    steps: int = typer.Option(1500, min=1, help="stage 1: main-policy picks"),
+    support_steps: int = typer.Option(300, min=1, help="stage 2: supporting primitives"),
+    main_from: Optional[Path] = typer.Option(None, help="stage 2: the frozen main policy's run"),
+    support_reward: str = typer.Option("value", help="value (paper eq. 1-3) | scene"),
+    seed: int = typer.Option(0, help="seeds the scenes, the networks and exploration"),
     run_dir: Optional[Path] = typer.Option(None, help="default: runs/TASK/DATE-sSEED"),
 ) -> None:
-    """Train the main picking policy, with progress on the terminal."""
-    from app.supervisor import MainPolicyTrainer
+    """Train the main picking policy, then the supporting policy, with progress."""
+    from app.supervisor import MainPolicyTrainer, SupportTrainer
     from learning.agent import ASRAgent
 
     spec = get_task(task)
     if backend not in BACKENDS:
         raise RobotError(f"unknown backend {backend!r}; choose one of: {', '.join(BACKENDS)}")
-    config = RunConfig(task=spec.name, backend=backend, seed=seed, steps=steps)
+    stages = {"all": STAGES, "main": ("main",), "support": ("support",)}.get(stage)
+    if stages is None:
+        raise RunError(f"unknown stage {stage!r}; choose one of: all, main, support")
+    if support_reward not in SUPPORT_REWARDS:
+        raise RunError(f"unknown support reward {support_reward!r}; "
+                       f"choose one of: {', '.join(SUPPORT_REWARDS)}")
+    if stages == ("support",) and main_from is None:
+        raise RunError("--stage support needs --main-from RUN_DIR (a run with a main policy)")
+    if main_from is not None:
+        if "main" in stages:
+            raise RunError("--main-from is for --stage support; a full run trains its own main")
+        main_run = RunDir.open(main_from)
+        source = get_task(main_run.config().task)
+        if (source.main, source.scene) != (spec.main, spec.scene):  # block-pick/-push share
+            raise RunError(f"{main_from} trained the main policy of {source.name}, which "
+                           f"{spec.name} cannot use")
+        main_run.load_latest_checkpoint("main")  # fail now, before anything moves
+    config = RunConfig(task=spec.name, backend=backend, seed=seed, stages=stages, steps=steps,
+                       support_steps=support_steps, support_reward=support_reward,
+                       main_from=None if main_from is None else str(main_from.resolve()),
+                       agent=agent_config(spec.main),
+                       support_agent=agent_config(spec.support, SUPPORT_GAMMA))
     path = run_dir or Path("runs") / spec.name / f"{time.strftime('%Y%m%d-%H%M%S')}-s{seed}"
     run = RunDir.create(path, config)
     _torch_one_thread()
     cell = make_cell(backend, Workspace(), spec, seed, config.backend_options)
     try:
-        trainer = MainPolicyTrainer(config, spec, cell, ASRAgent(config.agent, seed=seed), run)
         out.print(f"run directory: {run.path}")
-        columns = (TextColumn("[bold]{task.description}"), BarColumn(),
-                   TextColumn("{task.completed}/{task.total} steps"),
-                   TextColumn("success {task.fields[success]:.2f}"),
-                   TextColumn("eps {task.fields[eps]:.2f}"),
-                   TextColumn("loss {task.fields[loss]:.4f}"),
-                   TimeElapsedColumn(), TimeRemainingColumn())
-        with Progress(*columns, console=out, transient=False) as progress:
-            bar = progress.add_task(f"{spec.name} main", total=steps, success=0.0,
-                                    eps=config.epsilon(0), loss=float("nan"))
-
-            def show(record) -> None:
-                progress.update(bar, completed=record.step, success=record.rolling_success,
-                                eps=record.epsilon,
-                                loss=record.losses.get("loss_q1", float("nan")))
-
-            trainer.train(show)
-        out.print(f"done: {trainer.step_count} steps, rolling success "
-                  f"{sum(trainer.recent) / max(len(trainer.recent), 1):.2f} over the last "
-                  f"{len(trainer.recent)}; evaluate with: symrl-robot eval {run.path}")
+        if "main" in stages:
+            main_agent = ASRAgent(config.agent, seed=seed)
+            _run_stage(f"{spec.name} main", steps,
+                       MainPolicyTrainer(config, spec, cell, main_agent, run))
+        else:
+            main_agent, _ = _load_agent(_main_source(run, config), "main", config.agent, seed)
+        if "support" in stages:
+            support = ASRAgent(config.support_agent, seed=seed + 1)
+            _run_stage(f"{spec.name} support", support_steps,
+                       SupportTrainer(config, spec, cell, main_agent, support, run))
+        out.print(f"done; evaluate with: symrl-robot eval {run.path}")
     finally:
         cell.close()
 
 
 @cli.command("eval")
-def evaluate(
+def evaluate_cmd(
     run_dir: Path = typer.Argument(..., help="a run directory made by `train`"),
     episodes: int = typer.Option(50, min=1),
+    max_actions: int = typer.Option(6, min=1, help="primitives per episode (both agents)"),
     seed: Optional[int] = typer.Option(None, help="scene seed (default: the run's seed + 10000)"),
     placement: Optional[str] = typer.Option(
         None, help="sim only: any | reachable | unreachable placements"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
-    """Greedy success rate of the trained main policy, with a Wilson 95 % interval."""
-    from app.evaluate import evaluate_main
-    from learning.agent import ASRAgent
+    """Declutter rate of M-Equi (main only) and, once trained, M-S-Equi (main + support)."""
+    from app.evaluate import evaluate
 
     run = RunDir.open(run_dir)
     config = run.config()
     spec = get_task(config.task)
-    state, warnings = run.load_latest_checkpoint()
-    for w in warnings:
-        out.print(f"[yellow]warning:[/] {w}", highlight=False)
-    agent = ASRAgent(config.agent, seed=config.seed)
-    agent.load_state_dict(state["agent"])
+    main_agent, main_step = _load_agent(_main_source(run, config), "main", config.agent,
+                                        config.seed)
+    support = None
+    if run.checkpoint_files("support"):
+        support, support_step = _load_agent(run, "support", config.support_agent, config.seed)
     _torch_one_thread()
     options = dict(config.backend_options)
     if placement is not None:
         options["placement"] = placement
     scene_seed = config.seed + 10_000 if seed is None else seed
-    cell = make_cell(config.backend, Workspace(), spec, scene_seed, options)
-    try:
-        result = evaluate_main(agent, cell, spec, episodes)
-    finally:
-        cell.close()
-    lo, hi = result.wilson()
-    summary = {"run_dir": str(run.path), "checkpoint_step": state["step"],
-               "episodes": result.episodes, "successes": result.successes,
-               "success_rate": result.rate, "ci95": [lo, hi], "placement": placement or "any"}
+    summary = {"run_dir": str(run.path), "task": spec.name, "episodes": episodes,
+               "placement": placement or "any", "max_actions": max_actions,
+               "main_checkpoint_step": main_step}
+    agents = {"M-Equi": None} | ({"M-S-Equi": support} if support is not None else {})
+    for name, sup in agents.items():
+        cell = make_cell(config.backend, Workspace(), spec, scene_seed, options)
+        try:  # the same scenes for both: the cell is rebuilt from the same seed
+            result = evaluate(spec, cell, main_agent, sup, episodes, max_actions, scene_seed)
+        finally:
+            cell.close()
+        lo, hi = result.wilson()
+        summary[name] = {"declutter_rate": result.rate, "ci95": [lo, hi],
+                         "successes": result.successes,
+                         "support_actions_per_episode": result.support_actions / episodes}
+    if support is not None:
+        summary["support_checkpoint_step"] = support_step
+        base = summary["M-Equi"]["declutter_rate"]
+        summary["ratio"] = summary["M-S-Equi"]["declutter_rate"] / base if base else None
     if as_json:
         print(json.dumps(summary))
-    else:
-        out.print(f"{spec.name} main policy @ step {state['step']}: success "
-                  f"{result.successes}/{result.episodes} = {result.rate:.2f} "
-                  f"(95 % CI {lo:.2f}-{hi:.2f}, placement {summary['placement']})")
+        return
+    for name in agents:
+        r = summary[name]
+        out.print(f"{spec.name} {name:8s}: declutter {r['successes']}/{episodes} = "
+                  f"{r['declutter_rate']:.2f} (95 % CI {r['ci95'][0]:.2f}-{r['ci95'][1]:.2f}), "
+                  f"{r['support_actions_per_episode']:.1f} supporting actions per episode",
+                  highlight=False)
+
+
+@cli.command("calibrate-sigma")
+def calibrate_sigma(
+    run_dir: Path = typer.Argument(..., help="a run directory with a trained main policy"),
+    episodes: int = typer.Option(100, min=2),
+    seed: Optional[int] = typer.Option(None, help="scene seed (default: the run's seed + 20000)"),
+) -> None:
+    """Roll out the main policy and propose sigma from V^M on successful vs failed picks."""
+    from app.calibration import plot_values, propose_sigma, rollout_values
+
+    run = RunDir.open(run_dir)
+    config = run.config()
+    spec = get_task(config.task)
+    main_agent, step = _load_agent(_main_source(run, config), "main", config.agent, config.seed)
+    _torch_one_thread()
+    scene_seed = config.seed + 20_000 if seed is None else seed
+    cell = make_cell(config.backend, Workspace(), spec, scene_seed, dict(config.backend_options))
+    try:
+        values, successes = rollout_values(spec, cell, main_agent, episodes, scene_seed)
+    finally:
+        cell.close()
+    try:
+        proposal = propose_sigma(values, successes)
+    except ValueError as exc:
+        raise RunError(f"cannot calibrate sigma from {episodes} picks: {exc}") from None
+    plot = run.path / "plots" / "sigma.png"
+    plot_values(proposal, plot, f"{spec.name}: main policy @ step {step}")
+    table = Table("picks", "count", "V^M median", "V^M 10-90 %")
+    for label, sel in (("successful", successes), ("failed", ~successes)):
+        v = values[sel]
+        table.add_row(label, str(sel.sum()), f"{np.median(v):.3f}",
+                      f"{np.percentile(v, 10):.3f} - {np.percentile(v, 90):.3f}")
+    out.print(table)
+    out.print(f"proposed sigma {proposal.sigma:.3f} (Table III grid: {proposal.grid_sigma:.1f}; "
+              f"task default {spec.sigma:.1f}): {proposal.true_positive_rate:.0%} of successful "
+              f"and {proposal.false_positive_rate:.0%} of failed picks at or above it; "
+              f"plot: {plot}", highlight=False)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -54,6 +54,11 @@ def random_place_pose(task: TaskSpec, cell: Cell, rng: np.random.Generator,
     return Pose(x, y, release_z_m, yaw)
 
 
+def place_held(task: TaskSpec, cell: Cell, rng: np.random.Generator, held_z_m: float) -> None:
+    """Put a held object down at a random pose of the task's placement region."""
+    cell.support_arm.place(random_place_pose(task, cell, rng, held_z_m + 0.003))
+
+
 def reset_block(task: TaskSpec, cell: Cell, rng: np.random.Generator,
                 held_at_z_m: float | None, attempts: int = 3) -> ResetOutcome:
     """`held_at_z_m`: the TCP height of the grasp that holds the block now, if any."""

@@ -29,20 +29,41 @@ class RunConfig:
     task: str
     backend: str = "sim"
     seed: int = 0
-    steps: int = 1500
+    stages: tuple[str, ...] = ("main", "support")
+    steps: int = 1500  # stage 1: main-policy picks
+    support_steps: int = 300  # stage 2: supporting-policy primitives
+    main_from: str | None = None  # stage 2 only: take the frozen main policy from this run
+    support_reward: str = "value"  # "value" (eq. 1-3) or "scene" (M-S-Equi-Scene)
     epsilon_start: float = 0.5
     epsilon_end: float = 0.05
     epsilon_decay_steps: int = 500
+    support_epsilon_start: float = 0.5
+    support_epsilon_end: float = 0.05
+    support_epsilon_decay_steps: int = 150
+    max_support_episodes: int = 3  # per episode, then the main policy acts regardless
+    max_pre_attempts: int = 3  # a failed pre-primitive is retried this often in an episode
     train_start: int = 8  # transitions in replay before the first update
     checkpoint_every: int = 250
     keep_checkpoints: int = 3
     rolling_window: int = 50
     backend_options: dict[str, Any] = field(default_factory=dict)
     agent: AgentConfig = field(default_factory=AgentConfig)
+    support_agent: AgentConfig = field(default_factory=AgentConfig)
 
     def epsilon(self, step: int) -> float:
-        f = min(step / max(self.epsilon_decay_steps, 1), 1.0)
-        return self.epsilon_start + f * (self.epsilon_end - self.epsilon_start)
+        return _linear(step, self.epsilon_start, self.epsilon_end, self.epsilon_decay_steps)
+
+    def support_epsilon(self, step: int) -> float:
+        return _linear(step, self.support_epsilon_start, self.support_epsilon_end,
+                       self.support_epsilon_decay_steps)
+
+
+def _linear(step: int, start: float, end: float, steps: int) -> float:
+    return start + min(step / max(steps, 1), 1.0) * (end - start)
+
+
+STAGES = ("main", "support")
+SUPPORT_REWARDS = ("value", "scene")
 
 
 def _plain(value: Any) -> Any:
@@ -60,20 +81,30 @@ def config_to_toml(config: RunConfig) -> str:
     return tomli_w.dumps(_plain(config))
 
 
+def _agent_from(raw: dict[str, Any]) -> AgentConfig:
+    raw = dict(raw)
+    net = NetConfig(**{k: tuple(v) if isinstance(v, list) else v
+                       for k, v in raw.pop("net", {}).items()})
+    if "flag_masks" in raw:
+        raw["flag_masks"] = tuple(raw["flag_masks"])
+    return AgentConfig(**raw, net=net)
+
+
 def config_from_toml(text: str, source: str = "config.toml") -> RunConfig:
     try:
         raw = tomllib.loads(text)
-        agent_raw = dict(raw.pop("agent", {}))
-        net = NetConfig(**{k: tuple(v) if isinstance(v, list) else v
-                           for k, v in agent_raw.pop("net", {}).items()})
-        agent_raw.setdefault("mask_min_height_m", None)
-        return RunConfig(**raw, agent=AgentConfig(**agent_raw, net=net))
+        agent = _agent_from(raw.pop("agent", {}))
+        support = _agent_from(raw.pop("support_agent", {}))
+        if "stages" in raw:
+            raw["stages"] = tuple(raw["stages"])
+        return RunConfig(**raw, agent=agent, support_agent=support)
     except (tomllib.TOMLDecodeError, TypeError, ValueError) as exc:
         raise RunError(f"{source} is malformed: {exc}") from None
 
 
 CSV_FIELDS = ("step", "episode", "policy", "primitive", "row", "col", "rotation_bin", "reward",
-              "success", "explored", "epsilon", "value", "loss_q1", "loss_q2", "compute_ms",
+              "success", "explored", "epsilon", "value", "main_value", "sigma", "loss_q1",
+              "loss_q2", "compute_ms",
               "motion_ms", "rolling_success", "fault")
 
 
@@ -113,12 +144,12 @@ class RunDir:
             csv.DictWriter(f, CSV_FIELDS, extrasaction="ignore").writerow(row)
 
     # -- checkpoints ---------------------------------------------------------------------------
-    def save_checkpoint(self, step: int, state: dict[str, Any]) -> Path:
+    def save_checkpoint(self, step: int, state: dict[str, Any], stage: str = "main") -> Path:
         buf = io.BytesIO()
-        torch.save({"step": step, **state}, buf)
-        path = self.checkpoints / f"step_{step:07d}.pt"
+        torch.save({"step": step, "stage": stage, **state}, buf)
+        path = self.checkpoints / f"{stage}_{step:07d}.pt"
         _atomic_write(path, buf.getvalue())
-        for old in self.checkpoint_files()[:-self._keep()]:
+        for old in self.checkpoint_files(stage)[:-self._keep()]:
             old.unlink()
         return path
 
@@ -128,14 +159,15 @@ class RunDir:
         except RunError:
             return 3
 
-    def checkpoint_files(self) -> list[Path]:
-        return sorted(self.checkpoints.glob("step_*.pt"))
+    def checkpoint_files(self, stage: str = "main") -> list[Path]:
+        return sorted(self.checkpoints.glob(f"{stage}_*.pt"))
 
-    def load_latest_checkpoint(self) -> tuple[dict[str, Any], list[str]]:
-        """The newest readable checkpoint, and a warning for each newer one that was not."""
-        files = self.checkpoint_files()
+    def load_latest_checkpoint(self, stage: str = "main") -> tuple[dict[str, Any], list[str]]:
+        """The newest readable checkpoint of a stage, and a warning for each newer one that
+        was not readable."""
+        files = self.checkpoint_files(stage)
         if not files:
-            raise RunError(f"{self.path} has no checkpoint yet; train first")
+            raise RunError(f"{self.path} has no {stage}-policy checkpoint yet; train it first")
         warnings = []
         for path in reversed(files):
             try:

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
+from learning.agent import AgentConfig
 from robot.placement import PlacementRegion
 from robot.types import Primitive
 
@@ -42,6 +43,9 @@ class TaskSpec:
     scene: str  # scene generator of the sim backend
     reset: str  # autonomous reset routine (app.resets)
     region: PlacementRegion = PlacementRegion()  # where scenes and resets put objects
+    success: str = "gripper"  # or "target-colour": side-camera colour filter on the held object
+    bonus: str | None = None  # "support-pick": the supporting Pick held an object;
+    #                           "main-pick": the main pick right after the supporting episode
 
 
 PICK_MAIN = PolicySpec((Primitive.PICK,))
@@ -53,7 +57,7 @@ TASKS: dict[str, TaskSpec] = {
             name="block-pick",
             summary="pick one block; half the time it lies outside the main arm's reach and "
                     "the supporting policy picks and re-places it",
-            sigma=0.5, beta=0.05, bonus_condition="pick success",
+            sigma=0.5, beta=0.05, bonus_condition="pick success", bonus="support-pick",
             main=PICK_MAIN,
             support=PolicySpec((Primitive.PICK, Primitive.PLACE)),
             scene="single-block", reset="block-centroid",
@@ -61,13 +65,27 @@ TASKS: dict[str, TaskSpec] = {
         TaskSpec(
             name="block-push",
             summary="pick one block; out of reach, the supporting policy pushes it back",
-            sigma=0.5, beta=0.05, bonus_condition="pick success",
+            sigma=0.5, beta=0.05, bonus_condition="pick success", bonus="main-pick",
             main=PICK_MAIN,
             support=PolicySpec((Primitive.PRE_PUSH, Primitive.PUSH), rotations=1),
             scene="single-block", reset="block-centroid",
         ),
     )
 }
+
+
+# Which pixels each primitive may target (learning.agent.AgentConfig.flag_masks).
+PRIMITIVE_MASKS = {Primitive.PICK: "objects", Primitive.PLACE: "all",
+                   Primitive.PRE_PUSH: "near-objects", Primitive.PUSH: "all",
+                   Primitive.PRE_DRAG: "objects", Primitive.DRAG: "all"}
+SUPPORT_GAMMA = 0.9  # two-step episodes: the pre-primitive's value is the act's, discounted
+
+
+def agent_config(policy: PolicySpec, gamma: float = 0.0, base: AgentConfig = AgentConfig()
+                 ) -> AgentConfig:
+    """The agent of one policy: its rotation bins, one action mask per state flag."""
+    return replace(base, gamma=gamma, flag_masks=tuple(PRIMITIVE_MASKS[p] for p in policy.primitives),
+                   net=replace(base.net, rotations=policy.rotations))
 
 
 def get_task(name: str) -> TaskSpec:

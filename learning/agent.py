@@ -17,16 +17,22 @@ from learning.networks import NetConfig, QNetwork
 from learning.replay import Batch
 
 
+MASK_MODES = ("objects", "near-objects", "all")
+
+
 @dataclass(frozen=True)
 class AgentConfig:
-    lr: float = 3e-4
+    lr: float = 1e-4
     batch_size: int = 8
     gamma: float = 0.0  # 0: bandit main policy; 0.9-0.95 for the multi-step supporting one
     target_update_steps: int = 100
     huber_delta: float = 1.0
-    # Grasping actions only where something stands (Wang et al.): pixels above this height.
-    # None lets the policy choose any pixel (pushes may start on the empty table).
-    mask_min_height_m: float | None = 0.01
+    # Which pixels a policy may choose, per state flag (index = flag; missing = "all"):
+    # "objects": above `mask_min_height_m` (grasps, after Wang et al.); "near-objects": within
+    # `near_objects_px` of an object but not on one (where a push can start); "all".
+    flag_masks: tuple[str, ...] = ("objects",)
+    mask_min_height_m: float = 0.01
+    near_objects_px: int = 16  # 5 cm
     net: NetConfig = field(default_factory=NetConfig)
 
 
@@ -55,11 +61,20 @@ class ASRAgent:
         self.updates = 0
 
     # -- acting --------------------------------------------------------------------------------
-    def action_mask(self, heightmap: np.ndarray) -> np.ndarray:
-        if self.config.mask_min_height_m is None:
+    def action_mask(self, heightmap: np.ndarray, flag: int) -> np.ndarray:
+        cfg = self.config
+        flag = int(flag)
+        mode = cfg.flag_masks[flag] if 0 <= flag < len(cfg.flag_masks) else "all"
+        if mode not in MASK_MODES:
+            raise ValueError(f"unknown action mask {mode!r}; choose one of: {', '.join(MASK_MODES)}")
+        objects = heightmap > cfg.mask_min_height_m
+        if mode == "all" or not objects.any():
             return np.ones(heightmap.shape, dtype=bool)
-        mask = heightmap > self.config.mask_min_height_m
-        return mask if mask.any() else np.ones(heightmap.shape, dtype=bool)
+        if mode == "objects":
+            return objects
+        k = 2 * cfg.near_objects_px + 1
+        near = F.max_pool2d(torch.from_numpy(objects).float()[None, None], k, 1, k // 2)[0, 0]
+        return near.numpy().astype(bool) & ~objects
 
     @torch.no_grad()
     def q1_map(self, heightmap: np.ndarray, flag: int) -> np.ndarray:
@@ -67,13 +82,18 @@ class ASRAgent:
         return self.net.q1_map(hm, torch.tensor([float(flag)]))[0].numpy()
 
     def value(self, heightmap: np.ndarray, flag: int) -> float:
-        """V(s) = max over allowed pixels of the Q1 map."""
-        return float(self.q1_map(heightmap, flag)[self.action_mask(heightmap)].max())
+        """V(s) = max over allowed pixels of the Q1 map; 0 for a grasping policy facing a
+        scene with nothing to grasp (its confidence that a pick succeeds)."""
+        cfg = self.config
+        mode = cfg.flag_masks[flag] if 0 <= flag < len(cfg.flag_masks) else "all"
+        if mode == "objects" and not (heightmap > cfg.mask_min_height_m).any():
+            return 0.0
+        return float(self.q1_map(heightmap, flag)[self.action_mask(heightmap, flag)].max())
 
     @torch.no_grad()
     def act(self, heightmap: np.ndarray, flag: int, epsilon: float) -> Decision:
         q1 = self.q1_map(heightmap, flag)
-        mask = self.action_mask(heightmap)
+        mask = self.action_mask(heightmap, flag)
         masked = np.where(mask, q1, -np.inf)
         value = float(masked.max())
         explored = bool(self.rng.random() < epsilon)
@@ -83,6 +103,8 @@ class ASRAgent:
             pixel = (int(rows[k]), int(cols[k]))
         else:
             pixel = tuple(int(v) for v in np.unravel_index(int(np.argmax(masked)), q1.shape))
+        if self.net.planar:
+            return Decision(pixel, 0, q1, np.zeros(1, np.float32), value, explored)  # type: ignore[arg-type]
         hm = torch.from_numpy(np.ascontiguousarray(heightmap, dtype=np.float32)).unsqueeze(0)
         q2 = self.net.q2_values(hm, torch.tensor([float(flag)]),
                                 torch.tensor([pixel]))[0].numpy()
@@ -102,9 +124,11 @@ class ASRAgent:
             target = rewards + cfg.gamma * (1 - torch.from_numpy(batch.dones)) * self._next_value(batch)
         b = torch.arange(len(rewards))
         q1 = self.net.q1_map(hm, flags)[b, pixels[:, 0], pixels[:, 1]]
-        q2 = self.net.q2_values(hm, flags, pixels)[b, torch.from_numpy(batch.rotation_bins)]
         loss1 = F.huber_loss(q1, target, delta=cfg.huber_delta)
-        loss2 = F.huber_loss(q2, target, delta=cfg.huber_delta)
+        loss2 = torch.zeros(())
+        if not self.net.planar:
+            q2 = self.net.q2_values(hm, flags, pixels)[b, torch.from_numpy(batch.rotation_bins)]
+            loss2 = F.huber_loss(q2, target, delta=cfg.huber_delta)
         self.optimizer.zero_grad(set_to_none=True)
         (loss1 + loss2).backward()
         self.optimizer.step()
@@ -120,8 +144,11 @@ class ASRAgent:
         hm = torch.from_numpy(batch.next_heightmaps)
         flags = torch.from_numpy(batch.next_flags)
         q1 = self.target.q1_map(hm, flags)
-        masks = torch.from_numpy(np.stack([self.action_mask(h) for h in batch.next_heightmaps]))
+        masks = torch.from_numpy(np.stack([self.action_mask(h, f) for h, f in
+                                           zip(batch.next_heightmaps, batch.next_flags)]))
         flat = torch.where(masks, q1, torch.full_like(q1, -torch.inf)).flatten(1).argmax(1)
+        if self.target.planar:
+            return q1.flatten(1).gather(1, flat.unsqueeze(1)).squeeze(1)
         pixels = torch.stack([flat // q1.shape[-1], flat % q1.shape[-1]], 1)
         return self.target.q2_values(hm, flags, pixels).amax(1)
 

@@ -100,12 +100,15 @@ class QNetwork(nn.Module):
 
     def __init__(self, config: NetConfig = NetConfig()):
         super().__init__()
-        if config.rotations % 2:
-            raise ValueError("rotation bins must be even: half come from each crop's two axes")
+        if config.rotations != 1 and config.rotations % 2:
+            raise ValueError("rotation bins must be 1 (planar actions) or even: half come "
+                             "from each crop's two axes")
         self.config = config
-        self.sub_rotations = config.rotations // 2
         self.q1 = EquiUNet(config.widths)
-        self.q2 = EquiRotationNet(config.crop_widths)
+        # Planar primitives (push, pre-push, drag) have no rotation: Q1 is the whole Q.
+        self.planar = config.rotations == 1
+        self.sub_rotations = max(config.rotations // 2, 1)
+        self.q2 = None if self.planar else EquiRotationNet(config.crop_widths)
         self.register_buffer("offsets", crop_offsets(config.crop_px, self.sub_rotations),
                              persistent=False)
 
@@ -133,6 +136,8 @@ class QNetwork(nn.Module):
     def q2_values(self, heightmaps: torch.Tensor, flags: torch.Tensor,
                   pixels: torch.Tensor) -> torch.Tensor:
         """[B, H, W], [B], [B, 2] -> [B, rotations] Q-values over psi in [0, pi)."""
+        if self.q2 is None:
+            raise ValueError("a planar policy has no rotation Q-function")
         b = heightmaps.shape[0]
         r, s = self.sub_rotations, self.config.crop_px
         crops = self.crops(heightmaps, pixels) * self.config.height_scale

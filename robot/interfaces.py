@@ -85,6 +85,10 @@ class Arm(ABC):
         """Back to the home pose, clear of the top-down camera."""
 
     @abstractmethod
+    def tcp_pose(self) -> Pose:
+        """The measured fingertip pose (for drawing the fingers after a pre-primitive)."""
+
+    @abstractmethod
     def _pick(self, pose: Pose) -> PrimitiveResult: ...
 
     @abstractmethod

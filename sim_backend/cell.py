@@ -154,6 +154,9 @@ class SimArm(Arm):
         # Pressing a little below the contact height gives the friction that drags.
         return self._lateral(Primitive.DRAG, Primitive.PRE_DRAG, pose, press_m=0.004)
 
+    def tcp_pose(self) -> Pose:
+        return Pose(*self.cell.jaws.tcp())
+
     def home(self) -> PrimitiveResult:
         t0 = time.perf_counter()
         cell = self.cell

@@ -34,7 +34,7 @@ def test_train_then_eval_end_to_end(tmp_path):
     assert done.returncode == 0, done.stderr
     assert "10/10" in done.stdout and "run directory" in done.stdout
     assert (run_dir / "config.toml").is_file() and (run_dir / "metrics.csv").is_file()
-    assert list((run_dir / "checkpoints").glob("step_0000010.pt"))
+    assert list((run_dir / "checkpoints").glob("main_0000010.pt"))
     evaluated = run_cli("eval", str(run_dir), "--episodes", "4", "--json",
                         "--placement", "reachable")
     assert evaluated.returncode == 0, evaluated.stderr
@@ -66,10 +66,10 @@ def test_eval_names_a_corrupt_checkpoint_and_a_malformed_config(tmp_path, capsys
     from app.runs import RunConfig, RunDir
 
     run = RunDir.create(tmp_path / "r", RunConfig(task="block-pick"))
-    (run.checkpoints / "step_0000005.pt").write_bytes(b"not a checkpoint")
+    (run.checkpoints / "main_0000005.pt").write_bytes(b"not a checkpoint")
     assert main(["eval", str(run.path), "--episodes", "1"]) == 1
     err = capsys.readouterr().err
-    assert "step_0000005.pt is corrupt or truncated" in err and len(err.strip().splitlines()) == 1
+    assert "main_0000005.pt is corrupt or truncated" in err and len(err.strip().splitlines()) == 1
     run.config_path.write_text("task = [unclosed")
     assert main(["eval", str(run.path)]) == 1
     assert "config.toml is malformed" in capsys.readouterr().err

@@ -7,7 +7,7 @@ from learning.agent import AgentConfig
 
 def test_config_round_trips_through_toml():
     config = RunConfig(task="block-push", seed=7, steps=99,
-                       agent=AgentConfig(mask_min_height_m=None, gamma=0.9))
+                       agent=AgentConfig(flag_masks=("near-objects", "all"), gamma=0.9))
     assert config_from_toml(config_to_toml(config)) == config
 
 
@@ -20,12 +20,12 @@ def test_checkpoints_are_atomic_pruned_and_fall_back_past_a_corrupt_one(tmp_path
     run = RunDir.create(tmp_path / "r", RunConfig(task="block-pick", keep_checkpoints=2))
     for step in (1, 2, 3):
         run.save_checkpoint(step, {"agent": {"w": torch.tensor([step])}})
-    assert [p.name for p in run.checkpoint_files()] == ["step_0000002.pt", "step_0000003.pt"]
+    assert [p.name for p in run.checkpoint_files()] == ["main_0000002.pt", "main_0000003.pt"]
     assert not list(run.checkpoints.glob(".*tmp"))
     newest = run.checkpoint_files()[-1]
     newest.write_bytes(newest.read_bytes()[:40])  # truncated, as by a crash mid-copy
     state, warnings = run.load_latest_checkpoint()
-    assert state["step"] == 2 and "step_0000003.pt is corrupt or truncated" in warnings[0]
+    assert state["step"] == 2 and "main_0000003.pt is corrupt or truncated" in warnings[0]
 
 
 def test_existing_run_dir_refused(tmp_path):

@@ -38,8 +38,8 @@ def test_short_training_session_end_to_end(workspace, tmp_path):
     with run.metrics_path.open() as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 12 and rows[-1]["step"] == "12"
-    assert [p.name for p in run.checkpoint_files()] == ["step_0000005.pt", "step_0000010.pt",
-                                                        "step_0000012.pt"]
+    assert [p.name for p in run.checkpoint_files()] == ["main_0000005.pt", "main_0000010.pt",
+                                                        "main_0000012.pt"]
     state, warnings = run.load_latest_checkpoint()
     assert state["step"] == 12 and not warnings
 

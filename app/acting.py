@@ -1,0 +1,106 @@
+"""From a policy's decision to a primitive on the arm, and from its result to the next
+observation (paper Table I): the one place that knows primitive sequencing and state flags.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from app.resets import grasp_z
+from app.tasks import PolicySpec
+from learning.agent import ASRAgent, Decision
+from robot.fingers import draw_fingers
+from robot.interfaces import Arm, Cell
+from robot.types import Pose, Primitive, PrimitiveResult
+
+PRE_PRIMITIVE_Z_M = 0.01  # fingertips 1 cm above the table: the descent stops on contact
+RELEASE_CLEARANCE_M = 0.003
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What a policy sees: `heightmap` (with the fingers drawn in after a pre-primitive) and
+    the state flag; `scene` is the last real camera heightmap, which V^M is computed on."""
+
+    heightmap: np.ndarray
+    flag: int
+    scene: np.ndarray
+    held_z_m: float | None = None  # TCP height of the grasp that holds an object, if any
+
+
+def observe(cell: Cell) -> Observation:
+    hm = cell.heightmap()
+    return Observation(hm, 0, hm)
+
+
+def primitive_for(spec: PolicySpec, flag: int) -> Primitive:
+    """The flag sequences a policy's primitives: flag 0 -> first, flag 1 -> second."""
+    return spec.primitives[min(flag, len(spec.primitives) - 1)]
+
+
+def pose_for(primitive: Primitive, decision: Decision, obs: Observation, cell: Cell,
+             arm: Arm, rotations: int) -> Pose:
+    ws = cell.workspace
+    row, col = decision.pixel
+    x, y = ws.pixel_to_world(row, col)
+    yaw = ws.yaw_from_bin(decision.rotation_bin, rotations) if rotations > 1 else 0.0
+    if primitive is Primitive.PICK:
+        return Pose(x, y, grasp_z(ws.grasp_height(obs.scene, row, col)), yaw)
+    if primitive is Primitive.PLACE:
+        held = obs.held_z_m if obs.held_z_m is not None else 0.02
+        return Pose(x, y, min(ws.grasp_height(obs.scene, row, col, radius_px=8) + held
+                              + RELEASE_CLEARANCE_M, ws.height_m), yaw)
+    if primitive in (Primitive.PRE_PUSH, Primitive.PRE_DRAG):
+        return Pose(x, y, PRE_PRIMITIVE_Z_M, yaw)
+    # Push, Drag: planar, at the height and yaw where the pre-primitive left the arm
+    tcp = arm.tcp_pose()
+    return Pose(x, y, min(max(tcp.z_m, ws.table_z_m), ws.height_m), tcp.yaw_rad)
+
+
+@dataclass(frozen=True)
+class Step:
+    primitive: Primitive
+    decision: Decision
+    pose: Pose
+    result: PrimitiveResult
+    before: Observation
+    after: Observation
+    compute_s: float
+
+    @property
+    def ends_sequence(self) -> bool:
+        """Place, Push and Drag clear the flag; a Pick either holds (flag 1) or failed."""
+        return self.primitive in (Primitive.PLACE, Primitive.PUSH, Primitive.DRAG)
+
+
+def next_observation(primitive: Primitive, result: PrimitiveResult, pose: Pose,
+                     before: Observation, cell: Cell, arm: Arm) -> Observation:
+    """Table I: the resulting state of each primitive."""
+    if primitive is Primitive.PICK:
+        hm = cell.heightmap()
+        held = result.object_detected
+        return Observation(hm, int(held), hm, pose.z_m if held else None)
+    if primitive in (Primitive.PRE_PUSH, Primitive.PRE_DRAG):
+        if not result.completed:
+            return replace(before, flag=0)
+        drawn = draw_fingers(before.scene, cell.workspace, arm.tcp_pose(),
+                             cell.gripper.width_m())
+        flag = 1 if primitive is Primitive.PRE_PUSH else int(result.contact)
+        return Observation(drawn, flag, before.scene)
+    hm = cell.heightmap()  # Place, Push, Drag end at home: the camera sees the scene
+    return Observation(hm, 0, hm)
+
+
+def act(agent: ASRAgent, spec: PolicySpec, obs: Observation, cell: Cell, arm: Arm,
+        epsilon: float) -> Step:
+    t0 = time.perf_counter()
+    decision = agent.act(obs.heightmap, obs.flag, epsilon)
+    compute_s = time.perf_counter() - t0
+    primitive = primitive_for(spec, obs.flag)
+    pose = pose_for(primitive, decision, obs, cell, arm, spec.rotations)
+    result = arm.execute(primitive, pose)
+    after = next_observation(primitive, result, pose, obs, cell, arm)
+    return Step(primitive, decision, pose, result, obs, after, compute_s)

@@ -1,0 +1,85 @@
+"""Choosing sigma from the trained main policy's value distribution (paper §IV-D)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from app.acting import act, observe
+from app.resets import place_held
+from app.success import pick_succeeded
+from app.tasks import TaskSpec
+from learning.agent import ASRAgent
+from robot.interfaces import Cell
+
+SIGMA_GRID = (0.5, 0.6, 0.7)  # Table III's choices
+
+
+@dataclass(frozen=True)
+class SigmaProposal:
+    values: np.ndarray  # V^M(s) before each greedy pick
+    successes: np.ndarray  # bool
+    sigma: float  # threshold that best separates successes from failures (Youden's J)
+    grid_sigma: float  # the nearest of Table III's values
+    true_positive_rate: float  # of successes at or above sigma
+    false_positive_rate: float  # of failures at or above sigma
+
+
+def propose_sigma(values: np.ndarray, successes: np.ndarray) -> SigmaProposal:
+    values, successes = np.asarray(values, float), np.asarray(successes, bool)
+    if successes.all() or not successes.any():
+        raise ValueError("need both successful and failed picks to separate them")
+    candidates = np.unique(np.concatenate([values, np.array(SIGMA_GRID)]))
+    best, best_j = candidates[0], -np.inf
+    for t in candidates:
+        tpr = (values[successes] >= t).mean()
+        fpr = (values[~successes] >= t).mean()
+        if tpr - fpr > best_j + 1e-12:
+            best, best_j = t, tpr - fpr
+    # place it midway to the next lower observed value: a margin on both sides
+    lower = values[values < best]
+    sigma = float((best + lower.max()) / 2) if lower.size else float(best)
+    grid = min(SIGMA_GRID, key=lambda g: abs(g - sigma))
+    return SigmaProposal(values, successes, sigma, grid,
+                         float((values[successes] >= sigma).mean()),
+                         float((values[~successes] >= sigma).mean()))
+
+
+def rollout_values(task: TaskSpec, cell: Cell, main: ASRAgent, episodes: int,
+                   seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """V^M(s) and the outcome of one greedy pick on each of `episodes` fresh scenes."""
+    rng = np.random.default_rng(seed)
+    values, successes = [], []
+    for i in range(episodes):
+        cell.request_scene(f"sigma calibration {i + 1}: set up a {task.name} scene")
+        obs = observe(cell)
+        values.append(main.value(obs.scene, 0))
+        step = act(main, task.main, obs, cell, cell.main_arm, 0.0)
+        successes.append(pick_succeeded(task.success, step.result, cell))
+        if step.after.held_z_m is not None:
+            place_held(task, cell, rng, step.after.held_z_m)
+    return np.array(values), np.array(successes)
+
+
+def plot_values(proposal: SigmaProposal, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    v, ok = proposal.values, proposal.successes
+    bins = np.linspace(min(v.min(), 0.0), max(v.max(), 1.0), 30)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.hist(v[ok], bins, alpha=0.6, label=f"successful picks ({ok.sum()})", color="tab:green")
+    ax.hist(v[~ok], bins, alpha=0.6, label=f"failed picks ({(~ok).sum()})", color="tab:red")
+    ax.axvline(proposal.sigma, color="k", lw=1.2, label=f"proposed sigma {proposal.sigma:.2f}")
+    ax.axvline(proposal.grid_sigma, color="k", ls="--", lw=0.8,
+               label=f"Table III grid {proposal.grid_sigma:.1f}")
+    ax.set(xlabel="V^M(s) = max Q1", ylabel="scenes", title=title)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

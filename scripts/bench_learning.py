@@ -1,0 +1,70 @@
+"""Learning costs: action selection latency (batch 1, 128 x 128) and one training update.
+Prints one JSON object. Each figure is measured with 1 and with 2 torch threads."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from learning.agent import AgentConfig, ASRAgent
+from learning.replay import ReplayMemory, Transition
+
+
+def _scene(rng: np.random.Generator) -> np.ndarray:
+    hm = np.zeros((128, 128), np.float32)
+    r, c = rng.integers(10, 90, size=2)
+    hm[r:r + 32, c:c + 11] = 0.035
+    return hm
+
+
+def bench(threads: int, repeats: int, batch_size: int) -> dict:
+    torch.set_num_threads(threads)
+    rng = np.random.default_rng(0)
+    agent = ASRAgent(AgentConfig(batch_size=batch_size), seed=0)
+    memory = ReplayMemory()
+    for i in range(64):
+        hm = _scene(rng)
+        memory.add(Transition(hm, 0, (int(rng.integers(128)), 5), i % 16, float(i % 2), hm, 0, True))
+    scenes = [_scene(rng) for _ in range(repeats)]
+    agent.act(scenes[0], 0, 0.0)  # warm-up
+    select = []
+    for hm in scenes:
+        t0 = time.perf_counter()
+        agent.act(hm, 0, 0.0)
+        select.append(time.perf_counter() - t0)
+    update, sample = [], []
+    for _ in range(max(3, repeats // 4)):
+        t0 = time.perf_counter()
+        batch = memory.sample(batch_size, rng)
+        t1 = time.perf_counter()
+        agent.update(batch)
+        update.append(time.perf_counter() - t1)
+        sample.append(t1 - t0)
+    return {
+        "select_ms_p50": 1e3 * float(np.percentile(select, 50)),
+        "select_ms_p95": 1e3 * float(np.percentile(select, 95)),
+        f"update_b{batch_size}_ms_median": 1e3 * statistics.median(update),
+        "replay_sample_ms_median": 1e3 * statistics.median(sample),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--repeats", type=int, default=40)
+    args = parser.parse_args()
+    agent = ASRAgent()
+    out = {"params": sum(p.numel() for p in agent.net.parameters()),
+           "torch": torch.__version__}
+    for threads in (1, 2):
+        for batch in (8, 16):
+            out[f"threads{threads}_batch{batch}"] = bench(threads, args.repeats, batch)
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,103 @@
+"""Sim throughput: primitive steps/s per task and heightmap render time. Prints one JSON object.
+
+A "primitive step" is what the policy loop pays per action: one primitive plus the heightmap
+that follows it. The "loop" figure adds Block-Pick's autonomous reset (re-place the block).
+Run on one core: `taskset -c 0 python scripts/bench_sim.py`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import time
+
+import numpy as np
+
+from app.backends import make_cell
+from app.resets import blob_grasp, reset_block
+from app.tasks import get_task
+from robot.types import Pose
+from robot.workspace import Workspace
+
+
+def _median_rate(samples: list[float]) -> float:
+    return 1.0 / statistics.median(samples)
+
+
+def bench_block_pick(steps: int, seed: int) -> dict:
+    task = get_task("block-pick")
+    cell = make_cell("sim", Workspace(), task, seed)
+    rng = np.random.default_rng(seed)
+    prim, loop = [], []
+    for _ in range(steps):
+        hm = cell.heightmap()
+        grasp = blob_grasp(hm, cell)
+        # half aligned, half random yaw: both outcomes cost what they cost in training
+        yaw = grasp.yaw_rad if rng.random() < 0.5 else float(rng.uniform(0, math.pi))
+        t0 = time.perf_counter()
+        result = cell.main_arm.pick(Pose(grasp.x_m, grasp.y_m, grasp.z_m, yaw))
+        cell.heightmap()
+        t1 = time.perf_counter()
+        reset_block(task, cell, rng, grasp.z_m if result.object_detected else None)
+        t2 = time.perf_counter()
+        prim.append(t1 - t0)
+        loop.append(t2 - t0)
+    cell.close()
+    return {"primitive_steps_per_s": _median_rate(prim), "loop_steps_per_s": _median_rate(loop)}
+
+
+def bench_block_push(steps: int, seed: int) -> dict:
+    task = get_task("block-push")
+    cell = make_cell("sim", Workspace(), task, seed)
+    rng = np.random.default_rng(seed)
+    ws = cell.workspace
+    times = []
+    for i in range(steps):
+        if i % 10 == 0:
+            cell.request_scene("bench")
+        grasp = blob_grasp(cell.heightmap(), cell)
+        angle = rng.uniform(0, 2 * math.pi)
+        start = (grasp.x_m - 0.07 * math.cos(angle), grasp.y_m - 0.07 * math.sin(angle))
+        end = (grasp.x_m + 0.05 * math.cos(angle), grasp.y_m + 0.05 * math.sin(angle))
+        clip = lambda v, lo: min(max(v, lo + 0.005), lo + ws.size_m - 0.005)  # noqa: E731
+        t0 = time.perf_counter()
+        cell.support_arm.pre_push(Pose(clip(start[0], ws.x_min_m), clip(start[1], ws.y_min_m), 0.01))
+        cell.heightmap()
+        t1 = time.perf_counter()
+        cell.support_arm.push(Pose(clip(end[0], ws.x_min_m), clip(end[1], ws.y_min_m), 0.01))
+        cell.heightmap()
+        t2 = time.perf_counter()
+        times += [t1 - t0, t2 - t1]
+    cell.close()
+    return {"primitive_steps_per_s": _median_rate(times)}
+
+
+def bench_heightmap(repeats: int, seed: int) -> dict:
+    cell = make_cell("sim", Workspace(), get_task("block-pick"), seed)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        cell.heightmap()
+        times.append(time.perf_counter() - t0)
+    cell.close()
+    return {"median_ms": 1e3 * statistics.median(times),
+            "p95_ms": 1e3 * float(np.percentile(times, 95))}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    print(json.dumps({
+        "block-pick": bench_block_pick(args.steps, args.seed),
+        "block-push": bench_block_push(args.steps // 2, args.seed),
+        "heightmap_render": bench_heightmap(args.steps, args.seed),
+        "steps": args.steps,
+    }, indent=2))
+
+
+if __name__ == "__main__":
+    main()

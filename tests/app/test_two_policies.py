@@ -1,0 +1,141 @@
+"""Flags, finger superimposition, retries, the value reward and the hand-over, on the sim."""
+
+import numpy as np
+import pytest
+
+from app.acting import act, observe
+from app.backends import make_cell
+from app.runs import RunConfig
+from app.supervisor import SupportTrainer
+from app.tasks import get_task
+from learning.agent import Decision
+from robot.types import Primitive, PrimitiveResult
+from sim_backend.scenes import PlanarPose
+
+
+class Scripted:
+    """An agent that plays a fixed list of (pixel, rotation bin) and reports set values."""
+
+    def __init__(self, actions=(), values=None):
+        self.actions = list(actions)
+        self.values = values or (lambda hm: 0.0)
+        self.seen_flags = []
+
+    def act(self, heightmap, flag, epsilon):
+        self.seen_flags.append(flag)
+        pixel, rot = self.actions.pop(0)
+        return Decision(pixel, rot, np.zeros((128, 128), np.float32), np.zeros(16, np.float32),
+                        0.0, False)
+
+    def value(self, heightmap, flag):
+        return self.values(heightmap)
+
+
+def _pixel(ws, x, y):
+    return ws.world_to_pixel(x, y)
+
+
+@pytest.fixture
+def block_cell(workspace):
+    cell = make_cell("sim", workspace, get_task("block-pick"), 0)
+    cell.set_object_pose(0, PlanarPose(0.5, 0.0, 0.0))  # long axis along x
+    yield cell
+    cell.close()
+
+
+def test_pick_sets_the_flag_only_when_holding_and_place_clears_it(block_cell, workspace):
+    spec = get_task("block-pick").support
+    agent = Scripted([(_pixel(workspace, 0.58, 0.12), 0), (_pixel(workspace, 0.5, 0.0), 0),
+                      (_pixel(workspace, 0.45, -0.05), 0)])
+    arm = block_cell.support_arm
+    miss = act(agent, spec, observe(block_cell), block_cell, arm, 0.0)
+    assert miss.primitive is Primitive.PICK and miss.after.flag == 0
+    hit = act(agent, spec, miss.after, block_cell, arm, 0.0)
+    assert hit.primitive is Primitive.PICK and hit.after.flag == 1 and hit.after.held_z_m
+    assert hit.after.heightmap.max() < 0.005  # the camera sees an empty bin
+    place = act(agent, spec, hit.after, block_cell, arm, 0.0)
+    assert place.primitive is Primitive.PLACE and place.after.flag == 0 and place.ends_sequence
+    assert place.after.heightmap.max() == pytest.approx(0.035, abs=2e-3)
+
+
+def test_pre_push_sets_the_flag_and_draws_the_fingers_in(block_cell, workspace):
+    spec = get_task("block-push").support
+    agent = Scripted([(_pixel(workspace, 0.5, -0.06), 0), (_pixel(workspace, 0.5, 0.06), 0)])
+    before = observe(block_cell)
+    pre = act(agent, spec, before, block_cell, block_cell.support_arm, 0.0)
+    assert pre.primitive is Primitive.PRE_PUSH and pre.after.flag == 1
+    assert pre.after.scene is before.scene  # the camera is occluded: V^M keeps the last view
+    drawn = pre.after.heightmap - before.heightmap
+    rows, cols = np.nonzero(drawn > 0.01)
+    xs, ys = workspace.pixel_to_world(rows, cols)
+    assert abs(xs.mean() - 0.5) < 0.005 and abs(ys.mean() + 0.06) < 0.005  # at the fingers
+    push = act(agent, spec, pre.after, block_cell, block_cell.support_arm, 0.0)
+    assert push.primitive is Primitive.PUSH and push.after.flag == 0 and push.ends_sequence
+    (pos, _), = block_cell.object_poses()
+    assert pos[1] > 0.05  # pushed along +y
+
+
+def _support_trainer(cell, task, main, support, steps, **kw):
+    config = RunConfig(task=task.name, support_steps=steps, train_start=1000, **kw)
+    return SupportTrainer(config, task, cell, main, support)
+
+
+def test_value_reward_and_bonus_on_the_stored_transitions(block_cell, workspace):
+    task = get_task("block-pick")
+    # V^M: 0.9 when the block lies at x < 0.45 (where the policy will place it), else 0.1
+    def v(hm):
+        rows, cols = np.nonzero(hm > 0.01)
+        if not len(rows):
+            return 0.0
+        return 0.9 if workspace.pixel_to_world(rows.mean(), cols.mean())[0] < 0.45 else 0.1
+
+    main = Scripted([(_pixel(workspace, 0.4, 0.0), 0)], v)
+    support = Scripted([(_pixel(workspace, 0.5, 0.0), 0), (_pixel(workspace, 0.4, 0.0), 8)])
+    trainer = _support_trainer(block_cell, task, main, support, 2)
+    records = []
+    trainer.episode(records.append)
+    assert [r.primitive for r in records] == ["pick", "place"]
+    stored = trainer.learner.replay.sample(64, np.random.default_rng(0))
+    rewards = sorted(set(np.round(stored.rewards, 6)))
+    assert rewards == pytest.approx(sorted([0.0 - 0.1 + 0.05, 0.9 - 0.0]))  # eq. 1-3
+    assert set(stored.dones) == {0.0, 1.0}
+    assert support.seen_flags == [0, 1]
+
+
+def test_failed_pre_primitive_is_retried_within_the_episode(block_cell, workspace, monkeypatch):
+    task = get_task("block-push")
+    arm = block_cell.support_arm
+    original = arm.pre_push
+    calls = []
+
+    def flaky(pose):  # the first pre-push faults (as a protective stop would)
+        calls.append(pose)
+        if len(calls) == 1:
+            return PrimitiveResult(Primitive.PRE_PUSH, completed=False, fault="stopped")
+        return original(pose)
+
+    monkeypatch.setattr(arm, "pre_push", flaky)
+    support = Scripted([(_pixel(workspace, 0.5, -0.06), 0)] * 2 + [(_pixel(workspace, 0.5, 0.05), 0)])
+    trainer = _support_trainer(block_cell, task, Scripted(values=lambda hm: 0.0), support, 3)
+    records = []
+    trainer._support_episode(observe(block_cell), 0.0, records.append)
+    assert [r.primitive for r in records] == ["pre-push", "pre-push", "push"]
+    assert {r.episode for r in records} == {trainer.s.episode}
+    assert support.seen_flags == [0, 0, 1]
+
+
+def test_hand_over_main_when_confident_support_when_not(block_cell, workspace):
+    task = get_task("block-pick")
+    confident = Scripted([(_pixel(workspace, 0.5, 0.0), 0)], lambda hm: 0.8)
+    support = Scripted([])
+    trainer = _support_trainer(block_cell, task, confident, support, 5)
+    trainer.episode()
+    assert support.seen_flags == [] and confident.seen_flags == [0]  # main picked at once
+    block_cell.set_object_pose(0, PlanarPose(0.5, 0.0, 0.0))
+    unsure = Scripted([(_pixel(workspace, 0.5, 0.0), 0)], lambda hm: 0.2)
+    a, b = _pixel(workspace, 0.5, 0.0), _pixel(workspace, 0.45, 0.0)
+    support = Scripted([(a, 0), (b, 0), (b, 0), (a, 0)])  # pick, place there, and back
+    trainer = _support_trainer(block_cell, task, unsure, support, 50, max_support_episodes=2)
+    trainer.episode()
+    assert support.seen_flags == [0, 1, 0, 1]  # two supporting episodes (the cap)...
+    assert unsure.seen_flags == [0]  # ...then the main policy acts regardless

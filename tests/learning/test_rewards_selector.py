@@ -1,0 +1,45 @@
+import numpy as np
+import pytest
+
+from learning.agent import AgentConfig, ASRAgent
+from learning.rewards import scene_change_reward, value_reward
+from learning.selector import ThresholdSelector
+
+
+def test_value_reward_arithmetic():
+    assert value_reward(0.2, 0.9, success=False, beta=0.05) == pytest.approx(0.7)
+    assert value_reward(0.2, 0.9, success=True, beta=0.05) == pytest.approx(0.75)
+    assert value_reward(0.8, 0.3, success=True, beta=0.05) == pytest.approx(-0.45)
+    assert value_reward(0.8, 0.3, success=True, beta=None) == pytest.approx(-0.5)
+
+
+def test_scene_change_reward_thresholds_the_changed_volume():
+    before = np.zeros((128, 128), np.float32)
+    before[40:72, 40:51] = 0.035  # a 10 x 3.5 x 3.5 cm block
+    assert scene_change_reward(before, before) == 0.0
+    nudged = np.roll(before, 1, axis=1)  # 3 mm sideways: 2 x 0.35 cm^2 x 10 cm = 7 cm^3
+    assert scene_change_reward(before, nudged) == 0.0
+    moved = np.roll(before, 6, axis=1)  # ~2 cm
+    assert scene_change_reward(before, moved) == 0.5
+
+
+def test_selector_hands_over_both_ways():
+    sel = ThresholdSelector(sigma=0.6, max_support_episodes=2)
+    assert sel.choose(0.7, 0) == "main"
+    assert sel.choose(0.59, 0) == "support"  # not confident: support acts
+    assert sel.choose(0.59, 1) == "support"
+    assert sel.choose(0.65, 1) == "main"  # confidence recovered: back to main
+    assert sel.choose(0.1, 2) == "main"  # cap reached: main acts regardless
+
+
+def test_value_is_zero_with_nothing_to_grasp_and_masks_follow_the_flag():
+    agent = ASRAgent(AgentConfig(flag_masks=("near-objects", "all")))
+    empty = np.zeros((128, 128), np.float32)
+    hm = empty.copy()
+    hm[60:70, 60:70] = 0.03
+    near = agent.action_mask(hm, 0)
+    assert not near[65, 65] and near[55, 65] and not near[10, 10]
+    assert agent.action_mask(hm, 1).all()
+    grasping = ASRAgent(AgentConfig(flag_masks=("objects",)))
+    assert grasping.value(empty, 0) == 0.0
+    assert grasping.action_mask(hm, 0).sum() == 100
