@@ -17,11 +17,11 @@ from robot.workspace import Workspace
 def _sim(workspace: Workspace, task: TaskSpec, seed: int, options: dict[str, Any]) -> Cell:
     from sim_backend.cell import SimCell, SimConfig
 
-    unknown = set(options) - {"placement"}
+    unknown = set(options) - {"placement", "objects"}
     if unknown:
         raise RobotError(f"the sim backend has no option(s) {', '.join(sorted(unknown))}")
-    return SimCell(workspace, SimConfig(seed=seed, scene=task.scene,
-                                        region=task.region, **options))
+    return SimCell(workspace, SimConfig(seed=seed, scene=task.scene, region=task.region,
+                                        main_reach_limited=task.main_reach_limited, **options))
 
 
 BACKENDS: dict[str, Callable[[Workspace, TaskSpec, int, dict[str, Any]], Cell]] = {"sim": _sim}

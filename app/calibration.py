@@ -31,7 +31,7 @@ def propose_sigma(values: np.ndarray, successes: np.ndarray) -> SigmaProposal:
     values, successes = np.asarray(values, float), np.asarray(successes, bool)
     if successes.all() or not successes.any():
         raise ValueError("need both successful and failed picks to separate them")
-    candidates = np.unique(np.concatenate([values, np.array(SIGMA_GRID)]))
+    candidates = np.unique(values)
     best, best_j = candidates[0], -np.inf
     for t in candidates:
         tpr = (values[successes] >= t).mean()

@@ -60,7 +60,7 @@ def place_held(task: TaskSpec, cell: Cell, rng: np.random.Generator, held_z_m: f
 
 
 def reset_block(task: TaskSpec, cell: Cell, rng: np.random.Generator,
-                held_at_z_m: float | None, attempts: int = 3) -> ResetOutcome:
+                held_at_z_m: float | None, episode: int = 0, attempts: int = 3) -> ResetOutcome:
     """`held_at_z_m`: the TCP height of the grasp that holds the block now, if any."""
     regrasps = 0
     while held_at_z_m is None or not cell.gripper.object_detected():
@@ -78,4 +78,16 @@ def reset_block(task: TaskSpec, cell: Cell, rng: np.random.Generator,
     return ResetOutcome(placed=True, regrasps=regrasps, scene_requested=False)
 
 
-RESETS = {"block-centroid": reset_block}
+def reset_place_held(task: TaskSpec, cell: Cell, rng: np.random.Generator,
+                     held_at_z_m: float | None, episode: int = 0) -> ResetOutcome:
+    """Targeted-Pick: any held object is placed randomly; every `scene_every` episodes the
+    operator (in the mock, the automatic one) sets up a fresh, possibly buried, scene."""
+    if held_at_z_m is not None and cell.gripper.object_detected():
+        place_held(task, cell, rng, held_at_z_m)
+    if task.scene_every and episode % task.scene_every == 0:
+        cell.request_scene("bury the target among the distractors, or leave it free")
+        return ResetOutcome(placed=held_at_z_m is not None, regrasps=0, scene_requested=True)
+    return ResetOutcome(placed=held_at_z_m is not None, regrasps=0, scene_requested=False)
+
+
+RESETS = {"block-centroid": reset_block, "place-held": reset_place_held}

@@ -28,7 +28,7 @@ class ColourFilter:
         rgb = np.asarray(image, dtype=np.float32)[..., :3]
         target = rgb[..., self.channel]
         others = np.delete(rgb, self.channel, axis=-1)
-        return (target >= self.min_value) & np.all(target >= self.dominance * others + 1, -1)
+        return (target >= self.min_value) & np.all(target[..., None] >= self.dominance * others + 1, -1)
 
     def present(self, image: np.ndarray) -> bool:
         return float(self.mask(image).mean()) >= self.min_fraction

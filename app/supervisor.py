@@ -98,7 +98,7 @@ class _Stage:
 
     def reset_scene(self, held_z_m: float | None) -> float:
         t0 = time.perf_counter()
-        RESETS[self.task.reset](self.task, self.cell, self.rng, held_z_m)
+        RESETS[self.task.reset](self.task, self.cell, self.rng, held_z_m, self.episode)
         return time.perf_counter() - t0
 
     def finish(self, record: StepRecord, stage: str, agent: ASRAgent, total: int) -> StepRecord:

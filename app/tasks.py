@@ -46,6 +46,8 @@ class TaskSpec:
     success: str = "gripper"  # or "target-colour": side-camera colour filter on the held object
     bonus: str | None = None  # "support-pick": the supporting Pick held an object;
     #                           "main-pick": the main pick right after the supporting episode
+    main_reach_limited: bool = True  # the scenario limits the main arm to the easy region
+    scene_every: int | None = None  # resets ask for a fresh scene every N episodes
 
 
 PICK_MAIN = PolicySpec((Primitive.PICK,))
@@ -69,6 +71,16 @@ TASKS: dict[str, TaskSpec] = {
             main=PICK_MAIN,
             support=PolicySpec((Primitive.PRE_PUSH, Primitive.PUSH), rotations=1),
             scene="single-block", reset="block-centroid",
+        ),
+        TaskSpec(
+            name="targeted-pick",
+            summary="pick the red target block among distractors; half the time it is "
+                    "buried among them and the supporting policy pushes it free",
+            sigma=0.7, beta=None, bonus_condition=None,
+            main=PICK_MAIN,
+            support=PolicySpec((Primitive.PRE_PUSH, Primitive.PUSH), rotations=1),
+            scene="target-clutter", reset="place-held", success="target-colour",
+            main_reach_limited=False, scene_every=6,
         ),
     )
 }

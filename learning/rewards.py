@@ -12,9 +12,10 @@ def value_reward(value_before: float, value_after: float, success: bool,
     return float(value_after - value_before) + (beta or 0.0) * float(success)
 
 
-def scene_change_reward(before: np.ndarray, after: np.ndarray, threshold_m3: float = 2e-5,
+def scene_change_reward(before: np.ndarray, after: np.ndarray, threshold_m3: float = 4e-5,
                         cell_area_m2: float = (0.4 / 128) ** 2, reward: float = 0.5) -> float:
     """M-S-Equi-Scene: 0.5 when the heightmap changed by more than a volume threshold
-    (sum of |dh| over cells times the cell area; default 20 cm^3, a 1 cm shift of a block)."""
+    (sum of |dh| over cells times the cell area; default 40 cm^3: the 10 cm block moved
+    sideways by ~6 mm, above one-pixel jitter)."""
     change = float(np.abs(np.asarray(after, np.float64) - before).sum() * cell_area_m2)
     return reward if change > threshold_m3 else 0.0

@@ -68,7 +68,7 @@ class SimSideCamera(SideCamera):
                  width_px: int = 96, height_px: int = 72):
         self.client = client
         self.size = (width_px, height_px)
-        eye = (target_xyz[0], target_xyz[1] - 0.45, target_xyz[2] + 0.05)
+        eye = (target_xyz[0], target_xyz[1] - 0.30, target_xyz[2] + 0.04)
         self.view = pb.computeViewMatrix(eye, target_xyz, (0, 0, 1))
         self.proj = pb.computeProjectionMatrixFOV(40, width_px / height_px, 0.05, 2.0)
 

@@ -33,6 +33,8 @@ class SimConfig:
     scene: str = "single-block"
     placement: str = "any"
     region: PlacementRegion = PlacementRegion()
+    main_reach_limited: bool = True  # Block-Pick/-Push: the main arm reaches the easy square
+    objects: str = "train"  # Targeted-Pick's distractor set: train | test
     pregrasp_width_m: float = 0.085
 
 
@@ -181,6 +183,8 @@ class SimCell(Cell):
         if config.scene not in scenes.SCENES:
             raise RobotError(f"unknown sim scene {config.scene!r}; "
                              f"choose one of: {', '.join(scenes.SCENES)}")
+        if config.objects not in ("train", "test"):
+            raise RobotError(f"unknown object set {config.objects!r}; choose one of: train, test")
         if config.placement not in PLACEMENTS:
             raise RobotError(f"unknown placement {config.placement!r}; "
                              f"choose one of: {', '.join(PLACEMENTS)}")
@@ -191,7 +195,7 @@ class SimCell(Cell):
         self.home_xyz = (workspace.center_x_m - 0.32, workspace.center_y_m,
                          workspace.table_z_m + 0.30)
         self.gripper = SimGripper(self)
-        self.main_arm = SimArm(self, limited_reach=True)
+        self.main_arm = SimArm(self, limited_reach=config.main_reach_limited)
         self.support_arm = SimArm(self, limited_reach=False)
         self.objects: list[int] = []
         self._build(placement=config.placement)
@@ -199,8 +203,14 @@ class SimCell(Cell):
     def _build(self, placement: str) -> None:
         c = self.client
         pb.resetSimulation(physicsClientId=c)
+        scenes.forget_shapes(c)
+        scene = self.config.scene
+        if self.config.objects == "test" and scene + "-test" in scenes.SCENES:
+            scene += "-test"
         pb.setGravity(0, 0, -9.81, physicsClientId=c)
         pb.setTimeStep(1.0 / SIM_HZ, physicsClientId=c)
+        pb.setPhysicsEngineParameter(numSolverIterations=scenes.SOLVER_ITERATIONS.get(scene, 50),
+                                     physicsClientId=c)
         scenes.build_static(c, self.workspace)
         self.jaws = JawGripper(c, self.home_xyz)
         self.jaws_closed = False
@@ -208,10 +218,18 @@ class SimCell(Cell):
         self.pre_primitive: Primitive | None = None
         self.depth_camera = OrthoDepthCamera(c, self.workspace)
         self.side_camera = SimSideCamera(c, self.home_xyz)
-        self.objects = scenes.SCENES[self.config.scene](c, self.workspace, self.rng,
-                                                        self.config.region, placement)
-        for _ in range(30):  # let the objects settle on the table
-            pb.stepSimulation(physicsClientId=c)
+        self.objects = scenes.SCENES[scene](c, self.workspace, self.rng, self.config.region,
+                                            placement)
+        self._settle()
+
+    def _settle(self, max_steps: int = 480) -> None:
+        """Step until every object rests (or two simulated seconds have passed)."""
+        for i in range(max_steps):
+            pb.stepSimulation(physicsClientId=self.client)
+            if i >= 10 and i % 10 == 0 and all(
+                    np.linalg.norm(pb.getBaseVelocity(b, physicsClientId=self.client)[0]) < 2e-3
+                    for b in self.objects):
+                break
 
     def request_scene(self, instruction: str) -> None:
         self._build(placement=self.config.placement)

@@ -70,3 +70,109 @@ def single_block(client: int, workspace: Workspace, rng: np.random.Generator,
 
 
 SCENES = {"single-block": single_block}
+
+
+# -- Targeted-Pick: a red target block among distractors ------------------------------------
+TARGET_RGBA = (0.85, 0.08, 0.06, 1.0)
+# Distractor colours: none of them red, so the side camera's colour filter can only be
+# fooled by the target (the paper's real set has one green target among other colours).
+DISTRACTOR_RGBA = ((0.15, 0.35, 0.85, 1), (0.2, 0.65, 0.3, 1), (0.85, 0.75, 0.2, 1),
+                   (0.55, 0.55, 0.6, 1), (0.45, 0.3, 0.7, 1), (0.2, 0.7, 0.75, 1))
+# Fixed object sets from pybullet_data/random_urdfs, as the paper's Fig. 9 splits its own.
+TRAIN_OBJECTS = (0, 3, 4, 8, 9, 12, 14, 16, 21, 23, 24, 29)
+TEST_OBJECTS = (1, 5, 7, 10, 13, 15, 17, 18, 19, 20, 26, 28)
+DISTRACTOR_SCALE = 0.5  # ~4.5-7.5 cm: bin-sized next to the 10 cm target
+HULL_VERTICES = 32  # simplified convex hulls: clutter settling is the simulator's cost
+N_DISTRACTORS = 7
+
+
+def _mesh_vertices(index: int) -> tuple[str, np.ndarray]:
+    import os
+
+    import pybullet_data
+
+    folder = os.path.join(pybullet_data.getDataPath(), "random_urdfs", f"{index:03d}")
+    obj = os.path.join(folder, f"{index:03d}.obj")
+    with open(obj) as f:
+        v = np.array([[float(t) for t in line.split()[1:4]] for line in f if line.startswith("v ")])
+    return obj, v
+
+
+def _farthest_points(points: np.ndarray, k: int) -> np.ndarray:
+    """k points spread over the cloud (the hull of these approximates the full hull)."""
+    chosen = [int(np.argmax(np.linalg.norm(points - points.mean(0), axis=1)))]
+    dist = np.linalg.norm(points - points[chosen[0]], axis=1)
+    for _ in range(min(k, len(points)) - 1):
+        chosen.append(int(np.argmax(dist)))
+        dist = np.minimum(dist, np.linalg.norm(points - points[chosen[-1]], axis=1))
+    return points[chosen]
+
+
+_SHAPES: dict[tuple[int, int], tuple[int, int, float]] = {}
+
+
+def spawn_distractor(client: int, index: int, xy: tuple[float, float], yaw: float,
+                     rgba: tuple[float, ...], drop_z_m: float) -> int:
+    key = (client, index)
+    if key not in _SHAPES:
+        obj, v = _mesh_vertices(index)
+        scale = 0.015 * DISTRACTOR_SCALE  # the URDFs' own mesh scale, then ours
+        v = (v - (v.max(0) + v.min(0)) / 2) * scale
+        hull = _farthest_points(v, HULL_VERTICES)
+        col = pb.createCollisionShape(pb.GEOM_MESH, vertices=hull.tolist(),
+                                      physicsClientId=client)
+        vis = pb.createVisualShape(pb.GEOM_MESH, fileName=obj, meshScale=[scale] * 3,
+                                   visualFramePosition=(-(v.max(0) + v.min(0)) / 2).tolist(),
+                                   physicsClientId=client)
+        _SHAPES[key] = (col, vis, float(v[:, 2].max() - v[:, 2].min()))
+    col, vis, height = _SHAPES[key]
+    body = pb.createMultiBody(0.05, col, vis, (xy[0], xy[1], drop_z_m + height / 2),
+                              pb.getQuaternionFromEuler((0, 0, yaw)), physicsClientId=client)
+    pb.changeVisualShape(body, -1, rgbaColor=rgba, physicsClientId=client)
+    pb.changeDynamics(body, -1, lateralFriction=0.7, physicsClientId=client)
+    return body
+
+
+def target_clutter(client: int, workspace: Workspace, rng: np.random.Generator,
+                   region: PlacementRegion, placement: Placement,
+                   objects: tuple[int, ...] = TRAIN_OBJECTS) -> list[int]:
+    """The target first (index 0), then distractors: around and on it half of the time
+    ("buried"; placement 'unreachable' forces it, 'reachable' forbids it), else apart."""
+    buried = rng.random() < 0.5 if placement == "any" else placement == "unreachable"
+    cx, cy = workspace.center_x_m, workspace.center_y_m
+    tx, ty = (float(v) for v in rng.uniform(-0.08, 0.08, size=2) + (cx, cy))
+    target = spawn_block(client, workspace, PlanarPose(tx, ty, float(rng.uniform(0, np.pi))),
+                         TARGET_RGBA)
+    bodies = [target]
+    for i in range(N_DISTRACTORS):
+        index = objects[int(rng.integers(len(objects)))]
+        if buried:  # a ring around the target, the later ones dropped onto it
+            angle = 2 * np.pi * i / N_DISTRACTORS + rng.uniform(-0.3, 0.3)
+            r = rng.uniform(0.035, 0.06) if i < N_DISTRACTORS - 2 else rng.uniform(0.0, 0.02)
+            xy = (tx + r * np.cos(angle), ty + r * np.sin(angle))
+            z = 0.04 if i >= N_DISTRACTORS - 2 else 0.002
+        else:  # apart: at least 11 cm from the target
+            while True:
+                xy = tuple(rng.uniform(-0.16, 0.16, size=2) + (cx, cy))
+                if np.hypot(xy[0] - tx, xy[1] - ty) > 0.11:
+                    break
+            z = 0.002 + 0.05 * (i % 2)
+        rgba = DISTRACTOR_RGBA[int(rng.integers(len(DISTRACTOR_RGBA)))]
+        bodies.append(spawn_distractor(client, index, xy, float(rng.uniform(0, np.pi)), rgba, z))
+    return bodies
+
+
+def target_clutter_test(client, workspace, rng, region, placement) -> list[int]:
+    return target_clutter(client, workspace, rng, region, placement, TEST_OBJECTS)
+
+
+def forget_shapes(client: int) -> None:
+    """After resetSimulation the cached collision/visual shapes no longer exist."""
+    for key in [k for k in _SHAPES if k[0] == client]:
+        del _SHAPES[key]
+
+
+SCENES["target-clutter"] = target_clutter
+SCENES["target-clutter-test"] = target_clutter_test
+# Fewer solver iterations where they do not change outcomes: clutter settling dominates.
+SOLVER_ITERATIONS = {"target-clutter": 20, "target-clutter-test": 20}

@@ -30,19 +30,31 @@ def test_tasks_lists_both_block_tasks(capsys):
 
 def test_train_then_eval_end_to_end(tmp_path):
     run_dir = tmp_path / "run"
-    done = run_cli("train", "block-pick", "--steps", "10", "--seed", "3", "--run-dir", str(run_dir))
+    done = run_cli("train", "block-pick", "--steps", "8", "--support-steps", "6", "--seed", "3",
+                   "--run-dir", str(run_dir))
     assert done.returncode == 0, done.stderr
-    assert "10/10" in done.stdout and "run directory" in done.stdout
+    assert "8/8" in done.stdout and "6/6" in done.stdout and "run directory" in done.stdout
     assert (run_dir / "config.toml").is_file() and (run_dir / "metrics.csv").is_file()
-    assert list((run_dir / "checkpoints").glob("main_0000010.pt"))
-    evaluated = run_cli("eval", str(run_dir), "--episodes", "4", "--json",
+    assert list((run_dir / "checkpoints").glob("main_0000008.pt"))
+    assert list((run_dir / "checkpoints").glob("support_0000006.pt"))
+    evaluated = run_cli("eval", str(run_dir), "--episodes", "3", "--json",
                         "--placement", "reachable")
     assert evaluated.returncode == 0, evaluated.stderr
     result = json.loads(evaluated.stdout)
-    assert result["episodes"] == 4 and result["checkpoint_step"] == 10
-    assert 0.0 <= result["ci95"][0] <= result["success_rate"] <= result["ci95"][1] <= 1.0
+    assert result["episodes"] == 3 and result["main_checkpoint_step"] == 8
+    assert result["support_checkpoint_step"] == 6
+    for name in ("M-Equi", "M-S-Equi"):
+        r = result[name]
+        assert 0.0 <= r["ci95"][0] <= r["declutter_rate"] <= r["ci95"][1] <= 1.0
     # an existing run directory is never overwritten
     again = run_cli("train", "block-pick", "--steps", "2", "--run-dir", str(run_dir))
+    # stage 2 alone from that main policy, for the task that shares it, with the ablation
+    push = run_cli("train", "block-push", "--stage", "support", "--main-from", str(run_dir),
+                   "--support-steps", "4", "--support-reward", "scene",
+                   "--run-dir", str(tmp_path / "push"))
+    assert push.returncode == 0, push.stderr
+    assert list((tmp_path / "push" / "checkpoints").glob("support_0000004.pt"))
+    assert not list((tmp_path / "push" / "checkpoints").glob("main_*.pt"))
     assert again.returncode == 1 and "already exists" in again.stderr
     assert len(again.stderr.strip().splitlines()) == 1
 
@@ -54,6 +66,10 @@ def test_train_then_eval_end_to_end(tmp_path):
     (["train", "block-pick", "--steps", "many"], 2, "--steps"),
     (["train", "block-pick", "--frobnicate"], 2, "No such option"),
     (["eval", "/nonexistent/run"], 1, "not a run directory"),
+    (["train", "block-pick", "--stage", "both"], 1, "unknown stage 'both'"),
+    (["train", "block-pick", "--stage", "support"], 1, "--stage support needs --main-from"),
+    (["train", "block-pick", "--support-reward", "joy"], 1, "unknown support reward 'joy'"),
+    (["calibrate-sigma", "/nonexistent/run"], 1, "not a run directory"),
 ])
 def test_bad_input_is_one_line_and_non_zero(capsys, argv, code, needle):
     assert main(argv) == code
@@ -76,7 +92,8 @@ def test_eval_names_a_corrupt_checkpoint_and_a_malformed_config(tmp_path, capsys
 
 
 def test_eval_on_a_placement_the_sim_does_not_know(tmp_path, capsys):
-    assert main(["train", "block-pick", "--steps", "1", "--run-dir", str(tmp_path / "r")]) == 0
+    assert main(["train", "block-pick", "--stage", "main", "--steps", "1",
+                 "--run-dir", str(tmp_path / "r")]) == 0
     capsys.readouterr()
     assert main(["eval", str(tmp_path / "r"), "--placement", "on-the-moon"]) == 1
     assert "unknown placement 'on-the-moon'" in capsys.readouterr().err

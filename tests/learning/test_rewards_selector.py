@@ -17,7 +17,7 @@ def test_scene_change_reward_thresholds_the_changed_volume():
     before = np.zeros((128, 128), np.float32)
     before[40:72, 40:51] = 0.035  # a 10 x 3.5 x 3.5 cm block
     assert scene_change_reward(before, before) == 0.0
-    nudged = np.roll(before, 1, axis=1)  # 3 mm sideways: 2 x 0.35 cm^2 x 10 cm = 7 cm^3
+    nudged = np.roll(before, 1, axis=1)  # one pixel (3 mm) sideways: ~22 cm^3
     assert scene_change_reward(before, nudged) == 0.0
     moved = np.roll(before, 6, axis=1)  # ~2 cm
     assert scene_change_reward(before, moved) == 0.5

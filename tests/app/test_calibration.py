@@ -1,0 +1,50 @@
+import numpy as np
+import pytest
+
+from app.calibration import propose_sigma
+from app.cli import main
+
+
+def test_sigma_separates_successes_from_failures():
+    rng = np.random.default_rng(0)
+    ok = np.r_[np.ones(60, bool), np.zeros(40, bool)]
+    values = np.where(ok, rng.uniform(0.62, 1.0, 100), rng.uniform(0.0, 0.48, 100))
+    p = propose_sigma(values, ok)
+    assert 0.48 <= p.sigma <= 0.62
+    assert p.true_positive_rate == 1.0 and p.false_positive_rate == 0.0
+    assert p.grid_sigma in (0.5, 0.6)
+
+
+def test_sigma_needs_both_outcomes():
+    with pytest.raises(ValueError, match="both"):
+        propose_sigma(np.array([0.5, 0.6]), np.array([True, True]))
+
+
+def test_rollout_values_on_the_sim(workspace):
+    from app.backends import make_cell
+    from app.calibration import rollout_values
+    from app.tasks import agent_config, get_task
+    from learning.agent import ASRAgent
+
+    task = get_task("block-pick")
+    cell = make_cell("sim", workspace, task, 0)
+    values, successes = rollout_values(task, cell, ASRAgent(agent_config(task.main)), 5)
+    cell.close()
+    assert values.shape == (5,) and np.isfinite(values).all() and successes.dtype == bool
+
+
+def test_calibrate_sigma_cli_prints_and_plots(tmp_path, capsys, monkeypatch):
+    import app.calibration
+
+    run = tmp_path / "r"
+    assert main(["train", "block-pick", "--stage", "main", "--steps", "2", "--run-dir", str(run)]) == 0
+    capsys.readouterr()
+    values = np.r_[np.linspace(0.6, 0.9, 8), np.linspace(0.05, 0.4, 6)]
+    monkeypatch.setattr(app.calibration, "rollout_values",
+                        lambda *a: (values, values > 0.5))
+    assert main(["calibrate-sigma", str(run), "--episodes", "14"]) == 0
+    text = capsys.readouterr().out
+    assert "proposed sigma 0.500" in text and (run / "plots" / "sigma.png").is_file()
+    monkeypatch.setattr(app.calibration, "rollout_values", lambda *a: (values, values > -1))
+    assert main(["calibrate-sigma", str(run)]) == 1
+    assert "cannot calibrate sigma" in capsys.readouterr().err
