@@ -175,6 +175,8 @@ def evaluate_cmd(
     options = dict(config.backend_options)
     if placement is not None:
         options["placement"] = placement
+    if spec.eval_objects != "train":
+        options["objects"] = spec.eval_objects
     scene_seed = config.seed + 10_000 if seed is None else seed
     summary = {"run_dir": str(run.path), "task": spec.name, "episodes": episodes,
                "placement": placement or "any", "max_actions": max_actions,

@@ -20,6 +20,7 @@ from robot.types import Pose
 OBJECT_MIN_HEIGHT_M = 0.01
 GRASP_DEPTH_M = 0.02  # fingertips this far below the local top of the object
 MIN_TCP_Z_M = 0.005  # never drive the fingertips into the table
+DEFAULT_HELD_Z_M = 0.02  # release height when the grasp height is unknown
 
 
 @dataclass(frozen=True)
@@ -62,20 +63,20 @@ def place_held(task: TaskSpec, cell: Cell, rng: np.random.Generator, held_z_m: f
 def reset_block(task: TaskSpec, cell: Cell, rng: np.random.Generator,
                 held_at_z_m: float | None, episode: int = 0, attempts: int = 3) -> ResetOutcome:
     """`held_at_z_m`: the TCP height of the grasp that holds the block now, if any."""
-    regrasps = 0
-    while held_at_z_m is None or not cell.gripper.object_detected():
-        if regrasps == attempts:
-            cell.request_scene("put one block in the bin, clear of the walls")
-            return ResetOutcome(placed=False, regrasps=regrasps, scene_requested=True)
-        regrasps += 1
+    if cell.gripper.object_detected():  # held (also if the pick's own report said no)
+        place_held(task, cell, rng, DEFAULT_HELD_Z_M if held_at_z_m is None else held_at_z_m)
+        return ResetOutcome(placed=True, regrasps=0, scene_requested=False)
+    tried = 0
+    for _ in range(attempts):
         pose = blob_grasp(cell.heightmap(), cell)
-        if pose is None:
-            cell.request_scene("put one block in the bin, clear of the walls")
-            return ResetOutcome(placed=False, regrasps=regrasps, scene_requested=True)
+        if pose is None:  # nothing in the bin
+            break
+        tried += 1
         if cell.support_arm.pick(pose).object_detected:
-            held_at_z_m = pose.z_m
-    cell.support_arm.place(random_place_pose(task, cell, rng, held_at_z_m + 0.003))
-    return ResetOutcome(placed=True, regrasps=regrasps, scene_requested=False)
+            place_held(task, cell, rng, pose.z_m)
+            return ResetOutcome(placed=True, regrasps=tried, scene_requested=False)
+    cell.request_scene("put one block in the bin, clear of the walls")
+    return ResetOutcome(placed=False, regrasps=tried, scene_requested=True)
 
 
 def reset_place_held(task: TaskSpec, cell: Cell, rng: np.random.Generator,

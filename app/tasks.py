@@ -48,6 +48,7 @@ class TaskSpec:
     #                           "main-pick": the main pick right after the supporting episode
     main_reach_limited: bool = True  # the scenario limits the main arm to the easy region
     scene_every: int | None = None  # resets ask for a fresh scene every N episodes
+    eval_objects: str = "train"  # evaluate on the training or the held-out object set
 
 
 PICK_MAIN = PolicySpec((Primitive.PICK,))
@@ -80,7 +81,7 @@ TASKS: dict[str, TaskSpec] = {
             main=PICK_MAIN,
             support=PolicySpec((Primitive.PRE_PUSH, Primitive.PUSH), rotations=1),
             scene="target-clutter", reset="place-held", success="target-colour",
-            main_reach_limited=False, scene_every=6,
+            main_reach_limited=False, scene_every=6, eval_objects="test",
         ),
     )
 }
@@ -88,7 +89,7 @@ TASKS: dict[str, TaskSpec] = {
 
 # Which pixels each primitive may target (learning.agent.AgentConfig.flag_masks).
 PRIMITIVE_MASKS = {Primitive.PICK: "objects", Primitive.PLACE: "all",
-                   Primitive.PRE_PUSH: "near-objects", Primitive.PUSH: "all",
+                   Primitive.PRE_PUSH: "near-objects", Primitive.PUSH: "near-objects",
                    Primitive.PRE_DRAG: "objects", Primitive.DRAG: "all"}
 SUPPORT_GAMMA = 0.9  # two-step episodes: the pre-primitive's value is the act's, discounted
 

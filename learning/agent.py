@@ -32,7 +32,7 @@ class AgentConfig:
     # `near_objects_px` of an object but not on one (where a push can start); "all".
     flag_masks: tuple[str, ...] = ("objects",)
     mask_min_height_m: float = 0.01
-    near_objects_px: int = 16  # 5 cm
+    near_objects_px: int = 20  # 6.25 cm: a push starts beside an object and ends near it
     net: NetConfig = field(default_factory=NetConfig)
 
 

@@ -74,6 +74,49 @@ def bench_block_push(steps: int, seed: int) -> dict:
     return {"primitive_steps_per_s": _median_rate(times)}
 
 
+def bench_targeted_pick(steps: int, seed: int) -> dict:
+    """Clutter: picks at random object pixels and pushes through the pile, scene rebuilt
+    every 6 episodes as the task's reset does; rebuild cost reported apart."""
+    task = get_task("targeted-pick")
+    cell = make_cell("sim", Workspace(), task, seed)
+    rng = np.random.default_rng(seed)
+    ws = cell.workspace
+    times, rebuild = [], []
+    for i in range(steps):
+        if i % 6 == 0:
+            t0 = time.perf_counter()
+            cell.request_scene("bench")
+            rebuild.append(time.perf_counter() - t0)
+        hm = cell.heightmap()
+        rows, cols = np.nonzero(hm > 0.01)
+        k = int(rng.integers(len(rows)))
+        x, y = ws.pixel_to_world(rows[k], cols[k])
+        t0 = time.perf_counter()
+        if i % 2 == 0:
+            z = max(ws.grasp_height(hm, rows[k], cols[k]) - 0.015, 0.005)
+            result = cell.main_arm.pick(Pose(x, y, z, float(rng.uniform(0, math.pi))))
+            cell.heightmap()
+            times.append(time.perf_counter() - t0)
+            if result.object_detected:
+                cell.support_arm.place(Pose(ws.center_x_m, ws.center_y_m, z + 0.003))
+        else:
+            angle = rng.uniform(0, 2 * math.pi)
+            start = Pose(min(max(x - 0.05 * math.cos(angle), 0.305), 0.695),
+                         min(max(y - 0.05 * math.sin(angle), -0.195), 0.195), 0.01)
+            cell.support_arm.pre_push(start)
+            cell.heightmap()
+            t1 = time.perf_counter()
+            end = Pose(min(max(x + 0.05 * math.cos(angle), 0.305), 0.695),
+                       min(max(y + 0.05 * math.sin(angle), -0.195), 0.195), 0.01)
+            cell.support_arm.push(end)
+            cell.heightmap()
+            times += [t1 - t0, time.perf_counter() - t1]
+    cell.close()
+    return {"primitive_steps_per_s": _median_rate(times),
+            "mean_primitive_steps_per_s": len(times) / sum(times),
+            "scene_rebuild_ms_median": 1e3 * statistics.median(rebuild)}
+
+
 def bench_heightmap(repeats: int, seed: int) -> dict:
     cell = make_cell("sim", Workspace(), get_task("block-pick"), seed)
     times = []
@@ -94,6 +137,7 @@ def main() -> None:
     print(json.dumps({
         "block-pick": bench_block_pick(args.steps, args.seed),
         "block-push": bench_block_push(args.steps // 2, args.seed),
+        "targeted-pick": bench_targeted_pick(args.steps // 2, args.seed),
         "heightmap_render": bench_heightmap(args.steps, args.seed),
         "steps": args.steps,
     }, indent=2))

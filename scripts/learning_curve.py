@@ -1,9 +1,15 @@
-"""Greedy success rate vs training steps of the main picking policy, several seeds.
+"""Learning curves, several seeds, CSV + PNG in --out, one JSON object on stdout.
 
-Each seed trains in its own process (one torch thread each, the simulator beside it) and is
+--stage main (default): greedy success rate vs training steps of the main picking policy,
 evaluated every --eval-every steps on fresh scenes whose block lies within the main arm's
-reach (the policy cannot pick the others by construction). Writes CSV + PNG to --out and
-prints one JSON object.
+reach (it cannot pick the others by construction).
+
+--stage support: declutter rate vs supporting-policy steps of M-S-Equi (value reward) and
+M-S-Equi-Scene (scene-change reward), against M-Equi (the frozen main policy alone), on
+fresh scenes of the whole task. Each seed first pre-trains its main policy (--main-steps;
+cached in --out and shared by the tasks whose main policy is the same).
+
+Every run is its own process with one torch thread, the simulator beside it.
 """
 
 from __future__ import annotations
@@ -57,6 +63,155 @@ def run_seed(task_name: str, seed: int, steps: int, eval_every: int, episodes: i
     return rows
 
 
+def write_csv(rows: list[dict], path: Path) -> None:
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _main_run_dir(out: Path, task_name: str, seed: int) -> Path:
+    from app.tasks import get_task
+
+    task = get_task(task_name)
+    return out / f"main-{task.scene}-s{seed}"  # block-pick and block-push share one
+
+
+def pretrain_main(task_name: str, seed: int, steps: int, out: Path) -> str:
+    import torch
+
+    torch.set_num_threads(1)
+    from app.backends import make_cell
+    from app.runs import RunConfig, RunDir
+    from app.supervisor import MainPolicyTrainer
+    from app.tasks import agent_config, get_task
+    from learning.agent import ASRAgent
+    from robot.workspace import Workspace
+
+    path = _main_run_dir(out, task_name, seed)
+    if (path / "config.toml").exists():
+        run = RunDir.open(path)
+        if run.checkpoint_files("main") and run.config().steps == steps:
+            return str(path)
+        raise SystemExit(f"{path} exists from another setting; remove it")
+    task = get_task(task_name)
+    config = RunConfig(task=task.name, seed=seed, steps=steps, stages=("main",),
+                       agent=agent_config(task.main))
+    run = RunDir.create(path, config)
+    cell = make_cell("sim", Workspace(), task, seed)
+    MainPolicyTrainer(config, task, cell, ASRAgent(config.agent, seed=seed), run).train()
+    cell.close()
+    return str(path)
+
+
+def run_support(task_name: str, seed: int, reward: str, steps: int, eval_every: int,
+                episodes: int, main_dir: str) -> list[dict]:
+    import torch
+
+    torch.set_num_threads(1)
+    from app.backends import make_cell
+    from app.evaluate import evaluate
+    from app.runs import RunConfig, RunDir
+    from app.supervisor import SupportTrainer
+    from app.tasks import SUPPORT_GAMMA, agent_config, get_task
+    from learning.agent import ASRAgent
+    from robot.workspace import Workspace
+
+    task, ws = get_task(task_name), Workspace()
+    state, _ = RunDir.open(Path(main_dir)).load_latest_checkpoint("main")
+    main = ASRAgent(agent_config(task.main), seed=seed)
+    main.load_state_dict(state["agent"])
+    config = RunConfig(task=task.name, seed=seed, support_steps=steps, support_reward=reward,
+                       support_agent=agent_config(task.support, SUPPORT_GAMMA))
+    cell = make_cell("sim", ws, task, seed)
+    support = ASRAgent(config.support_agent, seed=seed + 1)
+    trainer = SupportTrainer(config, task, cell, main, support)
+    method = "M-S-Equi" if reward == "value" else "M-S-Equi-Scene"
+    eval_options = {"objects": task.eval_objects} if task.eval_objects != "train" else {}
+    rows: list[dict] = []
+    t0 = time.perf_counter()
+
+    def measure(agent, name: str, step: int) -> None:
+        eval_cell = make_cell("sim", ws, task, 10_000 + seed, eval_options)  # same scenes
+        result = evaluate(task, eval_cell, main, agent, episodes, seed=seed)
+        eval_cell.close()
+        lo, hi = result.wilson()
+        rows.append({"task": task.name, "seed": seed, "method": name, "support_step": step,
+                     "declutter_rate": result.rate, "ci_lo": lo, "ci_hi": hi,
+                     "support_actions_per_episode": result.support_actions / episodes,
+                     "wall_s": round(time.perf_counter() - t0, 1)})
+
+    if reward == "value":  # the main policy alone, once per seed (it does not change)
+        measure(None, "M-Equi", 0)
+    measure(support, method, 0)
+    next_eval = eval_every
+    while trainer.step_count < steps:
+        trainer.episode()  # whole episodes: evaluation never interrupts one
+        if trainer.step_count >= min(next_eval, steps):
+            measure(support, method, trainer.step_count)
+            next_eval += eval_every
+    cell.close()
+    return rows
+
+
+def plot_support(rows: list[dict], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    base = [r["declutter_rate"] for r in rows if r["method"] == "M-Equi"]
+    ax.axhline(np.mean(base), color="grey", ls="--", label=f"M-Equi ({np.mean(base):.2f})")
+    for method, colour in (("M-S-Equi", "tab:blue"), ("M-S-Equi-Scene", "tab:orange")):
+        sel = [r for r in rows if r["method"] == method]
+        if not sel:
+            continue
+        seeds = sorted({r["seed"] for r in sel})
+        curves = [sorted((r["support_step"], r["declutter_rate"]) for r in sel if r["seed"] == s)
+                  for s in seeds]
+        n = min(len(c) for c in curves)
+        steps = [c[0] for c in curves[0][:n]]
+        table = np.array([[v for _, v in c[:n]] for c in curves])
+        ax.plot(steps, table.mean(0), color=colour, label=f"{method} ({len(seeds)} seeds)")
+        ax.fill_between(steps, table.mean(0) - table.std(0), table.mean(0) + table.std(0),
+                        color=colour, alpha=0.2)
+    ax.set(xlabel="supporting-policy steps", ylabel="declutter rate", ylim=(-0.02, 1.02),
+           title=title)
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def support_main(args) -> None:
+    t0 = time.perf_counter()
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(args.processes) as pool:
+        mains = dict(zip(args.seeds, pool.starmap(
+            pretrain_main, [(args.task, s, args.main_steps, args.out) for s in args.seeds])))
+        jobs = [(args.task, s, reward, args.support_steps, args.eval_every, args.episodes,
+                 mains[s]) for s in args.seeds for reward in ("value", "scene")]
+        per_job = pool.starmap(run_support, jobs)
+    rows = [r for job in per_job for r in job]
+    csv_path, png_path = args.out / f"{args.task}-support.csv", args.out / f"{args.task}-support.png"
+    write_csv(rows, csv_path)
+    plot_support(rows, png_path, f"{args.task}: supporting policy (main frozen)")
+    final = {}
+    for method in ("M-Equi", "M-S-Equi", "M-S-Equi-Scene"):
+        sel = [r for r in rows if r["method"] == method]
+        last = max(r["support_step"] for r in sel)
+        final[method] = [r["declutter_rate"] for r in sel if r["support_step"] == last]
+    mean = {k: sum(v) / len(v) for k, v in final.items()}
+    print(json.dumps({"task": args.task, "stage": "support", "seeds": args.seeds,
+                      "main_steps": args.main_steps, "support_steps": args.support_steps,
+                      "eval_episodes": args.episodes, "wall_s": round(time.perf_counter() - t0, 1),
+                      "final_declutter": final, "mean_final_declutter": mean,
+                      "ratio_M-S-Equi_over_M-Equi": mean["M-S-Equi"] / mean["M-Equi"]
+                      if mean["M-Equi"] else None,
+                      "csv": str(csv_path), "png": str(png_path)}, indent=2))
+
+
 def plot(rows: list[dict], path: Path, title: str) -> None:
     import matplotlib
 
@@ -83,13 +238,25 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--task", default="block-pick")
+    parser.add_argument("--stage", choices=("main", "support"), default="main")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--steps", type=int, default=1500)
-    parser.add_argument("--eval-every", type=int, default=250)
-    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--steps", type=int, default=1500, help="main stage: training steps")
+    parser.add_argument("--main-steps", type=int, default=600, help="support stage: pre-training")
+    parser.add_argument("--support-steps", type=int, default=300)
+    parser.add_argument("--eval-every", type=int, default=None,
+                        help="default: 250 main steps, 100 supporting steps")
+    parser.add_argument("--episodes", type=int, default=None, help="default: 50 main, 30 support")
+    parser.add_argument("--processes", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("runs/learning_curve"))
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.stage == "support":
+        args.eval_every = args.eval_every or 100
+        args.episodes = args.episodes or 30
+        support_main(args)
+        return
+    args.eval_every = args.eval_every or 250
+    args.episodes = args.episodes or 50
     t0 = time.perf_counter()
     with mp.get_context("spawn").Pool(len(args.seeds)) as pool:
         per_seed = pool.starmap(run_seed, [(args.task, s, args.steps, args.eval_every,
@@ -97,10 +264,7 @@ def main() -> None:
     wall = time.perf_counter() - t0
     rows = [r for seed_rows in per_seed for r in seed_rows]
     csv_path, png_path = args.out / f"{args.task}-main.csv", args.out / f"{args.task}-main.png"
-    with csv_path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    write_csv(rows, csv_path)
     plot(rows, png_path, f"{args.task}: main policy (C4-equivariant ASR)")
     first = {}
     for seed_rows in per_seed:

@@ -118,7 +118,7 @@ class SimArm(Arm):
             return refused
         cell = self.cell
         if cell.holding:
-            raise RobotError("pick while already holding an object; place it first")
+            raise RobotError("pick while the gripper holds an object; place it first")
         cell.jaws.set_opening(cell.config.pregrasp_width_m, instant=True)
         cell.jaws_closed = False
         contact = self._descend(pose)
@@ -127,7 +127,6 @@ class SimArm(Arm):
         detected_closed = cell.gripper.object_detected()
         cell.jaws.move_linear((pose.x_m, pose.y_m, APPROACH_Z_M), DESCEND_MPS)
         held = detected_closed and cell.gripper.object_detected()  # re-check after the lift
-        cell.holding = held
         self.home()
         return self._result(Primitive.PICK, t0, contact=contact, object_detected=held)
 
@@ -139,7 +138,6 @@ class SimArm(Arm):
         contact = self._descend(pose)
         cell.jaws.set_opening(cell.config.pregrasp_width_m)
         cell.jaws_closed = False
-        cell.holding = False
         self.home()
         return self._result(Primitive.PLACE, t0, contact=contact)
 
@@ -214,7 +212,6 @@ class SimCell(Cell):
         scenes.build_static(c, self.workspace)
         self.jaws = JawGripper(c, self.home_xyz)
         self.jaws_closed = False
-        self.holding = False
         self.pre_primitive: Primitive | None = None
         self.depth_camera = OrthoDepthCamera(c, self.workspace)
         self.side_camera = SimSideCamera(c, self.home_xyz)
@@ -230,6 +227,11 @@ class SimCell(Cell):
                     np.linalg.norm(pb.getBaseVelocity(b, physicsClientId=self.client)[0]) < 2e-3
                     for b in self.objects):
                 break
+
+    @property
+    def holding(self) -> bool:
+        """From the gripper's own signal, so an object that slipped out is not 'held'."""
+        return self.gripper.object_detected()
 
     def request_scene(self, instruction: str) -> None:
         self._build(placement=self.config.placement)

@@ -102,3 +102,35 @@ def test_sub_rotation_crop_j_sees_the_scene_in_the_frame_of_yaw_j(j):
     errors = [(c - reference).abs().mean().item() for c in crops]
     assert int(np.argmin(errors)) == j
     assert errors[j] < 0.25 * sorted(errors)[1]
+
+
+def test_supporting_networks_stay_equivariant_after_dqn_training():
+    """Both supporting variants: planar (Pre-Push -> Push, Q1 only) and grasping
+    (Pick -> Place, Q1 + Q2), trained with a target network (gamma > 0)."""
+    from dataclasses import replace
+
+    from learning.networks import NetConfig
+
+    rng = np.random.default_rng(3)
+    hm = _random_scene(4, b=8).numpy()
+    for rotations in (1, 16):
+        config = AgentConfig(lr=1e-3, gamma=0.9, target_update_steps=3,
+                             flag_masks=("near-objects", "all"),
+                             net=replace(NetConfig(), rotations=rotations))
+        agent = ASRAgent(config, seed=5)
+        for _ in range(8):
+            batch = Batch(hm, rng.integers(0, 2, 8).astype(np.float32), rng.integers(0, 128, (8, 2)),
+                          rng.integers(0, rotations, 8), rng.normal(0, 0.3, 8).astype(np.float32),
+                          hm[::-1].copy(), rng.integers(0, 2, 8).astype(np.float32),
+                          rng.integers(0, 2, 8).astype(np.float32))
+            agent.update(batch)
+        x, flags = torch.from_numpy(hm[:2]), torch.tensor([0.0, 1.0])
+        with torch.no_grad():
+            q1 = agent.net.q1_map(x, flags)
+            for k in (1, 2, 3):
+                q1k = agent.net.q1_map(torch.rot90(x, k, dims=(-2, -1)), flags)
+                assert torch.allclose(q1k, torch.rot90(q1, k, dims=(-2, -1)), atol=TOL)
+        if rotations == 16:
+            _check_network(agent.net, x, flags, torch.tensor([[30, 40], [70, 90]]))
+        else:
+            assert agent.net.q2 is None and agent.target is not None
