@@ -81,7 +81,7 @@ def next_observation(primitive: Primitive, result: PrimitiveResult, pose: Pose,
     """Table I: the resulting state of each primitive."""
     if primitive is Primitive.PICK:
         hm = cell.heightmap()
-        held = result.object_detected
+        held = cell.gripper.object_detected()  # now, at home (it may have slipped or stuck)
         return Observation(hm, int(held), hm, pose.z_m if held else None)
     if primitive in (Primitive.PRE_PUSH, Primitive.PRE_DRAG):
         if not result.completed:

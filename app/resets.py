@@ -83,12 +83,13 @@ def reset_place_held(task: TaskSpec, cell: Cell, rng: np.random.Generator,
                      held_at_z_m: float | None, episode: int = 0) -> ResetOutcome:
     """Targeted-Pick: any held object is placed randomly; every `scene_every` episodes the
     operator (in the mock, the automatic one) sets up a fresh, possibly buried, scene."""
-    if held_at_z_m is not None and cell.gripper.object_detected():
-        place_held(task, cell, rng, held_at_z_m)
+    held = cell.gripper.object_detected()
+    if held:
+        place_held(task, cell, rng, DEFAULT_HELD_Z_M if held_at_z_m is None else held_at_z_m)
     if task.scene_every and episode % task.scene_every == 0:
         cell.request_scene("bury the target among the distractors, or leave it free")
-        return ResetOutcome(placed=held_at_z_m is not None, regrasps=0, scene_requested=True)
-    return ResetOutcome(placed=held_at_z_m is not None, regrasps=0, scene_requested=False)
+        return ResetOutcome(placed=held, regrasps=0, scene_requested=True)
+    return ResetOutcome(placed=held, regrasps=0, scene_requested=False)
 
 
 RESETS = {"block-centroid": reset_block, "place-held": reset_place_held}

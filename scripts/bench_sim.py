@@ -18,6 +18,7 @@ import numpy as np
 from app.backends import make_cell
 from app.resets import blob_grasp, reset_block
 from app.tasks import get_task
+from learning.replay import ReplayMemory, Transition
 from robot.types import Pose
 from robot.workspace import Workspace
 
@@ -40,7 +41,7 @@ def bench_block_pick(steps: int, seed: int) -> dict:
         result = cell.main_arm.pick(Pose(grasp.x_m, grasp.y_m, grasp.z_m, yaw))
         cell.heightmap()
         t1 = time.perf_counter()
-        reset_block(task, cell, rng, grasp.z_m if result.object_detected else None)
+        reset_block(task, cell, rng, grasp.z_m if result.object_detected else None)  # noqa
         t2 = time.perf_counter()
         prim.append(t1 - t0)
         loop.append(t2 - t0)
@@ -55,9 +56,10 @@ def bench_block_push(steps: int, seed: int) -> dict:
     ws = cell.workspace
     times = []
     for i in range(steps):
-        if i % 10 == 0:
-            cell.request_scene("bench")
         grasp = blob_grasp(cell.heightmap(), cell)
+        if i % 10 == 0 or grasp is None:  # fresh scene, or the block left the bin
+            cell.request_scene("bench")
+            grasp = blob_grasp(cell.heightmap(), cell)
         angle = rng.uniform(0, 2 * math.pi)
         start = (grasp.x_m - 0.07 * math.cos(angle), grasp.y_m - 0.07 * math.sin(angle))
         end = (grasp.x_m + 0.05 * math.cos(angle), grasp.y_m + 0.05 * math.sin(angle))
@@ -97,7 +99,7 @@ def bench_targeted_pick(steps: int, seed: int) -> dict:
             result = cell.main_arm.pick(Pose(x, y, z, float(rng.uniform(0, math.pi))))
             cell.heightmap()
             times.append(time.perf_counter() - t0)
-            if result.object_detected:
+            if cell.gripper.object_detected():
                 cell.support_arm.place(Pose(ws.center_x_m, ws.center_y_m, z + 0.003))
         else:
             angle = rng.uniform(0, 2 * math.pi)
@@ -118,15 +120,26 @@ def bench_targeted_pick(steps: int, seed: int) -> dict:
 
 
 def bench_heightmap(repeats: int, seed: int) -> dict:
-    cell = make_cell("sim", Workspace(), get_task("block-pick"), seed)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        cell.heightmap()
-        times.append(time.perf_counter() - t0)
-    cell.close()
-    return {"median_ms": 1e3 * statistics.median(times),
-            "p95_ms": 1e3 * float(np.percentile(times, 95))}
+    """Render + projection time, and what a replay transition (two heightmaps) costs."""
+    out = {}
+    for name in ("block-pick", "targeted-pick"):
+        cell = make_cell("sim", Workspace(), get_task(name), seed)
+        times, sizes = [], []
+        for i in range(repeats):
+            if i % 10 == 0:
+                cell.request_scene("bench")
+            t0 = time.perf_counter()
+            hm = cell.heightmap()
+            times.append(time.perf_counter() - t0)
+            memory = ReplayMemory()
+            memory.add(Transition(hm, 0, (0, 0), 0, 0.0, hm, 0, True))
+            sizes.append(memory.bytes_per_transition())
+        cell.close()
+        out[name] = {"median_ms": 1e3 * statistics.median(times),
+                     "p95_ms": 1e3 * float(np.percentile(times, 95)),
+                     "replay_bytes_per_transition_median": statistics.median(sizes),
+                     "replay_bytes_per_transition_max": max(sizes)}
+    return out
 
 
 def main() -> None:

@@ -46,7 +46,9 @@ class SimGripper(Gripper):
         return self._cell.jaws.opening_m()
 
     def object_detected(self) -> bool:
-        return self._cell.jaws.opening_m() > OBJECT_MIN_WIDTH_M and self._cell.jaws_closed
+        # Like the Robotiq's OBJ status: it reports on the last grasp (close) command only;
+        # fingers pried apart during a push are not a detected object.
+        return self._cell.jaws.opening_m() > OBJECT_MIN_WIDTH_M and self._cell.grasping
 
 
 class SimArm(Arm):
@@ -91,7 +93,7 @@ class SimArm(Arm):
         cell = self.cell
         if not cell.holding:
             cell.jaws.set_opening(0.0, instant=True)
-            cell.jaws_closed = True
+            cell.grasping = False  # closed to push with, not a grasp
         contact = self._descend(pose)
         cell.pre_primitive = primitive
         return self._result(primitive, t0, contact=contact)
@@ -120,10 +122,10 @@ class SimArm(Arm):
         if cell.holding:
             raise RobotError("pick while the gripper holds an object; place it first")
         cell.jaws.set_opening(cell.config.pregrasp_width_m, instant=True)
-        cell.jaws_closed = False
+        cell.grasping = False
         contact = self._descend(pose)
         cell.jaws.set_opening(0.0)
-        cell.jaws_closed = True
+        cell.grasping = True
         detected_closed = cell.gripper.object_detected()
         cell.jaws.move_linear((pose.x_m, pose.y_m, APPROACH_Z_M), DESCEND_MPS)
         held = detected_closed and cell.gripper.object_detected()  # re-check after the lift
@@ -137,7 +139,7 @@ class SimArm(Arm):
         cell = self.cell
         contact = self._descend(pose)
         cell.jaws.set_opening(cell.config.pregrasp_width_m)
-        cell.jaws_closed = False
+        cell.grasping = False
         self.home()
         return self._result(Primitive.PLACE, t0, contact=contact)
 
@@ -211,7 +213,7 @@ class SimCell(Cell):
                                      physicsClientId=c)
         scenes.build_static(c, self.workspace)
         self.jaws = JawGripper(c, self.home_xyz)
-        self.jaws_closed = False
+        self.grasping = False  # a grasp (close) command is what the jaws last did
         self.pre_primitive: Primitive | None = None
         self.depth_camera = OrthoDepthCamera(c, self.workspace)
         self.side_camera = SimSideCamera(c, self.home_xyz)

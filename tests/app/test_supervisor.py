@@ -105,3 +105,14 @@ def test_reset_asks_for_a_scene_when_the_bin_is_empty(workspace):
     assert outcome.scene_requested and not outcome.placed
     assert cell.heightmap().max() > 0.03  # the automatic operator put a block back
     cell.close()
+
+
+def test_reset_places_whatever_the_gripper_holds(workspace):
+    cell = make_cell("sim", workspace, TASK, 4)
+    cell.set_object_pose(0, PlanarPose(0.5, 0.0, 0.0))
+    assert cell.support_arm.pick(blob_grasp(cell.heightmap(), cell)).object_detected
+    # the pick's own report was lost (held_at_z_m None): the gripper's signal still counts
+    outcome = reset_block(TASK, cell, np.random.default_rng(1), held_at_z_m=None)
+    assert outcome.placed and outcome.regrasps == 0 and not cell.gripper.object_detected()
+    assert cell.heightmap().max() > 0.03
+    cell.close()
