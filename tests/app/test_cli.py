@@ -97,3 +97,14 @@ def test_eval_on_a_placement_the_sim_does_not_know(tmp_path, capsys):
     capsys.readouterr()
     assert main(["eval", str(tmp_path / "r"), "--placement", "on-the-moon"]) == 1
     assert "unknown placement 'on-the-moon'" in capsys.readouterr().err
+
+
+def test_targeted_pick_two_stages_end_to_end(tmp_path, capsys):
+    run = tmp_path / "tp"
+    assert main(["train", "targeted-pick", "--steps", "4", "--support-steps", "4",
+                 "--seed", "2", "--run-dir", str(run)]) == 0
+    assert list((run / "checkpoints").glob("support_0000004.pt"))
+    capsys.readouterr()
+    assert main(["eval", str(run), "--episodes", "2", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert set(result) >= {"M-Equi", "M-S-Equi"} and result["task"] == "targeted-pick"
