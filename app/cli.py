@@ -48,7 +48,7 @@ def tasks() -> None:
         out.print(f"[bold]{t.name}[/]: {t.summary}")
 
 
-def _progress(label: str, total: int) -> Progress:
+def _progress() -> Progress:
     columns = (TextColumn("[bold]{task.description}"), BarColumn(),
                TextColumn("{task.completed}/{task.total} steps"),
                TextColumn("success {task.fields[success]:.2f}"),
@@ -59,7 +59,7 @@ def _progress(label: str, total: int) -> Progress:
 
 
 def _run_stage(label: str, total: int, trainer) -> None:
-    with _progress(label, total) as progress:
+    with _progress() as progress:
         bar = progress.add_task(label, total=total, success=0.0, eps=1.0, value=0.0)
 
         def show(record) -> None:
@@ -154,7 +154,8 @@ def train(
 def evaluate_cmd(
     run_dir: Path = typer.Argument(..., help="a run directory made by `train`"),
     episodes: int = typer.Option(50, min=1),
-    max_actions: int = typer.Option(6, min=1, help="primitives per episode (both agents)"),
+    max_actions: int = typer.Option(8, min=1, help="primitives per episode, both agents (3 "
+                                    "supporting episodes of 2 and the main pick fit in 8)"),
     seed: Optional[int] = typer.Option(None, help="scene seed (default: the run's seed + 10000)"),
     placement: Optional[str] = typer.Option(
         None, help="sim only: any | reachable | unreachable placements"),

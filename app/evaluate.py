@@ -76,7 +76,7 @@ def run_episode(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | 
 
 
 def evaluate(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | None,
-             episodes: int, max_actions: int = 6, seed: int = 0,
+             episodes: int, max_actions: int = 8, seed: int = 0,
              on_episode=None) -> EvalResult:
     selector = ThresholdSelector(task.sigma)
     rng = np.random.default_rng(seed)

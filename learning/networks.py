@@ -22,6 +22,12 @@ from torch import nn
 from learning.c4 import GROUP, GroupConv, LiftConv, group_pool
 
 
+def nonlinearity(x: torch.Tensor) -> torch.Tensor:
+    """Leaky ReLU: pointwise, so it commutes with the group action. Plain ReLU let a main
+    policy die (every unit dark, a constant Q-map) after long runs of failed picks."""
+    return F.leaky_relu(x, 0.01)
+
+
 @dataclass(frozen=True)
 class NetConfig:
     widths: tuple[int, ...] = (4, 8, 16, 32, 32)  # regular fields at strides 1, 2, 4, 8, 16
@@ -52,13 +58,13 @@ class EquiUNet(nn.Module):
         self.head = GroupConv(w[0], 1, kernel=1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        skips = [F.relu(self.lift(x))]
+        skips = [nonlinearity(self.lift(x))]
         for conv in self.down:
-            skips.append(F.relu(conv(F.max_pool2d(skips[-1], 2))))
-        h = F.relu(self.mid(skips.pop()))
+            skips.append(nonlinearity(conv(F.max_pool2d(skips[-1], 2))))
+        h = nonlinearity(self.mid(skips.pop()))
         for level in reversed(range(len(skips))):
             up = F.interpolate(self.lateral[level](h), scale_factor=2.0)
-            h = F.relu(self.refine[level](F.relu(up + skips[level])))
+            h = nonlinearity(self.refine[level](nonlinearity(up + skips[level])))
         return group_pool(self.head(h)).squeeze(1)
 
 
@@ -73,9 +79,9 @@ class EquiRotationNet(nn.Module):
         self.head = GroupConv(widths[-1], 1, kernel=1)
 
     def forward(self, crops: torch.Tensor) -> torch.Tensor:
-        h = F.relu(self.lift(crops))
+        h = nonlinearity(self.lift(crops))
         for conv in self.convs:
-            h = F.relu(conv(F.max_pool2d(h, 2)))
+            h = nonlinearity(conv(F.max_pool2d(h, 2)))
         h = torch.amax(h, dim=(-2, -1), keepdim=True)  # global max: invariant to turns
         return self.head(h).flatten(1)  # [N, 4], one per rotation of the crop
 

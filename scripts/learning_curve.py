@@ -22,7 +22,8 @@ import time
 from pathlib import Path
 
 
-def run_seed(task_name: str, seed: int, steps: int, eval_every: int, episodes: int) -> list[dict]:
+def run_seed(task_name: str, seed: int, steps: int, eval_every: int, episodes: int,
+             out: Path) -> list[dict]:
     import torch
 
     torch.set_num_threads(1)
@@ -34,11 +35,17 @@ def run_seed(task_name: str, seed: int, steps: int, eval_every: int, episodes: i
     from learning.agent import ASRAgent
     from robot.workspace import Workspace
 
+    from app.runs import RunDir
+    from app.tasks import agent_config
+
     task, ws = get_task(task_name), Workspace()
-    config = RunConfig(task=task.name, seed=seed, steps=steps)
+    config = RunConfig(task=task.name, seed=seed, steps=steps, stages=("main",),
+                       agent=agent_config(task.main))
+    # kept as a run directory: `--stage support --main-steps N` reuses it as its main policy
+    run = RunDir.create(_main_run_dir(out, task_name, seed), config)
     cell = make_cell("sim", ws, task, seed)
     eval_cell = make_cell("sim", ws, task, 10_000 + seed, {"placement": "reachable"})
-    trainer = MainPolicyTrainer(config, task, cell, ASRAgent(config.agent, seed=seed))
+    trainer = MainPolicyTrainer(config, task, cell, ASRAgent(config.agent, seed=seed), run)
     rows: list[dict] = []
     t0 = time.perf_counter()
     train_s = 0.0
@@ -258,9 +265,9 @@ def main() -> None:
     args.eval_every = args.eval_every or 250
     args.episodes = args.episodes or 50
     t0 = time.perf_counter()
-    with mp.get_context("spawn").Pool(len(args.seeds)) as pool:
+    with mp.get_context("spawn").Pool(len(args.seeds)) as pool:  # equal progress per seed
         per_seed = pool.starmap(run_seed, [(args.task, s, args.steps, args.eval_every,
-                                            args.episodes) for s in args.seeds])
+                                            args.episodes, args.out) for s in args.seeds])
     wall = time.perf_counter() - t0
     rows = [r for seed_rows in per_seed for r in seed_rows]
     csv_path, png_path = args.out / f"{args.task}-main.csv", args.out / f"{args.task}-main.png"
