@@ -237,8 +237,15 @@ class SupportTrainer:
                 pending.heightmap, pending.flag, pending.pixel, pending.rotation_bin,
                 pending.reward + (task.beta or 0.0) * bonus, pending.next_heightmap,
                 pending.next_flag, pending.done))
-        s.rolling(success)
-        s.reset_scene(step.after.held_z_m)
+        rolling = s.rolling(success)
+        motion_s = step.result.motion_s + s.reset_scene(step.after.held_z_m)
+        # the frozen main policy's pick: a metrics row, not a supporting step
+        record = _record(s, "main", step, float(success), success, 0.0, v, {},
+                         step.compute_s, motion_s, rolling)
+        if s.run is not None:
+            s.run.append_metrics(record.as_row())
+        if on_step is not None:
+            on_step(record)
 
     def _support_episode(self, obs: Observation, v: float,
                          on_step: Callable[[StepRecord], None] | None
