@@ -9,7 +9,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from app.resets import grasp_z
+from app.resets import DEFAULT_HELD_Z_M, RELEASE_CLEARANCE_M, grasp_z
 from app.tasks import PolicySpec
 from learning.agent import ASRAgent, Decision
 from robot.fingers import draw_fingers
@@ -17,7 +17,6 @@ from robot.interfaces import Arm, Cell
 from robot.types import Pose, Primitive, PrimitiveResult
 
 PRE_PRIMITIVE_Z_M = 0.01  # fingertips 1 cm above the table: the descent stops on contact
-RELEASE_CLEARANCE_M = 0.003
 
 
 @dataclass(frozen=True)
@@ -50,7 +49,7 @@ def pose_for(primitive: Primitive, decision: Decision, obs: Observation, cell: C
     if primitive is Primitive.PICK:
         return Pose(x, y, grasp_z(ws.grasp_height(obs.scene, row, col)), yaw)
     if primitive is Primitive.PLACE:
-        held = obs.held_z_m if obs.held_z_m is not None else 0.02
+        held = obs.held_z_m if obs.held_z_m is not None else DEFAULT_HELD_Z_M
         return Pose(x, y, min(ws.grasp_height(obs.scene, row, col, radius_px=8) + held
                               + RELEASE_CLEARANCE_M, ws.height_m), yaw)
     if primitive in (Primitive.PRE_PUSH, Primitive.PRE_DRAG):

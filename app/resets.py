@@ -21,6 +21,7 @@ OBJECT_MIN_HEIGHT_M = 0.01
 GRASP_DEPTH_M = 0.02  # fingertips this far below the local top of the object
 MIN_TCP_Z_M = 0.005  # never drive the fingertips into the table
 DEFAULT_HELD_Z_M = 0.02  # release height when the grasp height is unknown
+RELEASE_CLEARANCE_M = 0.003  # a held object is released this far above where it was grasped
 
 
 @dataclass(frozen=True)
@@ -57,7 +58,8 @@ def random_place_pose(task: TaskSpec, cell: Cell, rng: np.random.Generator,
 
 def place_held(task: TaskSpec, cell: Cell, rng: np.random.Generator, held_z_m: float) -> None:
     """Put a held object down at a random pose of the task's placement region."""
-    cell.support_arm.place(random_place_pose(task, cell, rng, held_z_m + 0.003))
+    release_z_m = held_z_m + RELEASE_CLEARANCE_M
+    cell.support_arm.place(random_place_pose(task, cell, rng, release_z_m))
 
 
 def reset_block(task: TaskSpec, cell: Cell, rng: np.random.Generator,
