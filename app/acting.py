@@ -9,6 +9,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from app.learner import Learner
 from app.resets import DEFAULT_HELD_Z_M, RELEASE_CLEARANCE_M, grasp_z
 from app.tasks import PolicySpec
 from learning.agent import ASRAgent, Decision
@@ -94,9 +95,15 @@ def next_observation(primitive: Primitive, result: PrimitiveResult, pose: Pose,
 
 
 def act(agent: ASRAgent, spec: PolicySpec, obs: Observation, cell: Cell, arm: Arm,
-        epsilon: float) -> Step:
+        epsilon: float, learner: "Learner | None" = None) -> Step:
+    """Decide, then execute. With the agent's `learner`, its updates wait while it decides
+    and run during the motion."""
     t0 = time.perf_counter()
+    if learner is not None:
+        learner.before_act()
     decision = agent.act(obs.heightmap, obs.flag, epsilon)
+    if learner is not None:
+        learner.after_act()
     compute_s = time.perf_counter() - t0
     primitive = primitive_for(spec, obs.flag)
     pose = pose_for(primitive, decision, obs, cell, arm, spec.rotations)

@@ -16,6 +16,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from rich.table import Table
 
 from app.backends import BACKENDS, make_cell
+from app.journal import JournalError
 from app.runs import STAGES, SUPPORT_REWARDS, RunConfig, RunDir, RunError
 from app.tasks import SUPPORT_GAMMA, TASKS, TaskError, agent_config, get_task
 from learning.agent import AgentConfig
@@ -25,7 +26,7 @@ from robot.workspace import Workspace
 cli = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="On-robot learning of pick + support policies (C4-equivariant DQN).")
 out = Console()
-USER_ERRORS = (TaskError, RobotError, RunError)
+USER_ERRORS = (TaskError, RobotError, RunError, JournalError)
 
 
 def _torch_one_thread() -> None:
@@ -48,25 +49,36 @@ def tasks() -> None:
         out.print(f"[bold]{t.name}[/]: {t.summary}")
 
 
-def _progress() -> Progress:
-    columns = (TextColumn("[bold]{task.description}"), BarColumn(),
-               TextColumn("{task.completed}/{task.total} steps"),
-               TextColumn("success {task.fields[success]:.2f}"),
-               TextColumn("eps {task.fields[eps]:.2f}"),
-               TextColumn("V {task.fields[value]:.2f}"),
-               TimeElapsedColumn(), TimeRemainingColumn())
-    return Progress(*columns, console=out, transient=False)
+class _TerminalView:
+    """Progress bars and session messages in the terminal: one more bus subscriber."""
 
+    def __init__(self, totals: dict[str, int], task: str) -> None:
+        columns = (TextColumn("[bold]{task.description}"), BarColumn(),
+                   TextColumn("{task.completed}/{task.total} steps"),
+                   TextColumn("success {task.fields[success]:.2f}"),
+                   TextColumn("eps {task.fields[eps]:.2f}"),
+                   TextColumn("V {task.fields[value]:.2f}"),
+                   TimeElapsedColumn(), TimeRemainingColumn())
+        self.progress = Progress(*columns, console=out, transient=False)
+        self.bars = {stage: self.progress.add_task(f"{task} {stage}", total=total, success=0.0,
+                                                   eps=1.0, value=0.0)
+                     for stage, total in totals.items()}
+        self.progress.start()
 
-def _run_stage(label: str, total: int, trainer) -> None:
-    with _progress() as progress:
-        bar = progress.add_task(label, total=total, success=0.0, eps=1.0, value=0.0)
+    def __call__(self, event) -> None:
+        from app.events import StepEvent
 
-        def show(record) -> None:
-            progress.update(bar, completed=record.step, success=record.rolling_success,
-                            eps=record.epsilon, value=record.main_value)
+        if isinstance(event, StepEvent):
+            self.progress.update(self.bars[event.stage], completed=event.step,
+                                 success=event.rolling_success, eps=event.epsilon,
+                                 value=event.main_value)
+        elif event.kind in ("prompt", "fault", "operator") or event.state is not None:
+            style = {"fault": "red", "prompt": "yellow"}.get(event.kind, "dim")
+            state = f"[{event.state.value}] " if event.state is not None else ""
+            self.progress.console.print(f"[{style}]{state}{event.text}[/]", highlight=False)
 
-        trainer.train(show)
+    def close(self) -> None:
+        self.progress.stop()
 
 
 def _load_agent(run: RunDir, stage: str, config: AgentConfig, seed: int):
@@ -88,23 +100,8 @@ def _main_source(run: RunDir, config: RunConfig) -> RunDir:
     return RunDir.open(Path(config.main_from)) if config.main_from else run
 
 
-@cli.command()
-def train(
-    task: str = typer.Argument(..., help=f"one of: {', '.join(TASKS)}"),
-    backend: str = typer.Option("sim", help=f"one of: {', '.join(BACKENDS)}"),
-    stage: str = typer.Option("all", help="all (main, then support) | main | support"),
-    steps: int = typer.Option(1500, min=1, help="stage 1: main-policy picks"),
-    support_steps: int = typer.Option(300, min=1, help="stage 2: supporting primitives"),
-    main_from: Optional[Path] = typer.Option(None, help="stage 2: the frozen main policy's run"),
-    support_reward: str = typer.Option("value", help="value (paper eq. 1-3) | scene"),
-    seed: int = typer.Option(0, help="seeds the scenes, the networks and exploration"),
-    run_dir: Optional[Path] = typer.Option(None, help="default: runs/TASK/DATE-sSEED"),
-) -> None:
-    """Train the main picking policy, then the supporting policy, with progress."""
-    from app.supervisor import MainPolicyTrainer, SupportTrainer
-    from learning.agent import ASRAgent
-
-    spec = get_task(task)
+def _new_run(spec, backend, stage, steps, support_steps, main_from, support_reward, seed,
+             run_dir) -> RunDir:
     if backend not in BACKENDS:
         raise RobotError(f"unknown backend {backend!r}; choose one of: {', '.join(BACKENDS)}")
     stages = {"all": STAGES, "main": ("main",), "support": ("support",)}.get(stage)
@@ -130,23 +127,126 @@ def train(
                        agent=agent_config(spec.main),
                        support_agent=agent_config(spec.support, SUPPORT_GAMMA))
     path = run_dir or Path("runs") / spec.name / f"{time.strftime('%Y%m%d-%H%M%S')}-s{seed}"
-    run = RunDir.create(path, config)
+    return RunDir.create(path, config)
+
+
+def _open_for_resume(spec, run_dir: Optional[Path]) -> RunDir:
+    if run_dir is None:
+        raise RunError("--resume needs --run-dir DIR (the run to continue)")
+    if not run_dir.exists():
+        raise RunError(f"{run_dir} does not exist; nothing to resume (drop --resume to start)")
+    run = RunDir.open(run_dir)
+    if run.config().task != spec.name:
+        raise RunError(f"{run_dir} is a {run.config().task} run, not {spec.name}")
+    return run
+
+
+@cli.command()
+def train(
+    task: str = typer.Argument(..., help=f"one of: {', '.join(TASKS)}"),
+    backend: str = typer.Option("sim", help=f"one of: {', '.join(BACKENDS)}"),
+    stage: str = typer.Option("all", help="all (main, then support) | main | support"),
+    steps: int = typer.Option(1500, min=1, help="stage 1: main-policy picks"),
+    support_steps: int = typer.Option(300, min=1, help="stage 2: supporting primitives"),
+    main_from: Optional[Path] = typer.Option(None, help="stage 2: the frozen main policy's run"),
+    support_reward: str = typer.Option("value", help="value (paper eq. 1-3) | scene"),
+    seed: int = typer.Option(0, help="seeds the scenes, the networks and exploration"),
+    run_dir: Optional[Path] = typer.Option(None, help="default: runs/TASK/DATE-sSEED"),
+    resume: bool = typer.Option(False, "--resume", help="continue the session in --run-dir "
+                                "(same step counter, every stored transition)"),
+    console: bool = typer.Option(True, "--console/--no-console", help="the viser console"),
+    host: str = typer.Option("127.0.0.1", help="console address (127.0.0.1: this machine)"),
+    port: int = typer.Option(8080, help="console port (the next free one if taken)"),
+    record: bool = typer.Option(True, "--record/--no-record", help="RUN_DIR/session.rrd"),
+    operator: Optional[str] = typer.Option(
+        None, help="who answers reset prompts: auto (the sim's automatic operator) | console "
+        "(a person; default off the sim)"),
+    prompt_timeout: float = typer.Option(300.0, min=1.0, help="seconds before an unanswered "
+                                         "reset prompt pauses the session"),
+    wait_for_start: bool = typer.Option(False, "--wait-for-start",
+                                        help="stay idle until Start in the console"),
+) -> None:
+    """Train the main picking policy, then the supporting policy: progress here, the live
+    session in the console, a recording in the run directory. Ctrl-C stops cleanly."""
+    from app.events import EventBus
+    from app.session import Session, SessionOptions, send_stop_on_interrupt
+    from app.supervisor import MainPolicyTrainer, SupportTrainer
+    from learning.agent import ASRAgent
+
+    spec = get_task(task)
+    operator = operator or ("auto" if backend == "sim" else "console")
+    if operator not in ("auto", "console"):
+        raise RunError(f"unknown operator {operator!r}; choose auto or console")
+    if operator == "console" and not console:
+        raise RunError("--operator console needs the console (drop --no-console)")
+    if resume:
+        run = _open_for_resume(spec, run_dir)
+    else:
+        run = _new_run(spec, backend, stage, steps, support_steps, main_from, support_reward,
+                       seed, run_dir)
+    config = run.config()
     _torch_one_thread()
-    cell = make_cell(backend, Workspace(), spec, seed, config.backend_options)
+    cell = make_cell(config.backend, Workspace(), spec, config.seed, config.backend_options)
+    bus, closers = EventBus(), []
     try:
-        out.print(f"run directory: {run.path}")
-        if "main" in stages:
-            main_agent = ASRAgent(config.agent, seed=seed)
-            _run_stage(f"{spec.name} main", steps,
-                       MainPolicyTrainer(config, spec, cell, main_agent, run))
+        out.print(f"run directory: {run.path}" + (" (resumed)" if resume else ""))
+        trainers = []
+        if "main" in config.stages:
+            main_agent = ASRAgent(config.agent, seed=config.seed)
+            trainers.append(MainPolicyTrainer(config, spec, cell, main_agent, run))
         else:
-            main_agent, _ = _load_agent(_main_source(run, config), "main", config.agent, seed)
-        if "support" in stages:
-            support = ASRAgent(config.support_agent, seed=seed + 1)
-            _run_stage(f"{spec.name} support", support_steps,
-                       SupportTrainer(config, spec, cell, main_agent, support, run))
-        out.print(f"done; evaluate with: symrl-robot eval {run.path}")
+            main_agent, _ = _load_agent(_main_source(run, config), "main", config.agent,
+                                        config.seed)
+        if "support" in config.stages:
+            support = ASRAgent(config.support_agent, seed=config.seed + 1)
+            trainers.append(SupportTrainer(config, spec, cell, main_agent, support, run))
+        if resume:
+            for trainer in trainers:
+                for w in trainer.restore():
+                    out.print(f"[yellow]warning:[/] {w}", highlight=False)
+                out.print(f"{trainer.stage} stage: continuing at step {trainer.step_count} "
+                          f"with {len(trainer.replay)} stored transitions", highlight=False)
+        options = SessionOptions(operator=operator, prompt_timeout_s=prompt_timeout,
+                                 wait_for_start=wait_for_start, interactive=console)
+        session = Session(cell, trainers, bus, options)
+        if record:
+            from app.recording import Recorder, next_recording_path
+
+            recorder = Recorder(next_recording_path(run.path), run.path.name, spec.name)
+            bus.subscribe(recorder, "recorder")
+            closers.append(recorder.close)
+            out.print(f"recording: {recorder.path}")
+        if console:
+            from console.server import Console
+
+            view = Console(session.send, spec.name, spec.sigma, host=host, port=port)
+            bus.subscribe(view, "console", maxsize=256)
+            closers.append(view.close)
+            out.print(f"console: {view.url}" + ("" if view.port == port else
+                                                 f" (port {port} was busy)")
+                      + (" - press Start there" if wait_for_start else ""))
+        totals = {"main": config.steps, "support": config.support_steps}
+        terminal = _TerminalView({s: totals[s] for s in config.stages}, spec.name)
+        bus.subscribe(terminal, "terminal", maxsize=256)
+        closers.insert(0, terminal.close)
+        previous = send_stop_on_interrupt(session, lambda m: out.print(f"[yellow]{m}[/]"))
+        try:
+            final = session.run()
+        finally:
+            import signal
+
+            signal.signal(signal.SIGINT, previous)
+            bus.close()
+        out.print(f"session {final.value} at step(s) "
+                  + ", ".join(f"{t.stage} {t.step_count}" for t in trainers)
+                  + (f"; evaluate with: symrl-robot eval {run.path}"
+                     if all(t.done for t in trainers) else
+                     f"; continue with: symrl-robot train {spec.name} --run-dir {run.path} "
+                     "--resume"), highlight=False)
     finally:
+        bus.close()
+        for close in closers:
+            close()
         cell.close()
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -63,7 +64,8 @@ def place_held(task: TaskSpec, cell: Cell, rng: np.random.Generator, held_z_m: f
 
 
 def reset_block(task: TaskSpec, cell: Cell, rng: np.random.Generator,
-                held_at_z_m: float | None, episode: int = 0, attempts: int = 3) -> ResetOutcome:
+                held_at_z_m: float | None, episode: int = 0, attempts: int = 3,
+                request_scene: Callable[[str], None] | None = None) -> ResetOutcome:
     """`held_at_z_m`: the TCP height of the grasp that holds the block now, if any."""
     if cell.gripper.object_detected():  # held (also if the pick's own report said no)
         place_held(task, cell, rng, DEFAULT_HELD_Z_M if held_at_z_m is None else held_at_z_m)
@@ -77,19 +79,21 @@ def reset_block(task: TaskSpec, cell: Cell, rng: np.random.Generator,
         if cell.support_arm.pick(pose).object_detected:
             place_held(task, cell, rng, pose.z_m)
             return ResetOutcome(placed=True, regrasps=tried, scene_requested=False)
-    cell.request_scene("put one block in the bin, clear of the walls")
+    (request_scene or cell.request_scene)("put one block in the bin, clear of the walls")
     return ResetOutcome(placed=False, regrasps=tried, scene_requested=True)
 
 
 def reset_place_held(task: TaskSpec, cell: Cell, rng: np.random.Generator,
-                     held_at_z_m: float | None, episode: int = 0) -> ResetOutcome:
+                     held_at_z_m: float | None, episode: int = 0,
+                     request_scene: Callable[[str], None] | None = None) -> ResetOutcome:
     """Targeted-Pick: any held object is placed randomly; every `scene_every` episodes the
     operator (in the mock, the automatic one) sets up a fresh, possibly buried, scene."""
     held = cell.gripper.object_detected()
     if held:
         place_held(task, cell, rng, DEFAULT_HELD_Z_M if held_at_z_m is None else held_at_z_m)
     if task.scene_every and episode % task.scene_every == 0:
-        cell.request_scene("bury the target among the distractors, or leave it free")
+        (request_scene or cell.request_scene)(
+            "bury the target among the distractors, or leave it free")
         return ResetOutcome(placed=held, regrasps=0, scene_requested=True)
     return ResetOutcome(placed=held, regrasps=0, scene_requested=False)
 

@@ -1,10 +1,12 @@
-"""Run directories: config.toml, checkpoints/ (atomic, last N), metrics.csv."""
+"""Run directories: config.toml, checkpoints/ (atomic, last N), replay/ (append-only
+journals), session-<stage>.json (counters and RNG state), metrics.csv, session.rrd."""
 
 from __future__ import annotations
 
 import csv
 import dataclasses
 import io
+import json
 import os
 import tomllib
 from dataclasses import dataclass, field
@@ -43,9 +45,10 @@ class RunConfig:
     max_support_episodes: int = 3  # per episode, then the main policy acts regardless
     max_pre_attempts: int = 3  # a failed pre-primitive is retried this often in an episode
     train_start: int = 8  # transitions in replay before the first update
-    checkpoint_every: int = 250
+    checkpoint_every: int = 50  # a resume re-runs the updates since the last one
     keep_checkpoints: int = 3
     rolling_window: int = 50
+    background_training: bool = True  # updates run while the arm moves (app/learner.py)
     backend_options: dict[str, Any] = field(default_factory=dict)
     agent: AgentConfig = field(default_factory=AgentConfig)
     support_agent: AgentConfig = field(default_factory=AgentConfig)
@@ -114,6 +117,7 @@ class RunDir:
         self.config_path = self.path / "config.toml"
         self.checkpoints = self.path / "checkpoints"
         self.metrics_path = self.path / "metrics.csv"
+        self.recording_path = self.path / "session.rrd"
 
     @classmethod
     def create(cls, path: Path, config: RunConfig) -> "RunDir":
@@ -137,6 +141,21 @@ class RunDir:
 
     def config(self) -> RunConfig:
         return config_from_toml(self.config_path.read_text(), str(self.config_path))
+
+    def replay_path(self, stage: str) -> Path:
+        return self.path / "replay" / f"{stage}.bin"
+
+    def save_session_state(self, stage: str, state: dict[str, Any]) -> None:
+        _atomic_write(self.path / f"session-{stage}.json", json.dumps(state).encode(), fsync=False)
+
+    def load_session_state(self, stage: str) -> dict[str, Any] | None:
+        path = self.path / f"session-{stage}.json"
+        try:
+            return json.loads(path.read_text())
+        except FileNotFoundError:
+            return None
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            return None  # the counters come from the journal; only the RNG state is lost
 
     # -- metrics -------------------------------------------------------------------------------
     def append_metrics(self, row: dict[str, Any]) -> None:
@@ -180,11 +199,12 @@ class RunDir:
         raise RunError("; ".join(warnings) + "; no usable checkpoint left")
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
+def _atomic_write(path: Path, data: bytes, fsync: bool = True) -> None:
     """Write to a temporary file, fsync, rename: a crash leaves the old file or the new one."""
     tmp = path.with_name(f".{path.name}.tmp")
     with open(tmp, "wb") as f:
         f.write(data)
         f.flush()
-        os.fsync(f.fileno())
+        if fsync:
+            os.fsync(f.fileno())
     os.replace(tmp, path)

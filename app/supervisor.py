@@ -1,15 +1,20 @@
-"""The supervisor loop: observe -> select -> act -> detect success -> store -> train -> reset.
+"""The training loop: observe -> select -> act -> detect success -> store -> train -> reset.
 
 Stage 1 trains the main picking policy bandit-style: every pick ends the episode with
 reward 1 (success from the cell's signals) or 0. Stage 2 freezes it and trains the
 supporting policy: while V^M(s) < sigma the supporting policy acts in episodes of a
 pre-primitive and an action (the pre-primitive retried while it fails), rewarded with
 V^M(s') - V^M(s) + beta * 1{success}; then the main policy picks and the scene is reset.
+
+Every transition is journalled to the run directory as it is stored, with the counters, so
+`resume` continues a killed session at the same step with every transition. The session
+around this loop (states, commands, console, recording) is app/session.py; it sees each
+primitive through `on_step`, which may raise StopRequested to end the session between
+primitives.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -18,6 +23,9 @@ from typing import Callable
 import numpy as np
 
 from app.acting import Observation, Step, act, observe
+from app.events import StepEvent
+from app.journal import Counters, ReplayJournal
+from app.learner import Learner
 from app.resets import RESETS
 from app.runs import RunConfig, RunDir
 from app.success import pick_succeeded
@@ -29,84 +37,96 @@ from learning.selector import ThresholdSelector
 from robot.interfaces import Cell
 from robot.types import Primitive
 
-
-@dataclass(frozen=True)
-class StepRecord:
-    """One primitive, as the terminal, metrics.csv (and later the console) see it."""
-
-    step: int
-    episode: int
-    policy: str
-    primitive: str
-    pixel: tuple[int, int]
-    rotation_bin: int
-    reward: float
-    success: bool
-    explored: bool
-    epsilon: float
-    value: float  # the acting policy's max Q
-    main_value: float  # V^M(s) of the scene it acted on
-    sigma: float
-    losses: dict[str, float]
-    compute_ms: float
-    motion_ms: float
-    rolling_success: float
-    fault: str | None
-
-    def as_row(self) -> dict:
-        return {"step": self.step, "episode": self.episode, "policy": self.policy,
-                "primitive": self.primitive, "row": self.pixel[0], "col": self.pixel[1],
-                "rotation_bin": self.rotation_bin, "reward": round(self.reward, 5),
-                "success": int(self.success), "explored": int(self.explored),
-                "epsilon": round(self.epsilon, 4), "value": round(self.value, 4),
-                "main_value": round(self.main_value, 4), "sigma": self.sigma,
-                "loss_q1": round(self.losses.get("loss_q1", math.nan), 5),
-                "loss_q2": round(self.losses.get("loss_q2", math.nan), 5),
-                "compute_ms": round(self.compute_ms, 2), "motion_ms": round(self.motion_ms, 2),
-                "rolling_success": round(self.rolling_success, 4), "fault": self.fault or ""}
+OnStep = Callable[[StepEvent], None]
 
 
-@dataclass
-class _Learner:
-    """An agent with its replay memory and update schedule."""
-
-    agent: ASRAgent
-    replay: ReplayMemory
-    batch_size: int
-    train_start: int
-    rng: np.random.Generator
-
-    def store_and_train(self, transition: Transition) -> dict[str, float]:
-        self.replay.add(transition)
-        if len(self.replay) < self.train_start:
-            return {}
-        return self.agent.update(self.replay.sample(self.batch_size, self.rng))
+class StopRequested(Exception):
+    """Raised by an `on_step` hook: end the session after the primitive that just ran."""
 
 
 @dataclass
 class _Stage:
-    """Counters and hooks shared by both trainers."""
+    """Counters, persistence and resets shared by both trainers."""
 
+    name: str
     config: RunConfig
     task: TaskSpec
     cell: Cell
     run: RunDir | None
     rng: np.random.Generator
+    agent: ASRAgent
+    total: int
+    learner: Learner = field(init=False)
     step_count: int = 0
     episode: int = 0
     recent: deque = field(default_factory=deque)
+    request_scene: Callable[[str], None] | None = None  # the session's operator prompt
+
+    def __post_init__(self) -> None:
+        cfg = self.config.agent if self.name == "main" else self.config.support_agent
+        journal = None if self.run is None else ReplayJournal(self.run.replay_path(self.name))
+        self.learner = Learner(self.agent, ReplayMemory(pixels=self.cell.workspace.pixels),
+                               cfg.batch_size, self.config.train_start, self.rng, journal,
+                               self.config.background_training)
+
+    def counters(self) -> Counters:
+        return Counters(self.step_count, self.episode)
 
     def reset_scene(self, held_z_m: float | None) -> float:
         t0 = time.perf_counter()
-        RESETS[self.task.reset](self.task, self.cell, self.rng, held_z_m, self.episode)
+        RESETS[self.task.reset](self.task, self.cell, self.rng, held_z_m, self.episode,
+                                request_scene=self.request_scene)
         return time.perf_counter() - t0
 
-    def finish(self, record: StepRecord, stage: str, agent: ASRAgent, total: int) -> StepRecord:
+    def publish(self, event: StepEvent, on_step: OnStep | None) -> None:
+        """metrics.csv and the session state, a checkpoint when due, then the hook."""
         if self.run is not None:
-            self.run.append_metrics(record.as_row())
-            if self.step_count % self.config.checkpoint_every == 0 or self.step_count == total:
-                self.run.save_checkpoint(self.step_count, {"agent": agent.state_dict()}, stage)
-        return record
+            self.run.append_metrics(event.as_row())
+            due = self.step_count % self.config.checkpoint_every == 0 or self.step_count == self.total
+            if event.policy == self.name and due:
+                self.checkpoint()
+            self.run.save_session_state(self.name, self._session_state())
+        if on_step is not None:
+            on_step(event)
+
+    def checkpoint(self) -> None:
+        if self.run is not None:
+            self.learner.drain()
+            self.run.save_checkpoint(self.step_count, {"agent": self.agent.state_dict()},
+                                     self.name)
+
+    def _session_state(self) -> dict:
+        return {"step": self.step_count, "episode": self.episode,
+                "rng": self.rng.bit_generator.state,
+                "agent_rng": self.agent.rng.bit_generator.state,
+                "recent": [int(r) for r in self.recent]}
+
+    def restore(self) -> list[str]:
+        """Continue from the run directory: the latest good checkpoint, every journalled
+        transition, the counters and RNG state; then the updates the checkpoint missed."""
+        assert self.run is not None
+        warnings: list[str] = []
+        if self.run.checkpoint_files(self.name):
+            state, bad = self.run.load_latest_checkpoint(self.name)
+            warnings += bad
+            self.agent.load_state_dict(state["agent"])
+        assert self.learner.journal is not None
+        loaded = self.learner.journal.load_into(self.learner.replay)
+        if loaded.warning:
+            warnings.append(loaded.warning)
+        self.step_count, self.episode = loaded.counters.step, loaded.counters.episode
+        saved = self.run.load_session_state(self.name)
+        if saved is not None and saved.get("step") == self.step_count:
+            self.rng.bit_generator.state = saved["rng"]
+            self.agent.rng.bit_generator.state = saved["agent_rng"]
+            self.recent.extend(bool(r) for r in saved["recent"])
+            self.episode = max(self.episode, int(saved["episode"]))
+        elif loaded.transitions:
+            warnings.append(f"the saved session state does not match step {self.step_count} "
+                            "of the replay journal; exploration continues from the seed's RNG")
+        expected = max(0, loaded.transitions - self.config.train_start + 1)
+        self.learner.catch_up(expected - self.agent.updates)
+        return warnings
 
     def rolling(self, success: bool) -> float:
         self.recent.append(success)
@@ -118,89 +138,121 @@ class _Stage:
         """Success of the recent episodes' main picks."""
         return sum(self.recent) / max(len(self.recent), 1)
 
+    def event(self, policy: str, step: Step, reward: float, success: bool, epsilon: float,
+              main_value: float, losses: dict[str, float], compute_s: float,
+              motion_s: float, rolling: float, sigma: float) -> StepEvent:
+        d = step.decision
+        return StepEvent(self.step_count, self.episode, self.name, policy, step.primitive.value,
+                         d.pixel, d.rotation_bin, reward, success, d.explored, epsilon, d.value,
+                         main_value, sigma, losses, compute_s * 1e3, motion_s * 1e3, rolling,
+                         step.result.fault, step.before.heightmap, d.q1_map, d.q2)
 
-def _record(stage: _Stage, policy: str, step: Step, reward: float, success: bool,
-            epsilon: float, main_value: float, losses: dict[str, float], compute_s: float,
-            motion_s: float, rolling: float) -> StepRecord:
-    d = step.decision
-    return StepRecord(stage.step_count, stage.episode, policy, step.primitive.value, d.pixel,
-                      d.rotation_bin, reward, success, d.explored, epsilon, d.value, main_value,
-                      stage.task.sigma, losses, compute_s * 1e3, motion_s * 1e3, rolling,
-                      step.result.fault)
 
-
-class MainPolicyTrainer:
-    """Stage 1: the main picking policy, one pick per episode."""
-
-    def __init__(self, config: RunConfig, task: TaskSpec, cell: Cell, agent: ASRAgent,
-                 run: RunDir | None = None) -> None:
-        rng = np.random.default_rng(np.random.SeedSequence(config.seed).spawn(2)[1])
-        self.s = _Stage(config, task, cell, run, rng)
-        self.agent = agent
-        self.learner = _Learner(agent, ReplayMemory(pixels=cell.workspace.pixels),
-                                config.agent.batch_size, config.train_start, rng)
+class _Trainer:
+    s: _Stage
 
     @property
     def step_count(self) -> int:
         return self.s.step_count
 
     @property
-    def recent(self) -> deque:
-        return self.s.recent
+    def stage(self) -> str:
+        return self.s.name
+
+    @property
+    def learner(self) -> Learner:
+        return self.s.learner
 
     @property
     def replay(self) -> ReplayMemory:
-        return self.learner.replay
+        return self.s.learner.replay
 
     @property
     def cell(self) -> Cell:
         return self.s.cell
 
-    def step(self) -> StepRecord:
+    @property
+    def done(self) -> bool:
+        return self.s.step_count >= self.s.total
+
+    def set_request_scene(self, request: Callable[[str], None]) -> None:
+        self.s.request_scene = request
+
+    def restore(self) -> list[str]:
+        return self.s.restore()
+
+    def checkpoint(self) -> None:
+        self.s.checkpoint()
+
+    def close(self) -> None:
+        self.s.learner.close()
+
+
+class MainPolicyTrainer(_Trainer):
+    """Stage 1: the main picking policy, one pick per episode."""
+
+    def __init__(self, config: RunConfig, task: TaskSpec, cell: Cell, agent: ASRAgent,
+                 run: RunDir | None = None) -> None:
+        rng = np.random.default_rng(np.random.SeedSequence(config.seed).spawn(2)[1])
+        self.s = _Stage("main", config, task, cell, run, rng, agent, config.steps)
+        self.agent = agent
+
+    @property
+    def recent(self) -> deque:
+        return self.s.recent
+
+    def step(self, on_step: OnStep | None = None) -> StepEvent:
         s, cfg = self.s, self.s.config
         epsilon = cfg.epsilon(s.step_count)
         obs = observe(s.cell)
-        step = act(self.agent, s.task.main, obs, s.cell, s.cell.main_arm, epsilon)
+        step = act(self.agent, s.task.main, obs, s.cell, s.cell.main_arm, epsilon, s.learner)
         success = pick_succeeded(s.task.success, step.result, s.cell)
         reward = float(success)
         t0 = time.perf_counter()
-        losses = self.learner.store_and_train(Transition(
-            obs.heightmap, 0, step.decision.pixel, step.decision.rotation_bin, reward,
-            obs.heightmap, 0, True))
-        compute_s = step.compute_s + time.perf_counter() - t0
-        motion_s = step.result.motion_s + s.reset_scene(step.after.held_z_m)
         s.step_count += 1
         s.episode += 1
-        record = _record(s, "main", step, reward, success, epsilon, step.decision.value, losses,
-                         compute_s, motion_s, s.rolling(success))
-        return s.finish(record, "main", self.agent, cfg.steps)
+        s.learner.store(Transition(
+            obs.heightmap, 0, step.decision.pixel, step.decision.rotation_bin, reward,
+            obs.heightmap, 0, True), s.counters())
+        compute_s = step.compute_s + time.perf_counter() - t0
+        motion_s = step.result.motion_s + s.reset_scene(step.after.held_z_m)
+        event = s.event("main", step, reward, success, epsilon, step.decision.value,
+                        s.learner.last_losses, compute_s, motion_s, s.rolling(success),
+                        s.task.sigma)
+        s.publish(event, on_step)
+        return event
 
-    def train(self, on_step: Callable[[StepRecord], None] | None = None) -> None:
-        while self.s.step_count < self.s.config.steps:
-            record = self.step()
-            if on_step is not None:
-                on_step(record)
+    def relabel(self, step: int, episode: int, success: bool) -> str:
+        """An operator corrected a pick's label: its reward in replay changes."""
+        if not 1 <= step <= len(self.replay):
+            raise IndexError(f"no pick at step {step} in this session")
+        self.s.learner.set_reward(step - 1, float(success))  # one transition per step
+        return f"pick of step {step} relabelled as {'success' if success else 'failure'}"
+
+    def train(self, on_step: OnStep | None = None) -> None:
+        while not self.done:
+            self.step(on_step)
+        self.s.learner.drain()
 
 
-class SupportTrainer:
+class SupportTrainer(_Trainer):
     """Stage 2: the supporting policy, with the main policy frozen (greedy)."""
 
     def __init__(self, config: RunConfig, task: TaskSpec, cell: Cell, main: ASRAgent,
                  support: ASRAgent, run: RunDir | None = None) -> None:
         rng = np.random.default_rng(np.random.SeedSequence(config.seed).spawn(3)[2])
-        self.s = _Stage(config, task, cell, run, rng)
+        self.s = _Stage("support", config, task, cell, run, rng, support, config.support_steps)
         self.main = main
         self.support = support
-        self.learner = _Learner(support, ReplayMemory(pixels=cell.workspace.pixels),
-                                config.support_agent.batch_size, config.train_start, rng)
         self.selector = ThresholdSelector(task.sigma, config.max_support_episodes)
-
-    @property
-    def step_count(self) -> int:
-        return self.s.step_count
+        self._last: tuple[int, float] | None = None  # last supporting transition, its base reward
+        self._bonus_of: dict[int, tuple[int, float]] = {}  # episode -> that transition
 
     def main_value(self, obs: Observation) -> float:
         return self.main.value(obs.scene, 0)
+
+    def set_sigma(self, sigma: float) -> None:
+        self.selector = ThresholdSelector(sigma, self.selector.max_support_episodes)
 
     def _reward(self, before: Observation, after: Observation, v_before: float,
                 v_after: float, bonus: bool) -> float:
@@ -208,55 +260,45 @@ class SupportTrainer:
             return scene_change_reward(before.scene, after.scene)
         return value_reward(v_before, v_after, bonus, self.s.task.beta)
 
-    def episode(self, on_step: Callable[[StepRecord], None] | None = None) -> None:
+    def episode(self, on_step: OnStep | None = None) -> None:
         """Supporting episodes while the main policy is not confident, then its pick."""
         s, cfg, task = self.s, self.s.config, self.s.task
         s.episode += 1
         obs = observe(s.cell)
-        pending: Transition | None = None  # the last supporting step, awaiting a main bonus
         support_episodes = 0
-        while s.step_count < cfg.support_steps:
+        self._last = None
+        while not self.done:
             v = self.main_value(obs)
             if self.selector.choose(v, support_episodes) == "main":
                 break
             support_episodes += 1
-            if pending is not None:  # a new supporting episode: no main pick followed
-                self.learner.store_and_train(pending)
-                pending = None
-            obs, pending = self._support_episode(obs, v, on_step)
+            obs = self._support_episode(obs, v, on_step)
         else:
-            if pending is not None:
-                self.learner.store_and_train(pending)
             s.reset_scene(obs.held_z_m)
             return
         step = act(self.main, task.main, obs, s.cell, s.cell.main_arm, 0.0)
         success = pick_succeeded(task.success, step.result, s.cell)
-        if pending is not None:
-            bonus = task.bonus == "main-pick" and success and cfg.support_reward == "value"
-            self.learner.store_and_train(Transition(
-                pending.heightmap, pending.flag, pending.pixel, pending.rotation_bin,
-                pending.reward + (task.beta or 0.0) * bonus, pending.next_heightmap,
-                pending.next_flag, pending.done))
+        if self._last is not None and task.bonus == "main-pick" and success \
+                and cfg.support_reward == "value":
+            index, base = self._last
+            s.learner.set_reward(index, base + (task.beta or 0.0))
+        if self._last is not None:
+            self._bonus_of[s.episode] = self._last
+            self._bonus_of.pop(s.episode - 20, None)  # recent episodes only
         rolling = s.rolling(success)
         motion_s = step.result.motion_s + s.reset_scene(step.after.held_z_m)
-        # the frozen main policy's pick: a metrics row, not a supporting step
-        record = _record(s, "main", step, float(success), success, 0.0, v, {},
-                         step.compute_s, motion_s, rolling)
-        if s.run is not None:
-            s.run.append_metrics(record.as_row())
-        if on_step is not None:
-            on_step(record)
+        # the frozen main policy's pick: an event and a metrics row, not a supporting step
+        s.publish(s.event("main", step, float(success), success, 0.0, v, {}, step.compute_s,
+                          motion_s, rolling, self.selector.sigma), on_step)
 
-    def _support_episode(self, obs: Observation, v: float,
-                         on_step: Callable[[StepRecord], None] | None
-                         ) -> tuple[Observation, Transition | None]:
-        """Pre-primitive (retried while it fails) -> action. Returns the observation after
-        it and, for a main-pick bonus, the final transition still to be stored."""
+    def _support_episode(self, obs: Observation, v: float, on_step: OnStep | None) -> Observation:
+        """Pre-primitive (retried while it fails) -> action; returns the observation after."""
         s, cfg, task = self.s, self.s.config, self.s.task
         attempts = 0
         while True:
             epsilon = cfg.support_epsilon(s.step_count)
-            step = act(self.support, task.support, obs, s.cell, s.cell.support_arm, epsilon)
+            step = act(self.support, task.support, obs, s.cell, s.cell.support_arm, epsilon,
+                       s.learner)
             after = step.after
             v_after = self.main_value(after) if after.scene is not obs.scene else v
             bonus = (task.bonus == "support-pick" and step.primitive is Primitive.PICK
@@ -264,25 +306,32 @@ class SupportTrainer:
             reward = self._reward(obs, after, v, v_after, bonus)
             attempts += int(after.flag == 0)
             done = step.ends_sequence or (after.flag == 0 and attempts >= cfg.max_pre_attempts)
-            transition = Transition(obs.heightmap, obs.flag, step.decision.pixel,
-                                    step.decision.rotation_bin, reward, after.heightmap,
-                                    after.flag, done)
-            defer = done and task.bonus == "main-pick"
             t0 = time.perf_counter()
-            losses = {} if defer else self.learner.store_and_train(transition)
             s.step_count += 1
-            record = _record(s, "support", step, reward, bonus, epsilon, v, losses,
-                             step.compute_s + time.perf_counter() - t0, step.result.motion_s,
-                             s.rolling_rate())
-            s.finish(record, "support", self.support, cfg.support_steps)
-            if on_step is not None:
-                on_step(record)
+            index = s.learner.store(Transition(
+                obs.heightmap, obs.flag, step.decision.pixel, step.decision.rotation_bin,
+                reward, after.heightmap, after.flag, done), s.counters())
+            # the last transition of the episode gets the main pick's bonus when it lands
+            self._last = (index, reward) if done else None
+            event = s.event("support", step, reward, bonus, epsilon, v, s.learner.last_losses,
+                            step.compute_s + time.perf_counter() - t0, step.result.motion_s,
+                            s.rolling_rate(), self.selector.sigma)
+            s.publish(event, on_step)
             obs, v = after, v_after
-            if done:
-                return obs, transition if defer else None
-            if s.step_count >= cfg.support_steps:
-                return obs, None
+            if done or self.done:
+                return obs
 
-    def train(self, on_step: Callable[[StepRecord], None] | None = None) -> None:
-        while self.s.step_count < self.s.config.support_steps:
+    def relabel(self, step: int, episode: int, success: bool) -> str:
+        """A main pick's label, as its bonus on the supporting episode before it."""
+        if episode not in self._bonus_of or self.s.task.bonus != "main-pick":
+            raise IndexError(f"the main pick of episode {episode} gave no supporting "
+                             "transition a bonus")
+        index, base = self._bonus_of[episode]
+        self.s.learner.set_reward(index, base + (self.s.task.beta or 0.0) * success)
+        return (f"episode {episode}: main pick relabelled as "
+                f"{'success' if success else 'failure'} (supporting transition {index})")
+
+    def train(self, on_step: OnStep | None = None) -> None:
+        while not self.done:
             self.episode(on_step)
+        self.s.learner.drain()

@@ -52,7 +52,9 @@ class Batch:
 
 
 @dataclass(frozen=True)
-class _Stored:
+class StoredTransition:
+    """A transition as kept in memory and in the on-disk journal (heightmaps encoded)."""
+
     heightmap: bytes
     flag: int
     pixel: tuple[int, int]
@@ -72,30 +74,50 @@ class ReplayMemory:
     def __init__(self, pixels: int = 128, capacity: int = 100_000) -> None:
         self.pixels = pixels
         self.capacity = capacity
-        self._items: list[_Stored] = []
-        self._next = 0
-        self._last = -1
+        self._items: list[StoredTransition] = []
+        self.added = 0  # transitions ever added; transition i sits at i % capacity
 
     def __len__(self) -> int:
         return len(self._items)
 
-    def add(self, t: Transition) -> None:
-        item = _Stored(encode_heightmap(t.heightmap), int(t.flag), (int(t.pixel[0]), int(t.pixel[1])),
-                       int(t.rotation_bin), float(t.reward), encode_heightmap(t.next_heightmap),
-                       int(t.next_flag), bool(t.done), int(t.primitive))
+    @staticmethod
+    def encode(t: Transition) -> StoredTransition:
+        return StoredTransition(encode_heightmap(t.heightmap), int(t.flag),
+                                (int(t.pixel[0]), int(t.pixel[1])), int(t.rotation_bin),
+                                float(t.reward), encode_heightmap(t.next_heightmap),
+                                int(t.next_flag), bool(t.done), int(t.primitive))
+
+    def add(self, t: Transition) -> StoredTransition:
+        item = self.encode(t)
+        self.add_stored(item)
+        return item
+
+    def add_stored(self, item: StoredTransition) -> int:
+        """Appends (a ring buffer: the oldest is overwritten); returns the transition's index."""
         if len(self._items) < self.capacity:
-            self._last = len(self._items)
             self._items.append(item)
-        else:  # ring buffer: overwrite the oldest
-            self._last = self._next
-            self._items[self._next] = item
-            self._next = (self._next + 1) % self.capacity
+        else:
+            self._items[self.added % self.capacity] = item
+        self.added += 1
+        return self.added - 1
+
+    def set_reward(self, index: int, reward: float) -> None:
+        """Change an earlier transition's reward (a relabel, or a bonus that came later)."""
+        if not 0 <= index < self.added:
+            raise IndexError(f"no transition {index}; {self.added} were added")
+        if index < self.added - self.capacity:
+            return  # already overwritten by the ring buffer
+        pos = index % self.capacity
+        self._items[pos] = replace(self._items[pos], reward=float(reward))
 
     def relabel_last(self, reward: float) -> None:
         """An operator corrected the last success label."""
         if not self._items:
             raise IndexError("replay memory is empty")
-        self._items[self._last] = replace(self._items[self._last], reward=float(reward))
+        self.set_reward(self.added - 1, reward)
+
+    def reward_of(self, index: int) -> float:
+        return self._items[index % self.capacity].reward
 
     def bytes_per_transition(self) -> float:
         return sum(i.nbytes for i in self._items) / max(len(self._items), 1)

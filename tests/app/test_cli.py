@@ -93,7 +93,7 @@ def test_eval_names_a_corrupt_checkpoint_and_a_malformed_config(tmp_path, capsys
 
 def test_eval_on_a_placement_the_sim_does_not_know(tmp_path, capsys):
     assert main(["train", "block-pick", "--stage", "main", "--steps", "1",
-                 "--run-dir", str(tmp_path / "r")]) == 0
+                 "--run-dir", str(tmp_path / "r"), "--no-console"]) == 0
     capsys.readouterr()
     assert main(["eval", str(tmp_path / "r"), "--placement", "on-the-moon"]) == 1
     assert "unknown placement 'on-the-moon'" in capsys.readouterr().err
@@ -102,7 +102,7 @@ def test_eval_on_a_placement_the_sim_does_not_know(tmp_path, capsys):
 def test_targeted_pick_two_stages_end_to_end(tmp_path, capsys):
     run = tmp_path / "tp"
     assert main(["train", "targeted-pick", "--steps", "4", "--support-steps", "4",
-                 "--seed", "2", "--run-dir", str(run)]) == 0
+                 "--seed", "2", "--run-dir", str(run), "--no-console"]) == 0
     assert list((run / "checkpoints").glob("support_0000004.pt"))
     capsys.readouterr()
     assert main(["eval", str(run), "--episodes", "2", "--json"]) == 0

@@ -1,0 +1,164 @@
+"""What the supervisor publishes (one StepEvent per primitive, SessionEvents for the rest)
+and what it accepts back (Commands). The console and the recorder import only this module.
+
+The bus hands each subscriber its events on its own queue: `publish` never blocks and never
+runs a subscriber's code on the control loop's thread.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+
+class State(str, enum.Enum):
+    IDLE = "idle"
+    RUNNING = "running"
+    PAUSED = "paused"
+    AWAITING_OPERATOR = "awaiting-operator"
+    FAULTED = "faulted"
+    STOPPING = "stopping"
+    STOPPED = "stopped"
+
+
+@dataclass(frozen=True)
+class StepEvent:
+    """One primitive: what the terminal, metrics.csv, the console and the recording show."""
+
+    step: int
+    episode: int
+    stage: str  # "main" (stage 1) or "support" (stage 2; its main picks included)
+    policy: str  # which policy acted
+    primitive: str
+    pixel: tuple[int, int]
+    rotation_bin: int
+    reward: float
+    success: bool
+    explored: bool
+    epsilon: float
+    value: float  # the acting policy's max Q
+    main_value: float  # V^M(s) of the scene it acted on
+    sigma: float
+    losses: dict[str, float]
+    compute_ms: float  # action selection and the learner's hand-off: the critical path
+    motion_ms: float  # the primitive and the reset on the cell
+    rolling_success: float
+    fault: str | None
+    heightmap: np.ndarray | None = field(default=None, repr=False, compare=False)
+    q1_map: np.ndarray | None = field(default=None, repr=False, compare=False)
+    q2: np.ndarray | None = field(default=None, repr=False, compare=False)
+    wall_time: float = field(default_factory=time.time, compare=False)
+
+    def as_row(self) -> dict:
+        return {"step": self.step, "episode": self.episode, "policy": self.policy,
+                "primitive": self.primitive, "row": self.pixel[0], "col": self.pixel[1],
+                "rotation_bin": self.rotation_bin, "reward": round(self.reward, 5),
+                "success": int(self.success), "explored": int(self.explored),
+                "epsilon": round(self.epsilon, 4), "value": round(self.value, 4),
+                "main_value": round(self.main_value, 4), "sigma": self.sigma,
+                "loss_q1": round(self.losses.get("loss_q1", math.nan), 5),
+                "loss_q2": round(self.losses.get("loss_q2", math.nan), 5),
+                "compute_ms": round(self.compute_ms, 2), "motion_ms": round(self.motion_ms, 2),
+                "rolling_success": round(self.rolling_success, 4), "fault": self.fault or ""}
+
+
+@dataclass(frozen=True)
+class SessionEvent:
+    """Everything that is not a step: state changes, resets, prompts, faults, operator acts."""
+
+    kind: str  # "state" | "prompt" | "prompt-answered" | "reset" | "fault" | "operator" | "info"
+    text: str
+    step: int
+    state: State | None = None
+    wall_time: float = field(default_factory=time.time, compare=False)
+
+
+@dataclass(frozen=True)
+class Command:
+    """What an operator asks: from the console, the terminal (Ctrl-C) or the auto-operator."""
+
+    kind: str  # "start" | "pause" | "resume" | "stop" | "reset-done" | "relabel" | "sigma"
+    value: float | None = None  # relabel: 1 success / 0 failure; sigma: the new threshold
+    source: str = "console"
+    step: int | None = None  # relabel: the step and episode of the pick it corrects (the
+    episode: int | None = None  # one the operator saw; the loop may have moved on)
+
+    KINDS = ("start", "pause", "resume", "stop", "reset-done", "relabel", "sigma")
+
+    def __post_init__(self) -> None:
+        if self.kind not in self.KINDS:
+            raise ValueError(f"unknown command {self.kind!r}; one of: {', '.join(self.KINDS)}")
+
+
+Event = StepEvent | SessionEvent
+
+
+class EventBus:
+    """Fan-out to subscribers, each with a bounded queue drained by its own thread.
+
+    A subscriber that falls behind loses its oldest events (counted in `dropped`), never
+    slows the publisher. The recorder's queue is deep enough that this does not happen in
+    practice; the console keeps only the latest image anyway.
+    """
+
+    def __init__(self) -> None:
+        self._subs: list[_Subscriber] = []
+
+    def subscribe(self, handler: Callable[[Event], None], name: str,
+                  maxsize: int = 10_000) -> "_Subscriber":
+        sub = _Subscriber(handler, name, maxsize)
+        self._subs.append(sub)
+        sub.start()
+        return sub
+
+    def publish(self, event: Event) -> None:
+        for sub in self._subs:
+            sub.offer(event)
+
+    def close(self, timeout_s: float = 30.0) -> None:
+        """Deliver what is queued, then stop the subscriber threads."""
+        for sub in self._subs:
+            sub.finish(timeout_s)
+        self._subs.clear()
+
+
+class _Subscriber(threading.Thread):
+    _END = object()
+
+    def __init__(self, handler: Callable[[Event], None], name: str, maxsize: int) -> None:
+        super().__init__(name=f"events-{name}", daemon=True)
+        self.handler = handler
+        self.queue: queue.Queue = queue.Queue(maxsize)
+        self.dropped = 0
+        self.errors: list[str] = []
+
+    def offer(self, event: Event) -> None:
+        while True:
+            try:
+                self.queue.put_nowait(event)
+                return
+            except queue.Full:
+                try:
+                    self.queue.get_nowait()
+                    self.dropped += 1
+                except queue.Empty:
+                    pass
+
+    def run(self) -> None:
+        while (event := self.queue.get()) is not self._END:
+            try:
+                self.handler(event)
+            except Exception as exc:  # a broken subscriber must not take the session down
+                if len(self.errors) < 10:
+                    self.errors.append(f"{type(exc).__name__}: {exc}")
+
+    def finish(self, timeout_s: float) -> None:
+        self.queue.put(self._END)
+        self.join(timeout_s)

@@ -1,0 +1,279 @@
+"""The operator console (viser): a thin layer fed by the session's events.
+
+Subscribed to the EventBus, it only copies each event into its state (cheap, on the bus's
+thread); a render thread pushes images and plots to the browsers at most `max_hz` times a
+second, latest value wins. Buttons send Commands back through `send`. Served offline from
+the viser wheel, bound to 127.0.0.1 unless told otherwise.
+"""
+
+from __future__ import annotations
+
+import base64
+import contextlib
+import io
+import math
+import threading
+import time
+import wave
+from collections import deque
+from typing import Callable
+
+import numpy as np
+import viser
+import viser.uplot as uplot
+
+from app.events import Command, Event, SessionEvent, State, StepEvent
+from console.colours import colour_map
+
+HISTORY = 2000  # steps kept for the time-series plots
+
+
+def overlay(heightmap: np.ndarray, q1_map: np.ndarray | None, pixel: tuple[int, int] | None,
+            scale: int = 3, height_m: float = 0.2) -> np.ndarray:
+    """The heightmap in grey with the Q1 map blended over it and the chosen pixel marked:
+    an [H*scale, W*scale, 3] uint8 image (row = image row, as in the heightmap)."""
+    grey = np.clip(heightmap / height_m, 0, 1)[..., None] * 255 * np.ones(3)
+    img = grey if q1_map is None else 0.45 * grey + 0.55 * colour_map(q1_map)
+    img = np.repeat(np.repeat(img.astype(np.uint8), scale, 0), scale, 1)
+    if pixel is not None:
+        r, c = pixel[0] * scale + scale // 2, pixel[1] * scale + scale // 2
+        for dr, dc in ((0, 1), (1, 0)):  # a white cross with a black outline
+            for k in range(-7, 8):
+                rr, cc = r + dr * k, c + dc * k
+                if 0 <= rr < img.shape[0] and 0 <= cc < img.shape[1]:
+                    img[max(rr - 1, 0):rr + 2, max(cc - 1, 0):cc + 2] = (0, 0, 0)
+        for dr, dc in ((0, 1), (1, 0)):
+            for k in range(-6, 7):
+                rr, cc = r + dr * k, c + dc * k
+                if 0 <= rr < img.shape[0] and 0 <= cc < img.shape[1]:
+                    img[rr, cc] = (255, 255, 255)
+    return img
+
+
+def beep_wav(freq_hz: float = 880.0, seconds: float = 0.35, rate: int = 16000) -> bytes:
+    t = np.arange(int(seconds * rate)) / rate
+    samples = (0.4 * np.sin(2 * math.pi * freq_hz * t) * 32767).astype("<i2")
+    buf = io.BytesIO()
+    with wave.open(buf, "wb") as w:
+        w.setnchannels(1)
+        w.setsampwidth(2)
+        w.setframerate(rate)
+        w.writeframes(samples.tobytes())
+    return buf.getvalue()
+
+
+_BEEP = base64.b64encode(beep_wav()).decode()
+
+
+class Console:
+    def __init__(self, send: Callable[[Command], None], task: str, sigma: float,
+                 host: str = "127.0.0.1", port: int = 8080, max_hz: float = 10.0,
+                 pixels: int = 128, height_m: float = 0.2, cell_m: float = 0.4 / 128) -> None:
+        self.send = send
+        self.task = task
+        self.max_hz = max_hz
+        self.height_m = height_m
+        self.cell_m = cell_m
+        with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own banner anyway
+            self.server = viser.ViserServer(host=host, port=port, label="symrl-robot",
+                                            verbose=False)
+        self.port = self.server.get_port()  # viser moves to the next port when this one is busy
+        self.host = host
+        self._lock = threading.Lock()
+        self._latest: StepEvent | None = None
+        self._latest_support: StepEvent | None = None
+        self._latest_main: StepEvent | None = None
+        self._history: deque[StepEvent] = deque(maxlen=HISTORY)
+        self._dirty = threading.Event()
+        self._closed = threading.Event()
+        self.renders = 0
+        self.state = State.IDLE
+        self._modal = None
+        self._build(sigma, pixels)
+        self._thread = threading.Thread(target=self._render_loop, name="console-render",
+                                        daemon=True)
+        self._thread.start()
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.host}:{self.port}"
+
+    # -- layout ----------------------------------------------------------------------------------
+    def _build(self, sigma: float, pixels: int) -> None:
+        gui = self.server.gui
+        gui.configure_theme(control_width="large", dark_mode=False)
+        self.status = gui.add_markdown(self._status_text(None))
+        self.banner = gui.add_markdown("", visible=False)
+        with gui.add_folder("Session"):
+            self.buttons = {}
+            for kind, label, colour in (("start", "Start", "green"), ("pause", "Pause", "yellow"),
+                                        ("resume", "Resume", "green"), ("stop", "Stop", "red")):
+                b = gui.add_button(label, color=colour)
+                b.on_click(lambda _e, k=kind: self.send(Command(k)))
+                self.buttons[kind] = b
+            ok = gui.add_button("Last pick: success", hint="relabel it in the replay memory")
+            ok.on_click(lambda _e: self._relabel(1.0))
+            bad = gui.add_button("Last pick: failure", hint="relabel it in the replay memory")
+            bad.on_click(lambda _e: self._relabel(0.0))
+            self.sigma = gui.add_slider("sigma", 0.0, 1.0, 0.05, sigma,
+                                        hint="the main policy acts while V^M >= sigma")
+            apply = gui.add_button("Apply sigma")
+            apply.on_click(lambda _e: self.send(Command("sigma", float(self.sigma.value))))
+        blank = np.zeros((pixels * 3, pixels * 3, 3), np.uint8)
+        with gui.add_folder("Policy"):
+            self.qmap = gui.add_image(blank, label="heightmap + Q1 (acting policy)", format="png")
+            self.q2 = gui.add_uplot(
+                (np.arange(16, dtype=np.float64), np.zeros(16)),
+                (uplot.Series(label="rotation bin"), uplot.Series(label="Q2", stroke="#1f77b4",
+                                                                  width=2)),
+                title="Q2 over the 16 rotations", scales={"x": uplot.Scale(time=False)},
+                aspect=2.0)
+            self.support_map = gui.add_image(blank, label="supporting policy Q1 (when it acts)",
+                                             format="png")
+        with gui.add_folder("Progress"):
+            empty = (np.zeros(1), np.zeros(1), np.zeros(1), np.full(1, np.nan))
+            self.values = gui.add_uplot(
+                empty, (uplot.Series(label="step"),
+                        uplot.Series(label="V^M", stroke="#1f77b4", width=2),
+                        uplot.Series(label="sigma", stroke="#d62728", dash=(6, 4)),
+                        uplot.Series(label="support acted", stroke="#ff7f0e", width=0,
+                                     points={"show": True, "size": 6})),
+                title="V^M against sigma", scales={"x": uplot.Scale(time=False)}, aspect=2.0)
+            self.rates = gui.add_uplot(
+                (np.zeros(1), np.zeros(1), np.zeros(1)),
+                (uplot.Series(label="step"),
+                 uplot.Series(label="rolling success", stroke="#2ca02c", width=2),
+                 uplot.Series(label="epsilon", stroke="#7f7f7f")),
+                title="success rate, epsilon", scales={"x": uplot.Scale(time=False)}, aspect=2.0)
+            self.losses = gui.add_uplot(
+                (np.zeros(1), np.full(1, np.nan), np.full(1, np.nan)),
+                (uplot.Series(label="step"), uplot.Series(label="loss Q1", stroke="#9467bd"),
+                 uplot.Series(label="loss Q2", stroke="#8c564b")),
+                title="losses", scales={"x": uplot.Scale(time=False)}, aspect=2.0)
+            self.timings = gui.add_markdown("")
+        self.server.scene.set_up_direction("+z")
+
+    def _relabel(self, reward: float) -> None:
+        with self._lock:
+            last = self._latest_main
+        if last is not None:  # the pick the operator saw, even if the loop moved on
+            self.send(Command("relabel", reward, step=last.step, episode=last.episode))
+
+    # -- events (bus thread): copy and mark dirty ------------------------------------------------
+    def __call__(self, event: Event) -> None:
+        if isinstance(event, StepEvent):
+            with self._lock:
+                self._latest = event
+                if event.policy == "support":
+                    self._latest_support = event
+                else:
+                    self._latest_main = event
+                self._history.append(event)
+            self._dirty.set()
+        else:
+            self._on_session_event(event)
+
+    def _on_session_event(self, e: SessionEvent) -> None:
+        if e.state is not None:
+            self.state = e.state
+        if e.kind == "prompt" and e.state is State.AWAITING_OPERATOR:
+            self._open_prompt(e.text)
+        elif e.kind == "prompt-answered":
+            self._close_prompt()
+        if e.kind == "fault":
+            self.banner.content = (f"**Fault:** {e.text}  \nClear the cause at the cell, then "
+                                   "press **Resume** to retry, or **Stop** to end the session.")
+            self.banner.visible = True
+        elif e.state is not None and e.state is not State.FAULTED:
+            self.banner.visible = False
+        with self._lock:
+            latest = self._latest
+        self.status.content = self._status_text(latest, e.text)
+
+    def _open_prompt(self, instruction: str) -> None:
+        self._close_prompt()
+        modal = self.server.gui.add_modal("Reset the scene")
+        with modal:
+            self.server.gui.add_markdown(f"**{instruction}**  \nThen press confirm. Unanswered, "
+                                         "the session pauses.")
+            self.server.gui.add_html(f'<audio autoplay src="data:audio/wav;base64,{_BEEP}">'
+                                     "</audio>")
+            confirm = self.server.gui.add_button("Scene is ready: confirm", color="green")
+            confirm.on_click(lambda _e: self.send(Command("reset-done")))
+        self._modal = modal
+
+    def _close_prompt(self) -> None:
+        if self._modal is not None:
+            self._modal.close()
+            self._modal = None
+
+    def _status_text(self, e: StepEvent | None, note: str = "") -> str:
+        head = f"### symrl-robot · {self.task}\n**state: {self.state.value}**"
+        if e is not None:
+            head += (f" · stage {e.stage} · step {e.step} · episode {e.episode} · "
+                     f"{e.policy} acted ({e.primitive})")
+        return head + (f"  \n{note}" if note else "")
+
+    # -- rendering (own thread, <= max_hz) ------------------------------------------------------
+    def _render_loop(self) -> None:
+        period = 1.0 / self.max_hz
+        while not self._closed.is_set():
+            if not self._dirty.wait(timeout=0.5):
+                continue
+            t0 = time.monotonic()
+            self._dirty.clear()
+            try:
+                self._render()
+            except Exception:  # a browser that went away mid-update; the next render retries
+                pass
+            self.renders += 1
+            time.sleep(max(0.0, period - (time.monotonic() - t0)))
+
+    def _render(self) -> None:
+        with self._lock:
+            e, sup, hist = self._latest, self._latest_support, list(self._history)
+        if e is None:
+            return
+        if e.heightmap is not None:
+            self.qmap.image = overlay(e.heightmap, e.q1_map, e.pixel, height_m=self.height_m)
+            self.qmap.label = f"heightmap + Q1 ({e.policy} policy, {e.primitive})"
+            self._point_cloud(e.heightmap)
+        if e.q2 is not None and e.q2.size > 1:
+            self.q2.data = (np.arange(e.q2.size, dtype=np.float64), e.q2.astype(np.float64))
+        if sup is not None and sup.heightmap is not None:
+            self.support_map.image = overlay(sup.heightmap, sup.q1_map, sup.pixel,
+                                             height_m=self.height_m)
+        steps = np.arange(len(hist), dtype=np.float64)
+        v = np.array([h.main_value for h in hist])
+        acted = np.array([h.main_value if h.policy == "support" else np.nan for h in hist])
+        self.values.data = (steps, v, np.array([h.sigma for h in hist]), acted)
+        self.rates.data = (steps, np.array([h.rolling_success for h in hist]),
+                           np.array([h.epsilon for h in hist]))
+        self.losses.data = (steps, np.array([h.losses.get("loss_q1", np.nan) for h in hist]),
+                            np.array([h.losses.get("loss_q2", np.nan) for h in hist]))
+        recent = hist[-50:]
+        self.timings.content = (
+            f"rolling success **{e.rolling_success:.2f}** · epsilon {e.epsilon:.2f} · "
+            f"V^M {e.main_value:.2f} vs sigma {e.sigma:.2f}  \n"
+            f"compute {np.median([h.compute_ms for h in recent]):.0f} ms · motion "
+            f"{np.median([h.motion_ms for h in recent]):.0f} ms (medians of the last "
+            f"{len(recent)} steps)")
+        self.status.content = self._status_text(e)
+
+    def _point_cloud(self, heightmap: np.ndarray, stride: int = 2) -> None:
+        hm = heightmap[::stride, ::stride]
+        rows, cols = np.indices(hm.shape)
+        n = hm.shape[0]
+        half = n * stride * self.cell_m / 2
+        pts = np.stack([rows.ravel() * stride * self.cell_m - half,
+                        cols.ravel() * stride * self.cell_m - half, hm.ravel()], 1)
+        colours = colour_map(hm.ravel()[None, :], 0.0, 0.1)[0]
+        self.server.scene.add_point_cloud("/workspace", pts.astype(np.float32), colours,
+                                          point_size=self.cell_m * stride)
+
+    def close(self) -> None:
+        self._closed.set()
+        self._dirty.set()
+        self._thread.join(timeout=5)
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.server.stop()
