@@ -95,7 +95,7 @@ class Recorder:
         rec.log("timing/compute_ms", rr.Scalars(e.compute_ms))
         rec.log("timing/motion_ms", rr.Scalars(e.motion_ms))
         rec.log("step", rr.AnyValues(
-            step=e.step, episode=e.episode, stage=e.stage, policy=e.policy,
+            stage_step=e.step, episode=e.episode, stage=e.stage, policy=e.policy,
             primitive=e.primitive, row=e.pixel[0], col=e.pixel[1],
             rotation_bin=e.rotation_bin, reward=e.reward, success=e.success,
             explored=e.explored, value=e.value, main_value=e.main_value, sigma=e.sigma,

@@ -29,7 +29,7 @@ HISTORY = 2000  # steps kept for the time-series plots
 
 
 def overlay(heightmap: np.ndarray, q1_map: np.ndarray | None, pixel: tuple[int, int] | None,
-            scale: int = 3, height_m: float = 0.2) -> np.ndarray:
+            scale: int = 2, height_m: float = 0.2) -> np.ndarray:
     """The heightmap in grey with the Q1 map blended over it and the chosen pixel marked:
     an [H*scale, W*scale, 3] uint8 image (row = image row, as in the heightmap)."""
     grey = np.clip(heightmap / height_m, 0, 1)[..., None] * 255 * np.ones(3)
@@ -83,10 +83,17 @@ class Console:
         self._latest: StepEvent | None = None
         self._latest_support: StepEvent | None = None
         self._latest_main: StepEvent | None = None
-        self._history: deque[StepEvent] = deque(maxlen=HISTORY)
+        self._history: deque[tuple[int, StepEvent]] = deque(maxlen=HISTORY)
         self._dirty = threading.Event()
         self._closed = threading.Event()
         self.renders = 0
+        # The 3D view is the browser's costliest update (WebGL; software-rendered on a
+        # headless box it took a whole core at 3 Hz): the point cloud follows every 5 s.
+        self.cloud_period_s = 5.0
+        self._cloud_at = -1e9
+        self.plot_period_s = 1.0  # time series: once a second is plenty
+        self._plots_at = -1e9
+        self._published = 0
         self.state = State.IDLE
         self._modal = None
         self._build(sigma, pixels)
@@ -119,7 +126,7 @@ class Console:
                                         hint="the main policy acts while V^M >= sigma")
             apply = gui.add_button("Apply sigma")
             apply.on_click(lambda _e: self.send(Command("sigma", float(self.sigma.value))))
-        blank = np.zeros((pixels * 3, pixels * 3, 3), np.uint8)
+        blank = np.zeros((pixels * 2, pixels * 2, 3), np.uint8)
         with gui.add_folder("Policy"):
             self.qmap = gui.add_image(blank, label="heightmap + Q1 (acting policy)", format="png")
             self.q2 = gui.add_uplot(
@@ -168,7 +175,8 @@ class Console:
                     self._latest_support = event
                 else:
                     self._latest_main = event
-                self._history.append(event)
+                self._published += 1
+                self._history.append((self._published, event))
             self._dirty.set()
         else:
             self._on_session_event(event)
@@ -237,13 +245,23 @@ class Console:
         if e.heightmap is not None:
             self.qmap.image = overlay(e.heightmap, e.q1_map, e.pixel, height_m=self.height_m)
             self.qmap.label = f"heightmap + Q1 ({e.policy} policy, {e.primitive})"
-            self._point_cloud(e.heightmap)
+            if time.monotonic() - self._cloud_at >= self.cloud_period_s:
+                self._point_cloud(e.heightmap)
+                self._cloud_at = time.monotonic()
         if e.q2 is not None and e.q2.size > 1:
             self.q2.data = (np.arange(e.q2.size, dtype=np.float64), e.q2.astype(np.float64))
         if sup is not None and sup.heightmap is not None:
             self.support_map.image = overlay(sup.heightmap, sup.q1_map, sup.pixel,
                                              height_m=self.height_m)
-        steps = np.arange(len(hist), dtype=np.float64)
+        if time.monotonic() - self._plots_at >= self.plot_period_s:
+            self._plots_at = time.monotonic()
+            self._plots(hist)
+        self.status.content = self._status_text(e)
+
+    def _plots(self, hist: list[tuple[int, StepEvent]]) -> None:
+        steps = np.array([n for n, _ in hist], dtype=np.float64)
+        hist = [h for _, h in hist]
+        e = hist[-1]
         v = np.array([h.main_value for h in hist])
         acted = np.array([h.main_value if h.policy == "support" else np.nan for h in hist])
         self.values.data = (steps, v, np.array([h.sigma for h in hist]), acted)
@@ -258,9 +276,8 @@ class Console:
             f"compute {np.median([h.compute_ms for h in recent]):.0f} ms · motion "
             f"{np.median([h.motion_ms for h in recent]):.0f} ms (medians of the last "
             f"{len(recent)} steps)")
-        self.status.content = self._status_text(e)
 
-    def _point_cloud(self, heightmap: np.ndarray, stride: int = 2) -> None:
+    def _point_cloud(self, heightmap: np.ndarray, stride: int = 4) -> None:
         hm = heightmap[::stride, ::stride]
         rows, cols = np.indices(hm.shape)
         n = hm.shape[0]

@@ -70,6 +70,13 @@ def test_train_then_eval_end_to_end(tmp_path):
     (["train", "block-pick", "--stage", "support"], 1, "--stage support needs --main-from"),
     (["train", "block-pick", "--support-reward", "joy"], 1, "unknown support reward 'joy'"),
     (["calibrate-sigma", "/nonexistent/run"], 1, "not a run directory"),
+    (["train", "block-pick", "--resume"], 1, "--resume needs --run-dir DIR"),
+    (["train", "block-pick", "--resume", "--run-dir", "/nonexistent/run"], 1,
+     "/nonexistent/run does not exist; nothing to resume"),
+    (["train", "block-pick", "--operator", "robot"], 1, "unknown operator 'robot'"),
+    (["train", "block-pick", "--operator", "console", "--no-console"], 1,
+     "--operator console needs the console"),
+    (["review", "/nonexistent/run"], 1, "not a run directory"),
 ])
 def test_bad_input_is_one_line_and_non_zero(capsys, argv, code, needle):
     assert main(argv) == code
@@ -108,3 +115,50 @@ def test_targeted_pick_two_stages_end_to_end(tmp_path, capsys):
     assert main(["eval", str(run), "--episodes", "2", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert set(result) >= {"M-Equi", "M-S-Equi"} and result["task"] == "targeted-pick"
+
+
+def test_review_summarises_the_recording_and_serves_the_web_viewer(tmp_path, capsys):
+    import socket
+    import time
+    import urllib.request
+
+    run = tmp_path / "r"
+    assert main(["train", "block-pick", "--stage", "main", "--steps", "3", "--seed", "1",
+                 "--run-dir", str(run), "--no-console"]) == 0
+    capsys.readouterr()
+    assert main(["review", str(run), "--no-open"]) == 0
+    text = capsys.readouterr().out
+    assert "session.rrd" in text and "│ steps" in text and " 3 " in text.split("│ steps")[1][:30]
+    (run / "session.rrd").unlink()
+    assert main(["review", str(run), "--no-open"]) == 1
+    assert "has no session.rrd" in capsys.readouterr().err
+    assert main(["train", "block-pick", "--stage", "main", "--steps", "4", "--run-dir", str(run),
+                 "--no-console", "--resume"]) == 0
+    assert "continuing at step 3 with 3 stored transitions" in capsys.readouterr().out
+    ports = []
+    for _ in range(2):  # free ports for the web viewer and its data stream
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            ports.append(s.getsockname()[1])
+    port = ports[0]
+    exe = Path(sys.executable).with_name("symrl-robot")
+    proc = subprocess.Popen([str(exe), "review", str(run), "--web", "--port", str(port),
+                             "--grpc-port", str(ports[1])],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        for _ in range(300):
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=1) as r:
+                    assert r.status == 200 and b"Rerun" in r.read()
+                break
+            except OSError:
+                time.sleep(0.1)
+        else:
+            raise AssertionError("the web viewer did not answer")
+    finally:
+        proc.terminate()
+        proc.wait(20)
+    import psutil  # the viewer went with it: no orphan left serving
+    assert not [p for p in psutil.process_iter(["cmdline"])
+                if str(port) in " ".join(p.info["cmdline"] or []) and "rerun" in
+                " ".join(p.info["cmdline"] or [])]

@@ -1,0 +1,107 @@
+"""The operator console in a real headless browser (Debian chromium driven by playwright;
+no downloaded browser): it loads offline, the Q-map follows the steps, confirm answers a reset
+prompt, pause stops the steps, stop ends the session."""
+
+import dataclasses
+import os
+import shutil
+import threading
+
+import pytest
+
+from app.backends import make_cell
+from app.events import EventBus, State, StepEvent
+from app.runs import RunConfig, RunDir
+from app.session import Session, SessionOptions
+from app.supervisor import MainPolicyTrainer
+from app.tasks import get_task
+from learning.agent import ASRAgent
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+REQUIRED = os.environ.get("SYMRL_REQUIRE_BROWSER") == "1"  # CI: a missing browser fails
+try:
+    from playwright.sync_api import sync_playwright
+except ImportError:  # pragma: no cover
+    sync_playwright = None
+
+pytestmark = pytest.mark.skipif(
+    not REQUIRED and (sync_playwright is None or not os.path.exists(CHROMIUM)),
+    reason="needs playwright and Debian's chromium (apt install chromium)")
+
+ARGS = ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+        "--disable-component-update", "--no-first-run"]
+
+
+def _wait(predicate, timeout_s=60.0):
+    done = threading.Event()
+    for _ in range(int(timeout_s / 0.05)):
+        if predicate():
+            return
+        done.wait(0.05)
+    raise AssertionError("condition not reached in time")
+
+
+def test_console_drives_a_session(workspace, tmp_path):
+    from console.server import Console
+
+    spec = dataclasses.replace(get_task("targeted-pick"), scene_every=3)
+    config = RunConfig(task=spec.name, seed=8, steps=200, stages=("main",), train_start=2)
+    run = RunDir.create(tmp_path / "run", config)
+    cell = make_cell("sim", workspace, spec, 8)
+    trainer = MainPolicyTrainer(config, spec, cell, ASRAgent(config.agent, seed=8), run)
+    bus = EventBus()
+    session = Session(cell, [trainer], bus, SessionOptions(operator="console", interactive=True))
+    console = Console(session.send, spec.name, spec.sigma, port=8765)
+    bus.subscribe(console, "console", maxsize=256)
+    steps = []
+    bus.subscribe(lambda e: steps.append(e) if isinstance(e, StepEvent) else None, "count")
+    thread = threading.Thread(target=session.run, daemon=True)
+    hosts = set()
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_page()
+            page.on("request", lambda r: hosts.add(r.url.split("/")[2] if "://" in r.url
+                                                    and not r.url.startswith(("data:", "blob:"))
+                                                    else "local"))
+            page.goto(console.url)
+            page.get_by_text("state:").first.wait_for(timeout=30_000)
+            thread.start()
+
+            def qmap_src():
+                return page.eval_on_selector_all(
+                    "img", "els => els.filter(e => e.src.startsWith('blob:')).map(e => e.src)")
+
+            # episode 3 asks the operator for a fresh scene: the modal blocks the supervisor
+            confirm = page.get_by_role("button", name="Scene is ready: confirm")
+            confirm.wait_for(timeout=60_000)
+            page.get_by_text("bury the target").first.wait_for()
+            assert session.state is State.AWAITING_OPERATOR
+            held = len(steps)
+            thread.join(0.5)
+            assert len(steps) == held
+            _wait(lambda: len(qmap_src()) >= 1)
+            at_prompt = qmap_src()
+            confirm.click()
+            _wait(lambda: len(steps) > held + 1)
+            _wait(lambda: qmap_src() != at_prompt)  # the Q-map image follows the steps
+            page.get_by_role("button", name="Pause").click()
+            _wait(lambda: session.state is State.PAUSED)
+            paused_at = len(steps)
+            thread.join(1.0)
+            assert len(steps) == paused_at and thread.is_alive()
+            page.get_by_text("state: paused").first.wait_for(timeout=10_000)
+            page.get_by_role("button", name="Stop").click()
+            thread.join(60)
+            assert not thread.is_alive() and session.state is State.STOPPED
+            browser.close()
+    finally:
+        if thread.is_alive():
+            from app.events import Command
+            session.send(Command("stop"))
+            thread.join(60)
+        bus.close()
+        console.close()
+        cell.close()
+    assert hosts <= {f"127.0.0.1:{console.port}", "local"}, hosts  # nothing from the network
+    assert console.renders <= len(steps) + 5
