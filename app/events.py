@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import enum
 import math
+import os
 import queue
 import threading
 import time
@@ -129,6 +130,16 @@ class EventBus:
         self._subs.clear()
 
 
+def lower_thread_priority(increment: int = 10) -> None:
+    """Nice the calling thread (Linux: a thread is a schedulable task): on two shared cores
+    the console and the recorder then take only the CPU the loop and the learner leave."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(),
+                       os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) + increment)
+    except (AttributeError, OSError):  # not Linux: the threads keep the process's priority
+        pass
+
+
 class _Subscriber(threading.Thread):
     _END = object()
 
@@ -152,6 +163,7 @@ class _Subscriber(threading.Thread):
                     pass
 
     def run(self) -> None:
+        lower_thread_priority()
         while (event := self.queue.get()) is not self._END:
             try:
                 self.handler(event)

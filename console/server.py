@@ -22,7 +22,7 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
-from app.events import Command, Event, SessionEvent, State, StepEvent
+from app.events import Command, Event, SessionEvent, State, StepEvent, lower_thread_priority
 from console.colours import colour_map
 
 HISTORY = 2000  # steps kept for the time-series plots
@@ -224,6 +224,7 @@ class Console:
 
     # -- rendering (own thread, <= max_hz) ------------------------------------------------------
     def _render_loop(self) -> None:
+        lower_thread_priority()
         period = 1.0 / self.max_hz
         while not self._closed.is_set():
             if not self._dirty.wait(timeout=0.5):
