@@ -24,7 +24,21 @@ def _sim(workspace: Workspace, task: TaskSpec, seed: int, options: dict[str, Any
                                         main_reach_limited=task.main_reach_limited, **options))
 
 
-BACKENDS: dict[str, Callable[[Workspace, TaskSpec, int, dict[str, Any]], Cell]] = {"sim": _sim}
+def _ur5e(workspace: Workspace, task: TaskSpec, seed: int, options: dict[str, Any]) -> Cell:
+    from robot.cell_file import load_cell_file
+    from robot.ur5e.cell import UR5eCell
+
+    unknown = set(options) - {"cell_file"}
+    if unknown:
+        raise RobotError(f"the ur5e backend has no option(s) {', '.join(sorted(unknown))}")
+    if "cell_file" not in options:
+        raise RobotError("the ur5e backend needs --cell cell.toml (see cell.example.toml)")
+    # the cell file's workspace box (in the robot base frame) replaces the default one
+    return UR5eCell(load_cell_file(options["cell_file"]))
+
+
+BACKENDS: dict[str, Callable[[Workspace, TaskSpec, int, dict[str, Any]], Cell]] = {
+    "sim": _sim, "ur5e": _ur5e}
 
 
 def make_cell(name: str, workspace: Workspace, task: TaskSpec, seed: int,

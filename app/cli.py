@@ -100,10 +100,24 @@ def _main_source(run: RunDir, config: RunConfig) -> RunDir:
     return RunDir.open(Path(config.main_from)) if config.main_from else run
 
 
-def _new_run(spec, backend, stage, steps, support_steps, main_from, support_reward, seed,
-             run_dir) -> RunDir:
+def _backend_options(backend: str, cell: Optional[Path]) -> dict:
     if backend not in BACKENDS:
         raise RobotError(f"unknown backend {backend!r}; choose one of: {', '.join(BACKENDS)}")
+    if backend == "sim":
+        if cell is not None:
+            raise RobotError("--cell is for a real cell (--backend ur5e)")
+        return {}
+    if cell is None:
+        raise RobotError(f"--backend {backend} needs --cell cell.toml (see cell.example.toml)")
+    from robot.cell_file import load_cell_file
+
+    load_cell_file(cell)  # every bad field named now, before anything connects or moves
+    return {"cell_file": str(cell.resolve())}
+
+
+def _new_run(spec, backend, stage, steps, support_steps, main_from, support_reward, seed,
+             run_dir, cell=None) -> RunDir:
+    options = _backend_options(backend, cell)
     stages = {"all": STAGES, "main": ("main",), "support": ("support",)}.get(stage)
     if stages is None:
         raise RunError(f"unknown stage {stage!r}; choose one of: all, main, support")
@@ -123,6 +137,7 @@ def _new_run(spec, backend, stage, steps, support_steps, main_from, support_rewa
         main_run.load_latest_checkpoint("main")  # fail now, before anything moves
     config = RunConfig(task=spec.name, backend=backend, seed=seed, stages=stages, steps=steps,
                        support_steps=support_steps, support_reward=support_reward,
+                       backend_options=options,
                        main_from=None if main_from is None else str(main_from.resolve()),
                        agent=agent_config(spec.main),
                        support_agent=agent_config(spec.support, SUPPORT_GAMMA))
@@ -145,6 +160,7 @@ def _open_for_resume(spec, run_dir: Optional[Path]) -> RunDir:
 def train(
     task: str = typer.Argument(..., help=f"one of: {', '.join(TASKS)}"),
     backend: str = typer.Option("sim", help=f"one of: {', '.join(BACKENDS)}"),
+    cell: Optional[Path] = typer.Option(None, help="the real cell's file (--backend ur5e)"),
     stage: str = typer.Option("all", help="all (main, then support) | main | support"),
     steps: int = typer.Option(1500, min=1, help="stage 1: main-policy picks"),
     support_steps: int = typer.Option(300, min=1, help="stage 2: supporting primitives"),
@@ -183,7 +199,7 @@ def train(
         run = _open_for_resume(spec, run_dir)
     else:
         run = _new_run(spec, backend, stage, steps, support_steps, main_from, support_reward,
-                       seed, run_dir)
+                       seed, run_dir, cell)
     config = run.config()
     _torch_one_thread()
     cell = make_cell(config.backend, Workspace(), spec, config.seed, config.backend_options)

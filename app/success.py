@@ -35,11 +35,15 @@ class ColourFilter:
 
 
 def pick_succeeded(success: str, result: PrimitiveResult, cell: Cell,
-                   colour: ColourFilter = ColourFilter()) -> bool:
+                   colour: ColourFilter | None = None) -> bool:
     if not result.object_detected:
         return False
     if success == "gripper":
         return True
     if success == "target-colour":
+        if colour is None:  # the cell's calibrated thresholds, where it has them
+            own = cell.colour_thresholds
+            colour = ColourFilter() if own is None else ColourFilter(
+                own.channel, own.min_value, own.dominance, own.min_fraction)
         return colour.present(cell.side_camera.capture())
     raise ValueError(f"unknown success check {success!r}")

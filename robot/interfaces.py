@@ -121,6 +121,7 @@ class Cell(ABC):
     gripper: Gripper
     depth_camera: DepthCamera
     side_camera: SideCamera
+    colour_thresholds = None  # the target's colour (cell file); None: the default filter
 
     def heightmap(self) -> np.ndarray:
         """The one projection path: camera cloud -> workspace crop -> orthographic heightmap."""

@@ -61,7 +61,7 @@ def test_train_then_eval_end_to_end(tmp_path):
 
 @pytest.mark.parametrize("argv,code,needle", [
     (["train", "block-stack"], 1, "unknown task 'block-stack'; choose one of: block-pick, block-push"),
-    (["train", "block-pick", "--backend", "ur3"], 1, "unknown backend 'ur3'; choose one of: sim"),
+    (["train", "block-pick", "--backend", "ur3"], 1, "unknown backend 'ur3'; choose one of: sim, ur5e"),
     (["train", "block-pick", "--steps", "0"], 2, "--steps"),
     (["train", "block-pick", "--steps", "many"], 2, "--steps"),
     (["train", "block-pick", "--frobnicate"], 2, "No such option"),

@@ -1,0 +1,216 @@
+"""The UR5e through ur_rtde's control, receive and dashboard interfaces (injected, so tests
+pass fakes that behave like them).
+
+Every move is started asynchronously and watched: ur_rtde returns False (it does not raise)
+on a protective stop, so each result is checked, the safety state polled, and every wait has
+a timeout; `abort()` (any thread) stops the motion. Safety in layers: the HAL refuses NaN and
+out-of-box targets before anything moves (robot/interfaces.py), a z floor above the table,
+then the controller's own `isPoseWithinSafetyLimits`. A protective stop is waited out (> 5 s:
+the dashboard refuses an earlier unlock), unlocked through the dashboard, the control script
+re-uploaded and the move retried; more than `max_protective_stops` in the window faults.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from typing import Any, Callable
+
+import numpy as np
+
+from robot.cell_file import ArmSettings
+from robot.interfaces import Arm
+from robot.types import Pose, Primitive, PrimitiveResult, RobotError, WorkspaceError
+from robot.ur5e.poses import from_ur, to_ur
+from robot.ur5e.robotiq import RobotiqGripper
+from robot.workspace import Workspace
+
+SAFETY_NORMAL, SAFETY_REDUCED, SAFETY_PROTECTIVE_STOP = 1, 2, 3
+Z_FLOOR_M = 0.002  # fingertips never commanded below 2 mm above the table
+CONTACT_FORCE_N = 15.0  # |Fz| that ends a guarded descent
+AT_TARGET_M = 0.003
+PREGRASP_WIDTH_M = 0.085
+
+
+class ProtectiveStop(RobotError):
+    """Too many protective stops: a person must look at the cell."""
+
+
+class MotionAborted(RobotError):
+    """A stop was requested while the arm moved."""
+
+
+class UR5eArm(Arm):
+    def __init__(self, workspace: Workspace, settings: ArmSettings, table_z_m: float,
+                 control: Any, receive: Any, dashboard: Any, gripper: RobotiqGripper,
+                 clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        super().__init__(workspace)
+        self.s = settings
+        self.table_z_m = table_z_m
+        self.control, self.receive, self.dashboard = control, receive, dashboard
+        self.gripper = gripper
+        self.clock, self.sleep = clock, sleep
+        self.stops: deque[float] = deque()
+        self._abort = threading.Event()
+        self._pre: Primitive | None = None
+        self.control.setTcp(list(settings.tcp))
+        self.control.setPayload(settings.payload_kg, list(settings.payload_cog_m))
+
+    # -- motion ---------------------------------------------------------------------------------
+    def abort(self) -> None:
+        """From any thread: stop the current motion (the primitive then raises MotionAborted)."""
+        self._abort.set()
+
+    def _target(self, pose: Pose) -> list[float]:
+        if not pose.is_finite():
+            raise WorkspaceError(f"refused pose with a non-finite value: {pose}")
+        if pose.z_m < Z_FLOOR_M:
+            pose = Pose(pose.x_m, pose.y_m, Z_FLOOR_M, pose.yaw_rad)
+        target = to_ur(pose, self.table_z_m)
+        if not self.control.isPoseWithinSafetyLimits(target):
+            raise WorkspaceError(f"refused pose outside the robot's safety limits: {pose}")
+        return target
+
+    def _move(self, target: list[float], guard_force_n: float | None = None) -> bool:
+        """moveL to a UR pose; True when a force guard ended it early (contact)."""
+        while True:
+            if self._abort.is_set():
+                raise MotionAborted("stop requested: the arm was not moved")
+            started = self.control.moveL(target, self.s.speed_mps, self.s.accel_mps2, True)
+            outcome = self._watch(target, guard_force_n) if started else "refused"
+            if outcome in ("arrived", "contact"):
+                return outcome == "contact"
+            if self._protective_stopped():
+                self._recover()
+                continue  # retry the move
+            mode = self.receive.getSafetyMode()
+            raise RobotError(f"the controller did not run the move (safety mode {mode}); "
+                             "check the teach pendant")
+
+    def _watch(self, target: list[float], guard_force_n: float | None) -> str:
+        deadline = self.clock() + self.s.move_timeout_s
+        while True:
+            if self._abort.is_set():
+                self.control.stopL(2.0)
+                raise MotionAborted("stop requested: motion aborted")
+            if self._protective_stopped():
+                return "stopped"
+            if guard_force_n is not None and \
+                    abs(self.receive.getActualTCPForce()[2]) > guard_force_n:
+                self.control.stopL(2.0)
+                return "contact"
+            if self.control.getAsyncOperationProgress() < 0:  # no motion running
+                reached = np.linalg.norm(np.subtract(self.receive.getActualTCPPose()[:3],
+                                                     target[:3])) < AT_TARGET_M
+                return "arrived" if reached else "stopped"
+            if self.clock() > deadline:
+                self.control.stopL(2.0)
+                raise RobotError(f"a move did not finish within {self.s.move_timeout_s:.0f} s; "
+                                 "the arm was stopped")
+            self.sleep(0.008)
+
+    def _protective_stopped(self) -> bool:
+        return bool(self.receive.isProtectiveStopped()) or \
+            self.receive.getSafetyMode() == SAFETY_PROTECTIVE_STOP
+
+    def _recover(self) -> None:
+        now = self.clock()
+        self.stops.append(now)
+        while self.stops and now - self.stops[0] > self.s.protective_stop_window_s:
+            self.stops.popleft()
+        if len(self.stops) > self.s.max_protective_stops:
+            raise ProtectiveStop(f"{len(self.stops)} protective stops in "
+                                 f"{self.s.protective_stop_window_s:.0f} s: check the cell for "
+                                 "collisions and the payload setting, then resume")
+        self.sleep(self.s.protective_stop_wait_s)  # the dashboard refuses an unlock < 5 s
+        self.dashboard.closeSafetyPopup()
+        self.dashboard.unlockProtectiveStop()
+        if self._protective_stopped():
+            raise ProtectiveStop("the protective stop could not be unlocked from the "
+                                 "dashboard; clear it on the teach pendant, then resume")
+        if not self.control.reuploadScript():
+            raise RobotError("could not re-upload the RTDE control script after a protective "
+                             "stop; is the robot in remote control?")
+
+    def _above(self, pose: Pose) -> Pose:
+        return Pose(pose.x_m, pose.y_m, pose.z_m + self.s.approach_m, pose.yaw_rad)
+
+    # -- the HAL --------------------------------------------------------------------------------
+    def home(self) -> PrimitiveResult:
+        t0 = time.perf_counter()
+        self._abort.clear()
+        tcp = self.tcp_pose()
+        if tcp.z_m < self.s.approach_m:  # straight up first, clear of the objects
+            self._move(self._target(Pose(tcp.x_m, tcp.y_m, self.s.approach_m, tcp.yaw_rad)))
+        self._move(list(self.s.home_pose))
+        self._pre = None
+        return PrimitiveResult(Primitive.PICK, completed=True,
+                               gripper_width_m=self.gripper.width_m(),
+                               motion_s=time.perf_counter() - t0)
+
+    def tcp_pose(self) -> Pose:
+        return from_ur(self.receive.getActualTCPPose(), self.table_z_m)
+
+    def _result(self, primitive: Primitive, t0: float, **kw) -> PrimitiveResult:
+        return PrimitiveResult(primitive, completed=kw.pop("completed", True),
+                               gripper_width_m=self.gripper.width_m(),
+                               motion_s=time.perf_counter() - t0, **kw)
+
+    def _pick(self, pose: Pose) -> PrimitiveResult:
+        t0 = time.perf_counter()
+        target, above = self._target(pose), self._target(self._above(pose))
+        self.gripper.move(PREGRASP_WIDTH_M)
+        self._move(above)
+        contact = self._move(target, CONTACT_FORCE_N)
+        closed_on_object = self.gripper.close_jaws() in (1, 2)
+        self._move(above)
+        held = closed_on_object and self.gripper.object_detected()  # re-checked after lifting
+        self.home()
+        return self._result(Primitive.PICK, t0, contact=contact, object_detected=held)
+
+    def _place(self, pose: Pose) -> PrimitiveResult:
+        t0 = time.perf_counter()
+        target, above = self._target(pose), self._target(self._above(pose))
+        self._move(above)
+        contact = self._move(target, CONTACT_FORCE_N)
+        self.gripper.move(PREGRASP_WIDTH_M)
+        self._move(above)
+        self.home()
+        return self._result(Primitive.PLACE, t0, contact=contact)
+
+    def _pre_contact(self, primitive: Primitive, pose: Pose) -> PrimitiveResult:
+        t0 = time.perf_counter()
+        target, above = self._target(pose), self._target(self._above(pose))
+        self.gripper.close_jaws()
+        self._move(above)
+        contact = self._move(target, CONTACT_FORCE_N)
+        self._pre = primitive
+        return self._result(primitive, t0, contact=contact)
+
+    def _lateral(self, primitive: Primitive, needs: Primitive, pose: Pose,
+                 press_m: float) -> PrimitiveResult:
+        t0 = time.perf_counter()
+        if self._pre is not needs:
+            return PrimitiveResult(primitive, completed=False,
+                                   fault=f"{primitive.value} needs a {needs.value} first")
+        tcp = self.tcp_pose()
+        self._move(self._target(Pose(pose.x_m, pose.y_m, max(tcp.z_m - press_m, 0.0),
+                                     tcp.yaw_rad)))
+        self._pre = None
+        self.home()
+        return self._result(primitive, t0)
+
+    def _pre_push(self, pose: Pose) -> PrimitiveResult:
+        return self._pre_contact(Primitive.PRE_PUSH, pose)
+
+    def _push(self, pose: Pose) -> PrimitiveResult:
+        return self._lateral(Primitive.PUSH, Primitive.PRE_PUSH, pose, 0.0)
+
+    def _pre_drag(self, pose: Pose) -> PrimitiveResult:
+        return self._pre_contact(Primitive.PRE_DRAG, pose)
+
+    def _drag(self, pose: Pose) -> PrimitiveResult:
+        return self._lateral(Primitive.DRAG, Primitive.PRE_DRAG, pose, 0.004)
+

@@ -1,0 +1,113 @@
+"""The Zivid 2+ M130 (top-down depth) and the OpenCV side camera.
+
+Zivid's Python package compiles against Zivid's native SDK, so it is imported only when the
+camera is opened, and a missing SDK is one message saying what to install. A capture is an
+H x W x 3 cloud in millimetres with NaN where nothing was measured: it becomes metres, loses
+its NaNs, goes through the hand-eye transform (camera -> robot base) and down to the table
+(the HAL's z), then through robot/'s one projection to the heightmap.
+"""
+
+from __future__ import annotations
+
+import importlib
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from robot.cell_file import DepthCameraSettings, SideCameraSettings
+from robot.interfaces import DepthCamera, SideCamera
+from robot.types import RobotError
+
+
+class CameraError(RobotError):
+    """A camera that is missing, not answering or returning nothing usable."""
+
+
+def import_zivid():
+    try:
+        return importlib.import_module("zivid")
+    except ImportError:
+        raise CameraError("the Zivid camera needs Zivid's native SDK and its Python package: "
+                          "install the SDK from zivid.com/downloads, then `pip install zivid`"
+                          ) from None
+
+
+def cloud_to_base(xyz_mm: np.ndarray, hand_eye: np.ndarray, table_z_m: float) -> np.ndarray:
+    """H x W x 3 millimetres (camera frame, NaN = no data) -> N x 3 metres, HAL frame."""
+    pts = np.asarray(xyz_mm, dtype=np.float64).reshape(-1, 3) / 1000.0
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    base = pts @ hand_eye[:3, :3].T + hand_eye[:3, 3]
+    base[:, 2] -= table_z_m
+    return base
+
+
+class ZividCamera(DepthCamera):
+    def __init__(self, settings: DepthCameraSettings, table_z_m: float) -> None:
+        self.settings = settings
+        self.table_z_m = table_z_m
+        zivid = import_zivid()
+        if not Path(settings.settings_file).is_file():
+            raise CameraError(f"Zivid settings file {settings.settings_file} not found")
+        self.app = zivid.Application()
+        try:
+            self.camera = self.app.connect_camera(serial_number=settings.serial)
+        except RuntimeError as exc:
+            raise CameraError(f"no Zivid camera {settings.serial} answered ({exc}); check its "
+                              "power, network and serial number") from None
+        self.capture_settings = zivid.Settings.load(str(settings.settings_file))
+
+    def capture_xyz_mm(self) -> np.ndarray:
+        try:
+            frame = self.camera.capture_2d_3d(self.capture_settings)
+        except RuntimeError as exc:
+            raise CameraError(f"the Zivid capture failed ({exc}); camera timeout or "
+                              "disconnected") from None
+        return frame.point_cloud().copy_data("xyz")
+
+    def capture_points(self) -> np.ndarray:
+        points = cloud_to_base(self.capture_xyz_mm(), self.settings.hand_eye, self.table_z_m)
+        if len(points) == 0:
+            raise CameraError("the Zivid capture holds no valid point; check the lens and "
+                              "the settings file's exposure")
+        return points
+
+    def close(self) -> None:
+        self.camera = None
+        self.app = None
+
+
+class OpenCVSideCamera(SideCamera):
+    """cv2.VideoCapture on a device index or a URL / file; RGB out."""
+
+    def __init__(self, settings: SideCameraSettings,
+                 open_capture: Callable[[Any], Any] | None = None) -> None:
+        import cv2
+
+        self.cv2 = cv2
+        self.settings = settings
+        self.capture_device = (open_capture or cv2.VideoCapture)(settings.device)
+        if not self.capture_device.isOpened():
+            raise CameraError(f"the side camera {settings.device!r} did not open; check the "
+                              "device index or URL in the cell file")
+        self.capture_device.set(cv2.CAP_PROP_FRAME_WIDTH, settings.width)
+        self.capture_device.set(cv2.CAP_PROP_FRAME_HEIGHT, settings.height)
+
+    def capture(self) -> np.ndarray:
+        result: dict[str, Any] = {}
+
+        def read() -> None:
+            result["frame"] = self.capture_device.read()
+        reader = threading.Thread(target=read, daemon=True)  # a hung device must not hang us
+        reader.start()
+        reader.join(self.settings.timeout_s)
+        ok, frame = result.get("frame", (False, None))
+        if not ok or frame is None:
+            raise CameraError(f"the side camera {self.settings.device!r} gave no frame within "
+                              f"{self.settings.timeout_s:.1f} s")
+        return self.cv2.cvtColor(frame, self.cv2.COLOR_BGR2RGB)
+
+    def close(self) -> None:
+        self.capture_device.release()

@@ -1,0 +1,100 @@
+"""The real cell behind the HAL: one UR5e for both policies and the resets."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from robot.cell_file import CellFile
+from robot.interfaces import Cell
+from robot.types import RobotError
+from robot.ur5e.arm import UR5eArm
+from robot.ur5e.cameras import OpenCVSideCamera, ZividCamera
+from robot.ur5e.robotiq import RobotiqGripper
+from robot.workspace import Workspace
+
+
+@dataclass
+class RTDE:
+    control: Any
+    receive: Any
+    dashboard: Any
+
+
+def connect_rtde(ip: str) -> RTDE:
+    """ur_rtde's three interfaces; a controller that does not answer is one clear error."""
+    try:
+        import dashboard_client
+        import rtde_control
+        import rtde_receive
+    except ImportError:
+        raise RobotError("the UR5e backend needs ur_rtde: pip install 'symrl-robot[hardware]'"
+                         ) from None
+    try:
+        receive = rtde_receive.RTDEReceiveInterface(ip)
+        control = rtde_control.RTDEControlInterface(ip)
+        dashboard = dashboard_client.DashboardClient(ip)
+        dashboard.connect()
+    except RuntimeError as exc:
+        raise RobotError(f"no UR controller answered at {ip} ({exc}); check the cable, the IP "
+                         "in the cell file and that the robot is in remote control") from None
+    return RTDE(control, receive, dashboard)
+
+
+# Seams for tests: fakes that speak like the real interfaces replace these.
+CONNECT_RTDE: Callable[[str], RTDE] = connect_rtde
+
+
+class UR5eCell(Cell):
+    def __init__(self, cell_file: CellFile, connect: Callable[[str], RTDE] | None = None,
+                 open_side_capture: Callable[[Any], Any] | None = None) -> None:
+        self.file = cell_file
+        ws = cell_file.workspace
+        # The HAL's z is the height above the table (as in the heightmap); the arm and the
+        # camera add / remove the table's height in the base frame.
+        self.workspace = Workspace(center_x_m=ws.center_x_m, center_y_m=ws.center_y_m)
+        self.colour_thresholds = cell_file.colour
+        self.scene_hook: Callable[[str], None] | None = None  # tests: the plant builds a scene
+        self._closers: list[Callable[[], None]] = []
+        try:
+            g = cell_file.gripper
+            self.gripper = RobotiqGripper(g.host, g.port, g.speed, g.force, g.timeout_s)
+            self.gripper.connect()
+            self._closers.append(self.gripper.close)
+            self.gripper.activate()
+            self.rtde = (connect or CONNECT_RTDE)(cell_file.arm.ip)
+            self._closers.append(self._disconnect_rtde)
+            arm = UR5eArm(self.workspace, cell_file.arm, ws.table_z_m, self.rtde.control,
+                          self.rtde.receive, self.rtde.dashboard, self.gripper)
+            self.main_arm = self.support_arm = arm
+            self.depth_camera = ZividCamera(cell_file.depth_camera, ws.table_z_m)
+            self._closers.append(self.depth_camera.close)
+            self.side_camera = OpenCVSideCamera(cell_file.side_camera, open_side_capture)
+            self._closers.append(self.side_camera.close)
+            arm.home()
+        except BaseException:
+            self.close()
+            raise
+
+    def request_scene(self, instruction: str) -> None:
+        # A person set the scene up and confirmed in the console (app/session.py).
+        if self.scene_hook is not None:
+            self.scene_hook(instruction)
+
+    def _disconnect_rtde(self) -> None:
+        for part in (self.rtde.control, self.rtde.receive):
+            try:
+                part.disconnect()
+            except Exception:
+                pass
+        try:
+            self.rtde.dashboard.disconnect()
+        except Exception:
+            pass
+
+    def close(self) -> None:
+        while self._closers:
+            try:
+                self._closers.pop()()
+            except Exception:
+                pass

@@ -1,0 +1,285 @@
+"""The real cell's backend against protocol-level fakes: the cell file, the Robotiq socket,
+ur_rtde-like interfaces (protective stops, a stop storm, an unreachable controller), Zivid
+clouds through the hand-eye transform and the one projection, the OpenCV side camera."""
+
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from robot.cell_file import CellFileError, load_cell_file
+from robot.types import Pose, RobotError, WorkspaceError
+from robot.ur5e.arm import MotionAborted, ProtectiveStop, UR5eArm
+from robot.ur5e.cameras import CameraError, OpenCVSideCamera, ZividCamera, cloud_to_base
+from robot.ur5e.poses import from_ur, to_ur
+from robot.ur5e.robotiq import GripperError, RobotiqGripper
+from robot.workspace import Workspace
+from tests.fakes.plant import (FakeClock, FakeRobotiqServer, Robot, fake_zivid_module,
+                               rtde_fakes)
+
+REPO = Path(__file__).resolve().parents[2]
+HAND_EYE = np.array([[0.0, -1.0, 0.0, 0.50], [-1.0, 0.0, 0.0, 0.00], [0.0, 0.0, -1.0, 1.10],
+                     [0.0, 0.0, 0.0, 1.0]])  # camera 1.1 m above the base, looking down
+
+
+def write_cell(tmp_path, **changes) -> Path:
+    """cell.example.toml with an inline hand-eye, the fake gripper's port and `changes`
+    ("section.key": value, or None to delete the line)."""
+    text = (REPO / "cell.example.toml").read_text()
+    text = text.replace('hand_eye = "hand_eye.npy"',
+                        "hand_eye = " + str([list(map(float, r)) for r in HAND_EYE]))
+    (tmp_path / "zivid_settings.yml").write_text("__version__: 1\n")
+    lines, section = [], None
+    for line in text.splitlines():  # replace or delete the keys that are there
+        s = line.strip()
+        if s.startswith("["):
+            section = s.split("]")[0][1:]
+        key = s.split("=")[0].strip() if "=" in s and not s.startswith("#") else None
+        if key and f"{section}.{key}" in changes:
+            value = changes.pop(f"{section}.{key}")
+            if value is None:
+                continue
+            line = f"{key} = {value}"
+        lines.append(line)
+    for full, value in changes.items():  # add the others after their section's header
+        section, key = full.split(".", 1)
+        at = lines.index(next(l for l in lines if l.startswith(f"[{section}]")))
+        lines.insert(at + 1, f"{key} = {value}")
+    path = tmp_path / "cell.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+# -- the cell file ------------------------------------------------------------------------------
+def test_the_example_cell_file_loads(tmp_path):
+    cell = load_cell_file(write_cell(tmp_path))
+    assert cell.arm.ip == "192.168.1.10" and cell.gripper.host == "192.168.1.10"
+    assert cell.arm.speed_mps == 0.10 and cell.gripper.port == 63352
+    assert np.allclose(cell.depth_camera.hand_eye, HAND_EYE) and cell.side_camera.device == 0
+    assert cell.depth_camera.settings_file == (tmp_path / "zivid_settings.yml").resolve()
+
+
+@pytest.mark.parametrize("changes,needles", [
+    ({"robot.ip": None}, ["[robot] ip is missing"]),
+    ({"robot.speed_mps": 2.0, "gripper.force": 300},
+     ["[robot] speed_mps must be within [0.005, 0.5] (got 2.0)",
+      "[gripper] force must be within [0, 255] (got 300)"]),
+    ({"robot.home_pose": "[0.1, 0.2]"}, ["[robot] home_pose must be a list of 6 finite numbers"]),
+    ({"depth_camera.hand_eye": "[[1, 0], [0, 1]]"},
+     ["[depth_camera] hand_eye must be a finite 4 x 4 matrix"]),
+    ({"depth_camera.hand_eye": str([[2.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])},
+     ["[depth_camera] hand_eye is not a rigid transform"]),
+    ({"side_camera.device": "true"}, ["[side_camera] device must be a device index or a URL"]),
+    ({"workspace.table_z_m": None, "robot.max_protective_stops": 0.5},
+     ["[workspace] table_z_m is missing", "[robot] max_protective_stops must be an integer"]),
+])
+def test_bad_cell_files_name_every_bad_field(tmp_path, changes, needles):
+    with pytest.raises(CellFileError) as err:
+        load_cell_file(write_cell(tmp_path, **changes))
+    message = str(err.value)
+    assert all(n in message for n in needles), message
+    assert "\n" not in message
+
+
+def test_unreadable_cell_files(tmp_path):
+    with pytest.raises(CellFileError, match="not found"):
+        load_cell_file(tmp_path / "nope.toml")
+    (tmp_path / "bad.toml").write_text("[robot\nip=")
+    with pytest.raises(CellFileError, match="is not valid TOML"):
+        load_cell_file(tmp_path / "bad.toml")
+
+
+# -- poses ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize("yaw", [0.0, 0.7, -1.2, math.pi / 2])
+def test_ur_pose_round_trip_points_the_tool_down(yaw):
+    pose = Pose(0.45, -0.1, 0.03, yaw)
+    ur = to_ur(pose, table_z_m=0.12)
+    assert ur[2] == pytest.approx(0.15)
+    back = from_ur(ur, 0.12)
+    assert (back.x_m, back.y_m, back.z_m) == pytest.approx((0.45, -0.1, 0.03))
+    assert math.remainder(back.yaw_rad - yaw, 2 * math.pi) == pytest.approx(0.0, abs=1e-9)
+
+
+# -- Robotiq socket -----------------------------------------------------------------------------
+@pytest.fixture
+def robotiq():
+    server = FakeRobotiqServer(object_width_m=0.05)
+    yield server
+    server.close()
+
+
+def test_gripper_activates_closes_on_an_object_and_reports_it(robotiq):
+    g = RobotiqGripper("127.0.0.1", robotiq.port, timeout_s=2.0)
+    g.activate()
+    assert robotiq.commands[:2] == ["GET STA", "SET ACT 1"]
+    assert g.move(0.14) == 3 and g.width_m() == pytest.approx(0.14)
+    assert g.close_jaws() == 2 and g.object_detected()
+    assert g.width_m() == pytest.approx(0.05, abs=0.001)
+    assert "SET POS 255 SPE 255 FOR 100" in robotiq.commands
+    g.close()
+
+
+def test_gripper_timeouts_and_reconnects(robotiq):
+    g = RobotiqGripper("127.0.0.1", robotiq.port, timeout_s=0.3)
+    g.activate()
+    robotiq.drop_after = len(robotiq.commands) + 1  # the next command's connection drops
+    assert g.close_jaws() == 2  # re-connected once and carried on
+    robotiq.delay_s = 0.6
+    t0 = time.monotonic()
+    with pytest.raises(GripperError, match="did not answer 'GET OBJ' within 0.3 s"):
+        g.object_detected()
+    assert time.monotonic() - t0 < 2.0
+    robotiq.delay_s = 0.0
+    robotiq.close()
+    g.close()
+    with pytest.raises(GripperError, match="no Robotiq gripper at 127.0.0.1"):
+        RobotiqGripper("127.0.0.1", robotiq.port, timeout_s=0.5).connect()
+
+
+# -- the arm with fake ur_rtde interfaces --------------------------------------------------------
+def _arm(tmp_path, robot, gripper_server, **changes):
+    cell = load_cell_file(write_cell(tmp_path, **changes))
+    gripper = RobotiqGripper("127.0.0.1", gripper_server.port, timeout_s=2.0)
+    gripper.activate()
+    rtde = rtde_fakes(robot)
+    arm = UR5eArm(Workspace(), cell.arm, 0.0, rtde.control, rtde.receive, rtde.dashboard,
+                  gripper, clock=robot.clock, sleep=robot.clock.sleep)
+    return arm, rtde
+
+
+def test_nan_and_out_of_box_poses_are_refused_before_anything_moves(tmp_path, robotiq):
+    robot = Robot(plant=None)
+    arm, rtde = _arm(tmp_path, robot, robotiq)
+    for pose in (Pose(math.nan, 0.0, 0.05), Pose(0.5, 0.0, math.inf), Pose(0.95, 0.0, 0.05),
+                 Pose(0.5, 0.0, 0.5)):
+        with pytest.raises(WorkspaceError, match="refused pose"):
+            arm.pick(pose)
+    robot.unsafe_above_z_m = 0.05  # the controller's own limits refuse the approach point
+    with pytest.raises(WorkspaceError, match="safety limits"):
+        arm.pre_push(Pose(0.5, 0.0, 0.01))
+    assert robot.moves == 0
+
+
+def test_pick_with_an_object_that_slips_after_the_lift(tmp_path, robotiq):
+    robot = Robot(plant=None)
+    arm, rtde = _arm(tmp_path, robot, robotiq)
+    held = arm.pick(Pose(0.5, 0.0, 0.02, 0.3))
+    assert held.completed and held.object_detected
+    assert robot.tcp[:3] == pytest.approx([0.18, 0.0, 0.35])  # back home
+    robotiq.slip_after_gets = 0  # the next OBJ query (the re-check after lifting) sees it gone
+    robotiq.obj = 3
+    slipped = arm.pick(Pose(0.5, 0.0, 0.02, 0.3))
+    assert slipped.completed and not slipped.object_detected
+
+
+def test_a_protective_stop_mid_push_is_waited_out_unlocked_and_retried(tmp_path, robotiq):
+    robot = Robot(plant=None)
+    arm, rtde = _arm(tmp_path, robot, robotiq)
+    arm.pre_push(Pose(0.5, 0.0, 0.01))
+    robot.stop_on_moves = {robot.moves + 1}  # the push itself hits something
+    result = arm.push(Pose(0.55, 0.05, 0.01))
+    assert result.completed
+    assert robot.unlocks == 1 and robot.reuploads == 1 and robot.refused_unlocks == 0
+    assert max(robot.clock.slept) >= 5.0  # the dashboard refuses an unlock within 5 s
+    assert robot.tcp[:3] == pytest.approx([0.18, 0.0, 0.35])
+
+
+def test_a_stop_storm_faults_the_session(tmp_path, robotiq):
+    robot = Robot(plant=None)
+    arm, rtde = _arm(tmp_path, robot, robotiq)
+    robot.stop_on_moves = set(range(1, 1000))
+    with pytest.raises(ProtectiveStop, match="11 protective stops in 600 s"):
+        arm.place(Pose(0.5, 0.0, 0.05))
+    assert robot.unlocks == 10
+
+
+def test_an_abort_stops_the_motion(tmp_path, robotiq):
+    robot = Robot(plant=None)
+    arm, rtde = _arm(tmp_path, robot, robotiq)
+    arm.abort()
+    with pytest.raises(MotionAborted):
+        arm.pick(Pose(0.5, 0.0, 0.02))
+    assert robot.moves == 0
+    arm.home()  # homing clears the abort
+    assert robot.moves == 1
+
+
+def test_the_real_ur_rtde_path_fails_fast_where_nothing_listens():
+    from robot.ur5e.cell import connect_rtde
+
+    t0 = time.monotonic()
+    with pytest.raises(RobotError, match="no UR controller answered at 127.0.0.1"):
+        connect_rtde("127.0.0.1")
+    assert time.monotonic() - t0 < 10.0
+
+
+# -- cameras -----------------------------------------------------------------------------------
+def _box_cloud_mm(hand_eye, table_z_m=0.0):
+    """A 4 cm cube on the table at (0.55, 0.05) and the table around it, seen by the camera."""
+    xs, ys = np.meshgrid(np.linspace(0.31, 0.69, 240), np.linspace(-0.19, 0.19, 240))
+    zs = table_z_m + np.where((abs(xs - 0.55) < 0.02) & (abs(ys - 0.05) < 0.02), 0.04, 0.0)
+    base = np.stack([xs, ys, zs], -1).reshape(-1, 3)
+    inv = np.linalg.inv(hand_eye)
+    cam = (base @ inv[:3, :3].T + inv[:3, 3]) * 1000.0
+    cam[::13] = np.nan
+    return cam.reshape(240, 240, 3)
+
+
+def test_zivid_clouds_go_through_the_hand_eye_and_the_one_projection(tmp_path, monkeypatch):
+    cloud = _box_cloud_mm(HAND_EYE)
+    monkeypatch.setitem(sys.modules, "zivid", fake_zivid_module(lambda: cloud))
+    settings = load_cell_file(write_cell(tmp_path)).depth_camera
+    camera = ZividCamera(settings, table_z_m=0.0)
+    points = camera.capture_points()
+    assert np.all(np.isfinite(points)) and len(points) < 240 * 240
+    ws = Workspace()
+    hm = ws.heightmap_from_points(points)
+    r, c = ws.world_to_pixel(0.55, 0.05)
+    assert hm[r, c] == pytest.approx(0.04, abs=1e-6)
+    assert np.median(hm) == pytest.approx(0.0, abs=1e-6)
+    assert (hm > 0.02).sum() == pytest.approx((0.04 / (ws.size_m / ws.pixels)) ** 2, rel=0.25)
+    # a table 12 cm up in the base frame: the HAL's z is still the height above it
+    raised = cloud_to_base(_box_cloud_mm(HAND_EYE, table_z_m=0.12), HAND_EYE, table_z_m=0.12)
+    assert raised[:, 2].min() == pytest.approx(0.0, abs=1e-9)
+    assert raised[:, 2].max() == pytest.approx(0.04)
+
+
+def test_zivid_without_its_sdk_says_what_to_install(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "zivid", None)  # import zivid -> ImportError
+    settings = load_cell_file(write_cell(tmp_path)).depth_camera
+    with pytest.raises(CameraError, match="needs Zivid's native SDK"):
+        ZividCamera(settings, 0.0)
+    monkeypatch.setitem(sys.modules, "zivid", fake_zivid_module(lambda: None, fail_connect=True))
+    with pytest.raises(CameraError, match="no Zivid camera 2340ABCD answered"):
+        ZividCamera(settings, 0.0)
+
+
+def test_side_camera_through_opencv_and_the_cell_colour(tmp_path):
+    import cv2
+
+    from app.success import pick_succeeded
+    from robot.types import Primitive, PrimitiveResult
+
+    red = np.zeros((48, 64, 3), np.uint8)
+    red[10:30, 10:40] = (20, 20, 200)  # BGR: a red target in the gripper
+    for i in range(3):
+        cv2.imwrite(str(tmp_path / f"side_{i}.png"), red)
+    settings = load_cell_file(write_cell(
+        tmp_path, **{"side_camera.device": f'"{tmp_path}/side_%d.png"'})).side_camera
+    cam = OpenCVSideCamera(settings)
+    image = cam.capture()
+    assert image.shape == (48, 64, 3) and tuple(image[20, 20]) == (200, 20, 20)  # RGB
+
+    class _Cell:
+        side_camera = cam
+        colour_thresholds = load_cell_file(write_cell(tmp_path)).colour
+    held = PrimitiveResult(Primitive.PICK, completed=True, object_detected=True)
+    assert pick_succeeded("target-colour", held, _Cell())
+    _Cell.colour_thresholds = load_cell_file(write_cell(tmp_path, **{"colour.channel": 1})).colour
+    assert not pick_succeeded("target-colour", held, _Cell())  # looking for green now
+    with pytest.raises(CameraError, match="did not open"):
+        OpenCVSideCamera(load_cell_file(write_cell(
+            tmp_path, **{"side_camera.device": '"/nonexistent/cam%d.png"'})).side_camera)
