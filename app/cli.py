@@ -433,6 +433,95 @@ def review(
                 continue
 
 
+def _cell_file(cell: Path):
+    from robot.cell_file import load_cell_file
+
+    return load_cell_file(cell)
+
+
+@cli.command()
+def check(cell: Path = typer.Option(..., help="the real cell's file (cell.toml)")) -> None:
+    """Try each device of the real cell and print what answered."""
+    from robot.ur5e import cell as ur_cell
+    from robot.ur5e.tools import check_devices
+
+    results = check_devices(_cell_file(cell), ur_cell.CONNECT_RTDE)
+    table = Table("device", "answered", "detail", "s")
+    for r in results:
+        table.add_row(r.device, "[green]yes[/]" if r.ok else "[red]no[/]", r.detail,
+                      f"{r.seconds:.1f}")
+    out.print(table)
+    if not all(r.ok for r in results):
+        raise typer.Exit(1)
+
+
+calibrate = typer.Typer(help="Calibrate the real cell: hand-eye, target colour.",
+                        no_args_is_help=True)
+cli.add_typer(calibrate, name="calibrate")
+
+
+@calibrate.command("hand-eye")
+def calibrate_hand_eye_cmd(
+    cell: Path = typer.Option(..., help="the real cell's file (cell.toml)"),
+    poses: Path = typer.Option(..., help="TOML with `poses = [[x, y, z, rx, ry, rz], ...]`: "
+                               "UR poses (m, rotation vector) with the board in view"),
+    output: Optional[Path] = typer.Option(None, help="default: hand_eye.npy beside the cell file"),
+) -> None:
+    """Eye-to-hand calibration with Zivid's API over robot poses; prints the residuals and
+    writes the camera -> base transform."""
+    import tomllib
+
+    from robot.ur5e import cell as ur_cell
+    from robot.ur5e.arm import UR5eArm
+    from robot.ur5e.tools import calibrate_hand_eye
+
+    cell_file = _cell_file(cell)
+    try:
+        ur_poses = [list(map(float, p)) for p in tomllib.loads(poses.read_text())["poses"]]
+    except (OSError, KeyError, TypeError, ValueError, tomllib.TOMLDecodeError) as exc:
+        raise RunError(f"{poses}: needs `poses = [[x, y, z, rx, ry, rz], ...]` ({exc})") from None
+    rtde = ur_cell.CONNECT_RTDE(cell_file.arm.ip)
+    arm = UR5eArm(Workspace(cell_file.workspace.center_x_m, cell_file.workspace.center_y_m),
+                  cell_file.arm, cell_file.workspace.table_z_m, rtde.control, rtde.receive,
+                  rtde.dashboard, None)
+    try:
+        result = calibrate_hand_eye(cell_file, arm.move_ur, rtde.receive.getActualTCPPose,
+                                    ur_poses)
+        arm.move_ur(list(cell_file.arm.home_pose))
+    finally:
+        for part in (rtde.control, rtde.receive):
+            part.disconnect()
+    table = Table("pose", "rotation residual (deg)", "translation residual (mm)")
+    for i, (rot, trans) in enumerate(result.residuals, 1):
+        table.add_row(str(i), f"{rot:.3f}", f"{trans:.2f}")
+    out.print(table)
+    target = output or cell.parent / "hand_eye.npy"
+    np.save(target, result.transform)
+    out.print(f"wrote {target}; in {cell}: [depth_camera] hand_eye = \"{target.name}\"",
+              highlight=False)
+
+
+@calibrate.command("colour")
+def calibrate_colour_cmd(
+    cell: Path = typer.Option(..., help="the real cell's file (cell.toml)"),
+) -> None:
+    """Sample the target's colour from the side camera (hold it in the gripper at home, in
+    the middle of the frame) and print the [colour] thresholds for the cell file."""
+    from robot.ur5e.cameras import OpenCVSideCamera
+    from robot.ur5e.tools import sample_colour
+
+    cam = OpenCVSideCamera(_cell_file(cell).side_camera)
+    try:
+        sample = sample_colour(cam.capture())
+    finally:
+        cam.close()
+    names = ("red", "green", "blue")
+    out.print(f"median colour {sample.median_rgb} (RGB): {names[sample.channel]}; put this in "
+              f"{cell}:", highlight=False)
+    print(f"[colour]\nchannel = {sample.channel}\nmin_value = {sample.min_value}\n"
+          f"dominance = {sample.dominance}\nmin_fraction = 0.01")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point: user errors become one line on stderr and exit code 1 (usage: 2)."""
     try:

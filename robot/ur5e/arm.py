@@ -43,7 +43,7 @@ class MotionAborted(RobotError):
 
 class UR5eArm(Arm):
     def __init__(self, workspace: Workspace, settings: ArmSettings, table_z_m: float,
-                 control: Any, receive: Any, dashboard: Any, gripper: RobotiqGripper,
+                 control: Any, receive: Any, dashboard: Any, gripper: RobotiqGripper | None,
                  clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep) -> None:
         super().__init__(workspace)
@@ -133,6 +133,14 @@ class UR5eArm(Arm):
         if not self.control.reuploadScript():
             raise RobotError("could not re-upload the RTDE control script after a protective "
                              "stop; is the robot in remote control?")
+
+    def move_ur(self, ur_pose: list[float]) -> None:
+        """A watched moveL to a UR pose (calibration poses), inside the safety limits."""
+        if not all(np.isfinite(ur_pose)) or len(ur_pose) != 6:
+            raise WorkspaceError(f"refused UR pose {ur_pose}: six finite numbers needed")
+        if not self.control.isPoseWithinSafetyLimits(list(ur_pose)):
+            raise WorkspaceError(f"refused UR pose outside the robot's safety limits: {ur_pose}")
+        self._move(list(ur_pose))
 
     def _above(self, pose: Pose) -> Pose:
         return Pose(pose.x_m, pose.y_m, pose.z_m + self.s.approach_m, pose.yaw_rad)

@@ -327,7 +327,50 @@ def fake_zivid_module(capture_mm, fail_connect: bool = False) -> types.ModuleTyp
             return Camera(serial_number)
 
     zivid.Application, zivid.Settings = Application, Settings
+    zivid.calibration = _fake_calibration()
     return zivid
+
+
+def _fake_calibration(transform_mm: np.ndarray | None = None) -> types.SimpleNamespace:
+    """zivid.calibration: detection always valid; the eye-to-hand result is `transform_mm`
+    (default: the tests' HAND_EYE-like camera 1.1 m up), with the inputs kept for checks."""
+    inputs: list = []
+
+    class Detection:
+        def valid(self):
+            return True
+
+    class Residual:
+        def __init__(self, i):
+            self.i = i
+
+        def rotation(self):
+            return 0.1 + 0.01 * self.i
+
+        def translation(self):
+            return 0.5 + 0.1 * self.i
+
+    class Result:
+        def valid(self):
+            return True
+
+        def transform(self):
+            if transform_mm is not None:
+                return transform_mm
+            m = np.array([[0.0, -1, 0, 500], [-1, 0, 0, 0], [0, 0, -1, 1100], [0, 0, 0, 1]])
+            return m
+
+        def residuals(self):
+            return [Residual(i) for i in range(len(inputs))]
+
+    def calibrate_eye_to_hand(given):
+        inputs.extend(given)
+        return Result()
+
+    return types.SimpleNamespace(
+        detect_calibration_board=lambda frame: Detection(),
+        HandEyeInput=lambda pose, detection: (pose, detection),
+        Pose=lambda m: np.array(m), calibrate_eye_to_hand=calibrate_eye_to_hand, inputs=inputs)
 
 
 def plant_cloud_mm(plant, hand_eye: np.ndarray, table_z_m: float, shape=(120, 160)):

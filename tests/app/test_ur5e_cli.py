@@ -1,0 +1,129 @@
+"""The real-cell CLI flows against the fakes: a short training session on `--backend ur5e`
+with the PyBullet cell as the plant behind them, `check`, `calibrate hand-eye`,
+`calibrate colour`, and bad cell files refused before anything connects."""
+
+import csv
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from app.backends import make_cell
+from app.cli import main
+from app.tasks import get_task
+from robot.workspace import Workspace
+from tests.fakes.plant import (FakeRobotiqServer, Robot, fake_zivid_module, plant_cloud_mm,
+                               rtde_fakes)
+from tests.robot.test_ur5e_backend import HAND_EYE, write_cell
+
+
+@pytest.fixture
+def plant_cell(tmp_path, monkeypatch):
+    """A cell file whose devices are fakes over one PyBullet plant."""
+    plant = make_cell("sim", Workspace(), get_task("block-pick"), 2)
+    robot = Robot(plant=plant)
+    server = FakeRobotiqServer(plant=plant)
+    zivid = fake_zivid_module(lambda: plant_cloud_mm(plant, HAND_EYE, 0.0))
+    monkeypatch.setitem(sys.modules, "zivid", zivid)
+    monkeypatch.setattr("robot.ur5e.cell.CONNECT_RTDE", lambda ip: rtde_fakes(robot))
+    monkeypatch.setattr("robot.ur5e.cell.UR5eCell.request_scene",
+                        lambda self, instruction: plant.request_scene(instruction))
+    frame = np.zeros((48, 64, 3), np.uint8)
+    for i in range(200):
+        cv2.imwrite(str(tmp_path / f"side_{i}.png"), frame)
+    path = write_cell(tmp_path, **{"gripper.host": '"127.0.0.1"', "gripper.port": server.port,
+                                   "side_camera.device": f'"{tmp_path}/side_%d.png"'})
+    yield path, plant, robot, server, zivid
+    server.close()
+    plant.close()
+
+
+def test_train_block_pick_on_the_ur5e_backend_against_fakes(plant_cell, tmp_path, capsys):
+    cell, plant, robot, server, zivid = plant_cell
+    run = tmp_path / "run"
+    before = plant.object_poses()
+    assert main(["train", "block-pick", "--backend", "ur5e", "--cell", str(cell), "--steps", "4",
+                 "--support-steps", "3", "--seed", "2", "--no-console", "--operator", "auto",
+                 "--run-dir", str(run)]) == 0, capsys.readouterr().err
+    with (run / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [r["step"] for r in rows if r["policy"] == "main"][:4] == ["1", "2", "3", "4"]
+    assert robot.moves > 20 and robot.safety_checks > 20  # every move was checked first
+    assert any(c.startswith("SET POS") for c in server.commands)
+    assert "config.toml" in {p.name for p in run.iterdir()}
+    assert (run / "checkpoints" / "main_0000004.pt").is_file()
+    assert (run / "checkpoints" / "support_0000003.pt").is_file()
+    assert robot.tcp[:3] == pytest.approx([0.18, 0.0, 0.35])  # home at the end
+    # the motions had consequences in the plant: the block was moved (picked and re-placed
+    # by the resets, or pushed)
+    moved = np.hypot(*np.subtract(before[0][0][:2], plant.object_poses()[0][0][:2]))
+    assert moved > 0.01
+
+
+def test_check_prints_what_answered(plant_cell, capsys):
+    cell, *_ = plant_cell
+    assert main(["check", "--cell", str(cell)]) == 0
+    text = capsys.readouterr().out
+    for device in ("robot (ur_rtde)", "gripper (Robotiq", "depth camera (Zivid)", "side camera"):
+        assert device in text
+    assert text.count("yes") == 4
+
+
+def test_check_with_nothing_there(tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "zivid", None)
+    cell = write_cell(tmp_path, **{"robot.ip": '"127.0.0.1"', "gripper.port": 1,
+                                   "gripper.timeout_s": 0.5})
+    assert main(["check", "--cell", str(cell)]) == 1
+    text = capsys.readouterr().out
+    assert text.count("yes") == 0 and "no UR controller" in text and "Zivid" in text
+
+
+def test_calibrate_hand_eye_and_colour(plant_cell, tmp_path, capsys):
+    cell, plant, robot, server, zivid = plant_cell
+    poses = [[0.45 + 0.02 * i, -0.05 + 0.02 * i, 0.30, 3.1, 0.1 * (i % 2), 0.0] for i in range(6)]
+    (tmp_path / "poses.toml").write_text(f"poses = {poses}\n")
+    assert main(["calibrate", "hand-eye", "--cell", str(cell), "--poses",
+                 str(tmp_path / "poses.toml")]) == 0
+    text = capsys.readouterr().out
+    written = np.load(tmp_path / "hand_eye.npy")
+    assert np.allclose(written, HAND_EYE)  # Zivid's millimetres back to metres
+    inputs = zivid.calibration.inputs
+    assert len(inputs) == 6
+    assert inputs[0][0][:3, 3] == pytest.approx(np.array(poses[0][:3]) * 1000)  # poses in mm
+    assert "translation residual" in text and "hand_eye.npy" in text
+    (tmp_path / "few.toml").write_text("poses = [[0.4, 0, 0.3, 3.1, 0, 0]]\n")
+    assert main(["calibrate", "hand-eye", "--cell", str(cell), "--poses",
+                 str(tmp_path / "few.toml")]) == 1
+    assert "at least 6 robot poses" in capsys.readouterr().err
+
+    blue = np.zeros((48, 64, 3), np.uint8)
+    blue[...] = (190, 40, 30)  # BGR: a blue target held in the middle of the frame
+    for i in range(5):
+        cv2.imwrite(str(tmp_path / f"blue_{i}.png"), blue)
+    cell2 = write_cell(tmp_path, **{"side_camera.device": f'"{tmp_path}/blue_%d.png"'})
+    assert main(["calibrate", "colour", "--cell", str(cell2)]) == 0
+    text = capsys.readouterr().out
+    assert "channel = 2" in text and "min_value = 133" in text and "blue" in text
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["train", "block-pick", "--backend", "ur5e"], "--backend ur5e needs --cell cell.toml"),
+    (["train", "block-pick", "--cell", "cell.toml"], "--cell is for a real cell"),
+    (["check", "--cell", "/nonexistent/cell.toml"], "cell file /nonexistent/cell.toml not found"),
+])
+def test_real_cell_flags_refused_in_one_line(argv, needle, capsys):
+    assert main(argv) == 1
+    err = capsys.readouterr().err.strip()
+    assert needle in err and len(err.splitlines()) == 1
+
+
+def test_a_bad_cell_file_is_refused_before_anything_connects(tmp_path, monkeypatch, capsys):
+    connected = []
+    monkeypatch.setattr("robot.ur5e.cell.CONNECT_RTDE", lambda ip: connected.append(ip))
+    cell = write_cell(tmp_path, **{"robot.speed_mps": 3.0, "robot.ip": None})
+    assert main(["train", "block-pick", "--backend", "ur5e", "--cell", str(cell), "--no-console",
+                 "--operator", "auto", "--run-dir", str(tmp_path / "r")]) == 1
+    err = capsys.readouterr().err
+    assert "[robot] ip is missing" in err and "[robot] speed_mps must be within" in err
+    assert not connected and not (tmp_path / "r").exists()
