@@ -182,8 +182,8 @@ def train(
     wait_for_start: bool = typer.Option(False, "--wait-for-start",
                                         help="stay idle until Start in the console"),
 ) -> None:
-    """Train the main picking policy, then the supporting policy: progress here, the live
-    session in the console, a recording in the run directory. Ctrl-C stops cleanly."""
+    """Train the main picking policy, then the supporting policy (console, recording; Ctrl-C
+    stops cleanly)."""
     from app.events import EventBus
     from app.session import Session, SessionOptions, send_stop_on_interrupt
     from app.supervisor import MainPolicyTrainer, SupportTrainer
