@@ -18,7 +18,7 @@ from rich.table import Table
 from app.backends import BACKENDS, make_cell
 from app.journal import JournalError
 from app.runs import STAGES, SUPPORT_REWARDS, RunConfig, RunDir, RunError
-from app.tasks import SUPPORT_GAMMA, TASKS, TaskError, agent_config, get_task
+from app.tasks import TASKS, TaskError, agent_config, get_task, support_agent_config
 from learning.agent import AgentConfig
 from robot.types import RobotError
 from robot.workspace import Workspace
@@ -140,7 +140,7 @@ def _new_run(spec, backend, stage, steps, support_steps, main_from, support_rewa
                        backend_options=options,
                        main_from=None if main_from is None else str(main_from.resolve()),
                        agent=agent_config(spec.main),
-                       support_agent=agent_config(spec.support, SUPPORT_GAMMA))
+                       support_agent=support_agent_config(spec.support))
     path = run_dir or Path("runs") / spec.name / f"{time.strftime('%Y%m%d-%H%M%S')}-s{seed}"
     return RunDir.create(path, config)
 

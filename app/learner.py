@@ -1,6 +1,8 @@
 """An agent with its replay memory (and journal on disk) and its update schedule.
 
-One gradient step is owed per stored transition once `train_start` are stored. With
+`updates_per_transition` gradient steps are owed per stored transition once `train_start`
+are stored (on a robot, updates are cheap beside seconds of motion: more of them per
+transition buys sample efficiency). With
 `background=True` the steps run on a worker thread while the arm moves: `before_act` waits
 for the steps in flight (acting must not read weights an update is writing) and `after_act`
 starts the owed ones, so this primitive's motion hides them. Batches are sampled on the
@@ -23,13 +25,15 @@ from learning.replay import Batch, ReplayMemory, Transition
 class Learner:
     def __init__(self, agent: ASRAgent, replay: ReplayMemory, batch_size: int,
                  train_start: int, rng: np.random.Generator,
-                 journal: ReplayJournal | None = None, background: bool = True) -> None:
+                 journal: ReplayJournal | None = None, background: bool = True,
+                 updates_per_transition: int = 1) -> None:
         self.agent = agent
         self.replay = replay
         self.batch_size = batch_size
         self.train_start = train_start
         self.rng = rng
         self.journal = journal
+        self.updates_per_transition = updates_per_transition
         self.owed = 0
         self.last_losses: dict[str, float] = {}
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="learner") if background else None
@@ -43,7 +47,7 @@ class Learner:
             self.journal.append(item, counters)
         index = self.replay.add_stored(item)
         if len(self.replay) >= self.train_start:
-            self.owed += 1
+            self.owed += self.updates_per_transition
             if self._pool is None:
                 self._run(self._batches())
         return index

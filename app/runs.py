@@ -45,6 +45,8 @@ class RunConfig:
     max_support_episodes: int = 3  # per episode, then the main policy acts regardless
     max_pre_attempts: int = 3  # a failed pre-primitive is retried this often in an episode
     train_start: int = 8  # transitions in replay before the first update
+    updates_per_step: int = 1  # gradient steps per stored transition, main policy
+    support_updates_per_step: int = 2  # the same for the supporting policy
     checkpoint_every: int = 50  # a resume re-runs the updates since the last one
     keep_checkpoints: int = 3
     rolling_window: int = 50

@@ -63,11 +63,14 @@ class _Stage:
     request_scene: Callable[[str], None] | None = None  # the session's operator prompt
 
     def __post_init__(self) -> None:
-        cfg = self.config.agent if self.name == "main" else self.config.support_agent
+        main = self.name == "main"
+        cfg = self.config.agent if main else self.config.support_agent
         journal = None if self.run is None else ReplayJournal(self.run.replay_path(self.name))
         self.learner = Learner(self.agent, ReplayMemory(pixels=self.cell.workspace.pixels),
                                cfg.batch_size, self.config.train_start, self.rng, journal,
-                               self.config.background_training)
+                               self.config.background_training,
+                               self.config.updates_per_step if main
+                               else self.config.support_updates_per_step)
 
     def counters(self) -> Counters:
         return Counters(self.step_count, self.episode)
@@ -124,7 +127,8 @@ class _Stage:
         elif loaded.transitions:
             warnings.append(f"the saved session state does not match step {self.step_count} "
                             "of the replay journal; exploration continues from the seed's RNG")
-        expected = max(0, loaded.transitions - self.config.train_start + 1)
+        expected = max(0, loaded.transitions - self.config.train_start + 1) \
+            * self.learner.updates_per_transition
         self.learner.catch_up(expected - self.agent.updates)
         return warnings
 

@@ -88,10 +88,17 @@ TASKS: dict[str, TaskSpec] = {
 
 
 # Which pixels each primitive may target (learning.agent.AgentConfig.flag_masks).
+# A push starts beside an object and may end anywhere: ending it within reach of the object
+# (the earlier "near-objects") capped how far one push could move a block, and Block-Push's
+# supporting policy did not learn in 300 steps (0.47 declutter); ending anywhere it did.
 PRIMITIVE_MASKS = {Primitive.PICK: "objects", Primitive.PLACE: "all",
-                   Primitive.PRE_PUSH: "near-objects", Primitive.PUSH: "near-objects",
+                   Primitive.PRE_PUSH: "near-objects", Primitive.PUSH: "all",
                    Primitive.PRE_DRAG: "objects", Primitive.DRAG: "all"}
 SUPPORT_GAMMA = 0.9  # two-step episodes: the pre-primitive's value is the act's, discounted
+# The supporting policy learns from 300 transitions: its target network follows every 20
+# updates (every 100 would refresh it 3 times in a session) and it steps faster (lr 3e-4),
+# with 2 updates per transition (RunConfig.support_updates_per_step).
+SUPPORT_AGENT = AgentConfig(lr=3e-4, target_update_steps=20)
 
 
 def agent_config(policy: PolicySpec, gamma: float = 0.0, base: AgentConfig = AgentConfig()
@@ -99,6 +106,10 @@ def agent_config(policy: PolicySpec, gamma: float = 0.0, base: AgentConfig = Age
     """The agent of one policy: its rotation bins, one action mask per state flag."""
     return replace(base, gamma=gamma, flag_masks=tuple(PRIMITIVE_MASKS[p] for p in policy.primitives),
                    net=replace(base.net, rotations=policy.rotations))
+
+
+def support_agent_config(policy: PolicySpec) -> AgentConfig:
+    return agent_config(policy, SUPPORT_GAMMA, SUPPORT_AGENT)
 
 
 def get_task(name: str) -> TaskSpec:

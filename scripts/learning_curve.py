@@ -120,7 +120,7 @@ def run_support(task_name: str, seed: int, reward: str, steps: int, eval_every: 
     from app.evaluate import evaluate
     from app.runs import RunConfig, RunDir
     from app.supervisor import SupportTrainer
-    from app.tasks import SUPPORT_GAMMA, agent_config, get_task
+    from app.tasks import agent_config, get_task, support_agent_config
     from learning.agent import ASRAgent
     from robot.workspace import Workspace
 
@@ -129,7 +129,7 @@ def run_support(task_name: str, seed: int, reward: str, steps: int, eval_every: 
     main = ASRAgent(agent_config(task.main), seed=seed)
     main.load_state_dict(state["agent"])
     config = RunConfig(task=task.name, seed=seed, support_steps=steps, support_reward=reward,
-                       support_agent=agent_config(task.support, SUPPORT_GAMMA))
+                       support_agent=support_agent_config(task.support))
     cell = make_cell("sim", ws, task, seed)
     support = ASRAgent(config.support_agent, seed=seed + 1)
     trainer = SupportTrainer(config, task, cell, main, support)
@@ -140,7 +140,11 @@ def run_support(task_name: str, seed: int, reward: str, steps: int, eval_every: 
 
     def measure(agent, name: str, step: int) -> None:
         eval_cell = make_cell("sim", ws, task, 10_000 + seed, eval_options)  # same scenes
+        # evaluation must not change training: keep the exploration RNG where it was
+        saved = None if agent is None else agent.rng.bit_generator.state
         result = evaluate(task, eval_cell, main, agent, episodes, seed=seed)
+        if agent is not None:
+            agent.rng.bit_generator.state = saved
         eval_cell.close()
         lo, hi = result.wilson()
         rows.append({"task": task.name, "seed": seed, "method": name, "support_step": step,

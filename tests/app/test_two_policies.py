@@ -139,3 +139,36 @@ def test_hand_over_main_when_confident_support_when_not(block_cell, workspace):
     trainer.episode()
     assert support.seen_flags == [0, 1, 0, 1]  # two supporting episodes (the cap)...
     assert unsure.seen_flags == [0]  # ...then the main policy acts regardless
+
+
+def test_a_supporting_stage_restores_from_its_run_directory(workspace, tmp_path):
+    from app.backends import make_cell
+    from app.runs import RunDir
+    from app.tasks import agent_config, support_agent_config
+    from learning.agent import ASRAgent
+
+    task = get_task("block-push")
+    config = RunConfig(task=task.name, stages=("support",), support_steps=6, train_start=3,
+                       support_agent=support_agent_config(task.support), seed=3)
+    run = RunDir.create(tmp_path / "run", config)
+    main = ASRAgent(agent_config(task.main), seed=3)
+
+    def trainer():
+        cell = make_cell("sim", workspace, task, 3)
+        return SupportTrainer(config, task, cell, main, ASRAgent(config.support_agent, seed=4),
+                              run)
+
+    first = trainer()
+    while first.step_count < 4:  # then the process "dies": no close, no final checkpoint
+        first.episode()
+    first.learner.wait()
+    stored, count = first.replay._items[:], first.step_count
+    first.cell.close()
+    second = trainer()
+    assert second.restore() == []
+    assert second.step_count == count and second.replay._items == stored
+    assert second.s.episode == first.s.episode
+    assert second.support.updates == 2 * max(0, count - config.train_start + 1)  # caught up
+    second.train()
+    second.cell.close()
+    assert second.step_count == 6 and len(second.replay) == 6
