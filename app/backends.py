@@ -6,6 +6,8 @@ is asked for. No other module branches on which backend runs.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable
 
 from app.tasks import TaskSpec
@@ -29,20 +31,46 @@ def _ur5e(workspace: Workspace, task: TaskSpec, seed: int, options: dict[str, An
     from robot.ur5e.cell import UR5eCell
 
     unknown = set(options) - {"cell_file"}
-    if unknown:
-        raise RobotError(f"the ur5e backend has no option(s) {', '.join(sorted(unknown))}")
-    if "cell_file" not in options:
-        raise RobotError("the ur5e backend needs --cell cell.toml (see cell.example.toml)")
+    if unknown or "cell_file" not in options:
+        raise RobotError("the ur5e backend takes exactly one option, cell_file "
+                         f"(got {', '.join(sorted(options)) or 'none'})")
     # the cell file's workspace box (in the robot base frame) replaces the default one
     return UR5eCell(load_cell_file(options["cell_file"]))
 
 
-BACKENDS: dict[str, Callable[[Workspace, TaskSpec, int, dict[str, Any]], Cell]] = {
-    "sim": _sim, "ur5e": _ur5e}
+@dataclass(frozen=True)
+class Backend:
+    make: Callable[[Workspace, TaskSpec, int, dict[str, Any]], Cell]
+    needs_cell_file: bool  # a real cell: `--cell cell.toml`
+    operator: str  # who answers reset prompts by default: "auto" (the mock) or "console"
+
+
+BACKENDS: dict[str, Backend] = {"sim": Backend(_sim, needs_cell_file=False, operator="auto"),
+                                "ur5e": Backend(_ur5e, needs_cell_file=True, operator="console")}
+
+
+def get_backend(name: str) -> Backend:
+    if name not in BACKENDS:
+        raise RobotError(f"unknown backend {name!r}; choose one of: {', '.join(BACKENDS)}")
+    return BACKENDS[name]
+
+
+def backend_options(name: str, cell_file: Path | None) -> dict[str, Any]:
+    """The options a new run stores for its backend; a cell file is validated now, before
+    anything connects or moves."""
+    backend = get_backend(name)
+    if not backend.needs_cell_file:
+        if cell_file is not None:
+            raise RobotError(f"--cell is for a real cell, not --backend {name}")
+        return {}
+    if cell_file is None:
+        raise RobotError(f"--backend {name} needs --cell cell.toml (see cell.example.toml)")
+    from robot.cell_file import load_cell_file
+
+    load_cell_file(cell_file)
+    return {"cell_file": str(Path(cell_file).resolve())}
 
 
 def make_cell(name: str, workspace: Workspace, task: TaskSpec, seed: int,
               options: dict[str, Any] | None = None) -> Cell:
-    if name not in BACKENDS:
-        raise RobotError(f"unknown backend {name!r}; choose one of: {', '.join(BACKENDS)}")
-    return BACKENDS[name](workspace, task, seed, options or {})
+    return get_backend(name).make(workspace, task, seed, options or {})

@@ -15,7 +15,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from app.backends import BACKENDS, make_cell
+from app.backends import BACKENDS, backend_options, get_backend, make_cell
 from app.journal import JournalError
 from app.runs import STAGES, SUPPORT_REWARDS, RunConfig, RunDir, RunError
 from app.tasks import TASKS, TaskError, agent_config, get_task, support_agent_config
@@ -100,24 +100,9 @@ def _main_source(run: RunDir, config: RunConfig) -> RunDir:
     return RunDir.open(Path(config.main_from)) if config.main_from else run
 
 
-def _backend_options(backend: str, cell: Optional[Path]) -> dict:
-    if backend not in BACKENDS:
-        raise RobotError(f"unknown backend {backend!r}; choose one of: {', '.join(BACKENDS)}")
-    if backend == "sim":
-        if cell is not None:
-            raise RobotError("--cell is for a real cell (--backend ur5e)")
-        return {}
-    if cell is None:
-        raise RobotError(f"--backend {backend} needs --cell cell.toml (see cell.example.toml)")
-    from robot.cell_file import load_cell_file
-
-    load_cell_file(cell)  # every bad field named now, before anything connects or moves
-    return {"cell_file": str(cell.resolve())}
-
-
 def _new_run(spec, backend, stage, steps, support_steps, main_from, support_reward, seed,
              run_dir, cell=None) -> RunDir:
-    options = _backend_options(backend, cell)
+    options = backend_options(backend, cell)
     stages = {"all": STAGES, "main": ("main",), "support": ("support",)}.get(stage)
     if stages is None:
         raise RunError(f"unknown stage {stage!r}; choose one of: all, main, support")
@@ -190,8 +175,7 @@ def train(
     from learning.agent import ASRAgent
 
     spec = get_task(task)
-    operator = operator or ("auto" if backend == "sim" else "console")
-    if operator not in ("auto", "console"):
+    if operator not in (None, "auto", "console"):
         raise RunError(f"unknown operator {operator!r}; choose auto or console")
     if operator == "console" and not console:
         raise RunError("--operator console needs the console (drop --no-console)")
@@ -201,6 +185,10 @@ def train(
         run = _new_run(spec, backend, stage, steps, support_steps, main_from, support_reward,
                        seed, run_dir, cell)
     config = run.config()
+    operator = operator or get_backend(config.backend).operator  # the run's, when resumed
+    if operator == "console" and not console:
+        raise RunError(f"--backend {config.backend} needs the console to answer reset prompts "
+                       "(drop --no-console, or pass --operator auto)")
     _torch_one_thread()
     cell = make_cell(config.backend, Workspace(), spec, config.seed, config.backend_options)
     bus, closers = EventBus(), []

@@ -42,8 +42,6 @@ class Session:
         self.commands: queue.Queue[Command] = queue.Queue()
         self.state = State.IDLE
         self.current: Trainer | None = None
-        self.steps_published = 0
-        self.fault: str | None = None
         for t in trainers:
             t.set_request_scene(self._request_scene)
 
@@ -58,7 +56,7 @@ class Session:
         try:
             self._set(State.IDLE, "session ready")
             if self.options.wait_for_start:
-                self._wait_for({"start"}, pause_state=State.IDLE)
+                self._wait_for({"start"})
             self._set(State.RUNNING, "session running")
             for trainer in self.trainers:
                 self.current = trainer
@@ -75,13 +73,11 @@ class Session:
                 trainer.train(self._on_step)
                 return
             except RobotError as exc:
-                self.fault = str(exc)
-                trainer.checkpoint()
                 self._set(State.FAULTED, f"{exc}", kind="fault")
                 if not self.options.interactive:
-                    raise
-                self._wait_for({"resume"}, pause_state=State.FAULTED)  # then retry the stage
-                self.fault = None
+                    raise  # the shutdown checkpoints
+                trainer.checkpoint()  # the operator may end the process instead of answering
+                self._wait_for({"resume"})  # then retry the stage
                 self._set(State.RUNNING, "resumed after the fault")
 
     def _shutdown(self) -> None:
@@ -102,7 +98,6 @@ class Session:
 
     def _on_step(self, event: StepEvent) -> None:
         self.bus.publish(event)
-        self.steps_published += 1
         self._poll()
 
     def _poll(self) -> None:
@@ -121,7 +116,7 @@ class Session:
             raise StopRequested
         if kind == "pause" and self.state is State.RUNNING:
             self._set(State.PAUSED, f"paused ({command.source})")
-            self._wait_for({"resume"}, pause_state=State.PAUSED)
+            self._wait_for({"resume"})
             self._set(State.RUNNING, "resumed")
         elif kind == "relabel" and self.current is not None:
             try:
@@ -138,12 +133,12 @@ class Session:
             self._publish(SessionEvent("operator", f"sigma set to {command.value:.2f}",
                                        self._step()))
 
-    def _wait_for(self, kinds: set[str], pause_state: State) -> Command:
-        """Blocks in `pause_state` until a command of `kinds` (stop raises StopRequested)."""
+    def _wait_for(self, kinds: set[str]) -> None:
+        """Blocks (not running) until a command of `kinds`; stop raises StopRequested."""
         while True:
             command = self.commands.get()
             if command.kind in kinds:
-                return command
+                return
             if command.kind == "pause":
                 continue  # already not running
             self._handle(command)

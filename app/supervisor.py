@@ -61,6 +61,7 @@ class _Stage:
     episode: int = 0
     recent: deque = field(default_factory=deque)
     request_scene: Callable[[str], None] | None = None  # the session's operator prompt
+    _saved_step: int | None = None  # the step of this session's last checkpoint
 
     def __post_init__(self) -> None:
         main = self.name == "main"
@@ -93,10 +94,11 @@ class _Stage:
             on_step(event)
 
     def checkpoint(self) -> None:
-        if self.run is not None:
+        if self.run is not None and self._saved_step != self.step_count:
             self.learner.drain()
             self.run.save_checkpoint(self.step_count, {"agent": self.agent.state_dict()},
                                      self.name)
+            self._saved_step = self.step_count
 
     def _session_state(self) -> dict:
         return {"step": self.step_count, "episode": self.episode,
@@ -228,7 +230,7 @@ class MainPolicyTrainer(_Trainer):
 
     def relabel(self, step: int, episode: int, success: bool) -> str:
         """An operator corrected a pick's label: its reward in replay changes."""
-        if not 1 <= step <= len(self.replay):
+        if not 1 <= step <= self.replay.added:
             raise IndexError(f"no pick at step {step} in this session")
         self.s.learner.set_reward(step - 1, float(success))  # one transition per step
         return f"pick of step {step} relabelled as {'success' if success else 'failure'}"
@@ -250,7 +252,7 @@ class SupportTrainer(_Trainer):
         self.support = support
         self.selector = ThresholdSelector(task.sigma, config.max_support_episodes)
         self._last: tuple[int, float] | None = None  # last supporting transition, its base reward
-        self._bonus_of: dict[int, tuple[int, float]] = {}  # episode -> that transition
+        self._bonus_of: dict[int, tuple[int, float]] = {}  # episode -> its bonus transition
 
     def main_value(self, obs: Observation) -> float:
         return self.main.value(obs.scene, 0)
@@ -282,12 +284,12 @@ class SupportTrainer(_Trainer):
             return
         step = act(self.main, task.main, obs, s.cell, s.cell.main_arm, 0.0)
         success = pick_succeeded(task.success, step.result, s.cell)
-        if self._last is not None and task.bonus == "main-pick" and success \
+        if self._last is not None and task.bonus == "main-pick" \
                 and cfg.support_reward == "value":
-            index, base = self._last
-            s.learner.set_reward(index, base + (task.beta or 0.0))
-        if self._last is not None:
-            self._bonus_of[s.episode] = self._last
+            if success:
+                index, base = self._last
+                s.learner.set_reward(index, base + (task.beta or 0.0))
+            self._bonus_of[s.episode] = self._last  # an operator may still relabel the pick
             self._bonus_of.pop(s.episode - 20, None)  # recent episodes only
         rolling = s.rolling(success)
         motion_s = step.result.motion_s + s.reset_scene(step.after.held_z_m)
@@ -327,7 +329,7 @@ class SupportTrainer(_Trainer):
 
     def relabel(self, step: int, episode: int, success: bool) -> str:
         """A main pick's label, as its bonus on the supporting episode before it."""
-        if episode not in self._bonus_of or self.s.task.bonus != "main-pick":
+        if episode not in self._bonus_of:
             raise IndexError(f"the main pick of episode {episode} gave no supporting "
                              "transition a bonus")
         index, base = self._bonus_of[episode]

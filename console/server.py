@@ -112,12 +112,10 @@ class Console:
         self.status = gui.add_markdown(self._status_text(None))
         self.banner = gui.add_markdown("", visible=False)
         with gui.add_folder("Session"):
-            self.buttons = {}
             for kind, label, colour in (("start", "Start", "green"), ("pause", "Pause", "yellow"),
                                         ("resume", "Resume", "green"), ("stop", "Stop", "red")):
-                b = gui.add_button(label, color=colour)
-                b.on_click(lambda _e, k=kind: self.send(Command(k)))
-                self.buttons[kind] = b
+                button = gui.add_button(label, color=colour)
+                button.on_click(lambda _e, k=kind: self.send(Command(k)))
             ok = gui.add_button("Last pick: success", hint="relabel it in the replay memory")
             ok.on_click(lambda _e: self._relabel(1.0))
             bad = gui.add_button("Last pick: failure", hint="relabel it in the replay memory")

@@ -127,3 +127,17 @@ def test_a_bad_cell_file_is_refused_before_anything_connects(tmp_path, monkeypat
     err = capsys.readouterr().err
     assert "[robot] ip is missing" in err and "[robot] speed_mps must be within" in err
     assert not connected and not (tmp_path / "r").exists()
+
+
+def test_a_resumed_real_cell_run_keeps_the_console_operator(plant_cell, tmp_path, capsys):
+    cell, *_ = plant_cell
+    run = tmp_path / "run"
+    assert main(["train", "block-pick", "--backend", "ur5e", "--cell", str(cell), "--stage",
+                 "main", "--steps", "1", "--no-console", "--operator", "auto", "--no-record",
+                 "--run-dir", str(run)]) == 0
+    capsys.readouterr()
+    # resuming a ur5e run: reset prompts need a person, whatever --backend defaults to
+    assert main(["train", "block-pick", "--resume", "--run-dir", str(run), "--no-console"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "--backend ur5e needs the console to answer reset prompts" in err
+    assert len(err.splitlines()) == 1
