@@ -258,8 +258,10 @@ def train(
 def evaluate_cmd(
     run_dir: Path = typer.Argument(..., help="a run directory made by `train`"),
     episodes: int = typer.Option(50, min=1),
-    max_actions: int = typer.Option(8, min=1, help="primitives per episode, both agents (3 "
-                                    "supporting episodes of 2 and the main pick fit in 8)"),
+    max_actions: int = typer.Option(13, min=1, help="cap on an episode's primitives: the "
+                                    "supporting ones and the main policy's one pick (3 "
+                                    "supporting episodes of up to 3 pre-primitive tries and "
+                                    "an action, then the pick, fit in 13)"),
     seed: Optional[int] = typer.Option(None, help="scene seed (default: the run's seed + 10000)"),
     placement: Optional[str] = typer.Option(
         None, help="sim only: any | reachable | unreachable placements"),

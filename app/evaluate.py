@@ -1,10 +1,15 @@
 """Greedy evaluation: declutter rate of M-Equi (main only) and M-S-Equi (main + support).
 
-Each episode asks the cell for a fresh, independent scene (the mock's automatic operator
-draws it from its seeded generator; on the real cell the operator sets it up) and gives the
-agents the same budget of primitives. Block tasks and Targeted-Pick have one object of
-interest, so the declutter rate (grasped / total objects of interest) is the episode
-success rate.
+An evaluation episode is what a training episode is (app/supervisor.py): while the main
+policy is not confident (V^M(s) < sigma) the supporting policy runs its episodes, at most
+`max_support_episodes`, then the main policy picks once and that pick decides the episode.
+M-Equi is the main policy's one pick on the same scene. Each episode asks the cell for a
+fresh, independent scene (the mock's automatic operator draws it from its seeded generator;
+on the real cell the operator sets it up). Block tasks and Targeted-Pick have one object of
+interest, so the declutter rate (grasped / total objects of interest) is the episode success
+rate; in Targeted-Pick picking a distractor first is a failure, as a mis-pick of an order
+is (with several main picks allowed the main policy alone clears a buried target by picking
+the distractors out of the way: 0.98 then, 0.60 with one pick, the paper's hardware figure).
 """
 
 from __future__ import annotations
@@ -46,39 +51,38 @@ class EvalResult:
 def run_episode(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | None,
                 selector: ThresholdSelector, max_actions: int, rng: np.random.Generator,
                 max_pre_attempts: int = 3) -> tuple[bool, int, int]:
-    """(target picked, primitives used, of which supporting)."""
+    """(target picked, primitives used, of which supporting). `max_actions` caps the
+    supporting primitives plus the main pick (a pre-primitive may be retried)."""
     obs = observe(cell)
-    actions = support_actions = support_episodes = 0
-    while actions < max_actions:
-        if support is None or selector.choose(main.value(obs.scene, 0), support_episodes) == "main":
-            step = act(main, task.main, obs, cell, cell.main_arm, 0.0)
-            actions += 1
-            if pick_succeeded(task.success, step.result, cell):
-                return True, actions, support_actions
-            if step.after.held_z_m is not None:  # held the wrong object: put it back
-                place_held(task, cell, rng, step.after.held_z_m)
-            obs = observe(cell)
-            continue
+    support_actions = support_episodes = 0
+    while support is not None and support_actions < max_actions - 1 \
+            and selector.choose(main.value(obs.scene, 0), support_episodes) == "support":
         support_episodes += 1
         attempts = 0
-        while actions < max_actions:
+        while support_actions < max_actions - 1:
             step = act(support, task.support, obs, cell, cell.support_arm, 0.0)
-            actions += 1
             support_actions += 1
             obs = step.after
             attempts += int(obs.flag == 0)
             if step.ends_sequence or (obs.flag == 0 and attempts >= max_pre_attempts):
                 break
-        if obs.held_z_m is not None or obs.flag:  # budget ran out mid-sequence
-            cell.support_arm.home()
-            break
-    return False, actions, support_actions
+        if obs.held_z_m is not None or obs.flag:  # the cap came mid-sequence
+            if obs.held_z_m is not None:
+                place_held(task, cell, rng, obs.held_z_m)
+            else:
+                cell.support_arm.home()
+            obs = observe(cell)
+    step = act(main, task.main, obs, cell, cell.main_arm, 0.0)
+    success = pick_succeeded(task.success, step.result, cell)
+    if step.after.held_z_m is not None:  # put down what was picked before the next scene
+        place_held(task, cell, rng, step.after.held_z_m)
+    return success, support_actions + 1, support_actions
 
 
 def evaluate(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | None,
-             episodes: int, max_actions: int = 8, seed: int = 0,
-             on_episode=None) -> EvalResult:
-    selector = ThresholdSelector(task.sigma)
+             episodes: int, max_actions: int = 13, seed: int = 0,
+             on_episode=None, max_support_episodes: int = 3) -> EvalResult:
+    selector = ThresholdSelector(task.sigma, max_support_episodes)
     rng = np.random.default_rng(seed)
     successes = support_actions = actions = 0
     for i in range(episodes):
@@ -95,4 +99,4 @@ def evaluate(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | Non
 def evaluate_main(agent: ASRAgent, cell: Cell, task: TaskSpec, episodes: int,
                   on_episode=None) -> EvalResult:
     """The main policy alone, one greedy pick per fresh scene (the learning curve's metric)."""
-    return evaluate(task, cell, agent, None, episodes, max_actions=1, on_episode=on_episode)
+    return evaluate(task, cell, agent, None, episodes, on_episode=on_episode)

@@ -9,7 +9,7 @@ from app.runs import RunConfig
 from app.supervisor import SupportTrainer
 from app.tasks import get_task
 from learning.agent import Decision
-from robot.types import Primitive, PrimitiveResult
+from robot.types import Pose, Primitive, PrimitiveResult
 from sim_backend.scenes import PlanarPose
 
 
@@ -172,3 +172,58 @@ def test_a_supporting_stage_restores_from_its_run_directory(workspace, tmp_path)
     second.train()
     second.cell.close()
     assert second.step_count == 6 and len(second.replay) == 6
+
+
+def test_an_evaluation_episode_is_decided_by_the_main_policy_s_one_pick(workspace):
+    """Targeted-Pick: a first pick that misses (or takes a distractor) fails the episode;
+    the supporting episodes come first while V^M < sigma, at most three."""
+    import math
+
+    from app.evaluate import run_episode
+    from learning.selector import ThresholdSelector
+
+    task = get_task("targeted-pick")
+    cell = make_cell("sim", workspace, task, 2, {"placement": "reachable"})
+    try:
+        (x, y, _), yaw = cell.object_poses()[0]  # the red target, free of the distractors
+        on_target = (_pixel(workspace, x, y), round((yaw % math.pi) / (math.pi / 16)) % 16)
+        empty = (_pixel(workspace, 0.5 - 0.17, -0.17), 0)  # a corner of the bin
+        rng = np.random.default_rng(0)
+        selector = ThresholdSelector(task.sigma)
+        miss = Scripted([empty, on_target], lambda hm: 0.9)
+        assert run_episode(task, cell, miss, None, selector, 13, rng) == (False, 1, 0)
+        assert len(miss.actions) == 1  # no second pick
+        hit = Scripted([on_target], lambda hm: 0.9)
+        assert run_episode(task, cell, hit, None, selector, 13, rng) == (True, 1, 0)
+        assert not cell.gripper.object_detected()  # what was picked is put down again
+        unsure = Scripted([empty], lambda hm: 0.1)
+        pushes = Scripted([(_pixel(workspace, 0.5 + 0.17, 0.17), 0)] * 6)  # pre-push -> push
+        assert run_episode(task, cell, unsure, pushes, selector, 13, rng) == (False, 7, 6)
+        assert pushes.seen_flags == [0, 1] * 3 and unsure.seen_flags == [0]
+    finally:
+        cell.close()
+
+
+def test_the_pre_push_mask_keeps_the_fingers_off_the_object(block_cell, workspace):
+    """Pre-pushes at the allowed pixels nearest the block reach the table beside it; inside
+    the fingers' clearance they land on the block's edge."""
+    from app.tasks import support_agent_config
+    from learning.agent import ASRAgent
+
+    task = get_task("block-push")
+    agent = ASRAgent(support_agent_config(task.support))
+    hm = block_cell.heightmap()
+    mask = agent.action_mask(hm, 0)
+    cols = np.nonzero(hm.max(axis=0) > 0.01)[0]  # the block spans these columns (along y)
+    row = workspace.world_to_pixel(0.5, 0.0)[0]
+    for col, inward in ((cols.min() - 5, 1), (cols.max() + 5, -1)):
+        assert mask[row, col] and not mask[row, col + inward]
+        for c, lands_on_block in ((col, False), (col + 3 * inward, True)):
+            x, y = workspace.pixel_to_world(row, c)
+            result = block_cell.support_arm.pre_push(Pose(x, y, 0.01, 0.0))
+            assert result.contact is lands_on_block, (c, result)
+            block_cell.support_arm.home()
+    for col, on_wall in ((1, True), (5, False)):  # the bin wall stands past the border
+        x, y = workspace.pixel_to_world(row, col)
+        assert block_cell.support_arm.pre_push(Pose(x, y, 0.01, 0.0)).contact is on_wall
+        block_cell.support_arm.home()
