@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 from learning.agent import AgentConfig
+from learning.networks import NetConfig
 from robot.placement import PlacementRegion
 from robot.types import Primitive
 
@@ -97,8 +98,12 @@ PRIMITIVE_MASKS = {Primitive.PICK: "objects", Primitive.PLACE: "all",
 SUPPORT_GAMMA = 0.9  # two-step episodes: the pre-primitive's value is the act's, discounted
 # The supporting policy learns from 300 transitions: its target network follows every 20
 # updates (every 100 would refresh it 3 times in a session) and it steps faster (lr 3e-4),
-# with 2 updates per transition (RunConfig.support_updates_per_step).
-SUPPORT_AGENT = AgentConfig(lr=3e-4, target_update_steps=20)
+# with 2 updates per transition (RunConfig.support_updates_per_step). It sees the workspace
+# edge as a wall (NetConfig.border_px): with it, Block-Push's supporting policy learnt to
+# pre-push between the block and the wall; without, on whichever side (probe, seeds 0 and 1:
+# 14 and 20 successful training pushes of 150 instead of 8 and 6).
+SUPPORT_AGENT = AgentConfig(lr=3e-4, target_update_steps=20,
+                            net=NetConfig(border_px=8))
 
 
 def agent_config(policy: PolicySpec, gamma: float = 0.0, base: AgentConfig = AgentConfig()

@@ -35,6 +35,12 @@ class NetConfig:
     crop_widths: tuple[int, ...] = (4, 8, 8, 16)
     rotations: int = 16
     height_scale: float = 10.0  # heights in metres are ~0.03: scale them to order 0.3
+    # Q1 sees the workspace's edge as a wall `border_px` wide and `border_height_m` high
+    # around the heightmap (0: none). The bin's walls stand just outside the heightmap, and
+    # zero padding looks like open table: a supporting policy that pushes a block away from
+    # a wall must see the wall. A multiple of 8 keeps the padded side divisible by 16.
+    border_px: int = 0
+    border_height_m: float = 0.1
 
 
 class EquiUNet(nn.Module):
@@ -125,7 +131,11 @@ class QNetwork(nn.Module):
 
     def q1_map(self, heightmaps: torch.Tensor, flags: torch.Tensor) -> torch.Tensor:
         """[B, H, W] heights (m), [B] flags -> [B, H, W] Q-values."""
-        return self.q1(self._input(heightmaps, flags))
+        p = self.config.border_px
+        if not p:
+            return self.q1(self._input(heightmaps, flags))
+        walled = F.pad(heightmaps, (p, p, p, p), value=self.config.border_height_m)
+        return self.q1(self._input(walled, flags))[:, p:-p, p:-p]
 
     def crops(self, heightmaps: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
         """[B, H, W], [B, 2] (row, col) -> [B * R, 1, S, S] crops at the sub-rotations."""

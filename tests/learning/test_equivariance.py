@@ -113,10 +113,10 @@ def test_supporting_networks_stay_equivariant_after_dqn_training():
 
     rng = np.random.default_rng(3)
     hm = _random_scene(4, b=8).numpy()
-    for rotations in (1, 16):
+    for rotations, border in ((1, 8), (16, 0), (16, 8)):
         config = AgentConfig(lr=1e-3, gamma=0.9, target_update_steps=3,
                              flag_masks=("near-objects", "all"),
-                             net=replace(NetConfig(), rotations=rotations))
+                             net=replace(NetConfig(), rotations=rotations, border_px=border))
         agent = ASRAgent(config, seed=5)
         for _ in range(8):
             batch = Batch(hm, rng.integers(0, 2, 8).astype(np.float32), rng.integers(0, 128, (8, 2)),
