@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 from learning.agent import AgentConfig
-from learning.networks import NetConfig
 from robot.placement import PlacementRegion
 from robot.types import Primitive
 
@@ -98,12 +97,14 @@ PRIMITIVE_MASKS = {Primitive.PICK: "objects", Primitive.PLACE: "all",
 SUPPORT_GAMMA = 0.9  # two-step episodes: the pre-primitive's value is the act's, discounted
 # The supporting policy learns from 300 transitions: its target network follows every 20
 # updates (every 100 would refresh it 3 times in a session) and it steps faster (lr 3e-4),
-# with 2 updates per transition (RunConfig.support_updates_per_step). It sees the workspace
-# edge as a wall (NetConfig.border_px): with it, Block-Push's supporting policy learnt to
-# pre-push between the block and the wall; without, on whichever side (probe, seeds 0 and 1:
-# 14 and 20 successful training pushes of 150 instead of 8 and 6).
-SUPPORT_AGENT = AgentConfig(lr=3e-4, target_update_steps=20,
-                            net=NetConfig(border_px=8))
+# with 2 updates per transition (RunConfig.support_updates_per_step).
+SUPPORT_AGENT = AgentConfig(lr=3e-4, target_update_steps=20)
+# A pushing policy sees the workspace edge as a wall (NetConfig.border_px): with it, Block-Push's
+# supporting policy learnt to pre-push between the block and the wall, without it on either
+# side (probe, seeds 0 and 1: 14 and 20 successful training pushes of 150 instead of 8 and 6).
+# Pick -> Place learnt slower with it (Block-Pick at 1.00 from step 300 on 2 of 3 seeds,
+# against from step 100 on all 3 without), so grasping supporting policies go without.
+PUSH_BORDER_PX = 8
 
 
 def agent_config(policy: PolicySpec, gamma: float = 0.0, base: AgentConfig = AgentConfig()
@@ -114,7 +115,10 @@ def agent_config(policy: PolicySpec, gamma: float = 0.0, base: AgentConfig = Age
 
 
 def support_agent_config(policy: PolicySpec) -> AgentConfig:
-    return agent_config(policy, SUPPORT_GAMMA, SUPPORT_AGENT)
+    config = agent_config(policy, SUPPORT_GAMMA, SUPPORT_AGENT)
+    if Primitive.PUSH in policy.primitives:
+        config = replace(config, net=replace(config.net, border_px=PUSH_BORDER_PX))
+    return config
 
 
 def get_task(name: str) -> TaskSpec:
