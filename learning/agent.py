@@ -27,9 +27,6 @@ class AgentConfig:
     gamma: float = 0.0  # 0: bandit main policy; 0.9-0.95 for the multi-step supporting one
     target_update_steps: int = 100
     huber_delta: float = 1.0
-    # Double DQN (van Hasselt et al.): the online network picks the next action, the target
-    # network values it; a plain max over 16k noisy pixels overestimates the next state.
-    double_q: bool = False
     # Which pixels a policy may choose, per state flag (index = flag; missing = "all"):
     # "objects": above `mask_min_height_m` (grasps, after Wang et al.); "near-objects": within
     # `near_objects_px` of an object, with the closed fingers clear of every object and of the
@@ -88,6 +85,7 @@ class ASRAgent:
         walled = F.pad(occupied, (c // 2,) * 4, value=1.0)
         blocked = F.max_pool2d(walled, c, 1)[0, 0].numpy().astype(bool)
         allowed = near & ~blocked
+        # packed clutter may leave no clear spot: then beside an object is the best there is
         return allowed if allowed.any() else near & ~objects
 
     @torch.no_grad()
@@ -158,18 +156,13 @@ class ASRAgent:
         hm = torch.from_numpy(batch.next_heightmaps)
         flags = torch.from_numpy(batch.next_flags)
         q1 = self.target.q1_map(hm, flags)
-        chooser = self.net.q1_map(hm, flags) if self.config.double_q else q1
         masks = torch.from_numpy(np.stack([self.action_mask(h, f) for h, f in
                                            zip(batch.next_heightmaps, batch.next_flags)]))
-        flat = torch.where(masks, chooser, torch.full_like(q1, -torch.inf)).flatten(1).argmax(1)
+        flat = torch.where(masks, q1, torch.full_like(q1, -torch.inf)).flatten(1).argmax(1)
         if self.target.planar:
             return q1.flatten(1).gather(1, flat.unsqueeze(1)).squeeze(1)
         pixels = torch.stack([flat // q1.shape[-1], flat % q1.shape[-1]], 1)
-        q2 = self.target.q2_values(hm, flags, pixels)
-        if not self.config.double_q:
-            return q2.amax(1)
-        best = self.net.q2_values(hm, flags, pixels).argmax(1, keepdim=True)
-        return q2.gather(1, best).squeeze(1)
+        return self.target.q2_values(hm, flags, pixels).amax(1)
 
     # -- persistence ---------------------------------------------------------------------------
     def state_dict(self) -> dict:

@@ -35,16 +35,18 @@ def main() -> None:
     from app.runs import RunDir
     from app.tasks import get_task
     from learning.agent import ASRAgent
+    from robot.types import Primitive
     from robot.workspace import Workspace
 
     run = RunDir.open(args.run_dir)
     config = run.config()
     task = get_task(config.task)
-    if task.support.primitives[0].value != "pre-push":
+    if task.support.primitives[0] is not Primitive.PRE_PUSH:
         raise SystemExit(f"{config.task} has no Pre-Push -> Push supporting policy")
+    main_run = RunDir.open(Path(config.main_from)) if config.main_from else run
     agents = {}
-    for stage, source, cfg in (("main", RunDir.open(Path(config.main_from)) if config.main_from
-                                else run, config.agent), ("support", run, config.support_agent)):
+    for stage, source, cfg in (("main", main_run, config.agent),
+                               ("support", run, config.support_agent)):
         state, _ = source.load_latest_checkpoint(stage)
         agents[stage] = ASRAgent(cfg, seed=config.seed)
         agents[stage].load_state_dict(state["agent"])

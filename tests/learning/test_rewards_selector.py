@@ -49,37 +49,3 @@ def test_value_is_zero_with_nothing_to_grasp_and_masks_follow_the_flag():
     assert grasping.value(empty, 0) == 0.0
     assert grasping.action_mask(hm, 0).sum() == 100
 
-
-@pytest.mark.parametrize("planar", [True, False])
-def test_double_q_values_the_online_network_s_choice_with_the_target_network(planar):
-    import torch
-
-    from learning.networks import NetConfig
-    from learning.replay import Batch
-
-    config = AgentConfig(gamma=0.9, flag_masks=("near-objects", "all"), double_q=True,
-                         net=NetConfig(rotations=1 if planar else 16))
-    agent = ASRAgent(config, seed=0)
-    torch.manual_seed(1)
-    for p in agent.target.parameters():  # a target network that disagrees with the online one
-        p.data.normal_(0.0, 0.3)
-    rng = np.random.default_rng(0)
-    hm = (rng.random((2, 128, 128)) * 0.05).astype(np.float32)
-    batch = Batch(hm, np.zeros(2, np.float32), np.zeros((2, 2), np.int64), np.zeros(2, np.int64),
-                  np.zeros(2, np.float32), hm, np.ones(2, np.float32), np.zeros(2, np.float32))
-    flags = torch.ones(2)
-    with torch.no_grad():
-        online, target = agent.net.q1_map(torch.from_numpy(hm), flags), \
-            agent.target.q1_map(torch.from_numpy(hm), flags)
-        pick = online.flatten(1).argmax(1)  # flag 1 masks nothing ("all")
-        pixels = torch.stack([pick // 128, pick % 128], 1)
-        if planar:
-            expected = target.flatten(1).gather(1, pick[:, None])[:, 0]
-        else:
-            rot = agent.net.q2_values(torch.from_numpy(hm), flags, pixels).argmax(1, keepdim=True)
-            expected = agent.target.q2_values(torch.from_numpy(hm), flags, pixels).gather(1, rot)[:, 0]
-        plain = target.flatten(1).amax(1)
-    got = agent._next_value(batch)
-    assert torch.allclose(got, expected)
-    if planar:
-        assert (got <= plain + 1e-6).all() and not torch.allclose(got, plain)
