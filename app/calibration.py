@@ -15,6 +15,7 @@ from learning.agent import ASRAgent
 from robot.interfaces import Cell
 
 SIGMA_GRID = (0.5, 0.6, 0.7)  # Table III's choices
+SIGMA_RANGE = (0.05, 0.95)  # a proposal stays inside (0, 1), where RunConfig.sigma must lie
 
 
 @dataclass(frozen=True)
@@ -41,6 +42,8 @@ def propose_sigma(values: np.ndarray, successes: np.ndarray) -> SigmaProposal:
     # place it midway to the next lower observed value: a margin on both sides
     lower = values[values < best]
     sigma = float((best + lower.max()) / 2) if lower.size else float(best)
+    # Q1 is a regression onto 0/1 rewards, so V^M can leave [0, 1]; the selector's sigma may not
+    sigma = min(max(sigma, SIGMA_RANGE[0]), SIGMA_RANGE[1])
     grid = min(SIGMA_GRID, key=lambda g: abs(g - sigma))
     return SigmaProposal(values, successes, sigma, grid,
                          float((values[successes] >= sigma).mean()),

@@ -100,8 +100,15 @@ def _main_source(run: RunDir, config: RunConfig) -> RunDir:
     return RunDir.open(Path(config.main_from)) if config.main_from else run
 
 
+def _check_sigma(sigma: Optional[float]) -> None:
+    if sigma is not None and not 0.0 < sigma < 1.0:
+        raise RunError(f"--sigma must lie in (0, 1), got {sigma} "
+                       "(`symrl-robot calibrate-sigma RUN_DIR` proposes one)")
+
+
 def _new_run(spec, backend, stage, steps, support_steps, main_from, support_reward, seed,
-             run_dir, cell=None) -> RunDir:
+             run_dir, cell=None, sigma=None) -> RunDir:
+    _check_sigma(sigma)
     options = backend_options(backend, cell)
     stages = {"all": STAGES, "main": ("main",), "support": ("support",)}.get(stage)
     if stages is None:
@@ -122,7 +129,7 @@ def _new_run(spec, backend, stage, steps, support_steps, main_from, support_rewa
         main_run.load_latest_checkpoint("main")  # fail now, before anything moves
     config = RunConfig(task=spec.name, backend=backend, seed=seed, stages=stages, steps=steps,
                        support_steps=support_steps, support_reward=support_reward,
-                       backend_options=options,
+                       sigma=sigma, backend_options=options,
                        main_from=None if main_from is None else str(main_from.resolve()),
                        agent=agent_config(spec.main),
                        support_agent=support_agent_config(spec.support))
@@ -151,6 +158,9 @@ def train(
     support_steps: int = typer.Option(300, min=1, help="stage 2: supporting primitives"),
     main_from: Optional[Path] = typer.Option(None, help="stage 2: the frozen main policy's run"),
     support_reward: str = typer.Option("value", help="value (paper eq. 1-3) | scene"),
+    sigma: Optional[float] = typer.Option(None, help="the selector's threshold: the main "
+                                          "policy acts while V^M >= sigma (default: the "
+                                          "task's; see calibrate-sigma)"),
     seed: int = typer.Option(0, help="seeds the scenes, the networks and exploration"),
     run_dir: Optional[Path] = typer.Option(None, help="default: runs/TASK/DATE-sSEED"),
     resume: bool = typer.Option(False, "--resume", help="continue the session in --run-dir "
@@ -180,10 +190,13 @@ def train(
     if operator == "console" and not console:
         raise RunError("--operator console needs the console (drop --no-console)")
     if resume:
+        if sigma is not None:
+            raise RunError("--sigma is fixed when a run starts; a resumed run keeps its own "
+                           "(the console's slider changes it live)")
         run = _open_for_resume(spec, run_dir)
     else:
         run = _new_run(spec, backend, stage, steps, support_steps, main_from, support_reward,
-                       seed, run_dir, cell)
+                       seed, run_dir, cell, sigma)
     config = run.config()
     operator = operator or get_backend(config.backend).operator  # the run's, when resumed
     if operator == "console" and not console:
@@ -223,7 +236,8 @@ def train(
         if console:
             from console.server import Console
 
-            view = Console(session.send, spec.name, spec.sigma, host=host, port=port)
+            view = Console(session.send, spec.name, config.selector_sigma(spec.sigma),
+                           host=host, port=port)
             bus.subscribe(view, "console", maxsize=256)
             closers.append(view.close)
             out.print(f"console: {view.url}" + ("" if view.port == port else
@@ -265,14 +279,18 @@ def evaluate_cmd(
     seed: Optional[int] = typer.Option(None, help="scene seed (default: the run's seed + 10000)"),
     placement: Optional[str] = typer.Option(
         None, help="sim only: any | reachable | unreachable placements"),
+    sigma: Optional[float] = typer.Option(None, help="the selector's threshold (default: "
+                                          "the run's, else the task's)"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
     """Declutter rate of M-Equi (main only) and, once trained, M-S-Equi (main + support)."""
     from app.evaluate import evaluate
 
+    _check_sigma(sigma)
     run = RunDir.open(run_dir)
     config = run.config()
     spec = get_task(config.task)
+    sigma = config.selector_sigma(spec.sigma) if sigma is None else sigma
     main_agent, main_step = _load_agent(_main_source(run, config), "main", config.agent,
                                         config.seed)
     support = None
@@ -286,13 +304,14 @@ def evaluate_cmd(
         options["objects"] = spec.eval_objects
     scene_seed = config.seed + 10_000 if seed is None else seed
     summary = {"run_dir": str(run.path), "task": spec.name, "episodes": episodes,
-               "placement": placement or "any", "max_actions": max_actions,
+               "placement": placement or "any", "max_actions": max_actions, "sigma": sigma,
                "main_checkpoint_step": main_step}
     agents = {"M-Equi": None} | ({"M-S-Equi": support} if support is not None else {})
     for name, sup in agents.items():
         cell = make_cell(config.backend, Workspace(), spec, scene_seed, options)
         try:  # the same scenes for both: the cell is rebuilt from the same seed
-            result = evaluate(spec, cell, main_agent, sup, episodes, max_actions, scene_seed)
+            result = evaluate(spec, cell, main_agent, sup, episodes, max_actions, scene_seed,
+                              sigma=sigma)
         finally:
             cell.close()
         lo, hi = result.wilson()
@@ -350,6 +369,8 @@ def calibrate_sigma(
               f"task default {spec.sigma:.1f}): {proposal.true_positive_rate:.0%} of successful "
               f"and {proposal.false_positive_rate:.0%} of failed picks at or above it; "
               f"plot: {plot}", highlight=False)
+    out.print(f"use it: symrl-robot train {spec.name} --stage support --main-from {run.path} "
+              f"--sigma {proposal.sigma:.2f}", highlight=False)
 
 
 @cli.command()

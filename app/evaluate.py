@@ -82,8 +82,10 @@ def run_episode(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | 
 
 def evaluate(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | None,
              episodes: int, max_actions: int = 13, seed: int = 0,
-             on_episode=None, max_support_episodes: int = 3) -> EvalResult:
-    selector = ThresholdSelector(task.sigma, max_support_episodes)
+             on_episode=None, max_support_episodes: int = 3,
+             sigma: float | None = None) -> EvalResult:
+    """`sigma` None: the task's (Table III)."""
+    selector = ThresholdSelector(task.sigma if sigma is None else sigma, max_support_episodes)
     rng = np.random.default_rng(seed)
     successes = support_actions = actions = 0
     for i in range(episodes):

@@ -36,6 +36,9 @@ class RunConfig:
     support_steps: int = 300  # stage 2: supporting-policy primitives
     main_from: str | None = None  # stage 2 only: take the frozen main policy from this run
     support_reward: str = "value"  # "value" (eq. 1-3) or "scene" (M-S-Equi-Scene)
+    # The selector's threshold (the main policy acts while V^M >= sigma); None: the task's
+    # Table III value. `symrl-robot calibrate-sigma` proposes one from the main policy.
+    sigma: float | None = None
     epsilon_start: float = 0.5
     epsilon_end: float = 0.05
     epsilon_decay_steps: int = 500
@@ -54,6 +57,13 @@ class RunConfig:
     backend_options: dict[str, Any] = field(default_factory=dict)
     agent: AgentConfig = field(default_factory=AgentConfig)
     support_agent: AgentConfig = field(default_factory=AgentConfig)
+
+    def __post_init__(self) -> None:
+        if self.sigma is not None and not 0.0 < self.sigma < 1.0:  # NaN fails this too
+            raise ValueError(f"sigma must lie in (0, 1), got {self.sigma}")
+
+    def selector_sigma(self, task_sigma: float) -> float:
+        return task_sigma if self.sigma is None else self.sigma
 
     def epsilon(self, step: int) -> float:
         return _linear(step, self.epsilon_start, self.epsilon_end, self.epsilon_decay_steps)

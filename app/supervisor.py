@@ -224,7 +224,7 @@ class MainPolicyTrainer(_Trainer):
         motion_s = step.result.motion_s + s.reset_scene(step.after.held_z_m)
         event = s.event("main", step, reward, success, epsilon, step.decision.value,
                         s.learner.last_losses, compute_s, motion_s, s.rolling(success),
-                        s.task.sigma)
+                        cfg.selector_sigma(s.task.sigma))
         s.publish(event, on_step)
         return event
 
@@ -250,7 +250,8 @@ class SupportTrainer(_Trainer):
         self.s = _Stage("support", config, task, cell, run, rng, support, config.support_steps)
         self.main = main
         self.support = support
-        self.selector = ThresholdSelector(task.sigma, config.max_support_episodes)
+        self.selector = ThresholdSelector(config.selector_sigma(task.sigma),
+                                          config.max_support_episodes)
         self._last: tuple[int, float] | None = None  # last supporting transition, its base reward
         self._bonus_of: dict[int, tuple[int, float]] = {}  # episode -> its bonus transition
 

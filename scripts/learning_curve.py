@@ -7,7 +7,9 @@ reach (it cannot pick the others by construction).
 --stage support: declutter rate vs supporting-policy steps of M-S-Equi (value reward) and
 M-S-Equi-Scene (scene-change reward), against M-Equi (the frozen main policy alone), on
 fresh scenes of the whole task. Each seed first pre-trains its main policy (--main-steps;
-cached in --out and shared by the tasks whose main policy is the same).
+cached in --out and shared by the tasks whose main policy is the same). The selector's sigma
+is the task's (Table III) unless --sigma says otherwise: `calibrated` takes calibrate-sigma's
+proposal for each seed's main policy (60 rollouts), as an engineer would before stage 2.
 
 Every run is its own process with one torch thread, the simulator beside it.
 """
@@ -111,8 +113,31 @@ def pretrain_main(task_name: str, seed: int, steps: int, out: Path) -> str:
     return str(path)
 
 
+def calibrated_sigma(task_name: str, seed: int, main_dir: str, episodes: int = 60) -> float:
+    """What `symrl-robot calibrate-sigma` proposes for this seed's main policy (its scenes:
+    seed + 20000, as the command's default)."""
+    import torch
+
+    torch.set_num_threads(1)
+    from app.backends import make_cell
+    from app.calibration import propose_sigma, rollout_values
+    from app.runs import RunDir
+    from app.tasks import agent_config, get_task
+    from learning.agent import ASRAgent
+    from robot.workspace import Workspace
+
+    task = get_task(task_name)
+    state, _ = RunDir.open(Path(main_dir)).load_latest_checkpoint("main")
+    main = ASRAgent(agent_config(task.main), seed=seed)
+    main.load_state_dict(state["agent"])
+    cell = make_cell("sim", Workspace(), task, 20_000 + seed)
+    values, successes = rollout_values(task, cell, main, episodes, 20_000 + seed)
+    cell.close()
+    return propose_sigma(values, successes).sigma
+
+
 def run_support(task_name: str, seed: int, reward: str, steps: int, eval_every: int,
-                episodes: int, main_dir: str) -> list[dict]:
+                episodes: int, main_dir: str, sigma: float | None = None) -> list[dict]:
     import torch
 
     torch.set_num_threads(1)
@@ -129,7 +154,7 @@ def run_support(task_name: str, seed: int, reward: str, steps: int, eval_every: 
     main = ASRAgent(agent_config(task.main), seed=seed)
     main.load_state_dict(state["agent"])
     config = RunConfig(task=task.name, seed=seed, support_steps=steps, support_reward=reward,
-                       support_agent=support_agent_config(task.support))
+                       sigma=sigma, support_agent=support_agent_config(task.support))
     cell = make_cell("sim", ws, task, seed)
     support = ASRAgent(config.support_agent, seed=seed + 1)
     trainer = SupportTrainer(config, task, cell, main, support)
@@ -142,7 +167,7 @@ def run_support(task_name: str, seed: int, reward: str, steps: int, eval_every: 
         eval_cell = make_cell("sim", ws, task, 10_000 + seed, eval_options)  # same scenes
         # evaluation must not change training: keep the exploration RNG where it was
         saved = None if agent is None else agent.rng.bit_generator.state
-        result = evaluate(task, eval_cell, main, agent, episodes, seed=seed)
+        result = evaluate(task, eval_cell, main, agent, episodes, seed=seed, sigma=sigma)
         if agent is not None:
             agent.rng.bit_generator.state = saved
         eval_cell.close()
@@ -150,6 +175,7 @@ def run_support(task_name: str, seed: int, reward: str, steps: int, eval_every: 
         rows.append({"task": task.name, "seed": seed, "method": name, "support_step": step,
                      "declutter_rate": result.rate, "ci_lo": lo, "ci_hi": hi,
                      "support_actions_per_episode": result.support_actions / episodes,
+                     "sigma": config.selector_sigma(task.sigma),
                      "wall_s": round(time.perf_counter() - t0, 1)})
 
     if reward == "value":  # the main policy alone, once per seed (it does not change)
@@ -201,11 +227,17 @@ def support_main(args) -> None:
     with ctx.Pool(args.processes) as pool:
         mains = dict(zip(args.seeds, pool.starmap(
             pretrain_main, [(args.task, s, args.main_steps, args.out) for s in args.seeds])))
+        if args.sigma == "calibrated":
+            sigmas = dict(zip(args.seeds, pool.starmap(
+                calibrated_sigma, [(args.task, s, mains[s]) for s in args.seeds])))
+        else:
+            sigmas = {s: None if args.sigma == "task" else float(args.sigma) for s in args.seeds}
         jobs = [(args.task, s, reward, args.support_steps, args.eval_every, args.episodes,
-                 mains[s]) for s in args.seeds for reward in ("value", "scene")]
+                 mains[s], sigmas[s]) for s in args.seeds for reward in ("value", "scene")]
         per_job = pool.starmap(run_support, jobs)
     rows = [r for job in per_job for r in job]
-    csv_path, png_path = args.out / f"{args.task}-support.csv", args.out / f"{args.task}-support.png"
+    name = args.task + ("" if args.sigma == "task" else f"-sigma-{args.sigma}")
+    csv_path, png_path = args.out / f"{name}-support.csv", args.out / f"{name}-support.png"
     write_csv(rows, csv_path)
     plot_support(rows, png_path, f"{args.task}: supporting policy (main frozen)")
     final = {}
@@ -216,6 +248,7 @@ def support_main(args) -> None:
     mean = {k: sum(v) / len(v) for k, v in final.items()}
     print(json.dumps({"task": args.task, "stage": "support", "seeds": args.seeds,
                       "main_steps": args.main_steps, "support_steps": args.support_steps,
+                      "sigma": {str(s): v for s, v in sigmas.items()},
                       "eval_episodes": args.episodes, "wall_s": round(time.perf_counter() - t0, 1),
                       "final_declutter": final, "mean_final_declutter": mean,
                       "ratio_M-S-Equi_over_M-Equi": mean["M-S-Equi"] / mean["M-Equi"]
@@ -258,10 +291,19 @@ def main() -> None:
                         help="default: 250 main steps, 100 supporting steps")
     parser.add_argument("--episodes", type=int, default=None, help="default: 50 main, 30 support")
     parser.add_argument("--processes", type=int, default=2)
+    parser.add_argument("--sigma", default="task", help="support stage: task (Table III) | "
+                        "calibrated (calibrate-sigma's proposal per seed's main policy) | a value")
     parser.add_argument("--out", type=Path, default=Path("runs/learning_curve"))
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     if args.stage == "support":
+        if args.sigma not in ("task", "calibrated"):
+            try:
+                ok = 0.0 < float(args.sigma) < 1.0
+            except ValueError:
+                ok = False
+            if not ok:
+                parser.error(f"--sigma: task, calibrated or a value in (0, 1), not {args.sigma!r}")
         args.eval_every = args.eval_every or 100
         args.episodes = args.episodes or 30
         support_main(args)

@@ -15,6 +15,13 @@ def test_sigma_separates_successes_from_failures():
     assert p.grid_sigma in (0.5, 0.6)
 
 
+def test_a_proposal_stays_inside_0_1_where_v_m_does_not():
+    """Q1 regresses onto 0/1 rewards, so V^M of a confident policy can exceed 1."""
+    ok = np.r_[np.ones(5, bool), np.zeros(5, bool)]
+    p = propose_sigma(np.r_[np.linspace(1.05, 1.2, 5), np.linspace(0.98, 1.02, 5)], ok)
+    assert p.sigma == 0.95 and p.true_positive_rate == 1.0 and p.false_positive_rate == 1.0
+
+
 def test_sigma_needs_both_outcomes():
     with pytest.raises(ValueError, match="both"):
         propose_sigma(np.array([0.5, 0.6]), np.array([True, True]))
@@ -45,6 +52,7 @@ def test_calibrate_sigma_cli_prints_and_plots(tmp_path, capsys, monkeypatch):
     assert main(["calibrate-sigma", str(run), "--episodes", "14"]) == 0
     text = capsys.readouterr().out
     assert "proposed sigma 0.500" in text and (run / "plots" / "sigma.png").is_file()
+    assert f"--main-from {run} --sigma 0.50" in text.replace("\n", "")
     monkeypatch.setattr(app.calibration, "rollout_values", lambda *a: (values, values > -1))
     assert main(["calibrate-sigma", str(run)]) == 1
     assert "cannot calibrate sigma" in capsys.readouterr().err

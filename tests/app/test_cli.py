@@ -77,6 +77,10 @@ def test_train_then_eval_end_to_end(tmp_path):
     (["train", "block-pick", "--operator", "console", "--no-console"], 1,
      "--operator console needs the console"),
     (["review", "/nonexistent/run"], 1, "not a run directory"),
+    (["train", "block-pick", "--sigma", "1.5"], 1, "--sigma must lie in (0, 1), got 1.5"),
+    (["train", "block-pick", "--sigma", "nan"], 1, "--sigma must lie in (0, 1), got nan"),
+    (["eval", "/nonexistent/run", "--sigma", "0"], 1, "--sigma must lie in (0, 1), got 0.0"),
+    (["train", "block-pick", "--resume", "--sigma", "0.6"], 1, "--sigma is fixed when a run"),
 ])
 def test_bad_input_is_one_line_and_non_zero(capsys, argv, code, needle):
     assert main(argv) == code
@@ -115,6 +119,20 @@ def test_targeted_pick_two_stages_end_to_end(tmp_path, capsys):
     assert main(["eval", str(run), "--episodes", "2", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert set(result) >= {"M-Equi", "M-S-Equi"} and result["task"] == "targeted-pick"
+    assert result["sigma"] == 0.7  # Table III's
+    # a calibrated sigma, chosen for stage 2, is the run's and evaluation's default
+    support = tmp_path / "tp-sigma"
+    assert main(["train", "targeted-pick", "--stage", "support", "--main-from", str(run),
+                 "--support-steps", "2", "--sigma", "0.86", "--run-dir", str(support),
+                 "--no-console", "--no-record"]) == 0
+    assert 'sigma = 0.86' in (support / "config.toml").read_text()
+    rows = (support / "metrics.csv").read_text().splitlines()
+    assert all(row.split(",")[13] == "0.86" for row in rows[1:])  # the sigma column
+    capsys.readouterr()
+    assert main(["eval", str(support), "--episodes", "1", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["sigma"] == 0.86
+    assert main(["eval", str(support), "--episodes", "1", "--json", "--sigma", "0.6"]) == 0
+    assert json.loads(capsys.readouterr().out)["sigma"] == 0.6
 
 
 def test_review_summarises_the_recording_and_serves_the_web_viewer(tmp_path, capsys):

@@ -11,6 +11,15 @@ def test_config_round_trips_through_toml():
     assert config_from_toml(config_to_toml(config)) == config
 
 
+def test_a_chosen_sigma_round_trips_and_one_outside_0_1_is_refused():
+    config = RunConfig(task="targeted-pick", sigma=0.86)
+    assert config_from_toml(config_to_toml(config)) == config
+    assert config.selector_sigma(0.7) == 0.86 and RunConfig(task="t").selector_sigma(0.7) == 0.7
+    for bad in ("1.2", "0.0", "nan"):
+        with pytest.raises(RunError, match="malformed.*sigma must lie in"):
+            config_from_toml(f'task = "targeted-pick"\nsigma = {bad}\n')
+
+
 def test_unknown_config_key_is_named():
     with pytest.raises(RunError, match="malformed"):
         config_from_toml('task = "block-pick"\nstepz = 3\n')

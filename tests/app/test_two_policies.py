@@ -227,3 +227,25 @@ def test_the_pre_push_mask_keeps_the_fingers_off_the_object(block_cell, workspac
         x, y = workspace.pixel_to_world(row, col)
         assert block_cell.support_arm.pre_push(Pose(x, y, 0.01, 0.0)).contact is on_wall
         block_cell.support_arm.home()
+
+
+def test_evaluation_hands_over_at_the_sigma_it_is_given(block_cell, workspace):
+    """A main policy at V^M 0.8 acts at once under Block-Pick's sigma (0.5); with sigma 0.9
+    (a calibrated one) the supporting policy runs its three episodes first."""
+    from app.evaluate import evaluate
+
+    class OnTheBlock(Scripted):  # picks the block where it lies and puts it back there
+        def act(self, heightmap, flag, epsilon):
+            rows, cols = np.nonzero(heightmap > 0.01)
+            if len(rows):  # while it is held the heightmap is empty: the last pixel again
+                self.pixel = (int(rows.mean()), int(cols.mean()))
+            self.actions = [(self.pixel, 0)]
+            return super().act(heightmap, flag, epsilon)
+
+    task = get_task("block-pick")
+    main, support = OnTheBlock([], lambda hm: 0.8), OnTheBlock([])
+    assert evaluate(task, block_cell, main, support, 1).support_actions == 0
+    assert support.seen_flags == [] and main.seen_flags == [0]
+    main, support = OnTheBlock([], lambda hm: 0.8), OnTheBlock([])
+    result = evaluate(task, block_cell, main, support, 1, sigma=0.9)
+    assert result.support_actions == 6 and support.seen_flags == [0, 1] * 3
