@@ -89,7 +89,9 @@ class Learner:
             self.journal.close()
 
     def _batches(self) -> list[Batch]:
-        batches = [self.replay.sample(self.batch_size, self.rng) for _ in range(self.owed)]
+        cfg = self.agent.config
+        gamma = cfg.gamma if cfg.return_target else None
+        batches = [self.replay.sample(self.batch_size, self.rng, gamma) for _ in range(self.owed)]
         self.owed = 0
         return batches
 

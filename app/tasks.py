@@ -98,7 +98,13 @@ SUPPORT_GAMMA = 0.9  # two-step episodes: the pre-primitive's value is the act's
 # The supporting policy learns from 300 transitions: its target network follows every 20
 # updates (every 100 would refresh it 3 times in a session) and it steps faster (lr 3e-4),
 # with 2 updates per transition (RunConfig.support_updates_per_step).
-SUPPORT_AGENT = AgentConfig(lr=3e-4, target_update_steps=20)
+# A finished episode's pre-primitive learns from what its act earned (gamma * r), not from
+# gamma * max Q_target over the act's 16k endpoints: early on that map is a flat blob near the
+# mean reward (~0.05) whose max says nothing about where the fingers went, and Block-Push's
+# pre-pushes drifted to the inward side of the block. With the return as target they moved to
+# the wall side (probe, seeds 0 and 1: +7 cm outward instead of -12 cm, declutter 0.90 and 0.67
+# against 0.57 and 0.63). The target network still serves unfinished episodes.
+SUPPORT_AGENT = AgentConfig(lr=3e-4, target_update_steps=20, return_target=True)
 # A pushing policy sees the workspace edge as a wall (NetConfig.border_px): with it, Block-Push's
 # supporting policy learnt to pre-push between the block and the wall, without it on either
 # side (probe, seeds 0 and 1: 14 and 20 successful training pushes of 150 instead of 8 and 6).

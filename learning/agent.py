@@ -27,6 +27,9 @@ class AgentConfig:
     gamma: float = 0.0  # 0: bandit main policy; 0.9-0.95 for the multi-step supporting one
     target_update_steps: int = 100
     huber_delta: float = 1.0
+    # Targets of a finished episode's transitions are its discounted return (Monte Carlo),
+    # not r + gamma max Q_target(s'); unfinished ones bootstrap. See app/tasks.SUPPORT_AGENT.
+    return_target: bool = False
     # Which pixels a policy may choose, per state flag (index = flag; missing = "all"):
     # "objects": above `mask_min_height_m` (grasps, after Wang et al.); "near-objects": within
     # `near_objects_px` of an object, with the closed fingers clear of every object and of the
@@ -132,8 +135,14 @@ class ASRAgent:
         pixels = torch.from_numpy(batch.pixels)
         rewards = torch.from_numpy(batch.rewards)
         target = rewards
-        if self.target is not None:
+        known = np.zeros(len(batch.rewards), bool)
+        if cfg.return_target and batch.returns is not None:
+            known = ~np.isnan(batch.returns)
+        if self.target is not None and not known.all():
             target = rewards + cfg.gamma * (1 - torch.from_numpy(batch.dones)) * self._next_value(batch)
+        if known.any():
+            target = torch.where(torch.from_numpy(known), torch.from_numpy(
+                np.nan_to_num(batch.returns)), target)
         b = torch.arange(len(rewards))
         q1 = self.net.q1_map(hm, flags)[b, pixels[:, 0], pixels[:, 1]]
         loss1 = F.huber_loss(q1, target, delta=cfg.huber_delta)

@@ -49,6 +49,9 @@ class Batch:
     next_heightmaps: np.ndarray
     next_flags: np.ndarray
     dones: np.ndarray  # [B] float32
+    # [B] float32: the discounted return to the end of each transition's episode, NaN where
+    # the episode is not finished yet (only when `sample` is given a gamma)
+    returns: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -122,10 +125,35 @@ class ReplayMemory:
     def bytes_per_transition(self) -> float:
         return sum(i.nbytes for i in self._items) / max(len(self._items), 1)
 
-    def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
+    def episode_return(self, index: int, gamma: float) -> float:
+        """r_i + gamma r_{i+1} + ... to the end of transition i's episode; NaN while that
+        episode is unfinished. The next transition continues the episode only if it starts
+        from this one's next state (a stop and resume between them starts a new one)."""
+        total, discount = 0.0, 1.0
+        while True:
+            item = self._items[index % self.capacity]
+            total += discount * item.reward
+            if item.done:
+                return total
+            index += 1
+            if index >= self.added:
+                return float("nan")
+            following = self._items[index % self.capacity]
+            if (following.flag, following.heightmap) != (item.next_flag, item.next_heightmap):
+                return float("nan")
+            discount *= gamma
+
+    def sample(self, batch_size: int, rng: np.random.Generator,
+               return_gamma: float | None = None) -> Batch:
         idx = rng.integers(0, len(self._items), size=batch_size)
         items = [self._items[i] for i in idx]
         px = self.pixels
+        returns = None
+        if return_gamma is not None:  # idx are positions; as indices they count from here
+            first = max(0, self.added - self.capacity)
+            index = [first + (int(i) - first) % self.capacity for i in idx]
+            returns = np.array([self.episode_return(i, return_gamma) for i in index],
+                               dtype=np.float32)
         return Batch(
             heightmaps=np.stack([decode_heightmap(i.heightmap, px) for i in items]),
             flags=np.array([i.flag for i in items], dtype=np.float32),
@@ -135,4 +163,5 @@ class ReplayMemory:
             next_heightmaps=np.stack([decode_heightmap(i.next_heightmap, px) for i in items]),
             next_flags=np.array([i.next_flag for i in items], dtype=np.float32),
             dones=np.array([i.done for i in items], dtype=np.float32),
+            returns=returns,
         )
