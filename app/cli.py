@@ -17,7 +17,7 @@ from rich.table import Table
 
 from app.backends import BACKENDS, backend_options, get_backend, make_cell
 from app.journal import JournalError
-from app.runs import STAGES, SUPPORT_REWARDS, RunConfig, RunDir, RunError
+from app.runs import STAGES, SUPPORT_REWARDS, RunConfig, RunDir, RunError, valid_sigma
 from app.tasks import TASKS, TaskError, agent_config, get_task, support_agent_config
 from learning.agent import AgentConfig
 from robot.types import RobotError
@@ -101,7 +101,7 @@ def _main_source(run: RunDir, config: RunConfig) -> RunDir:
 
 
 def _check_sigma(sigma: Optional[float]) -> None:
-    if sigma is not None and not 0.0 < sigma < 1.0:
+    if sigma is not None and not valid_sigma(sigma):
         raise RunError(f"--sigma must lie in (0, 1), got {sigma} "
                        "(`symrl-robot calibrate-sigma RUN_DIR` proposes one)")
 

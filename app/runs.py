@@ -24,6 +24,11 @@ class RunError(Exception):
     """A run directory that cannot be used as asked; the message says what to do."""
 
 
+def valid_sigma(sigma: float) -> bool:
+    """A selector threshold lies in (0, 1) (NaN does not)."""
+    return 0.0 < sigma < 1.0
+
+
 @dataclass(frozen=True)
 class RunConfig:
     """Everything needed to rebuild a run: written to config.toml."""
@@ -59,7 +64,7 @@ class RunConfig:
     support_agent: AgentConfig = field(default_factory=AgentConfig)
 
     def __post_init__(self) -> None:
-        if self.sigma is not None and not 0.0 < self.sigma < 1.0:  # NaN fails this too
+        if self.sigma is not None and not valid_sigma(self.sigma):
             raise ValueError(f"sigma must lie in (0, 1), got {self.sigma}")
 
     def selector_sigma(self, task_sigma: float) -> float:

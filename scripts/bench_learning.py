@@ -1,5 +1,7 @@
-"""Learning costs: action selection latency (batch 1, 128 x 128) and one training update.
-Prints one JSON object. Each figure is measured with 1 and with 2 torch threads."""
+"""Learning costs: action selection latency (batch 1, 128 x 128) and one training update of
+the main agent; one update of Block-Push's supporting agent (batch 8) with bootstrapped and
+with return targets. Prints one JSON object. Each figure is measured with 1 and 2 torch
+threads."""
 
 from __future__ import annotations
 
@@ -53,6 +55,34 @@ def bench(threads: int, repeats: int, batch_size: int) -> dict:
     }
 
 
+def bench_support(threads: int, repeats: int) -> dict:
+    """Pre-Push -> Push episodes in replay; the same batches for both kinds of target."""
+    from dataclasses import replace
+
+    from app.tasks import SUPPORT_GAMMA, get_task, support_agent_config
+
+    torch.set_num_threads(threads)
+    rng = np.random.default_rng(0)
+    memory = ReplayMemory()
+    for _ in range(32):
+        hm, drawn = _scene(rng), _scene(rng)
+        memory.add(Transition(hm, 0, (64, 64), 0, 0.0, drawn, 1, False))
+        memory.add(Transition(drawn, 1, (60, 60), 0, float(rng.random()), _scene(rng), 0, True))
+    config = support_agent_config(get_task("block-push").support)
+    out = {}
+    for name, returns in (("bootstrap", False), ("return_target", True)):
+        agent = ASRAgent(replace(config, return_target=returns), seed=0)
+        batch_rng = np.random.default_rng(1)
+        times = []
+        for _ in range(max(3, repeats // 4)):
+            batch = memory.sample(8, batch_rng, SUPPORT_GAMMA if returns else None)
+            t0 = time.perf_counter()
+            agent.update(batch)
+            times.append(time.perf_counter() - t0)
+        out[f"support_update_b8_{name}_ms_median"] = 1e3 * statistics.median(times)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--repeats", type=int, default=40)
@@ -63,6 +93,7 @@ def main() -> None:
     for threads in (1, 2):
         for batch in (8, 16):
             out[f"threads{threads}_batch{batch}"] = bench(threads, args.repeats, batch)
+        out[f"threads{threads}_support"] = bench_support(threads, args.repeats)
     print(json.dumps(out, indent=2))
 
 

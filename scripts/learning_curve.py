@@ -113,6 +113,18 @@ def pretrain_main(task_name: str, seed: int, steps: int, out: Path) -> str:
     return str(path)
 
 
+def _load_main(task, main_dir: str, seed: int):
+    """The frozen main policy of a cached pre-training run."""
+    from app.runs import RunDir
+    from app.tasks import agent_config
+    from learning.agent import ASRAgent
+
+    state, _ = RunDir.open(Path(main_dir)).load_latest_checkpoint("main")
+    main = ASRAgent(agent_config(task.main), seed=seed)
+    main.load_state_dict(state["agent"])
+    return main
+
+
 def calibrated_sigma(task_name: str, seed: int, main_dir: str, episodes: int = 60) -> float:
     """What `symrl-robot calibrate-sigma` proposes for this seed's main policy (its scenes:
     seed + 20000, as the command's default)."""
@@ -121,15 +133,11 @@ def calibrated_sigma(task_name: str, seed: int, main_dir: str, episodes: int = 6
     torch.set_num_threads(1)
     from app.backends import make_cell
     from app.calibration import propose_sigma, rollout_values
-    from app.runs import RunDir
-    from app.tasks import agent_config, get_task
-    from learning.agent import ASRAgent
+    from app.tasks import get_task
     from robot.workspace import Workspace
 
     task = get_task(task_name)
-    state, _ = RunDir.open(Path(main_dir)).load_latest_checkpoint("main")
-    main = ASRAgent(agent_config(task.main), seed=seed)
-    main.load_state_dict(state["agent"])
+    main = _load_main(task, main_dir, seed)
     cell = make_cell("sim", Workspace(), task, 20_000 + seed)
     values, successes = rollout_values(task, cell, main, episodes, 20_000 + seed)
     cell.close()
@@ -143,16 +151,14 @@ def run_support(task_name: str, seed: int, reward: str, steps: int, eval_every: 
     torch.set_num_threads(1)
     from app.backends import make_cell
     from app.evaluate import evaluate
-    from app.runs import RunConfig, RunDir
+    from app.runs import RunConfig
     from app.supervisor import SupportTrainer
-    from app.tasks import agent_config, get_task, support_agent_config
+    from app.tasks import get_task, support_agent_config
     from learning.agent import ASRAgent
     from robot.workspace import Workspace
 
     task, ws = get_task(task_name), Workspace()
-    state, _ = RunDir.open(Path(main_dir)).load_latest_checkpoint("main")
-    main = ASRAgent(agent_config(task.main), seed=seed)
-    main.load_state_dict(state["agent"])
+    main = _load_main(task, main_dir, seed)
     config = RunConfig(task=task.name, seed=seed, support_steps=steps, support_reward=reward,
                        sigma=sigma, support_agent=support_agent_config(task.support))
     cell = make_cell("sim", ws, task, seed)
@@ -298,8 +304,10 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     if args.stage == "support":
         if args.sigma not in ("task", "calibrated"):
+            from app.runs import valid_sigma
+
             try:
-                ok = 0.0 < float(args.sigma) < 1.0
+                ok = valid_sigma(float(args.sigma))
             except ValueError:
                 ok = False
             if not ok:

@@ -77,7 +77,7 @@ def main() -> None:
         cell.close()
     means = {k: round(float(np.mean([r[k] for r in rows])), 4) for k in rows[0]}
     means["main_value_after_above_sigma"] = float(np.mean(
-        [r["main_value_after"] >= task.sigma for r in rows]))
+        [r["main_value_after"] >= config.selector_sigma(task.sigma) for r in rows]))
     print(json.dumps({"run_dir": str(args.run_dir), "episodes": args.episodes, "mean": means,
                       "per_episode": rows}, indent=2))
 
