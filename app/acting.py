@@ -13,6 +13,7 @@ from app.learner import Learner
 from app.resets import DEFAULT_HELD_Z_M, RELEASE_CLEARANCE_M, grasp_z
 from app.tasks import PolicySpec
 from learning.agent import ASRAgent, Decision
+from learning.selector import RepeatGuard
 from robot.fingers import draw_fingers
 from robot.interfaces import Arm, Cell
 from robot.types import Pose, Primitive, PrimitiveResult
@@ -95,13 +96,19 @@ def next_observation(primitive: Primitive, result: PrimitiveResult, pose: Pose,
 
 
 def act(agent: ASRAgent, spec: PolicySpec, obs: Observation, cell: Cell, arm: Arm,
-        epsilon: float, learner: "Learner | None" = None) -> Step:
+        epsilon: float, learner: "Learner | None" = None,
+        guard: RepeatGuard | None = None) -> Step:
     """Decide, then execute. With the agent's `learner`, its updates wait while it decides
-    and run during the motion."""
+    and run during the motion. With a `guard`, a first primitive (flag 0) avoids the spots
+    already tried on this same scene, and is recorded."""
     t0 = time.perf_counter()
     if learner is not None:
         learner.before_act()
-    decision = agent.act(obs.heightmap, obs.flag, epsilon)
+    if guard is not None and obs.flag == 0:
+        decision = agent.act(obs.heightmap, obs.flag, epsilon, guard.avoid(obs.heightmap))
+        guard.record(obs.heightmap, decision.pixel)
+    else:
+        decision = agent.act(obs.heightmap, obs.flag, epsilon)
     if learner is not None:
         learner.after_act()
     compute_s = time.perf_counter() - t0

@@ -25,7 +25,7 @@ from app.resets import place_held
 from app.success import pick_succeeded
 from app.tasks import TaskSpec
 from learning.agent import ASRAgent
-from learning.selector import ThresholdSelector
+from learning.selector import RepeatGuard, ThresholdSelector
 from robot.interfaces import Cell
 
 
@@ -56,12 +56,13 @@ def run_episode(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | 
     supporting primitives plus the main pick (a pre-primitive may be retried)."""
     obs = observe(cell)
     support_actions = support_episodes = 0
+    guard = RepeatGuard()
     while support is not None and support_actions < max_actions - 1 \
             and selector.choose(main.value(obs.scene, 0), support_episodes) == "support":
         support_episodes += 1
         attempts = 0
         while support_actions < max_actions - 1:
-            step = act(support, task.support, obs, cell, cell.support_arm, 0.0)
+            step = act(support, task.support, obs, cell, cell.support_arm, 0.0, guard=guard)
             support_actions += 1
             obs = step.after
             attempts += int(obs.flag == 0)

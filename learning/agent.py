@@ -106,9 +106,14 @@ class ASRAgent:
         return float(self.q1_map(heightmap, flag)[self.action_mask(heightmap, flag)].max())
 
     @torch.no_grad()
-    def act(self, heightmap: np.ndarray, flag: int, epsilon: float) -> Decision:
+    def act(self, heightmap: np.ndarray, flag: int, epsilon: float,
+            avoid: np.ndarray | None = None) -> Decision:
+        """`avoid`: pixels ruled out besides the mask (learning.selector.RepeatGuard),
+        ignored where it would leave nothing to choose."""
         q1 = self.q1_map(heightmap, flag)
         mask = self.action_mask(heightmap, flag)
+        if avoid is not None and (mask & ~avoid).any():
+            mask = mask & ~avoid
         masked = np.where(mask, q1, -np.inf)
         value = float(masked.max())
         explored = bool(self.rng.random() < epsilon)

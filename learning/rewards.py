@@ -12,10 +12,17 @@ def value_reward(value_before: float, value_after: float, success: bool,
     return float(value_after - value_before) + (beta or 0.0) * float(success)
 
 
-def scene_change_reward(before: np.ndarray, after: np.ndarray, threshold_m3: float = 4e-5,
-                        cell_area_m2: float = (0.4 / 128) ** 2, reward: float = 0.5) -> float:
-    """M-S-Equi-Scene: 0.5 when the heightmap changed by more than a volume threshold
-    (sum of |dh| over cells times the cell area; default 40 cm^3: the 10 cm block moved
-    sideways by ~6 mm, above one-pixel jitter)."""
+SCENE_CHANGE_M3 = 4e-5  # 40 cm^3: the 10 cm block moved sideways by ~6 mm, above jitter
+
+
+def scene_changed(before: np.ndarray, after: np.ndarray, threshold_m3: float = SCENE_CHANGE_M3,
+                  cell_area_m2: float = (0.4 / 128) ** 2) -> bool:
+    """Whether the heightmap changed by more than a volume (sum of |dh| times cell area)."""
     change = float(np.abs(np.asarray(after, np.float64) - before).sum() * cell_area_m2)
-    return reward if change > threshold_m3 else 0.0
+    return change > threshold_m3
+
+
+def scene_change_reward(before: np.ndarray, after: np.ndarray,
+                        threshold_m3: float = SCENE_CHANGE_M3, reward: float = 0.5) -> float:
+    """M-S-Equi-Scene: 0.5 when the heightmap changed by more than a volume threshold."""
+    return reward if scene_changed(before, after, threshold_m3) else 0.0

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
+from learning.rewards import scene_changed
+
 
 @dataclass(frozen=True)
 class ThresholdSelector:
@@ -14,3 +18,37 @@ class ThresholdSelector:
         if main_value >= self.sigma or support_episodes_so_far >= self.max_support_episodes:
             return "main"
         return "support"
+
+
+class RepeatGuard:
+    """Keeps the supporting policy from repeating, within one episode, a first primitive
+    (Pre-Push, Pick) that left the scene as it was: a greedy policy facing the same heightmap
+    picks the same pixel again, and a push that missed the block, or a pick that closed on
+    nothing, would then be tried the same way until the episode's cap (Block-Push: a third of
+    the evaluation failures of a trained policy were one missed push played three times).
+    Each spot tried on a heightmap that is still the current one (learning.rewards.
+    scene_changed is false) is ruled out within `radius_px`; what the policy may choose
+    otherwise is unchanged. One guard per episode of the task (several supporting episodes).
+    Greedy acting only (evaluation, deployment): in training, exploration already varies
+    the actions, and a probe with the guard in training too learnt worse on 2 of 3 seeds
+    (Block-Push 0.90 / 0.63 / 0.63, evaluated without it, against 0.90 / 1.00 / 0.77).
+    """
+
+    def __init__(self, radius_px: int = 8) -> None:  # 2.5 cm: past the closed pads' width
+        self.radius_px = radius_px
+        self._tried: list[tuple[np.ndarray, tuple[int, int]]] = []
+
+    def record(self, heightmap: np.ndarray, pixel: tuple[int, int]) -> None:
+        """A first primitive chosen at `pixel` on the top-down `heightmap`."""
+        self._tried.append((heightmap, pixel))
+
+    def avoid(self, heightmap: np.ndarray) -> np.ndarray | None:
+        """Pixels to rule out on this heightmap (None: nothing tried on this scene)."""
+        spots = [p for h, p in self._tried if not scene_changed(h, heightmap)]
+        if not spots:
+            return None
+        rows, cols = np.ogrid[:heightmap.shape[0], :heightmap.shape[1]]
+        out = np.zeros(heightmap.shape, dtype=bool)
+        for r, c in spots:
+            out |= (rows - r) ** 2 + (cols - c) ** 2 <= self.radius_px ** 2
+        return out

@@ -5,10 +5,12 @@ import pytest
 
 from app.acting import act, observe
 from app.backends import make_cell
+from app.evaluate import run_episode
 from app.runs import RunConfig
 from app.supervisor import SupportTrainer
 from app.tasks import get_task
 from learning.agent import Decision
+from learning.selector import ThresholdSelector
 from robot.types import Pose, Primitive, PrimitiveResult
 from sim_backend.scenes import PlanarPose
 
@@ -21,7 +23,7 @@ class Scripted:
         self.values = values or (lambda hm: 0.0)
         self.seen_flags = []
 
-    def act(self, heightmap, flag, epsilon):
+    def act(self, heightmap, flag, epsilon, avoid=None):
         self.seen_flags.append(flag)
         pixel, rot = self.actions.pop(0)
         return Decision(pixel, rot, np.zeros((128, 128), np.float32), np.zeros(16, np.float32),
@@ -235,12 +237,12 @@ def test_evaluation_hands_over_at_the_sigma_it_is_given(block_cell, workspace):
     from app.evaluate import evaluate
 
     class OnTheBlock(Scripted):  # picks the block where it lies and puts it back there
-        def act(self, heightmap, flag, epsilon):
+        def act(self, heightmap, flag, epsilon, avoid=None):
             rows, cols = np.nonzero(heightmap > 0.01)
             if len(rows):  # while it is held the heightmap is empty: the last pixel again
                 self.pixel = (int(rows.mean()), int(cols.mean()))
             self.actions = [(self.pixel, 0)]
-            return super().act(heightmap, flag, epsilon)
+            return super().act(heightmap, flag, epsilon, avoid)
 
     task = get_task("block-pick")
     main, support = OnTheBlock([], lambda hm: 0.8), OnTheBlock([])
@@ -249,3 +251,42 @@ def test_evaluation_hands_over_at_the_sigma_it_is_given(block_cell, workspace):
     main, support = OnTheBlock([], lambda hm: 0.8), OnTheBlock([])
     result = evaluate(task, block_cell, main, support, 1, sigma=0.9)
     assert result.support_actions == 6 and support.seen_flags == [0, 1] * 3
+
+
+class Preferring(Scripted):
+    """A supporting policy with fixed favourite pre-push spots (the first one it may take)
+    and one push endpoint: what a greedy policy does on a scene it has seen before."""
+
+    def __init__(self, spots, push_to):
+        super().__init__()
+        self.spots, self.push_to, self.tried = spots, push_to, []
+
+    def act(self, heightmap, flag, epsilon, avoid=None):
+        if flag == 0:
+            pixel = next(p for p in self.spots if avoid is None or not avoid[p])
+            self.tried.append(pixel)
+        else:
+            pixel = self.push_to
+        self.actions = [(pixel, 0)]
+        return super().act(heightmap, flag, epsilon, avoid)
+
+
+def test_a_push_that_moved_nothing_is_not_repeated_from_the_same_spot(block_cell, workspace):
+    """On the block lying at the centre (no fresh scene: run_episode, not evaluate)."""
+    task = get_task("block-push")
+    far = [_pixel(workspace, x, 0.15) for x in (0.40, 0.45, 0.50)]  # 5 cm apart, 15 cm off
+    support = Preferring(far, _pixel(workspace, 0.45, 0.18))  # pushes away from the block
+    main = Scripted([(_pixel(workspace, 0.5, 0.0), 0)], lambda hm: 0.0)
+    run_episode(task, block_cell, main, support, ThresholdSelector(0.5), 13, np.random.default_rng(0))
+    assert support.tried == far  # each missed push rules its spot out for the next episode
+
+
+def test_a_push_that_moved_the_block_may_start_from_the_same_spot_again(block_cell, workspace):
+    task = get_task("block-push")
+    beside, other = _pixel(workspace, 0.5, -0.06), _pixel(workspace, 0.40, 0.15)
+    support = Preferring([beside, other], _pixel(workspace, 0.5, 0.02))
+    main = Scripted([(_pixel(workspace, 0.5, 0.0), 0)], lambda hm: 0.0)
+    run_episode(task, block_cell, main, support, ThresholdSelector(0.5), 13, np.random.default_rng(0))
+    # the first push moves the block past the push's end (another scene: the spot is allowed
+    # again); the second, from there, no longer reaches it (the same scene: ruled out)
+    assert support.tried == [beside, beside, other]

@@ -3,7 +3,7 @@ import pytest
 
 from learning.agent import AgentConfig, ASRAgent
 from learning.rewards import scene_change_reward, value_reward
-from learning.selector import ThresholdSelector
+from learning.selector import RepeatGuard, ThresholdSelector
 
 
 def test_value_reward_arithmetic():
@@ -49,3 +49,30 @@ def test_value_is_zero_with_nothing_to_grasp_and_masks_follow_the_flag():
     assert grasping.value(empty, 0) == 0.0
     assert grasping.action_mask(hm, 0).sum() == 100
 
+
+
+def test_repeat_guard_rules_out_spots_tried_on_the_same_scene_only():
+    scene = np.zeros((128, 128), np.float32)
+    scene[60:70, 40:80] = 0.035
+    guard = RepeatGuard(radius_px=8)
+    assert guard.avoid(scene) is None
+    guard.record(scene.copy(), (20, 30))
+    avoid = guard.avoid(scene)
+    assert avoid[20, 30] and avoid[28, 30] and avoid[20, 22] and not avoid[29, 30]
+    assert not avoid[26, 36]  # outside the disc (distance 8.5)
+    assert avoid.sum() == np.count_nonzero(
+        (np.arange(128)[:, None] - 20) ** 2 + (np.arange(128)[None] - 30) ** 2 <= 64)
+    moved = np.roll(scene, 8, axis=1)  # the block moved 2.5 cm: another scene
+    assert guard.avoid(moved) is None
+
+
+def test_the_agent_never_chooses_an_avoided_pixel_unless_nothing_else_is_left():
+    agent = ASRAgent(AgentConfig(flag_masks=("all",)), seed=0)
+    scene = np.zeros((128, 128), np.float32)
+    greedy = agent.act(scene, 0, 0.0).pixel
+    avoid = np.zeros((128, 128), bool)
+    avoid[greedy] = True
+    assert agent.act(scene, 0, 0.0, avoid).pixel != greedy
+    explored = [agent.act(scene, 0, 1.0, ~np.eye(128, dtype=bool)).pixel for _ in range(20)]
+    assert all(r == c for r, c in explored)  # exploration draws from what is left
+    assert agent.act(scene, 0, 0.0, np.ones((128, 128), bool)).pixel == greedy  # all ruled out
