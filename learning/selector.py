@@ -24,8 +24,10 @@ class RepeatGuard:
     """Keeps the supporting policy from repeating, within one episode, a first primitive
     (Pre-Push, Pick) that left the scene as it was: a greedy policy facing the same heightmap
     picks the same pixel again, and a push that missed the block, or a pick that closed on
-    nothing, would then be tried the same way until the episode's cap (Block-Push: a third of
-    the evaluation failures of a trained policy were one missed push played three times).
+    nothing, would then be tried the same way until the episode's cap (Block-Push, seed 0
+    after 300 steps: each of its three evaluation failures was one missed push played three
+    times; with the guard that policy went from 0.90 to 0.97 on the same 30 scenes, seed
+    2's stayed at 0.73).
     Each spot tried on a heightmap that is still the current one (learning.rewards.
     scene_changed is false) is ruled out within `radius_px`; what the policy may choose
     otherwise is unchanged. One guard per episode of the task (several supporting episodes).
