@@ -104,11 +104,11 @@ def act(agent: ASRAgent, spec: PolicySpec, obs: Observation, cell: Cell, arm: Ar
     t0 = time.perf_counter()
     if learner is not None:
         learner.before_act()
-    if guard is not None and obs.flag == 0:
-        decision = agent.act(obs.heightmap, obs.flag, epsilon, guard.avoid(obs.heightmap))
+    guarded = guard is not None and obs.flag == 0
+    avoid = guard.avoid(obs.heightmap) if guarded else None
+    decision = agent.act(obs.heightmap, obs.flag, epsilon, avoid)
+    if guarded:
         guard.record(obs.heightmap, decision.pixel)
-    else:
-        decision = agent.act(obs.heightmap, obs.flag, epsilon)
     if learner is not None:
         learner.after_act()
     compute_s = time.perf_counter() - t0
