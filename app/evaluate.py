@@ -56,7 +56,7 @@ def run_episode(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | 
     supporting primitives plus the main pick (a pre-primitive may be retried)."""
     obs = observe(cell)
     support_actions = support_episodes = 0
-    guard = RepeatGuard()
+    guard = RepeatGuard(cell.workspace.resolution_m)
     while support is not None and support_actions < max_actions - 1 \
             and selector.choose(main.value(obs.scene, 0), support_episodes) == "support":
         support_episodes += 1

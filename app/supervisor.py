@@ -264,7 +264,7 @@ class SupportTrainer(_Trainer):
     def _reward(self, before: Observation, after: Observation, v_before: float,
                 v_after: float, bonus: bool) -> float:
         if self.s.config.support_reward == "scene":
-            return scene_change_reward(before.scene, after.scene)
+            return scene_change_reward(before.scene, after.scene, self.s.cell.workspace.resolution_m)
         return value_reward(v_before, v_after, bonus, self.s.task.beta)
 
     def episode(self, on_step: OnStep | None = None) -> None:

@@ -15,14 +15,16 @@ def value_reward(value_before: float, value_after: float, success: bool,
 SCENE_CHANGE_M3 = 4e-5  # 40 cm^3: the 10 cm block moved sideways by ~6 mm, above jitter
 
 
-def scene_changed(before: np.ndarray, after: np.ndarray, threshold_m3: float = SCENE_CHANGE_M3,
-                  cell_area_m2: float = (0.4 / 128) ** 2) -> bool:
-    """Whether the heightmap changed by more than a volume (sum of |dh| times cell area)."""
-    change = float(np.abs(np.asarray(after, np.float64) - before).sum() * cell_area_m2)
+def scene_changed(before: np.ndarray, after: np.ndarray, cell_m: float,
+                  threshold_m3: float = SCENE_CHANGE_M3) -> bool:
+    """Whether the heightmap changed by more than a volume: the sum of |dh| over the cells,
+    each `cell_m` x `cell_m` (the workspace's resolution: a volume, not a pixel count, so
+    the threshold means the same in a cell file with another workspace or pixel count)."""
+    change = float(np.abs(np.asarray(after, np.float64) - before).sum() * cell_m * cell_m)
     return change > threshold_m3
 
 
-def scene_change_reward(before: np.ndarray, after: np.ndarray,
+def scene_change_reward(before: np.ndarray, after: np.ndarray, cell_m: float,
                         threshold_m3: float = SCENE_CHANGE_M3, reward: float = 0.5) -> float:
     """M-S-Equi-Scene: 0.5 when the heightmap changed by more than a volume threshold."""
-    return reward if scene_changed(before, after, threshold_m3) else 0.0
+    return reward if scene_changed(before, after, cell_m, threshold_m3) else 0.0

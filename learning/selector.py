@@ -29,15 +29,18 @@ class RepeatGuard:
     times; with the guard that policy went from 0.90 to 0.97 on the same 30 scenes, seed
     2's stayed at 0.73).
     Each spot tried on a heightmap that is still the current one (learning.rewards.
-    scene_changed is false) is ruled out within `radius_px`; what the policy may choose
+    scene_changed is false) is ruled out within `radius_m`; what the policy may choose
     otherwise is unchanged. One guard per episode of the task (several supporting episodes).
     Greedy acting only (evaluation, deployment): in training, exploration already varies
     the actions, and a probe with the guard in training too learnt worse on 2 of 3 seeds
     (Block-Push 0.90 / 0.63 / 0.63, evaluated without it, against 0.90 / 1.00 / 0.77).
     """
 
-    def __init__(self, radius_px: int = 8) -> None:  # 2.5 cm: past the closed pads' width
-        self.radius_px = radius_px
+    def __init__(self, cell_m: float, radius_m: float = 0.025) -> None:
+        """`cell_m`: the heightmap's resolution; `radius_m`, 2.5 cm: past the closed pads'
+        width (2.2 cm)."""
+        self.cell_m = cell_m
+        self.radius_px = radius_m / cell_m
         self._tried: list[tuple[np.ndarray, tuple[int, int]]] = []
 
     def record(self, heightmap: np.ndarray, pixel: tuple[int, int]) -> None:
@@ -46,7 +49,7 @@ class RepeatGuard:
 
     def avoid(self, heightmap: np.ndarray) -> np.ndarray | None:
         """Pixels to rule out on this heightmap (None: nothing tried on this scene)."""
-        spots = [p for h, p in self._tried if not scene_changed(h, heightmap)]
+        spots = [p for h, p in self._tried if not scene_changed(h, heightmap, self.cell_m)]
         if not spots:
             return None
         rows, cols = np.ogrid[:heightmap.shape[0], :heightmap.shape[1]]

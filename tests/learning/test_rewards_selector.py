@@ -16,11 +16,17 @@ def test_value_reward_arithmetic():
 def test_scene_change_reward_thresholds_the_changed_volume():
     before = np.zeros((128, 128), np.float32)
     before[40:72, 40:51] = 0.035  # a 10 x 3.5 x 3.5 cm block
-    assert scene_change_reward(before, before) == 0.0
+    cell_m = 0.4 / 128
+    assert scene_change_reward(before, before, cell_m) == 0.0
     nudged = np.roll(before, 1, axis=1)  # one pixel (3 mm) sideways: ~22 cm^3
-    assert scene_change_reward(before, nudged) == 0.0
+    assert scene_change_reward(before, nudged, cell_m) == 0.0
     moved = np.roll(before, 6, axis=1)  # ~2 cm
-    assert scene_change_reward(before, moved) == 0.5
+    assert scene_change_reward(before, moved, cell_m) == 0.5
+    # the same block on a heightmap of twice the pixels (half the cell) moved the same 2 cm
+    fine = np.zeros((256, 256), np.float32)
+    fine[80:144, 80:102] = 0.035
+    assert scene_change_reward(fine, np.roll(fine, 12, axis=1), cell_m / 2) == 0.5
+    assert scene_change_reward(fine, np.roll(fine, 2, axis=1), cell_m / 2) == 0.0
 
 
 def test_selector_hands_over_both_ways():
@@ -54,7 +60,7 @@ def test_value_is_zero_with_nothing_to_grasp_and_masks_follow_the_flag():
 def test_repeat_guard_rules_out_spots_tried_on_the_same_scene_only():
     scene = np.zeros((128, 128), np.float32)
     scene[60:70, 40:80] = 0.035
-    guard = RepeatGuard(radius_px=8)
+    guard = RepeatGuard(0.4 / 128, radius_m=0.025)  # 8 px
     assert guard.avoid(scene) is None
     guard.record(scene.copy(), (20, 30))
     avoid = guard.avoid(scene)
