@@ -150,9 +150,16 @@ def _arm(tmp_path, robot, gripper_server, **changes):
     return arm, rtde
 
 
-def test_nan_and_out_of_box_poses_are_refused_before_anything_moves(tmp_path, robotiq):
+@pytest.fixture
+def bare(tmp_path, robotiq):
+    """An arm on a fake controller without a physics plant, and that controller."""
     robot = Robot(plant=None)
-    arm, rtde = _arm(tmp_path, robot, robotiq)
+    arm, _ = _arm(tmp_path, robot, robotiq)
+    return arm, robot
+
+
+def test_nan_and_out_of_box_poses_are_refused_before_anything_moves(bare):
+    arm, robot = bare
     for pose in (Pose(math.nan, 0.0, 0.05), Pose(0.5, 0.0, math.inf), Pose(0.95, 0.0, 0.05),
                  Pose(0.5, 0.0, 0.5)):
         with pytest.raises(WorkspaceError, match="refused pose"):
@@ -163,9 +170,8 @@ def test_nan_and_out_of_box_poses_are_refused_before_anything_moves(tmp_path, ro
     assert robot.moves == 0
 
 
-def test_pick_with_an_object_that_slips_after_the_lift(tmp_path, robotiq):
-    robot = Robot(plant=None)
-    arm, rtde = _arm(tmp_path, robot, robotiq)
+def test_pick_with_an_object_that_slips_after_the_lift(bare, robotiq):
+    arm, robot = bare
     held = arm.pick(Pose(0.5, 0.0, 0.02, 0.3))
     assert held.completed and held.object_detected
     assert robot.tcp[:3] == pytest.approx([0.18, 0.0, 0.35])  # back home
@@ -175,9 +181,8 @@ def test_pick_with_an_object_that_slips_after_the_lift(tmp_path, robotiq):
     assert slipped.completed and not slipped.object_detected
 
 
-def test_a_protective_stop_mid_push_is_waited_out_unlocked_and_retried(tmp_path, robotiq):
-    robot = Robot(plant=None)
-    arm, rtde = _arm(tmp_path, robot, robotiq)
+def test_a_protective_stop_mid_push_is_waited_out_unlocked_and_retried(bare):
+    arm, robot = bare
     arm.pre_push(Pose(0.5, 0.0, 0.01))
     robot.stop_on_moves = {robot.moves + 1}  # the push itself hits something
     result = arm.push(Pose(0.55, 0.05, 0.01))
@@ -187,18 +192,16 @@ def test_a_protective_stop_mid_push_is_waited_out_unlocked_and_retried(tmp_path,
     assert robot.tcp[:3] == pytest.approx([0.18, 0.0, 0.35])
 
 
-def test_a_stop_storm_faults_the_session(tmp_path, robotiq):
-    robot = Robot(plant=None)
-    arm, rtde = _arm(tmp_path, robot, robotiq)
+def test_a_stop_storm_faults_the_session(bare):
+    arm, robot = bare
     robot.stop_on_moves = set(range(1, 1000))
     with pytest.raises(ProtectiveStop, match="11 protective stops in 600 s"):
         arm.place(Pose(0.5, 0.0, 0.05))
     assert robot.unlocks == 10
 
 
-def test_an_abort_stops_the_motion(tmp_path, robotiq):
-    robot = Robot(plant=None)
-    arm, rtde = _arm(tmp_path, robot, robotiq)
+def test_an_abort_stops_the_motion(bare):
+    arm, robot = bare
     arm.abort()
     with pytest.raises(MotionAborted):
         arm.pick(Pose(0.5, 0.0, 0.02))
