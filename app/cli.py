@@ -96,10 +96,6 @@ def _load_agent(run: RunDir, stage: str, config: AgentConfig, seed: int):
     return agent, state["step"]
 
 
-def _main_source(run: RunDir, config: RunConfig) -> RunDir:
-    return RunDir.open(Path(config.main_from)) if config.main_from else run
-
-
 def _check_sigma(sigma: Optional[float]) -> None:
     if sigma is not None and not valid_sigma(sigma):
         raise RunError(f"--sigma must lie in (0, 1), got {sigma} "
@@ -212,7 +208,7 @@ def train(
             main_agent = ASRAgent(config.agent, seed=config.seed)
             trainers.append(MainPolicyTrainer(config, spec, cell, main_agent, run))
         else:
-            main_agent, _ = _load_agent(_main_source(run, config), "main", config.agent,
+            main_agent, _ = _load_agent(run.main_policy_run(config), "main", config.agent,
                                         config.seed)
         if "support" in config.stages:
             support = ASRAgent(config.support_agent, seed=config.seed + 1)
@@ -291,7 +287,7 @@ def evaluate_cmd(
     config = run.config()
     spec = get_task(config.task)
     sigma = config.selector_sigma(spec.sigma) if sigma is None else sigma
-    main_agent, main_step = _load_agent(_main_source(run, config), "main", config.agent,
+    main_agent, main_step = _load_agent(run.main_policy_run(config), "main", config.agent,
                                         config.seed)
     support = None
     if run.checkpoint_files("support"):
@@ -345,7 +341,7 @@ def calibrate_sigma(
     run = RunDir.open(run_dir)
     config = run.config()
     spec = get_task(config.task)
-    main_agent, step = _load_agent(_main_source(run, config), "main", config.agent, config.seed)
+    main_agent, step = _load_agent(run.main_policy_run(config), "main", config.agent, config.seed)
     _torch_one_thread()
     scene_seed = config.seed + 20_000 if seed is None else seed
     cell = make_cell(config.backend, Workspace(), spec, scene_seed, dict(config.backend_options))

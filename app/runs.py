@@ -159,6 +159,12 @@ class RunDir:
     def config(self) -> RunConfig:
         return config_from_toml(self.config_path.read_text(), str(self.config_path))
 
+    def main_policy_run(self, config: RunConfig | None = None) -> "RunDir":
+        """Where this run's main policy lives: the `--main-from` run of a supporting-only
+        stage, else this run."""
+        config = config or self.config()
+        return RunDir.open(Path(config.main_from)) if config.main_from else self
+
     def replay_path(self, stage: str) -> Path:
         return self.path / "replay" / f"{stage}.bin"
 

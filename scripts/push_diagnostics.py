@@ -43,7 +43,7 @@ def main() -> None:
     task = get_task(config.task)
     if task.support.primitives[0] is not Primitive.PRE_PUSH:
         raise SystemExit(f"{config.task} has no Pre-Push -> Push supporting policy")
-    main_run = RunDir.open(Path(config.main_from)) if config.main_from else run
+    main_run = run.main_policy_run(config)
     agents = {}
     for stage, source, cfg in (("main", main_run, config.agent),
                                ("support", run, config.support_agent)):
