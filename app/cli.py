@@ -188,7 +188,7 @@ def train(
     if resume:
         if sigma is not None:
             raise RunError("--sigma is fixed when a run starts; a resumed run keeps its own "
-                           "(the console's slider changes it live)")
+                           "(the console's slider changes it live, and a resumed run keeps that change)")
         run = _open_for_resume(spec, run_dir)
     else:
         run = _new_run(spec, backend, stage, steps, support_steps, main_from, support_reward,
@@ -232,8 +232,9 @@ def train(
         if console:
             from console.server import Console
 
-            view = Console(session.send, spec.name, config.selector_sigma(spec.sigma),
-                           host=host, port=port)
+            sigma_now = next((t.selector.sigma for t in trainers
+                              if isinstance(t, SupportTrainer)), config.selector_sigma(spec.sigma))
+            view = Console(session.send, spec.name, sigma_now, host=host, port=port)
             bus.subscribe(view, "console", maxsize=256)
             closers.append(view.close)
             out.print(f"console: {view.url}" + ("" if view.port == port else

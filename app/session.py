@@ -127,11 +127,14 @@ class Session:
                 text = f"relabel refused: {exc}"
             self._publish(SessionEvent("operator", text, self._step()))
         elif kind == "sigma" and command.value is not None:
-            for t in self.trainers:
-                if isinstance(t, SupportTrainer):
-                    t.set_sigma(float(command.value))
-            self._publish(SessionEvent("operator", f"sigma set to {command.value:.2f}",
-                                       self._step()))
+            text = f"sigma set to {command.value:.2f}"
+            try:
+                for t in self.trainers:
+                    if isinstance(t, SupportTrainer):
+                        t.set_sigma(float(command.value))
+            except ValueError as exc:
+                text = f"sigma refused: {exc}"
+            self._publish(SessionEvent("operator", text, self._step()))
 
     def _wait_for(self, kinds: set[str]) -> None:
         """Blocks (not running) until a command of `kinds`; stop raises StopRequested."""

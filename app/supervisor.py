@@ -27,7 +27,7 @@ from app.events import StepEvent
 from app.journal import Counters, ReplayJournal
 from app.learner import Learner
 from app.resets import RESETS
-from app.runs import RunConfig, RunDir
+from app.runs import RunConfig, RunDir, valid_sigma
 from app.success import pick_succeeded
 from app.tasks import TaskSpec
 from learning.agent import ASRAgent
@@ -61,6 +61,7 @@ class _Stage:
     episode: int = 0
     recent: deque = field(default_factory=deque)
     request_scene: Callable[[str], None] | None = None  # the session's operator prompt
+    sigma: float | None = None  # the selector's live threshold (supporting stage), kept for resume
     _saved_step: int | None = None  # the step of this session's last checkpoint
 
     def __post_init__(self) -> None:
@@ -104,7 +105,7 @@ class _Stage:
         return {"step": self.step_count, "episode": self.episode,
                 "rng": self.rng.bit_generator.state,
                 "agent_rng": self.agent.rng.bit_generator.state,
-                "recent": [int(r) for r in self.recent]}
+                "recent": [int(r) for r in self.recent], "sigma": self.sigma}
 
     def restore(self) -> list[str]:
         """Continue from the run directory: the latest good checkpoint, every journalled
@@ -126,6 +127,8 @@ class _Stage:
             self.agent.rng.bit_generator.state = saved["agent_rng"]
             self.recent.extend(bool(r) for r in saved["recent"])
             self.episode = max(self.episode, int(saved["episode"]))
+        if saved is not None and self.sigma is not None and valid_sigma(saved.get("sigma", -1.0)):
+            self.sigma = float(saved["sigma"])  # the operator's last change, even mid-checkpoint
         elif loaded.transitions:
             warnings.append(f"the saved session state does not match step {self.step_count} "
                             "of the replay journal; exploration continues from the seed's RNG")
@@ -247,19 +250,29 @@ class SupportTrainer(_Trainer):
     def __init__(self, config: RunConfig, task: TaskSpec, cell: Cell, main: ASRAgent,
                  support: ASRAgent, run: RunDir | None = None) -> None:
         rng = np.random.default_rng(np.random.SeedSequence(config.seed).spawn(3)[2])
-        self.s = _Stage("support", config, task, cell, run, rng, support, config.support_steps)
+        self.s = _Stage("support", config, task, cell, run, rng, support, config.support_steps,
+                        sigma=config.selector_sigma(task.sigma))
         self.main = main
         self.support = support
-        self.selector = ThresholdSelector(config.selector_sigma(task.sigma),
-                                          config.max_support_episodes)
         self._last: tuple[int, float] | None = None  # last supporting transition, its base reward
         self._bonus_of: dict[int, tuple[int, float]] = {}  # episode -> its bonus transition
 
     def main_value(self, obs: Observation) -> float:
         return self.main.value(obs.scene, 0)
 
+    @property
+    def selector(self) -> ThresholdSelector:
+        assert self.s.sigma is not None
+        return ThresholdSelector(self.s.sigma, self.s.config.max_support_episodes)
+
     def set_sigma(self, sigma: float) -> None:
-        self.selector = ThresholdSelector(sigma, self.selector.max_support_episodes)
+        """The operator's change (console slider): it holds from the selector's next decision
+        on and is saved with the session state, so a resumed run keeps it."""
+        if not valid_sigma(sigma):
+            raise ValueError(f"sigma must lie in (0, 1), got {sigma}")
+        self.s.sigma = float(sigma)
+        if self.s.run is not None:
+            self.s.run.save_session_state(self.s.name, self.s._session_state())
 
     def _reward(self, before: Observation, after: Observation, v_before: float,
                 v_after: float, bonus: bool) -> float:

@@ -117,6 +117,33 @@ def test_wait_for_start_then_relabel_changes_replay(workspace, tmp_path):
     assert any("relabelled" in e.text for e in seen.events if isinstance(e, SessionEvent))
 
 
+def test_the_sigma_slider_changes_the_selector_and_refuses_a_bad_value(workspace, tmp_path):
+    from app.supervisor import SupportTrainer
+    from app.tasks import agent_config, support_agent_config
+
+    spec = get_task("block-push")
+    config = RunConfig(task=spec.name, seed=4, stages=("support",), support_steps=3,
+                       train_start=2, support_agent=support_agent_config(spec.support))
+    run = RunDir.create(tmp_path / "run", config)
+    cell = make_cell("sim", workspace, spec, 4)
+    trainer = SupportTrainer(config, spec, cell, ASRAgent(agent_config(spec.main), seed=4),
+                             ASRAgent(config.support_agent, seed=5), run)
+    bus = EventBus()
+    session = Session(cell, [trainer], bus)
+    seen = Collector()
+    bus.subscribe(seen, "test")
+    session.send(Command("sigma", 1.0))  # the slider's top end: no main policy is that sure
+    session.send(Command("sigma", 0.65))
+    assert session.run() is State.STOPPED
+    bus.close()
+    cell.close()
+    texts = [e.text for e in seen.events if isinstance(e, SessionEvent)]
+    assert any(t.startswith("sigma refused: sigma must lie in (0, 1)") for t in texts)
+    assert "sigma set to 0.65" in texts
+    assert trainer.selector.sigma == 0.65 and run.load_session_state("support")["sigma"] == 0.65
+    assert all(e.sigma == 0.65 for e in seen.steps()[1:])
+
+
 @pytest.mark.parametrize("operator", ["auto", "console"])
 def test_reset_prompts_block_until_answered(workspace, tmp_path, operator):
     # Targeted-Pick asks for a fresh (possibly buried) scene; here every second episode

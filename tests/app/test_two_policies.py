@@ -161,8 +161,10 @@ def test_a_supporting_stage_restores_from_its_run_directory(workspace, tmp_path)
                               run)
 
     first = trainer()
+    assert first.selector.sigma == task.sigma
     while first.step_count < 4:  # then the process "dies": no close, no final checkpoint
         first.episode()
+        first.set_sigma(0.8)  # the operator moved the console's slider
     first.learner.wait()
     stored, count = first.replay._items[:], first.step_count
     first.cell.close()
@@ -170,6 +172,9 @@ def test_a_supporting_stage_restores_from_its_run_directory(workspace, tmp_path)
     assert second.restore() == []
     assert second.step_count == count and second.replay._items == stored
     assert second.s.episode == first.s.episode
+    assert second.selector.sigma == 0.8  # the live change survives the resume
+    with pytest.raises(ValueError, match="sigma must lie in"):
+        second.set_sigma(1.0)
     assert second.support.updates == 2 * max(0, count - config.train_start + 1)  # caught up
     second.train()
     second.cell.close()
