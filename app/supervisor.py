@@ -127,11 +127,11 @@ class _Stage:
             self.agent.rng.bit_generator.state = saved["agent_rng"]
             self.recent.extend(bool(r) for r in saved["recent"])
             self.episode = max(self.episode, int(saved["episode"]))
-        if saved is not None and self.sigma is not None and valid_sigma(saved.get("sigma", -1.0)):
-            self.sigma = float(saved["sigma"])  # the operator's last change, even mid-checkpoint
         elif loaded.transitions:
             warnings.append(f"the saved session state does not match step {self.step_count} "
                             "of the replay journal; exploration continues from the seed's RNG")
+        if saved is not None and self.sigma is not None and valid_sigma(saved.get("sigma", -1.0)):
+            self.sigma = float(saved["sigma"])  # the operator's last change, even mid-checkpoint
         expected = max(0, loaded.transitions - self.config.train_start + 1) \
             * self.learner.updates_per_transition
         self.learner.catch_up(expected - self.agent.updates)

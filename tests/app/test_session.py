@@ -117,6 +117,21 @@ def test_wait_for_start_then_relabel_changes_replay(workspace, tmp_path):
     assert any("relabelled" in e.text for e in seen.events if isinstance(e, SessionEvent))
 
 
+def test_a_finished_main_stage_restores_without_warnings(workspace, tmp_path):
+    session, bus, run, trainer = _session(workspace, tmp_path, steps=4)
+    assert session.run() is State.STOPPED
+    bus.close()
+    session.cell.close()
+    config = run.config()
+    cell = make_cell("sim", workspace, get_task(config.task), 4)
+    again = MainPolicyTrainer(config, get_task(config.task), cell,
+                              ASRAgent(config.agent, seed=4), run)
+    assert again.restore() == []  # the session state matches the journal: RNGs restored
+    assert again.step_count == 4 and again.agent.rng.bit_generator.state == \
+        trainer.agent.rng.bit_generator.state
+    cell.close()
+
+
 def test_the_sigma_slider_changes_the_selector_and_refuses_a_bad_value(workspace, tmp_path):
     from app.supervisor import SupportTrainer
     from app.tasks import agent_config, support_agent_config
