@@ -40,10 +40,10 @@ def _torch_one_thread() -> None:
 @cli.command()
 def tasks() -> None:
     """List the tasks and their policies (paper Tables II-IV)."""
-    table = Table("task", "sigma", "beta", "main policy", "supporting policy")
+    table = Table("task", "sigma", "beta", "main policy", "picks", "supporting policy")
     for t in TASKS.values():
         table.add_row(t.name, f"{t.sigma:.2f}", "-" if t.beta is None else f"{t.beta:.2f}",
-                      t.main.describe(), t.support.describe())
+                      t.main.describe(), str(t.main_steps), t.support.describe())
     out.print(table)
     for t in TASKS.values():
         out.print(f"[bold]{t.name}[/]: {t.summary}")
@@ -123,6 +123,7 @@ def _new_run(spec, backend, stage, steps, support_steps, main_from, support_rewa
             raise RunError(f"{main_from} trained the main policy of {source.name}, which "
                            f"{spec.name} cannot use")
         main_run.load_latest_checkpoint("main")  # fail now, before anything moves
+    steps = spec.main_steps if steps is None else steps
     config = RunConfig(task=spec.name, backend=backend, seed=seed, stages=stages, steps=steps,
                        support_steps=support_steps, support_reward=support_reward,
                        sigma=sigma, backend_options=options,
@@ -150,7 +151,8 @@ def train(
     backend: str = typer.Option("sim", help=f"one of: {', '.join(BACKENDS)}"),
     cell: Optional[Path] = typer.Option(None, help="the real cell's file (--backend ur5e)"),
     stage: str = typer.Option("all", help="all (main, then support) | main | support"),
-    steps: int = typer.Option(1500, min=1, help="stage 1: main-policy picks"),
+    steps: Optional[int] = typer.Option(None, min=1, help="stage 1: main-policy picks "
+                                        "(default: the task's, see `tasks`)"),
     support_steps: int = typer.Option(300, min=1, help="stage 2: supporting primitives"),
     main_from: Optional[Path] = typer.Option(None, help="stage 2: the frozen main policy's run"),
     support_reward: str = typer.Option("value", help="value (paper eq. 1-3) | scene"),
@@ -188,7 +190,7 @@ def train(
     if resume:
         if sigma is not None:
             raise RunError("--sigma is fixed when a run starts; a resumed run keeps its own "
-                           "(the console's slider changes it live, and a resumed run keeps that change)")
+                           "(the console's slider changes it live; a resumed run keeps that change)")
         run = _open_for_resume(spec, run_dir)
     else:
         run = _new_run(spec, backend, stage, steps, support_steps, main_from, support_reward,

@@ -49,6 +49,11 @@ class TaskSpec:
     main_reach_limited: bool = True  # the scenario limits the main arm to the easy region
     scene_every: int | None = None  # resets ask for a fresh scene every N episodes
     eval_objects: str = "train"  # evaluate on the training or the held-out object set
+    # Stage 1's picks. The block tasks' main policy is at >= 0.94 on reachable blocks from
+    # step 250. Targeted-Pick's needs more before V^M tells a free target from a buried one
+    # and the supporting policy, rewarded by it, learns: with 1,500 M-S-Equi stayed at M-Equi
+    # (0.78 vs 0.76, 3 seeds), with 3,000 it reached 0.88 vs 0.77 (the paper pre-trains 5k).
+    main_steps: int = 1500
 
 
 PICK_MAIN = PolicySpec((Primitive.PICK,))
@@ -81,7 +86,7 @@ TASKS: dict[str, TaskSpec] = {
             main=PICK_MAIN,
             support=PolicySpec((Primitive.PRE_PUSH, Primitive.PUSH), rotations=1),
             scene="target-clutter", reset="place-held", success="target-colour",
-            main_reach_limited=False, scene_every=6, eval_objects="test",
+            main_reach_limited=False, scene_every=6, eval_objects="test", main_steps=3000,
         ),
     )
 }

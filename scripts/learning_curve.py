@@ -44,7 +44,7 @@ def run_seed(task_name: str, seed: int, steps: int, eval_every: int, episodes: i
     config = RunConfig(task=task.name, seed=seed, steps=steps, stages=("main",),
                        agent=agent_config(task.main))
     # kept as a run directory: `--stage support --main-steps N` reuses it as its main policy
-    run = RunDir.create(_main_run_dir(out, task_name, seed), config)
+    run = RunDir.create(_main_run_dir(out, task_name, steps, seed), config)
     cell = make_cell("sim", ws, task, seed)
     eval_cell = make_cell("sim", ws, task, 10_000 + seed, {"placement": "reachable"})
     trainer = MainPolicyTrainer(config, task, cell, ASRAgent(config.agent, seed=seed), run)
@@ -79,11 +79,11 @@ def write_csv(rows: list[dict], path: Path) -> None:
         writer.writerows(rows)
 
 
-def _main_run_dir(out: Path, task_name: str, seed: int) -> Path:
+def _main_run_dir(out: Path, task_name: str, steps: int, seed: int) -> Path:
     from app.tasks import get_task
 
     task = get_task(task_name)
-    return out / f"main-{task.scene}-s{seed}"  # block-pick and block-push share one
+    return out / f"main-{task.scene}-{steps}-s{seed}"  # block-pick and block-push share one
 
 
 def pretrain_main(task_name: str, seed: int, steps: int, out: Path) -> str:
@@ -97,7 +97,7 @@ def pretrain_main(task_name: str, seed: int, steps: int, out: Path) -> str:
     from learning.agent import ASRAgent
     from robot.workspace import Workspace
 
-    path = _main_run_dir(out, task_name, seed)
+    path = _main_run_dir(out, task_name, steps, seed)
     if (path / "config.toml").exists():
         run = RunDir.open(path)
         if run.checkpoint_files("main") and run.config().steps == steps:
@@ -291,7 +291,9 @@ def main() -> None:
     parser.add_argument("--stage", choices=("main", "support"), default="main")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--steps", type=int, default=1500, help="main stage: training steps")
-    parser.add_argument("--main-steps", type=int, default=600, help="support stage: pre-training")
+    parser.add_argument("--main-steps", type=int, default=None,
+                        help="support stage: the main policy's pre-training (default: the "
+                        "task's, see `symrl-robot tasks`)")
     parser.add_argument("--support-steps", type=int, default=300)
     parser.add_argument("--eval-every", type=int, default=None,
                         help="default: 250 main steps, 100 supporting steps")
@@ -314,6 +316,10 @@ def main() -> None:
                 parser.error(f"--sigma: task, calibrated or a value in (0, 1), not {args.sigma!r}")
         args.eval_every = args.eval_every or 100
         args.episodes = args.episodes or 30
+        if args.main_steps is None:
+            from app.tasks import get_task
+
+            args.main_steps = get_task(args.task).main_steps
         support_main(args)
         return
     args.eval_every = args.eval_every or 250

@@ -26,6 +26,19 @@ def test_tasks_lists_both_block_tasks(capsys):
     assert main(["tasks"]) == 0
     text = capsys.readouterr().out
     assert "block-pick" in text and "block-push" in text and "pre-push -> push" in text
+    assert "3000" in text  # Targeted-Pick's main picks
+
+
+def test_stage_1_runs_the_task_s_number_of_picks_unless_told(tmp_path):
+    from app.cli import _new_run
+    from app.tasks import get_task
+
+    def steps(task, given):
+        return _new_run(get_task(task), "sim", "all", given, 300, None, "value", 0,
+                        tmp_path / f"{task}-{given}").config().steps
+
+    assert steps("block-pick", None) == 1500 and steps("targeted-pick", None) == 3000
+    assert steps("targeted-pick", 20) == 20
 
 
 def test_train_then_eval_end_to_end(tmp_path):
