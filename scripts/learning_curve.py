@@ -6,8 +6,9 @@ reach (it cannot pick the others by construction).
 
 --stage support: declutter rate vs supporting-policy steps of M-S-Equi (value reward) and
 M-S-Equi-Scene (scene-change reward), against M-Equi (the frozen main policy alone), on
-fresh scenes of the whole task. Each seed first pre-trains its main policy (--main-steps;
-cached in --out and shared by the tasks whose main policy is the same). The selector's sigma
+fresh scenes of the whole task. Each seed first pre-trains its main policy (--main-steps,
+default the task's stage-1 length; cached in --out as main-SCENE-STEPS-sSEED and shared by
+the tasks whose main policy is the same). The selector's sigma
 is the task's (Table III) unless --sigma says otherwise: `calibrated` takes calibrate-sigma's
 proposal for each seed's main policy (60 rollouts), as an engineer would before stage 2.
 
