@@ -190,7 +190,7 @@ def train(
     if resume:
         if sigma is not None:
             raise RunError("--sigma is fixed when a run starts; a resumed run keeps its own "
-                           "(the console's slider changes it live; a resumed run keeps that change)")
+                           "(the console's slider changes it live, and a resume keeps that)")
         run = _open_for_resume(spec, run_dir)
     else:
         run = _new_run(spec, backend, stage, steps, support_steps, main_from, support_reward,

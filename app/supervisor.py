@@ -130,8 +130,9 @@ class _Stage:
         elif loaded.transitions:
             warnings.append(f"the saved session state does not match step {self.step_count} "
                             "of the replay journal; exploration continues from the seed's RNG")
-        if saved is not None and self.sigma is not None and valid_sigma(saved.get("sigma", -1.0)):
-            self.sigma = float(saved["sigma"])  # the operator's last change, even mid-checkpoint
+        live = None if saved is None else saved.get("sigma")
+        if self.sigma is not None and isinstance(live, (int, float)) and valid_sigma(live):
+            self.sigma = float(live)  # the operator's last change, even between checkpoints
         expected = max(0, loaded.transitions - self.config.train_start + 1) \
             * self.learner.updates_per_transition
         self.learner.catch_up(expected - self.agent.updates)
@@ -277,7 +278,8 @@ class SupportTrainer(_Trainer):
     def _reward(self, before: Observation, after: Observation, v_before: float,
                 v_after: float, bonus: bool) -> float:
         if self.s.config.support_reward == "scene":
-            return scene_change_reward(before.scene, after.scene, self.s.cell.workspace.resolution_m)
+            return scene_change_reward(before.scene, after.scene,
+                                       self.s.cell.workspace.resolution_m)
         return value_reward(v_before, v_after, bonus, self.s.task.beta)
 
     def episode(self, on_step: OnStep | None = None) -> None:
