@@ -5,7 +5,10 @@ prints one JSON object: per episode and as means, where the pre-push went relati
 block (`pre_outward_m` > 0: on the wall side, which is where a push back into reach starts),
 whether the closed fingers landed on something (`pre_contact`), the push's length and its
 direction against the way back to the centre (`push_inward_cos`, 1 = straight back), how far
-the block moved towards the centre, and the frozen main policy's V^M after the push.
+the block moved towards the centre, and the frozen main policy's V^M after the push. The
+push's Q-map: `push_map_spread` is its max less its median (near 0: the map barely tells
+one endpoint from another, and its argmax is set by small differences), and
+`push_end_from_centre_m` how far the chosen endpoint lies from the workspace centre.
 Ground-truth block poses are read from the simulator: a diagnostic, never a success signal.
 
     .venv/bin/python scripts/push_diagnostics.py runs/push1 --episodes 20
@@ -72,6 +75,10 @@ def main() -> None:
                 "push_inward_cos": round(float(-(stroke @ outward) / max(length, 1e-9)), 3),
                 "block_moved_in_m": round(float(-(np.array([ax - bx, ay - by]) @ outward)), 4),
                 "main_value_after": round(agents["main"].value(observe(cell).scene, 0), 3),
+                "push_map_spread": round(push.decision.value
+                                         - float(np.median(push.decision.q1_map)), 4),
+                "push_end_from_centre_m": round(float(np.hypot(push.pose.x_m - ws.center_x_m,
+                                                               push.pose.y_m - ws.center_y_m)), 4),
             })
     finally:
         cell.close()
