@@ -68,6 +68,16 @@ def test_train_then_eval_end_to_end(tmp_path):
     assert push.returncode == 0, push.stderr
     assert list((tmp_path / "push" / "checkpoints").glob("support_0000004.pt"))
     assert not list((tmp_path / "push" / "checkpoints").glob("main_*.pt"))
+    # what that pushing policy does with out-of-reach blocks (a script that prints JSON)
+    diag = subprocess.run([sys.executable, str(REPO / "scripts" / "push_diagnostics.py"),
+                           str(tmp_path / "push"), "--episodes", "2"], capture_output=True,
+                          text=True, env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=300)
+    assert diag.returncode == 0, diag.stderr
+    report = json.loads(diag.stdout)
+    assert report["episodes"] == 2 and len(report["per_episode"]) == 2
+    for row in report["per_episode"]:
+        assert row["push_map_spread"] >= 0.0  # the chosen endpoint is the map's max
+        assert 0.0 <= row["push_end_from_centre_m"] <= 0.2 * 2 ** 0.5  # inside the workspace
     assert again.returncode == 1 and "already exists" in again.stderr
     assert len(again.stderr.strip().splitlines()) == 1
 
