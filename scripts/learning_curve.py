@@ -291,7 +291,8 @@ def main() -> None:
     parser.add_argument("--task", default="block-pick")
     parser.add_argument("--stage", choices=("main", "support"), default="main")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--steps", type=int, default=1500, help="main stage: training steps")
+    parser.add_argument("--steps", type=int, default=None,
+                        help="main stage: training steps (default: the task's stage-1 length)")
     parser.add_argument("--main-steps", type=int, default=None,
                         help="support stage: the main policy's pre-training (default: the "
                         "task's, see `symrl-robot tasks`)")
@@ -304,6 +305,12 @@ def main() -> None:
                         "calibrated (calibrate-sigma's proposal per seed's main policy) | a value")
     parser.add_argument("--out", type=Path, default=Path("runs/learning_curve"))
     args = parser.parse_args()
+    from app.tasks import TaskError, get_task
+
+    try:
+        task = get_task(args.task)
+    except TaskError as err:
+        parser.error(str(err))
     args.out.mkdir(parents=True, exist_ok=True)
     if args.stage == "support":
         if args.sigma not in ("task", "calibrated"):
@@ -317,12 +324,10 @@ def main() -> None:
                 parser.error(f"--sigma: task, calibrated or a value in (0, 1), not {args.sigma!r}")
         args.eval_every = args.eval_every or 100
         args.episodes = args.episodes or 30
-        if args.main_steps is None:
-            from app.tasks import get_task
-
-            args.main_steps = get_task(args.task).main_steps
+        args.main_steps = args.main_steps or task.main_steps
         support_main(args)
         return
+    args.steps = args.steps or task.main_steps
     args.eval_every = args.eval_every or 250
     args.episodes = args.episodes or 50
     t0 = time.perf_counter()
