@@ -17,7 +17,7 @@ from rich.table import Table
 
 from app.backends import BACKENDS, backend_options, get_backend, make_cell
 from app.journal import JournalError
-from app.runs import STAGES, SUPPORT_REWARDS, RunConfig, RunDir, RunError, valid_sigma
+from app.runs import STAGES, SUPPORT_REWARDS, RunConfig, RunDir, RunError, sigma_error, valid_sigma
 from app.tasks import TASKS, TaskError, agent_config, get_task, support_agent_config
 from learning.agent import AgentConfig
 from robot.types import RobotError
@@ -98,7 +98,7 @@ def _load_agent(run: RunDir, stage: str, config: AgentConfig, seed: int):
 
 def _check_sigma(sigma: Optional[float]) -> None:
     if sigma is not None and not valid_sigma(sigma):
-        raise RunError(f"--sigma must lie in (0, 1), got {sigma} "
+        raise RunError(f"--{sigma_error(sigma)} "
                        "(`symrl-robot calibrate-sigma RUN_DIR` proposes one)")
 
 

@@ -16,7 +16,6 @@ import cv2
 import numpy as np
 
 from app.events import Event, SessionEvent, StepEvent
-from console.colours import colour_map
 
 APP_ID = "symrl-robot"
 
@@ -26,8 +25,11 @@ def heightmap_png(heightmap: np.ndarray) -> bytes:
     return cv2.imencode(".png", mm)[1].tobytes()
 
 
-def rgb_png(rgb: np.ndarray) -> bytes:
-    return cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))[1].tobytes()
+def q_map_png(q1_map: np.ndarray, lo: float = 0.0, hi: float = 1.0) -> bytes:
+    """A Q-map as a PNG in OpenCV's turbo colours (blue low, red high), clipped to [lo, hi]."""
+    v = np.nan_to_num((np.asarray(q1_map, dtype=np.float64) - lo) / (hi - lo), nan=0.0)
+    grey = (np.clip(v, 0.0, 1.0) * 255).astype(np.uint8)
+    return cv2.imencode(".png", cv2.applyColorMap(grey, cv2.COLORMAP_TURBO))[1].tobytes()
 
 
 def next_recording_path(run_path: Path) -> Path:
@@ -76,7 +78,7 @@ class Recorder:
             rec.log("scene/heightmap", rr.EncodedDepthImage(
                 heightmap_png(e.heightmap), media_type="image/png", meter=1000.0))
         if e.q1_map is not None:
-            rec.log("scene/q1", rr.EncodedImage(contents=rgb_png(colour_map(e.q1_map)),
+            rec.log("scene/q1", rr.EncodedImage(contents=q_map_png(e.q1_map),
                                                 media_type="image/png", opacity=0.5,
                                                 draw_order=1.0))
         rec.log("scene/action", rr.Points2D([[e.pixel[1], e.pixel[0]]], radii=2.0,

@@ -29,6 +29,11 @@ def valid_sigma(sigma: float) -> bool:
     return 0.0 < sigma < 1.0
 
 
+def sigma_error(sigma: float) -> str:
+    """What is wrong with a threshold that `valid_sigma` refuses, in one line."""
+    return f"sigma must lie in (0, 1), got {sigma}"
+
+
 @dataclass(frozen=True)
 class RunConfig:
     """Everything needed to rebuild a run: written to config.toml."""
@@ -65,7 +70,7 @@ class RunConfig:
 
     def __post_init__(self) -> None:
         if self.sigma is not None and not valid_sigma(self.sigma):
-            raise ValueError(f"sigma must lie in (0, 1), got {self.sigma}")
+            raise ValueError(sigma_error(self.sigma))
 
     def selector_sigma(self, task_sigma: float) -> float:
         return task_sigma if self.sigma is None else self.sigma

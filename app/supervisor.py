@@ -27,7 +27,7 @@ from app.events import StepEvent
 from app.journal import Counters, ReplayJournal
 from app.learner import Learner
 from app.resets import RESETS
-from app.runs import RunConfig, RunDir, valid_sigma
+from app.runs import RunConfig, RunDir, sigma_error, valid_sigma
 from app.success import pick_succeeded
 from app.tasks import TaskSpec
 from learning.agent import ASRAgent
@@ -270,7 +270,7 @@ class SupportTrainer(_Trainer):
         """The operator's change (console slider): it holds from the selector's next decision
         on and is saved with the session state, so a resumed run keeps it."""
         if not valid_sigma(sigma):
-            raise ValueError(f"sigma must lie in (0, 1), got {sigma}")
+            raise ValueError(sigma_error(sigma))
         self.s.sigma = float(sigma)
         if self.s.run is not None:
             self.s.run.save_session_state(self.s.name, self.s._session_state())

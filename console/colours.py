@@ -1,4 +1,4 @@
-"""A numpy-only colour map for Q-maps and heights (shared by the console and the recorder)."""
+"""A numpy-only colour map for Q-maps and heights (the console's; the recorder uses OpenCV's turbo)."""
 
 from __future__ import annotations
 

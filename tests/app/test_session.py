@@ -258,6 +258,21 @@ def test_recording_holds_one_entry_per_step_and_the_events(workspace, tmp_path):
     assert any("session finished" in t for t in texts) and any("session running" in t for t in texts)
 
 
+def test_the_recorded_q_map_is_blue_where_low_and_red_where_high():
+    import cv2
+
+    from app.recording import q_map_png
+
+    q = np.zeros((8, 8), np.float32)
+    q[:, 4:] = 1.0
+    q[0, 0] = np.nan  # an untrained map's NaN draws as the low end, not as garbage
+    bgr = cv2.imdecode(np.frombuffer(q_map_png(q), np.uint8), cv2.IMREAD_COLOR)
+    assert bgr.shape == (8, 8, 3)
+    low, high = bgr[1, 1].astype(int), bgr[1, 6].astype(int)
+    assert low[0] > low[2] and high[2] > high[0]  # blue dominates low, red high
+    assert (bgr[0, 0] == bgr[1, 1]).all()
+
+
 def _journal_count(path):
     memory = ReplayMemory()
     return ReplayJournal(path).load_into(memory).transitions if path.exists() else 0
