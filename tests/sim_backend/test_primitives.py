@@ -77,6 +77,28 @@ def test_push_moves_the_block_the_commanded_way(sim_cell, direction):
     assert sim_cell.jaws.tcp()[:3] == pytest.approx(sim_cell.home_xyz, abs=0.01)
 
 
+@pytest.mark.parametrize("block", [(0.13, 0.0, 0.0), (0.13, 0.06, math.pi / 4),
+                                   (0.13, 0.13, math.pi / 2)])
+def test_a_push_from_the_wall_side_to_the_centre_brings_the_block_within_reach(sim_cell, block):
+    """Block-Push's premise: a block out of the main arm's reach comes back into it with one
+    Pre-Push on its wall side and one Push towards the workspace centre, and is then picked."""
+    ws, region = sim_cell.workspace, sim_cell.config.region
+    cx, cy = ws.center_x_m, ws.center_y_m
+    bx, by, yaw = block
+    sim_cell.set_object_pose(0, PlanarPose(cx + bx, cy + by, yaw))
+    pos, _ = _block_pose(sim_cell)
+    assert not region.in_inner(ws, pos[0], pos[1])
+    assert not sim_cell.main_arm.pick(_grasp_at_block(sim_cell)).completed  # out of reach
+    out = math.hypot(bx, by)
+    ux, uy = bx / out, by / out
+    assert sim_cell.support_arm.pre_push(Pose(cx + bx + 0.035 * ux, cy + by + 0.035 * uy,
+                                              0.01)).completed
+    assert sim_cell.support_arm.push(Pose(cx + 0.03 * ux, cy + 0.03 * uy, 0.01)).completed
+    pos, _ = _block_pose(sim_cell)
+    assert region.in_inner(ws, pos[0], pos[1])
+    assert sim_cell.main_arm.pick(_grasp_at_block(sim_cell)).object_detected
+
+
 def test_push_without_pre_push_is_refused(sim_cell):
     result = sim_cell.support_arm.push(Pose(0.5, 0.0, 0.01))
     assert not result.completed and "pre-push" in result.fault
