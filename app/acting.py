@@ -13,6 +13,7 @@ from app.learner import Learner
 from app.resets import DEFAULT_HELD_Z_M, RELEASE_CLEARANCE_M, grasp_z
 from app.tasks import PolicySpec
 from learning.agent import ASRAgent, Decision
+from learning.push_lines import through_objects
 from learning.selector import RepeatGuard
 from robot.fingers import draw_fingers
 from robot.interfaces import Arm, Cell
@@ -106,13 +107,19 @@ def act(agent: ASRAgent, spec: PolicySpec, obs: Observation, cell: Cell, arm: Ar
         learner.before_act()
     guarded = guard is not None and obs.flag == 0
     avoid = guard.avoid(obs.heightmap) if guarded else None
+    primitive = primitive_for(spec, obs.flag)
+    if primitive is Primitive.PUSH and agent.config.push_through_objects:
+        tcp = arm.tcp_pose()  # where the Pre-Push left the fingers
+        ends = through_objects(obs.scene > agent.config.mask_min_height_m,
+                               cell.workspace.world_to_pixel(tcp.x_m, tcp.y_m),
+                               inside_px=agent.config.push_inside_px)
+        avoid = ~ends if avoid is None else avoid | ~ends
     decision = agent.act(obs.heightmap, obs.flag, epsilon, avoid)
     if guarded:
         guard.record(obs.heightmap, decision.pixel)
     if learner is not None:
         learner.after_act()
     compute_s = time.perf_counter() - t0
-    primitive = primitive_for(spec, obs.flag)
     pose = pose_for(primitive, decision, obs, cell, arm, spec.rotations)
     result = arm.execute(primitive, pose)
     after = next_observation(primitive, result, pose, obs, cell, arm)

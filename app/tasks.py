@@ -116,6 +116,15 @@ SUPPORT_AGENT = AgentConfig(lr=3e-4, target_update_steps=20, return_target=True)
 # Pick -> Place learnt slower with it (Block-Pick at 1.00 from step 300 on 2 of 3 seeds,
 # against from step 100 on all 3 without), so grasping supporting policies go without.
 PUSH_BORDER_PX = 8
+# And a push ends only where it moves something, near the centre if it can: a Push may end
+# only on a line from the fingers through an object's core (eroded by 1 cm, so that the
+# push does not graze a corner and spin the block off the fingers; learning.push_lines), and
+# the network sees each pixel's distance from the workspace centre (NetConfig.radial_plane).
+# Its pixels see 6 cm of the heightmap at the start (scripts/receptive_field.py): alone, it
+# could tell neither which endpoints miss the block nor where the centre is, and its greedy
+# pushes went wherever a flat map peaked. Probe, Block-Push seeds 0 / 1 / 3 / 4, 300 steps:
+# see README ("Block-Push").
+PUSH_INSIDE_PX = 3
 
 
 def agent_config(policy: PolicySpec, gamma: float = 0.0, base: AgentConfig = AgentConfig()
@@ -128,7 +137,8 @@ def agent_config(policy: PolicySpec, gamma: float = 0.0, base: AgentConfig = Age
 def support_agent_config(policy: PolicySpec) -> AgentConfig:
     config = agent_config(policy, SUPPORT_GAMMA, SUPPORT_AGENT)
     if Primitive.PUSH in policy.primitives:
-        config = replace(config, net=replace(config.net, border_px=PUSH_BORDER_PX))
+        config = replace(config, push_through_objects=True, push_inside_px=PUSH_INSIDE_PX,
+                         net=replace(config.net, border_px=PUSH_BORDER_PX, radial_plane=True))
     return config
 
 

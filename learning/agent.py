@@ -42,6 +42,10 @@ class AgentConfig:
     # top slides over the block. Without this margin Block-Push's supporting policy learnt to
     # pre-push onto the block's edge, or onto the wall behind it, and pushed nothing.
     finger_clearance_px: int = 4
+    # A Push may only end on a line from the fingers through an object (learning.push_lines;
+    # app.acting applies it, where the fingers' pixel is known), greedy or exploring.
+    push_through_objects: bool = False
+    push_inside_px: int = 0  # ... through the objects' cores: eroded by this many pixels
     net: NetConfig = field(default_factory=NetConfig)
 
 

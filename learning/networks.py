@@ -41,6 +41,12 @@ class NetConfig:
     # a wall must see the wall. A multiple of 8 keeps the padded side divisible by 16.
     border_px: int = 0
     border_height_m: float = 0.1
+    # A third input plane: each pixel's distance from the heightmap's centre (0 there, 1 at
+    # the middle of an edge). 90-degree turns about the centre leave it as it is, so Q1 stays
+    # exactly C4-equivariant, and it tells each pixel where it sits in the fixed workspace,
+    # which the convolutions alone learn only from the walls, 6 cm away at most
+    # (scripts/receptive_field.py). A push that should end near the centre needs it.
+    radial_plane: bool = False
 
 
 class EquiUNet(nn.Module):
@@ -116,7 +122,7 @@ class QNetwork(nn.Module):
             raise ValueError("rotation bins must be 1 (planar actions) or even: half come "
                              "from each crop's two axes")
         self.config = config
-        self.q1 = EquiUNet(config.widths)
+        self.q1 = EquiUNet(config.widths, in_channels=3 if config.radial_plane else 2)
         # Planar primitives (push, pre-push, drag) have no rotation: Q1 is the whole Q.
         self.planar = config.rotations == 1
         self.sub_rotations = max(config.rotations // 2, 1)
@@ -124,10 +130,20 @@ class QNetwork(nn.Module):
         self.register_buffer("offsets", crop_offsets(config.crop_px, self.sub_rotations),
                              persistent=False)
 
-    def _input(self, heightmaps: torch.Tensor, flags: torch.Tensor) -> torch.Tensor:
+    def _input(self, heightmaps: torch.Tensor, flags: torch.Tensor, unpadded: int = 0
+               ) -> torch.Tensor:
+        """Heights, the flag plane and (optionally) the radial plane; `unpadded`: the side
+        of the heightmap inside a drawn-in border, which the radius is measured in."""
         b, h, w = heightmaps.shape
         plane = flags.to(heightmaps.dtype).view(b, 1, 1, 1).expand(b, 1, h, w)
-        return torch.cat([heightmaps.unsqueeze(1) * self.config.height_scale, plane], 1)
+        planes = [heightmaps.unsqueeze(1) * self.config.height_scale, plane]
+        if self.config.radial_plane:
+            half = (unpadded or h) / 2
+            rows = torch.arange(h, dtype=heightmaps.dtype) - (h - 1) / 2
+            cols = torch.arange(w, dtype=heightmaps.dtype) - (w - 1) / 2
+            radius = torch.sqrt(rows[:, None] ** 2 + cols[None, :] ** 2) / half
+            planes.append(radius.expand(b, 1, h, w))
+        return torch.cat(planes, 1)
 
     def q1_map(self, heightmaps: torch.Tensor, flags: torch.Tensor) -> torch.Tensor:
         """[B, H, W] heights (m), [B] flags -> [B, H, W] Q-values."""
@@ -135,7 +151,7 @@ class QNetwork(nn.Module):
         if not p:
             return self.q1(self._input(heightmaps, flags))
         walled = F.pad(heightmaps, (p, p, p, p), value=self.config.border_height_m)
-        return self.q1(self._input(walled, flags))[:, p:-p, p:-p]
+        return self.q1(self._input(walled, flags, heightmaps.shape[-2]))[:, p:-p, p:-p]
 
     def crops(self, heightmaps: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
         """[B, H, W], [B, 2] (row, col) -> [B * R, 1, S, S] crops at the sub-rotations."""

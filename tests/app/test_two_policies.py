@@ -9,7 +9,8 @@ from app.evaluate import run_episode
 from app.runs import RunConfig
 from app.supervisor import SupportTrainer
 from app.tasks import get_task
-from learning.agent import Decision
+from learning.agent import AgentConfig, Decision
+from learning.push_lines import through_objects
 from learning.selector import ThresholdSelector
 from robot.types import Pose, Primitive, PrimitiveResult
 from sim_backend.scenes import PlanarPose
@@ -17,6 +18,8 @@ from sim_backend.scenes import PlanarPose
 
 class Scripted:
     """An agent that plays a fixed list of (pixel, rotation bin) and reports set values."""
+
+    config = AgentConfig()
 
     def __init__(self, actions=(), values=None):
         self.actions = list(actions)
@@ -295,3 +298,45 @@ def test_a_push_that_moved_the_block_may_start_from_the_same_spot_again(block_ce
     # the first push moves the block past the push's end (another scene: the spot is allowed
     # again); the second, from there, no longer reaches it (the same scene: ruled out)
     assert support.tried == [beside, beside, other]
+
+
+def test_a_push_may_only_end_on_a_line_from_the_fingers_through_an_object(block_cell, workspace):
+    class Recording(Scripted):
+        config = AgentConfig(push_through_objects=True)
+        avoids: list = []
+
+        def act(self, heightmap, flag, epsilon, avoid=None):
+            self.avoids.append(avoid)
+            return super().act(heightmap, flag, epsilon, avoid)
+
+    spec = get_task("block-push").support
+    agent = Recording([(_pixel(workspace, 0.5, -0.06), 0), (_pixel(workspace, 0.5, 0.05), 0)])
+    arm = block_cell.support_arm
+    pre = act(agent, spec, observe(block_cell), block_cell, arm, 0.0)
+    push = act(agent, spec, pre.after, block_cell, arm, 0.0)
+    assert push.primitive is Primitive.PUSH and agent.avoids[0] is None  # the pre-push is free
+    allowed = ~agent.avoids[1]
+    assert allowed[_pixel(workspace, 0.5, 0.05)] and allowed[_pixel(workspace, 0.52, 0.15)]
+    assert not allowed[_pixel(workspace, 0.5, -0.12)]  # behind the fingers
+    assert not allowed[_pixel(workspace, 0.62, -0.06)]  # beside the block: the line misses it
+    assert not allowed[_pixel(workspace, 0.5, -0.02)]  # short of the block: it moves nothing
+    objects = pre.before.scene > AgentConfig().mask_min_height_m
+    assert np.array_equal(allowed, through_objects(objects, _pixel(workspace, 0.5, -0.06)))
+
+
+@pytest.mark.parametrize("epsilon", [0.0, 1.0])
+def test_the_supporting_policy_s_pushes_end_past_the_block_greedy_or_exploring(
+        block_cell, workspace, epsilon):
+    from app.tasks import PUSH_INSIDE_PX, support_agent_config
+    from learning.agent import ASRAgent
+
+    task = get_task("block-push")
+    agent = ASRAgent(support_agent_config(task.support), seed=1)
+    arm = block_cell.support_arm
+    pre = act(agent, task.support, observe(block_cell), block_cell, arm, epsilon)
+    assert pre.primitive is Primitive.PRE_PUSH and pre.after.flag == 1
+    fingers = workspace.world_to_pixel(pre.pose.x_m, pre.pose.y_m)
+    push = act(agent, task.support, pre.after, block_cell, arm, epsilon)
+    assert push.primitive is Primitive.PUSH and push.decision.explored == bool(epsilon)
+    objects = pre.after.scene > agent.config.mask_min_height_m
+    assert through_objects(objects, fingers, inside_px=PUSH_INSIDE_PX)[push.decision.pixel]

@@ -113,10 +113,11 @@ def test_supporting_networks_stay_equivariant_after_dqn_training():
 
     rng = np.random.default_rng(3)
     hm = _random_scene(4, b=8).numpy()
-    for rotations, border in ((1, 8), (16, 0), (16, 8)):
+    for rotations, border, radial in ((1, 8, False), (1, 8, True), (16, 0, False), (16, 8, True)):
         config = AgentConfig(lr=1e-3, gamma=0.9, target_update_steps=3,
                              flag_masks=("near-objects", "all"),
-                             net=replace(NetConfig(), rotations=rotations, border_px=border))
+                             net=replace(NetConfig(), rotations=rotations, border_px=border,
+                                         radial_plane=radial))
         agent = ASRAgent(config, seed=5)
         for _ in range(8):
             batch = Batch(hm, rng.integers(0, 2, 8).astype(np.float32), rng.integers(0, 128, (8, 2)),
@@ -134,3 +135,16 @@ def test_supporting_networks_stay_equivariant_after_dqn_training():
             _check_network(agent.net, x, flags, torch.tensor([[30, 40], [70, 90]]))
         else:
             assert agent.net.q2 is None and agent.target is not None
+
+
+def test_the_radial_plane_is_the_distance_from_the_heightmap_s_centre():
+    from learning.networks import NetConfig
+
+    for border in (0, 8):
+        net = QNetwork(NetConfig(rotations=1, radial_plane=True, border_px=border))
+        hm = torch.zeros(1, 128 + 2 * border, 128 + 2 * border)
+        radius = net._input(hm, torch.zeros(1), 128)[0, 2]
+        c = border + 63  # pixel (63, 63) is half a pixel from the centre of the 128 x 128 map
+        assert radius[c, c].item() == pytest.approx(np.hypot(0.5, 0.5) / 64)
+        assert radius[c, border].item() == pytest.approx(np.hypot(0.5, 63.5) / 64)  # the edge
+        assert torch.equal(radius, torch.rot90(radius, 1))
