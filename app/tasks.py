@@ -93,9 +93,11 @@ TASKS: dict[str, TaskSpec] = {
 
 
 # Which pixels each primitive may target (learning.agent.AgentConfig.flag_masks).
-# A push starts beside an object and may end anywhere: ending it within reach of the object
-# (the earlier "near-objects") capped how far one push could move a block, and Block-Push's
-# supporting policy did not learn in 300 steps (0.47 declutter); ending anywhere it did.
+# A push starts beside an object and may end anywhere on the heightmap: ending it within reach
+# of the object (the earlier "near-objects") capped how far one push could move a block, and
+# Block-Push's supporting policy did not learn in 300 steps (0.47 declutter). Where on the
+# heightmap is narrowed in app.acting, which knows the fingers: on a line through an object
+# (PUSH_INSIDE_PX below).
 PRIMITIVE_MASKS = {Primitive.PICK: "objects", Primitive.PLACE: "all",
                    Primitive.PRE_PUSH: "near-objects", Primitive.PUSH: "all",
                    Primitive.PRE_DRAG: "objects", Primitive.DRAG: "all"}
