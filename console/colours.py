@@ -1,4 +1,4 @@
-"""A numpy-only colour map for Q-maps and heights (the console's; the recorder uses OpenCV's turbo)."""
+"""A numpy-only colour map for the console's Q-maps and heights (the recorder uses OpenCV's)."""
 
 from __future__ import annotations
 

@@ -303,7 +303,10 @@ def test_a_push_that_moved_the_block_may_start_from_the_same_spot_again(block_ce
 def test_a_push_may_only_end_on_a_line_from_the_fingers_through_an_object(block_cell, workspace):
     class Recording(Scripted):
         config = AgentConfig(push_through_objects=True)
-        avoids: list = []
+
+        def __init__(self, actions):
+            super().__init__(actions)
+            self.avoids = []
 
         def act(self, heightmap, flag, epsilon, avoid=None):
             self.avoids.append(avoid)
