@@ -54,6 +54,7 @@ def run_seed(task_name: str, seed: int, steps: int, eval_every: int, episodes: i
     train_s = 0.0
 
     def evaluate(step: int, rolling: float) -> None:
+        trainer.learner.drain()  # the policy of this step: its owed updates done, none in flight
         result = evaluate_main(trainer.agent, eval_cell, task, episodes)
         lo, hi = result.wilson()
         rows.append({"seed": seed, "step": step, "success_rate": result.rate, "ci_lo": lo,
@@ -174,6 +175,11 @@ def run_support(task_name: str, seed: int, reward: str, steps: int, eval_every: 
         eval_cell = make_cell("sim", ws, task, 10_000 + seed, eval_options)  # same scenes
         # evaluation must not change training: keep the exploration RNG where it was
         saved = None if agent is None else agent.rng.bit_generator.state
+        # the policy of this step, as its checkpoint would hold it: without the drain the last
+        # act's updates ran on the learner thread while the first evaluation decisions read
+        # the weights, and the owed ones never (seed 3 of Block-Push: 0.87 so, 0.97 from the
+        # weights saved after its training)
+        trainer.learner.drain()
         result = evaluate(task, eval_cell, main, agent, episodes, seed=seed, sigma=sigma)
         if agent is not None:
             agent.rng.bit_generator.state = saved
