@@ -112,7 +112,8 @@ def act(agent: ASRAgent, spec: PolicySpec, obs: Observation, cell: Cell, arm: Ar
         tcp = arm.tcp_pose()  # where the Pre-Push left the fingers
         ends = through_objects(obs.scene > agent.config.mask_min_height_m,
                                cell.workspace.world_to_pixel(tcp.x_m, tcp.y_m),
-                               inside_px=agent.config.push_inside_px)
+                               inside_px=agent.config.push_inside_px,
+                               max_px=agent.config.push_max_px)
         avoid = ~ends if avoid is None else avoid | ~ends
     decision = agent.act(obs.heightmap, obs.flag, epsilon, avoid)
     if guarded:

@@ -20,6 +20,10 @@ class PolicySpec:
     primitives: tuple[Primitive, ...]
     pixels: int = 128
     rotations: int = 16  # bins over [0, pi); non-grasping primitives use only (x, y)
+    # A pushing policy's reach, in pixels (3.125 mm at 128 over 0.4 m); None: AgentConfig's.
+    # How close to an object a Pre-Push lands, and how far a Push may go once it meets one.
+    pre_push_near_px: int | None = None
+    push_max_px: int | None = None
 
     @property
     def planar_only(self) -> bool:
@@ -28,6 +32,10 @@ class PolicySpec:
     def describe(self) -> str:
         acts = " -> ".join(p.value for p in self.primitives)
         space = f"xy {self.pixels}^2" + ("" if self.planar_only else f" x psi {self.rotations}")
+        if self.pre_push_near_px is not None:
+            space += f"; pre-push within {self.pre_push_near_px} px of an object"
+        if self.push_max_px is not None:
+            space += f"; push <= {self.push_max_px} px past it"
         return f"{acts} ({space})"
 
 
@@ -57,6 +65,17 @@ class TaskSpec:
 
 
 PICK_MAIN = PolicySpec((Primitive.PICK,))
+# Block-Push brings one block into reach: its Pre-Push lands within 3 cm of the block and its
+# Push travels at most 15 cm once it meets it (the band's far corner to the easy square is
+# 13 cm). Without these its greedy pushes went from a wall up to 12 cm from the block to the
+# far wall (seed 1: 0.80); with them they end near the centre. Five seeds, 300 steps: 0.92
+# (0.97 / 0.93 / 0.97 / 0.83 / 0.90) against 0.92 (1.00 / 0.80 / 1.00 / 0.90 / 0.90): the
+# mean is the same, the worst seed better, and no push crosses the whole bin (which on the
+# real cell throws objects out). Targeted-Pick keeps the defaults: its pushes separate a
+# pile, and either limit cost it (probe, seed 1: 0.77 with the cap, 0.80 with both, against
+# 0.93; pre-push within 3 cm, seeds 0 / 1: 0.83 / 0.87 against 0.90 / 0.93).
+BLOCK_PRE_PUSH_NEAR_PX = 10
+BLOCK_PUSH_MAX_PX = 48
 
 TASKS: dict[str, TaskSpec] = {
     t.name: t
@@ -75,7 +94,9 @@ TASKS: dict[str, TaskSpec] = {
             summary="pick one block; out of reach, the supporting policy pushes it back",
             sigma=0.5, beta=0.05, bonus_condition="pick success", bonus="main-pick",
             main=PICK_MAIN,
-            support=PolicySpec((Primitive.PRE_PUSH, Primitive.PUSH), rotations=1),
+            support=PolicySpec((Primitive.PRE_PUSH, Primitive.PUSH), rotations=1,
+                               pre_push_near_px=BLOCK_PRE_PUSH_NEAR_PX,
+                               push_max_px=BLOCK_PUSH_MAX_PX),
             scene="single-block", reset="block-centroid",
         ),
         TaskSpec(
@@ -93,11 +114,11 @@ TASKS: dict[str, TaskSpec] = {
 
 
 # Which pixels each primitive may target (learning.agent.AgentConfig.flag_masks).
-# A push starts beside an object and may end anywhere on the heightmap: ending it within reach
+# A push starts beside an object and may end anywhere on the heightmap: ending it within 6 cm
 # of the object (the earlier "near-objects") capped how far one push could move a block, and
 # Block-Push's supporting policy did not learn in 300 steps (0.47 declutter). Where on the
 # heightmap is narrowed in app.acting, which knows the fingers: on a line through an object
-# (PUSH_INSIDE_PX below).
+# (PUSH_INSIDE_PX below), for Block-Push at most 15 cm past it (BLOCK_PUSH_MAX_PX).
 PRIMITIVE_MASKS = {Primitive.PICK: "objects", Primitive.PLACE: "all",
                    Primitive.PRE_PUSH: "near-objects", Primitive.PUSH: "all",
                    Primitive.PRE_DRAG: "objects", Primitive.DRAG: "all"}
@@ -141,6 +162,10 @@ def support_agent_config(policy: PolicySpec) -> AgentConfig:
     if Primitive.PUSH in policy.primitives:
         config = replace(config, push_through_objects=True, push_inside_px=PUSH_INSIDE_PX,
                          net=replace(config.net, border_px=PUSH_BORDER_PX, radial_plane=True))
+        if policy.pre_push_near_px is not None:
+            config = replace(config, near_objects_px=policy.pre_push_near_px)
+        if policy.push_max_px is not None:
+            config = replace(config, push_max_px=policy.push_max_px)
     return config
 
 

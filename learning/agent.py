@@ -46,6 +46,7 @@ class AgentConfig:
     # app.acting applies it, where the fingers' pixel is known), greedy or exploring.
     push_through_objects: bool = False
     push_inside_px: int = 0  # ... through the objects' cores: eroded by this many pixels
+    push_max_px: int = 0  # ... at most this far past the object's near face (0: anywhere)
     net: NetConfig = field(default_factory=NetConfig)
 
 

@@ -330,7 +330,8 @@ def test_a_push_may_only_end_on_a_line_from_the_fingers_through_an_object(block_
 @pytest.mark.parametrize("epsilon", [0.0, 1.0])
 def test_the_supporting_policy_s_pushes_end_past_the_block_greedy_or_exploring(
         block_cell, workspace, epsilon):
-    from app.tasks import PUSH_INSIDE_PX, support_agent_config
+    from app.tasks import (BLOCK_PRE_PUSH_NEAR_PX, BLOCK_PUSH_MAX_PX, PUSH_INSIDE_PX,
+                           support_agent_config)
     from learning.agent import ASRAgent
 
     task = get_task("block-push")
@@ -339,7 +340,20 @@ def test_the_supporting_policy_s_pushes_end_past_the_block_greedy_or_exploring(
     pre = act(agent, task.support, observe(block_cell), block_cell, arm, epsilon)
     assert pre.primitive is Primitive.PRE_PUSH and pre.after.flag == 1
     fingers = workspace.world_to_pixel(pre.pose.x_m, pre.pose.y_m)
+    objects = pre.after.scene > agent.config.mask_min_height_m
+    gap = np.abs(np.argwhere(objects) - np.array(fingers)).max(axis=1).min()
+    assert gap <= BLOCK_PRE_PUSH_NEAR_PX  # beside the block (Chebyshev pixels)
     push = act(agent, task.support, pre.after, block_cell, arm, epsilon)
     assert push.primitive is Primitive.PUSH and push.decision.explored == bool(epsilon)
-    objects = pre.after.scene > agent.config.mask_min_height_m
-    assert through_objects(objects, fingers, inside_px=PUSH_INSIDE_PX)[push.decision.pixel]
+    ends = through_objects(objects, fingers, inside_px=PUSH_INSIDE_PX, max_px=BLOCK_PUSH_MAX_PX)
+    assert ends[push.decision.pixel]
+
+
+def test_only_block_push_limits_its_pushes_targeted_pick_s_separate_a_pile():
+    from app.tasks import BLOCK_PRE_PUSH_NEAR_PX, BLOCK_PUSH_MAX_PX, support_agent_config
+
+    block = support_agent_config(get_task("block-push").support)
+    pile = support_agent_config(get_task("targeted-pick").support)
+    assert (block.near_objects_px, block.push_max_px) == (BLOCK_PRE_PUSH_NEAR_PX, BLOCK_PUSH_MAX_PX)
+    assert (pile.near_objects_px, pile.push_max_px) == (AgentConfig().near_objects_px, 0)
+    assert block.push_through_objects and pile.push_through_objects

@@ -49,3 +49,17 @@ def test_the_lines_turn_with_the_scene():
         for _ in range(k):  # np.rot90 by +90 degrees maps (r, c) -> (127 - c, r)
             r, c = 127 - c, r
         assert np.array_equal(through_objects(np.rot90(objects, k), (r, c)), np.rot90(ends, k))
+
+
+def test_a_capped_push_ends_at_most_that_far_past_the_object_s_near_face():
+    objects = _block(60, 73, 60, 73)  # the near face is 10 px from the fingers at (66, 50)
+    free = through_objects(objects, (66, 50))
+    capped = through_objects(objects, (66, 50), max_px=20)
+    assert capped[66, 64] and capped[66, 80] and not capped[66, 81] and free[66, 81]
+    assert not (capped & ~free).any()  # the cap only takes endpoints away
+    rows, cols = np.mgrid[:128, :128]
+    dist = np.hypot(rows - 66, cols - 50)
+    assert dist[capped].max() <= 10 + 20 + 3  # the near face along a slanted line is farther
+    # the core lines (inside_px) are capped from the object's own near face too
+    core = through_objects(objects, (66, 50), inside_px=3, max_px=20)
+    assert core[66, 80] and not core[66, 81] and not (core & ~capped).any()
