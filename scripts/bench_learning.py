@@ -1,6 +1,6 @@
 """Learning costs: action selection latency (batch 1, 128 x 128) and one training update of
 the main agent; one update of Block-Push's supporting agent (batch 8) with bootstrapped and
-with return targets. Prints one JSON object. Each figure is measured with 1 and 2 torch
+with return targets, and its Push action mask. Prints one JSON object. Each figure is measured with 1 and 2 torch
 threads."""
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from learning.agent import AgentConfig, ASRAgent
+from learning.push_lines import through_objects
 from learning.replay import ReplayMemory, Transition
 
 
@@ -80,6 +81,16 @@ def bench_support(threads: int, repeats: int) -> dict:
             agent.update(batch)
             times.append(time.perf_counter() - t0)
         out[f"support_update_b8_{name}_ms_median"] = 1e3 * statistics.median(times)
+    # the Push action mask (app.acting), with Block-Push's core lines and 15 cm cap
+    masks = []
+    for _ in range(repeats):
+        hm = _scene(rng)
+        r, c = np.argwhere(hm > 0)[0]
+        t0 = time.perf_counter()
+        through_objects(hm > config.mask_min_height_m, (max(r - 8, 0), c),
+                        inside_px=config.push_inside_px, max_px=config.push_max_px)
+        masks.append(time.perf_counter() - t0)
+    out["push_mask_ms_p50"] = 1e3 * statistics.median(masks)
     return out
 
 
