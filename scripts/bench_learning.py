@@ -1,7 +1,7 @@
 """Learning costs: action selection latency (batch 1, 128 x 128) and one training update of
 the main agent; one update of Block-Push's supporting agent (batch 8) with bootstrapped and
-with return targets, and its Push action mask. Prints one JSON object. Each figure is measured with 1 and 2 torch
-threads."""
+with return targets, and its Push action mask. Prints one JSON object. Each figure is
+measured with 1 and 2 torch threads."""
 
 from __future__ import annotations
 
