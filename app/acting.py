@@ -7,12 +7,13 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, replace
 
+import cv2
 import numpy as np
 
 from app.learner import Learner
 from app.resets import DEFAULT_HELD_Z_M, RELEASE_CLEARANCE_M, grasp_z
 from app.tasks import PolicySpec
-from learning.agent import ASRAgent, Decision
+from learning.agent import AgentConfig, ASRAgent, Decision
 from learning.push_lines import through_objects
 from learning.selector import RepeatGuard
 from robot.fingers import draw_fingers
@@ -96,6 +97,30 @@ def next_observation(primitive: Primitive, result: PrimitiveResult, pose: Pose,
     return Observation(hm, 0, hm)
 
 
+MIN_OBJECT_PX = 10  # smaller blobs on the heightmap are noise, not something to push
+
+
+def object_centres(objects: np.ndarray) -> np.ndarray:
+    """A mask holding the centre pixel (the centroid, rounded) of each object blob."""
+    count, _, stats, centroids = cv2.connectedComponentsWithStats(
+        objects.astype(np.uint8), connectivity=8)
+    out = np.zeros(objects.shape, dtype=bool)
+    for k in range(1, count):
+        if stats[k, cv2.CC_STAT_AREA] >= MIN_OBJECT_PX:
+            col, row = centroids[k]
+            out[int(round(row)), int(round(col))] = True
+    return out
+
+
+def push_ends(config: AgentConfig, scene: np.ndarray, start: tuple[int, int]) -> np.ndarray:
+    """Where a Push from `start` (the fingers' pixel) may end: learning.push_lines under the
+    policy's settings."""
+    objects = scene > config.mask_min_height_m
+    cores = object_centres(objects) if config.push_through_centres else None
+    return through_objects(objects, start, inside_px=config.push_inside_px,
+                           max_px=config.push_max_px, cores=cores)
+
+
 def act(agent: ASRAgent, spec: PolicySpec, obs: Observation, cell: Cell, arm: Arm,
         epsilon: float, learner: "Learner | None" = None,
         guard: RepeatGuard | None = None) -> Step:
@@ -110,10 +135,7 @@ def act(agent: ASRAgent, spec: PolicySpec, obs: Observation, cell: Cell, arm: Ar
     primitive = primitive_for(spec, obs.flag)
     if primitive is Primitive.PUSH and agent.config.push_through_objects:
         tcp = arm.tcp_pose()  # where the Pre-Push left the fingers
-        ends = through_objects(obs.scene > agent.config.mask_min_height_m,
-                               cell.workspace.world_to_pixel(tcp.x_m, tcp.y_m),
-                               inside_px=agent.config.push_inside_px,
-                               max_px=agent.config.push_max_px)
+        ends = push_ends(agent.config, obs.scene, cell.workspace.world_to_pixel(tcp.x_m, tcp.y_m))
         avoid = ~ends if avoid is None else avoid | ~ends
     decision = agent.act(obs.heightmap, obs.flag, epsilon, avoid)
     if guarded:

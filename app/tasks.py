@@ -24,6 +24,7 @@ class PolicySpec:
     # How close to an object a Pre-Push lands, and how far a Push may go once it meets one.
     pre_push_near_px: int | None = None
     push_max_px: int | None = None
+    push_through_centres: bool = False  # a Push's line passes within 1 cm of an object's centre
 
     @property
     def planar_only(self) -> bool:
@@ -36,6 +37,8 @@ class PolicySpec:
             space += f"; pre-push within {self.pre_push_near_px} px of an object"
         if self.push_max_px is not None:
             space += f"; push <= {self.push_max_px} px past it"
+        if self.push_through_centres:
+            space += "; push through its centre"
         return f"{acts} ({space})"
 
 
@@ -96,7 +99,7 @@ TASKS: dict[str, TaskSpec] = {
             main=PICK_MAIN,
             support=PolicySpec((Primitive.PRE_PUSH, Primitive.PUSH), rotations=1,
                                pre_push_near_px=BLOCK_PRE_PUSH_NEAR_PX,
-                               push_max_px=BLOCK_PUSH_MAX_PX),
+                               push_max_px=BLOCK_PUSH_MAX_PX, push_through_centres=True),
             scene="single-block", reset="block-centroid",
         ),
         TaskSpec(
@@ -166,6 +169,7 @@ def support_agent_config(policy: PolicySpec) -> AgentConfig:
             config = replace(config, near_objects_px=policy.pre_push_near_px)
         if policy.push_max_px is not None:
             config = replace(config, push_max_px=policy.push_max_px)
+        config = replace(config, push_through_centres=policy.push_through_centres)
     return config
 
 

@@ -47,6 +47,7 @@ class AgentConfig:
     push_through_objects: bool = False
     push_inside_px: int = 0  # ... through the objects' cores: eroded by this many pixels
     push_max_px: int = 0  # ... at most this far past the object's near face (0: anywhere)
+    push_through_centres: bool = False  # ... within 1 cm of an object's centre, not its core
     net: NetConfig = field(default_factory=NetConfig)
 
 

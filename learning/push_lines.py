@@ -28,16 +28,18 @@ def erode(mask: np.ndarray, px: int) -> np.ndarray:
 
 
 def through_objects(objects: np.ndarray, start: tuple[float, float], contact_px: int = 3,
-                    beyond_px: int = 4, inside_px: int = 0, max_px: int = 0) -> np.ndarray:
+                    beyond_px: int = 4, inside_px: int = 0, max_px: int = 0,
+                    cores: np.ndarray | None = None) -> np.ndarray:
     """Pixels e such that the segment start -> e passes within `contact_px` (half the closed
     fingers' width) of an object pixel and ends at least `beyond_px` past the nearest one on
     that line. With `inside_px`, the lines must pass through the objects eroded by that
     much (their cores), not graze them; where that leaves no object, the objects as they are.
-    With `max_px`, they end at most that far past it (a push's travel once it meets the
+    With `cores` (a mask, e.g. each object's centre pixel), they must pass within `contact_px`
+    of one of those instead. With `max_px`, they end at most that far past it (a push's travel once it meets the
     object). Rays are resolved in 2-degree bins; the start itself is never included."""
     objects = np.asarray(objects, dtype=bool)
-    core = erode(objects, inside_px)
-    if inside_px > 0 and core.any():
+    core = erode(objects, inside_px) if cores is None else np.asarray(cores, dtype=bool)
+    if (inside_px > 0 or cores is not None) and core.any():
         near = through_objects(objects, start, contact_px, beyond_px, max_px=max_px)
         return near & through_objects(core, start, contact_px, 0)
     h, w = objects.shape

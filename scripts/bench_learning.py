@@ -14,7 +14,6 @@ import numpy as np
 import torch
 
 from learning.agent import AgentConfig, ASRAgent
-from learning.push_lines import through_objects
 from learning.replay import ReplayMemory, Transition
 
 
@@ -60,6 +59,7 @@ def bench_support(threads: int, repeats: int) -> dict:
     """Pre-Push -> Push episodes in replay; the same batches for both kinds of target."""
     from dataclasses import replace
 
+    from app.acting import push_ends
     from app.tasks import SUPPORT_GAMMA, get_task, support_agent_config
 
     torch.set_num_threads(threads)
@@ -81,14 +81,13 @@ def bench_support(threads: int, repeats: int) -> dict:
             agent.update(batch)
             times.append(time.perf_counter() - t0)
         out[f"support_update_b8_{name}_ms_median"] = 1e3 * statistics.median(times)
-    # the Push action mask (app.acting), with Block-Push's core lines and 15 cm cap
+    # the Push action mask (app.acting), with Block-Push's centre lines and 15 cm cap
     masks = []
     for _ in range(repeats):
         hm = _scene(rng)
         r, c = np.argwhere(hm > 0)[0]
         t0 = time.perf_counter()
-        through_objects(hm > config.mask_min_height_m, (max(r - 8, 0), c),
-                        inside_px=config.push_inside_px, max_px=config.push_max_px)
+        push_ends(config, hm, (max(r - 8, 0), c))
         masks.append(time.perf_counter() - t0)
     out["push_mask_ms_p50"] = 1e3 * statistics.median(masks)
     return out

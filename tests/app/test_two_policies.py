@@ -330,6 +330,7 @@ def test_a_push_may_only_end_on_a_line_from_the_fingers_through_an_object(block_
 @pytest.mark.parametrize("epsilon", [0.0, 1.0])
 def test_the_supporting_policy_s_pushes_end_past_the_block_greedy_or_exploring(
         block_cell, workspace, epsilon):
+    from app.acting import object_centres
     from app.tasks import (BLOCK_PRE_PUSH_NEAR_PX, BLOCK_PUSH_MAX_PX, PUSH_INSIDE_PX,
                            support_agent_config)
     from learning.agent import ASRAgent
@@ -343,10 +344,14 @@ def test_the_supporting_policy_s_pushes_end_past_the_block_greedy_or_exploring(
     objects = pre.after.scene > agent.config.mask_min_height_m
     gap = np.abs(np.argwhere(objects) - np.array(fingers)).max(axis=1).min()
     assert gap <= BLOCK_PRE_PUSH_NEAR_PX  # beside the block (Chebyshev pixels)
+    (x, y, _), _ = block_cell.object_poses()[0]
+    centre = object_centres(objects)
+    assert np.abs(np.argwhere(centre) - workspace.world_to_pixel(x, y)).max() <= 1  # the sim's
     push = act(agent, task.support, pre.after, block_cell, arm, epsilon)
     assert push.primitive is Primitive.PUSH and push.decision.explored == bool(epsilon)
-    ends = through_objects(objects, fingers, inside_px=PUSH_INSIDE_PX, max_px=BLOCK_PUSH_MAX_PX)
-    assert ends[push.decision.pixel]
+    ends = through_objects(objects, fingers, inside_px=PUSH_INSIDE_PX, max_px=BLOCK_PUSH_MAX_PX,
+                           cores=centre)
+    assert ends[push.decision.pixel]  # through the block's centre, not by one of its ends
 
 
 def test_only_block_push_limits_its_pushes_targeted_pick_s_separate_a_pile():
@@ -357,3 +362,16 @@ def test_only_block_push_limits_its_pushes_targeted_pick_s_separate_a_pile():
     assert (block.near_objects_px, block.push_max_px) == (BLOCK_PRE_PUSH_NEAR_PX, BLOCK_PUSH_MAX_PX)
     assert (pile.near_objects_px, pile.push_max_px) == (AgentConfig().near_objects_px, 0)
     assert block.push_through_objects and pile.push_through_objects
+    assert block.push_through_centres and not pile.push_through_centres
+
+
+def test_object_centres_are_one_pixel_per_blob_and_ignore_specks():
+    from app.acting import object_centres
+
+    objects = np.zeros((128, 128), bool)
+    objects[60:71, 40:72] = True  # a block, centre (65, 56)
+    objects[10:21, 100:111] = True  # another, centre (15, 105)
+    objects[120:122, 5:7] = True  # 4 px: a speck on the heightmap
+    assert sorted(map(tuple, np.argwhere(object_centres(objects)))) == [(15, 105), (65, 56)]
+    assert not object_centres(np.zeros((128, 128), bool)).any()
+

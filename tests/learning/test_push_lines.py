@@ -63,3 +63,21 @@ def test_a_capped_push_ends_at_most_that_far_past_the_object_s_near_face():
     # the core lines (inside_px) are capped from the object's own near face too
     core = through_objects(objects, (66, 50), inside_px=3, max_px=20)
     assert core[66, 80] and not core[66, 81] and not (core & ~capped).any()
+
+
+def test_centre_lines_pass_within_contact_of_an_object_s_centre_not_by_its_end():
+    objects = _block(60, 71, 40, 72)  # 11 x 32 px, long axis along the columns, centre (65, 56)
+    centre = np.zeros_like(objects)
+    centre[65, 56] = True
+    start = (50, 56)  # the fingers beside its long side
+    ends = through_objects(objects, start, cores=centre)
+    core = through_objects(objects, start, inside_px=3)
+    assert ends[80, 56] and ends[80, 52] and ends[80, 60]  # 0-2 px from the centre at row 65
+    assert core[80, 46] and not ends[80, 46]  # 5 px off: it meets the block towards one end
+    assert core[80, 42] and not ends[80, 42]
+    assert not (ends & ~core).any()  # the centre lines are among the core lines here
+    rows, cols = np.nonzero(ends)
+    off = np.abs((cols - 56) * (65 - 50) / (rows - 50))  # where each line crosses row 65
+    assert off.max() <= 3 + 1  # contact_px, and one 2-degree bin
+    assert np.array_equal(through_objects(objects, start, cores=np.zeros_like(objects)),
+                          through_objects(objects, start))  # no centre: the objects as they are
