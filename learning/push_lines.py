@@ -34,9 +34,10 @@ def through_objects(objects: np.ndarray, start: tuple[float, float], contact_px:
     fingers' width) of an object pixel and ends at least `beyond_px` past the nearest one on
     that line. With `inside_px`, the lines must pass through the objects eroded by that
     much (their cores), not graze them; where that leaves no object, the objects as they are.
-    With `cores` (a mask, e.g. each object's centre pixel), they must pass within `contact_px`
-    of one of those instead. With `max_px`, they end at most that far past it (a push's travel once it meets the
-    object). Rays are resolved in 2-degree bins; the start itself is never included."""
+    With `cores` (a mask, e.g. each object's centre pixel), they must pass within
+    `contact_px` of one of those instead. With `max_px`, they end at most that far past it (a
+    push's travel once it meets the object). Rays are resolved in 2-degree bins; the start
+    itself is never included."""
     objects = np.asarray(objects, dtype=bool)
     core = erode(objects, inside_px) if cores is None else np.asarray(cores, dtype=bool)
     if (inside_px > 0 or cores is not None) and core.any():
