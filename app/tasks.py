@@ -77,6 +77,11 @@ PICK_MAIN = PolicySpec((Primitive.PICK,))
 # real cell throws objects out). Targeted-Pick keeps the defaults: its pushes separate a
 # pile, and either limit cost it (probe, seed 1: 0.77 with the cap, 0.80 with both, against
 # 0.93; pre-push within 3 cm, seeds 0 / 1: 0.83 / 0.87 against 0.90 / 0.93).
+# And its Push lines pass within 1 cm of the block's centre (push_through_centres), not
+# anywhere through its 1 cm core: a line that met the 10 cm block near one end turned it off
+# the fingers (seed 1's last failures). Same mains and scenes, 300 steps: 1.00 / 0.97 /
+# 0.97 / 1.00 on seeds 1-4 against 0.93 / 0.93 / 0.87 / 0.90 (seed 0's main policy had
+# collapsed: 0.00 either way; README, "A main policy that collapsed").
 BLOCK_PRE_PUSH_NEAR_PX = 10
 BLOCK_PUSH_MAX_PX = 48
 
