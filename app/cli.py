@@ -82,13 +82,20 @@ class _TerminalView:
 
 
 def _load_agent(run: RunDir, stage: str, config: AgentConfig, seed: int):
+    """A stage's policy from its checkpoints: the supporting policy's newest, the main
+    policy's as app.handover chooses it (the newest whose V^M holds up)."""
+    from app.handover import choose_main
     from learning.agent import ASRAgent
 
-    state, warnings = run.load_latest_checkpoint(stage)
-    for w in warnings:
-        out.print(f"[yellow]warning:[/] {w}", highlight=False)
     agent = ASRAgent(config, seed=seed)
     try:
+        if stage == "main":
+            handover = choose_main(run, config, seed)
+            state, warnings = handover.state, list(handover.warnings)
+        else:
+            state, warnings = run.load_latest_checkpoint(stage)
+        for w in warnings:
+            out.print(f"[yellow]warning:[/] {w}", highlight=False)
         agent.load_state_dict(state["agent"])
     except (KeyError, RuntimeError, ValueError) as exc:
         raise RunError(f"the {stage} checkpoint in {run.path} does not fit this task's "

@@ -73,8 +73,9 @@ class ReplayJournal:
             self._file.close()
             self._file = None
 
-    def load_into(self, memory: ReplayMemory) -> Loaded:
-        """Replays the journal into `memory` (which must be empty)."""
+    def load_into(self, memory: ReplayMemory, repair: bool = True) -> Loaded:
+        """Replays the journal into `memory` (which must be empty). A damaged tail is moved
+        aside and cut off, unless `repair` is False (a reader that leaves the run as it is)."""
         if not self.path.exists():
             return Loaded(Counters(), 0, None)
         data = self.path.read_bytes()
@@ -97,7 +98,7 @@ class ReplayJournal:
                 memory.set_reward(index, reward)
             offset += _HEADER.size + length
         warning = None
-        if offset < len(data):
+        if offset < len(data) and repair:
             aside = self.path.with_name(f"{self.path.name}.damaged-{offset}")
             aside.write_bytes(data[offset:])
             with open(self.path, "r+b") as f:

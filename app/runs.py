@@ -218,13 +218,21 @@ class RunDir:
         warnings = []
         for path in reversed(files):
             try:
-                state = torch.load(path, map_location="cpu", weights_only=False)
-                if not isinstance(state, dict) or "agent" not in state:
-                    raise ValueError("not a symrl-robot checkpoint")
-                return state, warnings
+                return read_checkpoint(path), warnings
             except Exception as exc:  # any unreadable file: say which, try the previous one
-                warnings.append(f"checkpoint {path} is corrupt or truncated ({type(exc).__name__})")
+                warnings.append(unreadable(path, exc))
         raise RunError("; ".join(warnings) + "; no usable checkpoint left")
+
+
+def read_checkpoint(path: Path) -> dict[str, Any]:
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    if not isinstance(state, dict) or "agent" not in state:
+        raise ValueError("not a symrl-robot checkpoint")
+    return state
+
+
+def unreadable(path: Path, exc: Exception) -> str:
+    return f"checkpoint {path} is corrupt or truncated ({type(exc).__name__})"
 
 
 def _atomic_write(path: Path, data: bytes, fsync: bool = True) -> None:

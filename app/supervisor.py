@@ -194,6 +194,10 @@ class _Trainer:
     def checkpoint(self) -> None:
         self.s.checkpoint()
 
+    def prepare(self) -> list[str]:
+        """Before the stage runs (after any restore); what the operator should know."""
+        return []
+
     def close(self) -> None:
         self.s.learner.close()
 
@@ -352,6 +356,19 @@ class SupportTrainer(_Trainer):
         self.s.learner.set_reward(index, base + (self.s.task.beta or 0.0) * success)
         return (f"episode {episode}: main pick relabelled as "
                 f"{'success' if success else 'failure'} (supporting transition {index})")
+
+    def prepare(self) -> list[str]:
+        """In a run that trained its main policy too, freeze the checkpoint app.handover
+        chooses (the newest whose V^M holds up), not whatever weights stage 1 ended with;
+        a `--main-from` run's main policy was chosen so when it was loaded."""
+        run = self.s.run
+        if run is None or not run.checkpoint_files("main"):
+            return []
+        from app.handover import choose_main
+
+        handover = choose_main(run, self.main.config, self.s.config.seed)
+        self.main.load_state_dict(handover.state["agent"])
+        return list(handover.warnings)
 
     def train(self, on_step: OnStep | None = None) -> None:
         while not self.done:

@@ -104,6 +104,13 @@ class ReplayMemory:
         self.added += 1
         return self.added - 1
 
+    def items(self) -> list[StoredTransition]:
+        """The stored transitions, oldest first."""
+        if self.added <= self.capacity:
+            return list(self._items)
+        k = self.added % self.capacity
+        return self._items[k:] + self._items[:k]
+
     def set_reward(self, index: int, reward: float) -> None:
         """Change an earlier transition's reward (a relabel, or a bonus that came later)."""
         if not 0 <= index < self.added:

@@ -116,14 +116,21 @@ def pretrain_main(task_name: str, seed: int, steps: int, out: Path) -> str:
 
 
 def _load_main(task, main_dir: str, seed: int):
-    """The frozen main policy of a cached pre-training run."""
+    """The frozen main policy of a cached pre-training run, chosen as stage 2 chooses it
+    (app.handover); a warning on stderr where that is not its last checkpoint."""
+    import sys
+
+    from app.handover import choose_main
     from app.runs import RunDir
     from app.tasks import agent_config
     from learning.agent import ASRAgent
 
-    state, _ = RunDir.open(Path(main_dir)).load_latest_checkpoint("main")
-    main = ASRAgent(agent_config(task.main), seed=seed)
-    main.load_state_dict(state["agent"])
+    config = agent_config(task.main)
+    handover = choose_main(RunDir.open(Path(main_dir)), config, seed)
+    for warning in handover.warnings:
+        print(f"{main_dir}: {warning}", file=sys.stderr)
+    main = ASRAgent(config, seed=seed)
+    main.load_state_dict(handover.state["agent"])
     return main
 
 

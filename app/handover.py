@@ -1,0 +1,87 @@
+"""Which main-policy checkpoint stage 2 freezes (and `eval` and `calibrate-sigma` use).
+
+A main policy's weights can lose in a few updates what they knew. One Block-Push seed's last
+checkpoint (step 1,500) valued every scene at 0.07-0.09 and picked 11 of 30 reachable
+blocks; its checkpoint 50 picks earlier valued them at 0.95 and picked 30 of 30 (README,
+"A main policy that collapsed"). The supporting stage is rewarded by V^M and handed over
+to by it, so it takes the newest checkpoint whose V^M on the main stage's last successful
+picks holds up: a median at least half the best median among the kept checkpoints. The
+picks are replayed from the main stage's journal, so the check costs no robot time; a run
+without one (or without successful picks) keeps its newest checkpoint.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from app.journal import JournalError, ReplayJournal
+from app.runs import RunDir, RunError, read_checkpoint, unreadable
+from learning.agent import AgentConfig, ASRAgent
+from learning.replay import ReplayMemory, decode_heightmap
+
+RECENT_PICKS = 50
+HOLD_FRACTION = 0.5
+
+
+@dataclass(frozen=True)
+class Handover:
+    state: dict[str, Any]  # the chosen checkpoint
+    medians: dict[int, float]  # checkpoint step -> median V^M on the recent successful picks
+    warnings: tuple[str, ...]  # unreadable checkpoints, and an older one chosen
+
+
+def recent_successes(run: RunDir, count: int = RECENT_PICKS) -> list[np.ndarray]:
+    """The heightmaps of the main stage's last `count` successful picks (read only)."""
+    path = run.replay_path("main")
+    if not path.exists():
+        return []
+    memory = ReplayMemory()
+    try:
+        ReplayJournal(path, fsync=False).load_into(memory, repair=False)
+    except JournalError:
+        return []  # an inconsistent journal says nothing about the picks
+    wins = [item.heightmap for item in memory.items() if item.reward > 0.5][-count:]
+    return [decode_heightmap(blob, memory.pixels) for blob in wins]
+
+
+def choose_main(run: RunDir, config: AgentConfig, seed: int) -> Handover:
+    files = run.checkpoint_files("main")
+    if not files:
+        raise RunError(f"{run.path} has no main-policy checkpoint yet; train it first")
+    wins = recent_successes(run)
+    states: list[dict[str, Any]] = []
+    warnings: list[str] = []
+    for path in reversed(files):  # newest first
+        try:
+            state = read_checkpoint(path)
+        except Exception as exc:  # any unreadable file: say which, try the previous one
+            warnings.append(unreadable(path, exc))
+            continue
+        states.append(state)
+        if not wins:
+            return Handover(state, {}, tuple(warnings))  # nothing to check it on: the newest
+    if not states:
+        raise RunError("; ".join(warnings) + "; no usable checkpoint left")
+    medians: dict[int, float] = {}
+    for state in states:
+        agent = ASRAgent(config, seed=seed)
+        agent.load_state_dict(state["agent"])
+        medians[int(state["step"])] = float(np.median([agent.value(h, 0) for h in wins]))
+    best = max(medians.values())
+    if not best > 0:  # none has learnt to value a pick yet: nothing has collapsed
+        return Handover(states[0], medians, tuple(warnings))
+    for state in states:
+        step = int(state["step"])
+        if medians[step] >= HOLD_FRACTION * best:
+            newest = int(states[0]["step"])
+            if step != newest:
+                warnings.append(
+                    f"the main policy's checkpoint at step {newest} values its last "
+                    f"{len(wins)} successful picks at {medians[newest]:.2f} (median), against "
+                    f"{medians[step]:.2f} at step {step}: its weights collapsed; using the "
+                    f"one at step {step}")
+            return Handover(state, medians, tuple(warnings))
+    raise AssertionError("the best checkpoint holds by definition")
