@@ -81,7 +81,7 @@ PICK_MAIN = PolicySpec((Primitive.PICK,))
 # anywhere through its 1 cm core: a line that met the 10 cm block near one end turned it off
 # the fingers (seed 1's last failures). Same mains and scenes, 300 steps: 1.00 / 0.97 /
 # 0.97 / 1.00 on seeds 1-4 against 0.93 / 0.93 / 0.87 / 0.90 (seed 0's main policy had
-# collapsed: 0.00 either way; README, "A main policy that collapsed").
+# collapsed, 0.00 either way; with app.handover's choice of its checkpoint, 0.97).
 BLOCK_PRE_PUSH_NEAR_PX = 10
 BLOCK_PUSH_MAX_PX = 48
 
