@@ -86,3 +86,11 @@ def test_episode_returns_across_the_ring_buffer_wrap():
     known = batch.returns[~np.isnan(batch.returns)]
     assert np.allclose(np.unique(known), [0.15, 0.2, 0.3, 0.4]) and len(known) < 200
     assert np.isnan(memory.episode_return(8, 0.5)) and memory.episode_return(4, 0.5) == 0.15
+
+
+def test_items_come_oldest_first_also_once_the_ring_has_wrapped():
+    hm = np.zeros((128, 128), np.float32)
+    memory = ReplayMemory(capacity=4)
+    for i in range(6):  # 0 and 1 are overwritten by 4 and 5
+        memory.add(Transition(hm, 0, (i, 0), 0, float(i), hm, 0, True))
+    assert [item.reward for item in memory.items()] == [2.0, 3.0, 4.0, 5.0]
