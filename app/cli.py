@@ -72,8 +72,8 @@ class _TerminalView:
             self.progress.update(self.bars[event.stage], completed=event.step,
                                  success=event.rolling_success, eps=event.epsilon,
                                  value=event.main_value)
-        elif event.kind in ("prompt", "fault", "operator") or event.state is not None:
-            style = {"fault": "red", "prompt": "yellow"}.get(event.kind, "dim")
+        elif event.kind in ("prompt", "fault", "operator", "info") or event.state is not None:
+            style = {"fault": "red", "prompt": "yellow", "info": "yellow"}.get(event.kind, "dim")
             state = f"[{event.state.value}] " if event.state is not None else ""
             self.progress.console.print(f"[{style}]{state}{event.text}[/]", highlight=False)
 

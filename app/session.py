@@ -68,8 +68,8 @@ class Session:
         return self.state
 
     def _run_stage(self, trainer: Trainer) -> None:
-        for warning in trainer.prepare():
-            self._publish(SessionEvent("fault", warning, self._step()))
+        for warning in trainer.prepare():  # not a fault: nothing at the cell to clear
+            self._publish(SessionEvent("info", warning, self._step()))
         while True:
             try:
                 trainer.train(self._on_step)

@@ -7,9 +7,11 @@ import torch
 
 from app.backends import make_cell
 from app.cli import main as cli
+from app.events import EventBus, SessionEvent, State
 from app.handover import choose_main
 from app.journal import Counters, ReplayJournal
 from app.runs import RunConfig, RunDir
+from app.session import Session, SessionOptions
 from app.supervisor import SupportTrainer
 from app.tasks import agent_config, get_task, support_agent_config
 from learning.agent import ASRAgent
@@ -106,3 +108,23 @@ def test_eval_says_which_main_checkpoint_it_uses_and_why(tmp_path, capsys):
     assert cli(["eval", str(run.path), "--episodes", "1"]) == 0
     out = " ".join(capsys.readouterr().out.split())
     assert "weights collapsed; using the one at step 10" in out
+
+
+def test_the_session_says_so_before_stage_2_as_information_not_a_fault(tmp_path, workspace):
+    run = _run(tmp_path, [1.0, 0.05])
+    config = RunConfig(task=TASK.name, support_steps=0, stages=("support",),
+                       agent=agent_config(TASK.main),
+                       support_agent=support_agent_config(TASK.support))
+    cell = make_cell("sim", workspace, TASK, 0)
+    trainer = SupportTrainer(config, TASK, cell, _agent(0.05),
+                             ASRAgent(config.support_agent, seed=1), run)
+    bus, seen = EventBus(), []
+    bus.subscribe(seen.append, "test")
+    try:
+        assert Session(cell, [trainer], bus, SessionOptions()).run() is State.STOPPED
+    finally:
+        bus.close()
+        cell.close()
+    said = [e for e in seen if isinstance(e, SessionEvent) and "collapsed" in e.text]
+    assert len(said) == 1 and said[0].kind == "info"
+    assert not any(isinstance(e, SessionEvent) and e.kind == "fault" for e in seen)
