@@ -73,15 +73,12 @@ def choose_main(run: RunDir, config: AgentConfig, seed: int) -> Handover:
     best = max(medians.values())
     if not best > 0:  # none has learnt to value a pick yet: nothing has collapsed
         return Handover(states[0], medians, tuple(warnings))
-    for state in states:
-        step = int(state["step"])
-        if medians[step] >= HOLD_FRACTION * best:
-            newest = int(states[0]["step"])
-            if step != newest:
-                warnings.append(
-                    f"the main policy's checkpoint at step {newest} values its last "
-                    f"{len(wins)} successful picks at {medians[newest]:.2f} (median), against "
-                    f"{medians[step]:.2f} at step {step}: its weights collapsed; using the "
-                    f"one at step {step}")
-            return Handover(state, medians, tuple(warnings))
-    raise AssertionError("the best checkpoint holds by definition")
+    chosen = next(state for state in states  # the best one holds, so one does
+                  if medians[int(state["step"])] >= HOLD_FRACTION * best)
+    step, newest = int(chosen["step"]), int(states[0]["step"])
+    if step != newest:
+        warnings.append(
+            f"the main policy's checkpoint at step {newest} values its last {len(wins)} "
+            f"successful picks at {medians[newest]:.2f} (median), against {medians[step]:.2f} "
+            f"at step {step}: its weights collapsed; using the one at step {step}")
+    return Handover(chosen, medians, tuple(warnings))
