@@ -311,13 +311,14 @@ def evaluate_cmd(
     scene_seed = config.seed + 10_000 if seed is None else seed
     summary = {"run_dir": str(run.path), "task": spec.name, "episodes": episodes,
                "placement": placement or "any", "max_actions": max_actions, "sigma": sigma,
+               "max_support_episodes": config.max_support_episodes,
                "main_checkpoint_step": main_step}
     agents = {"M-Equi": None} | ({"M-S-Equi": support} if support is not None else {})
     for name, sup in agents.items():
         cell = make_cell(config.backend, Workspace(), spec, scene_seed, options)
         try:  # the same scenes for both: the cell is rebuilt from the same seed
             result = evaluate(spec, cell, main_agent, sup, episodes, max_actions, scene_seed,
-                              sigma=sigma)
+                              max_support_episodes=config.max_support_episodes, sigma=sigma)
         finally:
             cell.close()
         lo, hi = result.wilson()

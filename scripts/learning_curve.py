@@ -187,7 +187,8 @@ def run_support(task_name: str, seed: int, reward: str, steps: int, eval_every: 
         # the weights, and the owed ones never (seed 3 of Block-Push: 0.87 so, 0.97 from the
         # weights saved after its training)
         trainer.learner.drain()
-        result = evaluate(task, eval_cell, main, agent, episodes, seed=seed, sigma=sigma)
+        result = evaluate(task, eval_cell, main, agent, episodes, seed=seed, sigma=sigma,
+                          max_support_episodes=config.max_support_episodes)
         if agent is not None:
             agent.rng.bit_generator.state = saved
         eval_cell.close()

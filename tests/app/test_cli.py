@@ -156,6 +156,14 @@ def test_targeted_pick_two_stages_end_to_end(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["sigma"] == 0.86
     assert main(["eval", str(support), "--episodes", "1", "--json", "--sigma", "0.6"]) == 0
     assert json.loads(capsys.readouterr().out)["sigma"] == 0.6
+    # the run's cap on supporting episodes is evaluation's too (one episode: <= 3 tries + act)
+    config = support / "config.toml"
+    config.write_text(config.read_text().replace("max_support_episodes = 3",
+                                                 "max_support_episodes = 1"))
+    assert main(["eval", str(support), "--episodes", "2", "--json", "--sigma", "0.99"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["max_support_episodes"] == 1
+    assert 0 < result["M-S-Equi"]["support_actions_per_episode"] <= 4
 
 
 def test_review_summarises_the_recording_and_serves_the_web_viewer(tmp_path, capsys):
