@@ -63,7 +63,10 @@ class TaskSpec:
     # Stage 1's picks. The block tasks' main policy is at >= 0.94 on reachable blocks from
     # step 250. Targeted-Pick's needs more before V^M tells a free target from a buried one
     # and the supporting policy, rewarded by it, learns: with 1,500 M-S-Equi stayed at M-Equi
-    # (0.78 vs 0.76, 3 seeds), with 3,000 it reached 0.88 vs 0.77 (the paper pre-trains 5k).
+    # (0.78 vs 0.76, 3 seeds), with 3,000 it reached 0.88 vs 0.77. With 5,000 (the paper
+    # pre-trains 5k) it frees more buried targets: 30 buried test scenes per seed, same code,
+    # calibrated sigma, 300 supporting steps: 20 / 18 / 23 picked against 13 / 13 / 23 with
+    # the 3,000-pick mains (main alone 12 / 11 / 12 against 10 / 11 / 11).
     main_steps: int = 1500
 
 
@@ -115,7 +118,7 @@ TASKS: dict[str, TaskSpec] = {
             main=PICK_MAIN,
             support=PolicySpec((Primitive.PRE_PUSH, Primitive.PUSH), rotations=1),
             scene="target-clutter", reset="place-held", success="target-colour",
-            main_reach_limited=False, scene_every=6, eval_objects="test", main_steps=3000,
+            main_reach_limited=False, scene_every=6, eval_objects="test", main_steps=5000,
         ),
     )
 }

@@ -26,7 +26,7 @@ def test_tasks_lists_both_block_tasks(capsys):
     assert main(["tasks"]) == 0
     text = capsys.readouterr().out
     assert "block-pick" in text and "block-push" in text and "pre-push -> push" in text
-    assert "3000" in text  # Targeted-Pick's main picks
+    assert "5000" in text  # Targeted-Pick's main picks
 
 
 def test_stage_1_runs_the_task_s_number_of_picks_unless_told(tmp_path):
@@ -37,7 +37,7 @@ def test_stage_1_runs_the_task_s_number_of_picks_unless_told(tmp_path):
         return _new_run(get_task(task), "sim", "all", given, 300, None, "value", 0,
                         tmp_path / f"{task}-{given}").config().steps
 
-    assert steps("block-pick", None) == 1500 and steps("targeted-pick", None) == 3000
+    assert steps("block-pick", None) == 1500 and steps("targeted-pick", None) == 5000
     assert steps("targeted-pick", 20) == 20
 
 
