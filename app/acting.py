@@ -12,7 +12,7 @@ import numpy as np
 
 from app.learner import Learner
 from app.resets import DEFAULT_HELD_Z_M, RELEASE_CLEARANCE_M, grasp_z
-from app.tasks import PolicySpec
+from app.tasks import PRE_PUSH_Z_M, PolicySpec
 from learning.agent import AgentConfig, ASRAgent, Decision
 from learning.push_lines import through_objects
 from learning.selector import RepeatGuard
@@ -20,7 +20,7 @@ from robot.fingers import draw_fingers
 from robot.interfaces import Arm, Cell
 from robot.types import Pose, Primitive, PrimitiveResult
 
-PRE_PRIMITIVE_Z_M = 0.01  # fingertips 1 cm above the table: the descent stops on contact
+PRE_PRIMITIVE_Z_M = PRE_PUSH_Z_M  # fingertips 1 cm above the table: the descent stops on contact
 
 
 @dataclass(frozen=True)
@@ -45,8 +45,8 @@ def primitive_for(spec: PolicySpec, flag: int) -> Primitive:
 
 
 def pose_for(primitive: Primitive, decision: Decision, obs: Observation, cell: Cell,
-             arm: Arm, rotations: int) -> Pose:
-    ws = cell.workspace
+             arm: Arm, spec: PolicySpec) -> Pose:
+    ws, rotations = cell.workspace, spec.rotations
     row, col = decision.pixel
     x, y = ws.pixel_to_world(row, col)
     yaw = ws.yaw_from_bin(decision.rotation_bin, rotations) if rotations > 1 else 0.0
@@ -56,8 +56,11 @@ def pose_for(primitive: Primitive, decision: Decision, obs: Observation, cell: C
         held = obs.held_z_m if obs.held_z_m is not None else DEFAULT_HELD_Z_M
         return Pose(x, y, min(ws.grasp_height(obs.scene, row, col, radius_px=8) + held
                               + RELEASE_CLEARANCE_M, ws.height_m), yaw)
+    if primitive is Primitive.PRE_PUSH and decision.rotation_bin == 1 \
+            and spec.sweep_height_m is not None:  # level 1: the sweep
+        return Pose(x, y, ws.table_z_m + spec.sweep_height_m, yaw)
     if primitive in (Primitive.PRE_PUSH, Primitive.PRE_DRAG):
-        return Pose(x, y, PRE_PRIMITIVE_Z_M, yaw)
+        return Pose(x, y, ws.table_z_m + PRE_PRIMITIVE_Z_M, yaw)
     # Push, Drag: planar, at the height and yaw where the pre-primitive left the arm
     tcp = arm.tcp_pose()
     return Pose(x, y, min(max(tcp.z_m, ws.table_z_m), ws.height_m), tcp.yaw_rad)
@@ -112,10 +115,15 @@ def object_centres(objects: np.ndarray) -> np.ndarray:
     return out
 
 
-def push_ends(config: AgentConfig, scene: np.ndarray, start: tuple[int, int]) -> np.ndarray:
-    """Where a Push from `start` (the fingers' pixel) may end: learning.push_lines under the
-    policy's settings."""
-    objects = scene > config.mask_min_height_m
+def push_ends(config: AgentConfig, scene: np.ndarray, start: tuple[int, int],
+              fingers_z_m: float = 0.0) -> np.ndarray:
+    """Where a Push from `start` (the fingers' pixel, `fingers_z_m` above the table) may end:
+    learning.push_lines under the policy's settings, through what stands taller than the
+    fingers (a sweep's line must meet what lies on the block, not the block)."""
+    floor = config.mask_min_height_m
+    if config.level_heights_m:
+        floor = max(floor, fingers_z_m - config.level_margin_m)
+    objects = scene > floor
     cores = object_centres(objects) if config.push_through_centres else None
     return through_objects(objects, start, inside_px=config.push_inside_px,
                            max_px=config.push_max_px, cores=cores)
@@ -135,7 +143,8 @@ def act(agent: ASRAgent, spec: PolicySpec, obs: Observation, cell: Cell, arm: Ar
     primitive = primitive_for(spec, obs.flag)
     if primitive is Primitive.PUSH and agent.config.push_through_objects:
         tcp = arm.tcp_pose()  # where the Pre-Push left the fingers
-        ends = push_ends(agent.config, obs.scene, cell.workspace.world_to_pixel(tcp.x_m, tcp.y_m))
+        ends = push_ends(agent.config, obs.scene, cell.workspace.world_to_pixel(tcp.x_m, tcp.y_m),
+                         tcp.z_m - cell.workspace.table_z_m)
         avoid = ~ends if avoid is None else avoid | ~ends
     decision = agent.act(obs.heightmap, obs.flag, epsilon, avoid)
     if guarded:
@@ -143,7 +152,7 @@ def act(agent: ASRAgent, spec: PolicySpec, obs: Observation, cell: Cell, arm: Ar
     if learner is not None:
         learner.after_act()
     compute_s = time.perf_counter() - t0
-    pose = pose_for(primitive, decision, obs, cell, arm, spec.rotations)
+    pose = pose_for(primitive, decision, obs, cell, arm, spec)
     result = arm.execute(primitive, pose)
     after = next_observation(primitive, result, pose, obs, cell, arm)
     return Step(primitive, decision, pose, result, obs, after, compute_s)

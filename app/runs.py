@@ -110,8 +110,7 @@ def _agent_from(raw: dict[str, Any]) -> AgentConfig:
     raw = dict(raw)
     net = NetConfig(**{k: tuple(v) if isinstance(v, list) else v
                        for k, v in raw.pop("net", {}).items()})
-    if "flag_masks" in raw:
-        raw["flag_masks"] = tuple(raw["flag_masks"])
+    raw = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}  # flag_masks, levels
     return AgentConfig(**raw, net=net)
 
 

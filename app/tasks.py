@@ -9,6 +9,9 @@ from robot.placement import PlacementRegion
 from robot.types import Primitive
 
 
+PRE_PUSH_Z_M = 0.01  # a Pre-Push's fingertips 1 cm above the table: it stops on contact
+
+
 class TaskError(ValueError):
     """An unknown task name or an inconsistent task definition."""
 
@@ -25,6 +28,9 @@ class PolicySpec:
     pre_push_near_px: int | None = None
     push_max_px: int | None = None
     push_through_centres: bool = False  # a Push's line passes within 1 cm of an object's centre
+    # A second Pre-Push level: the fingertips this high above the table (a sweep over a
+    # block's top, under what lies on it); the policy chooses the level with the pixel.
+    sweep_height_m: float | None = None
 
     @property
     def planar_only(self) -> bool:
@@ -39,6 +45,9 @@ class PolicySpec:
             space += f"; push <= {self.push_max_px} px past it"
         if self.push_through_centres:
             space += "; push through its centre"
+        if self.sweep_height_m is not None:
+            space += (f"; pre-push at {PRE_PUSH_Z_M * 100:.0f} or "
+                      f"{self.sweep_height_m * 100:.1f} cm (sweep)")
         return f"{acts} ({space})"
 
 
@@ -85,6 +94,12 @@ PICK_MAIN = PolicySpec((Primitive.PICK,))
 # the fingers (seed 1's last failures). Same mains and scenes, 300 steps: 1.00 / 0.97 /
 # 0.97 / 1.00 on seeds 1-4 against 0.93 / 0.93 / 0.87 / 0.90 (seed 0's main policy had
 # collapsed, 0.00 either way; with app.handover's choice of its checkpoint, 0.97).
+# Targeted-Pick's commonest failure: a distractor dropped on the target rides along when the
+# pile is pushed at 1 cm, and the main policy's grasp then lifts it instead. A push 8 mm above
+# the 3.5 cm target's top sweeps it off (scripted, from the simulator's pose of the target:
+# on 19 and 20 such test scenes the main policy then picked 11 and 14 targets, against 6 and
+# 2 without); so its supporting policy may also pre-push at that height.
+TARGET_SWEEP_HEIGHT_M = 0.043
 BLOCK_PRE_PUSH_NEAR_PX = 10
 BLOCK_PUSH_MAX_PX = 48
 
@@ -116,7 +131,8 @@ TASKS: dict[str, TaskSpec] = {
                     "buried among them and the supporting policy pushes it free",
             sigma=0.7, beta=None, bonus_condition=None,
             main=PICK_MAIN,
-            support=PolicySpec((Primitive.PRE_PUSH, Primitive.PUSH), rotations=1),
+            support=PolicySpec((Primitive.PRE_PUSH, Primitive.PUSH), rotations=1,
+                               sweep_height_m=TARGET_SWEEP_HEIGHT_M),
             scene="target-clutter", reset="place-held", success="target-colour",
             main_reach_limited=False, scene_every=6, eval_objects="test", main_steps=5000,
         ),
@@ -178,6 +194,9 @@ def support_agent_config(policy: PolicySpec) -> AgentConfig:
         if policy.push_max_px is not None:
             config = replace(config, push_max_px=policy.push_max_px)
         config = replace(config, push_through_centres=policy.push_through_centres)
+        if policy.sweep_height_m is not None:
+            config = replace(config, level_heights_m=(PRE_PUSH_Z_M, policy.sweep_height_m),
+                             net=replace(config.net, levels=2))
     return config
 
 

@@ -48,6 +48,12 @@ class AgentConfig:
     push_inside_px: int = 0  # ... through the objects' cores: eroded by this many pixels
     push_max_px: int = 0  # ... at most this far past the object's near face (0: anywhere)
     push_through_centres: bool = False  # ... within 1 cm of an object's centre, not its core
+    # A planar policy whose first primitive also chooses its height: the fingertips' height
+    # above the table at each level (net.levels of them; empty: one level, the masks above).
+    # At a level the "near-objects" mask counts as objects what stands taller than the
+    # fingers (less `level_margin_m`): what a push at that height meets, and what blocks them.
+    level_heights_m: tuple[float, ...] = ()
+    level_margin_m: float = 0.005
     net: NetConfig = field(default_factory=NetConfig)
 
 
@@ -56,8 +62,8 @@ class Decision:
     """What the agent chose, with the maps the console shows."""
 
     pixel: tuple[int, int]
-    rotation_bin: int
-    q1_map: np.ndarray  # [H, W] float32
+    rotation_bin: int  # psi's bin; for a planar policy with levels, the level (else 0)
+    q1_map: np.ndarray  # [H, W] float32 (of the chosen level)
     q2: np.ndarray  # [rotations] float32 at the chosen pixel
     value: float  # max of Q1 over the allowed pixels: the policy's confidence V(s)
     explored: bool
@@ -76,13 +82,35 @@ class ASRAgent:
         self.updates = 0
 
     # -- acting --------------------------------------------------------------------------------
-    def action_mask(self, heightmap: np.ndarray, flag: int) -> np.ndarray:
+    @property
+    def levels(self) -> int:
+        return max(len(self.config.level_heights_m), 1)
+
+    def object_height_m(self, level: int = 0) -> float:
+        """What counts as an object at a level: taller than the fingers there."""
+        cfg = self.config
+        if not cfg.level_heights_m:
+            return cfg.mask_min_height_m
+        return max(cfg.mask_min_height_m, cfg.level_heights_m[level] - cfg.level_margin_m)
+
+    def levels_at(self, flag: int) -> int:
+        """Levels open at a flag: all of them for the first primitive, else level 0."""
+        return self.levels if int(flag) == 0 else 1
+
+    def level_masks(self, heightmap: np.ndarray, flag: int) -> np.ndarray:
+        """[L, H, W]: the action mask of each level open at `flag`."""
+        return np.stack([self.action_mask(heightmap, flag, level)
+                         for level in range(self.levels_at(flag))])
+
+    def action_mask(self, heightmap: np.ndarray, flag: int, level: int = 0) -> np.ndarray:
         cfg = self.config
         flag = int(flag)
         mode = cfg.flag_masks[flag] if 0 <= flag < len(cfg.flag_masks) else "all"
         if mode not in MASK_MODES:
             raise ValueError(f"unknown action mask {mode!r}; choose one of: {', '.join(MASK_MODES)}")
-        objects = heightmap > cfg.mask_min_height_m
+        objects = heightmap > self.object_height_m(level)
+        if level > 0 and not objects.any():  # nothing this high to push
+            return np.zeros(heightmap.shape, dtype=bool)
         if mode == "all" or not objects.any():
             return np.ones(heightmap.shape, dtype=bool)
         if mode == "objects":
@@ -98,39 +126,46 @@ class ASRAgent:
         return allowed if allowed.any() else near & ~objects
 
     @torch.no_grad()
-    def q1_map(self, heightmap: np.ndarray, flag: int) -> np.ndarray:
+    def q1_levels(self, heightmap: np.ndarray, flag: int) -> np.ndarray:
+        """[L, H, W]: the Q1 map of each level open at `flag`."""
         hm = torch.from_numpy(np.ascontiguousarray(heightmap, dtype=np.float32)).unsqueeze(0)
-        return self.net.q1_map(hm, torch.tensor([float(flag)]))[0].numpy()
+        q = self.net.q1_levels(hm, torch.tensor([float(flag)]))[0].numpy()
+        return q[:self.levels_at(flag)]
+
+    def q1_map(self, heightmap: np.ndarray, flag: int) -> np.ndarray:
+        return self.q1_levels(heightmap, flag)[0]
 
     def value(self, heightmap: np.ndarray, flag: int) -> float:
-        """V(s) = max over allowed pixels of the Q1 map; 0 for a grasping policy facing a
-        scene with nothing to grasp (its confidence that a pick succeeds)."""
+        """V(s) = max over allowed pixels (and levels) of the Q1 map; 0 for a grasping policy
+        facing a scene with nothing to grasp (its confidence that a pick succeeds)."""
         cfg = self.config
         mode = cfg.flag_masks[flag] if 0 <= flag < len(cfg.flag_masks) else "all"
         if mode == "objects" and not (heightmap > cfg.mask_min_height_m).any():
             return 0.0
-        return float(self.q1_map(heightmap, flag)[self.action_mask(heightmap, flag)].max())
+        return float(self.q1_levels(heightmap, flag)[self.level_masks(heightmap, flag)].max())
 
     @torch.no_grad()
     def act(self, heightmap: np.ndarray, flag: int, epsilon: float,
             avoid: np.ndarray | None = None) -> Decision:
         """`avoid`: pixels ruled out besides the mask (learning.selector.RepeatGuard),
         ignored where it would leave nothing to choose."""
-        q1 = self.q1_map(heightmap, flag)
-        mask = self.action_mask(heightmap, flag)
+        q1 = self.q1_levels(heightmap, flag)
+        mask = self.level_masks(heightmap, flag)
         if avoid is not None and (mask & ~avoid).any():
             mask = mask & ~avoid
         masked = np.where(mask, q1, -np.inf)
         value = float(masked.max())
         explored = bool(self.rng.random() < epsilon)
-        if explored:
-            rows, cols = np.nonzero(mask)
+        if explored:  # uniform over the allowed (level, pixel) pairs
+            levels, rows, cols = np.nonzero(mask)
             k = int(self.rng.integers(len(rows)))
-            pixel = (int(rows[k]), int(cols[k]))
+            level, pixel = int(levels[k]), (int(rows[k]), int(cols[k]))
         else:
-            pixel = tuple(int(v) for v in np.unravel_index(int(np.argmax(masked)), q1.shape))
+            level, row, col = (int(v) for v in np.unravel_index(int(np.argmax(masked)), q1.shape))
+            pixel = (row, col)
         if self.net.planar:
-            return Decision(pixel, 0, q1, np.zeros(1, np.float32), value, explored)  # type: ignore[arg-type]
+            return Decision(pixel, level, q1[level], np.zeros(1, np.float32), value, explored)  # type: ignore[arg-type]
+        q1 = q1[0]
         hm = torch.from_numpy(np.ascontiguousarray(heightmap, dtype=np.float32)).unsqueeze(0)
         q2 = self.net.q2_values(hm, torch.tensor([float(flag)]),
                                 torch.tensor([pixel]))[0].numpy()
@@ -155,7 +190,8 @@ class ASRAgent:
             target = torch.where(torch.from_numpy(known), torch.from_numpy(
                 np.nan_to_num(batch.returns)), target)
         b = torch.arange(len(rewards))
-        q1 = self.net.q1_map(hm, flags)[b, pixels[:, 0], pixels[:, 1]]
+        levels = torch.from_numpy(batch.rotation_bins) if self.levels > 1 else torch.zeros_like(b)
+        q1 = self.net.q1_levels(hm, flags)[b, levels, pixels[:, 0], pixels[:, 1]]
         loss1 = F.huber_loss(q1, target, delta=cfg.huber_delta)
         loss2 = torch.zeros(())
         if not self.net.planar:
@@ -175,12 +211,17 @@ class ASRAgent:
         assert self.target is not None
         hm = torch.from_numpy(batch.next_heightmaps)
         flags = torch.from_numpy(batch.next_flags)
+        if self.target.planar:  # the best allowed (level, pixel)
+            q = self.target.q1_levels(hm, flags)
+            masks = np.zeros(q.shape, bool)
+            for i, (h, f) in enumerate(zip(batch.next_heightmaps, batch.next_flags)):
+                m = self.level_masks(h, f)
+                masks[i, :len(m)] = m
+            return torch.where(torch.from_numpy(masks), q, -torch.inf).flatten(1).amax(1)
         q1 = self.target.q1_map(hm, flags)
         masks = torch.from_numpy(np.stack([self.action_mask(h, f) for h, f in
                                            zip(batch.next_heightmaps, batch.next_flags)]))
         flat = torch.where(masks, q1, torch.full_like(q1, -torch.inf)).flatten(1).argmax(1)
-        if self.target.planar:
-            return q1.flatten(1).gather(1, flat.unsqueeze(1)).squeeze(1)
         pixels = torch.stack([flat // q1.shape[-1], flat % q1.shape[-1]], 1)
         return self.target.q2_values(hm, flags, pixels).amax(1)
 

@@ -1,7 +1,8 @@
 """The ASR Q-networks: Q1 (pixel map) and Q2 (16 rotations from a crop), both C4-equivariant.
 
 Q1 is a UNet of total stride 16 (128 -> 8) on the heightmap plus a constant plane holding the
-state flag; its output is one invariant channel, the 128 x 128 Q-map.
+state flag; its output is one invariant channel, the 128 x 128 Q-map, or one per level of a
+planar policy that chooses its first primitive's height too (NetConfig.levels).
 
 Q2 scores rotations psi_k = k*pi/16, k = 0..15, at a chosen pixel. A parallel gripper looks
 the same after a half turn, so the four outputs of a C4 net on one crop fold into two angles
@@ -47,10 +48,14 @@ class NetConfig:
     # which the convolutions alone learn only from the walls, 6 cm away at most
     # (scripts/receptive_field.py). A push that should end near the centre needs it.
     radial_plane: bool = False
+    # A planar policy's Q1 channels: one per height its pre-primitive may go to (a push
+    # along the table, a sweep over a block's top). Each is an invariant field, so turning
+    # the heightmap turns every channel's map and C4 equivariance is kept.
+    levels: int = 1
 
 
 class EquiUNet(nn.Module):
-    """Q1: [B, 2, 128, 128] (heights, flag plane) -> [B, 128, 128].
+    """Q1: [B, 2, 128, 128] (heights, flag plane) -> [B, L, 128, 128], L = `levels`.
 
     Encoder: lift, then a 3x3 group conv after each 2x2 max-pool (strides 2..16). Decoder:
     each level adds the upsampled coarser features (through a 1x1 group conv, applied at the
@@ -58,7 +63,8 @@ class EquiUNet(nn.Module):
     Additive skips instead of concatenation halve the decoder's cost on two CPU cores.
     """
 
-    def __init__(self, widths: tuple[int, ...] = NetConfig.widths, in_channels: int = 2):
+    def __init__(self, widths: tuple[int, ...] = NetConfig.widths, in_channels: int = 2,
+                 levels: int = 1):
         super().__init__()
         w = widths
         self.lift = LiftConv(in_channels, w[0])
@@ -67,7 +73,7 @@ class EquiUNet(nn.Module):
         self.lateral = nn.ModuleList(GroupConv(w[i + 1], w[i], kernel=1)
                                      for i in range(len(w) - 1))
         self.refine = nn.ModuleList(GroupConv(w[i], w[i]) for i in range(len(w) - 1))
-        self.head = GroupConv(w[0], 1, kernel=1)
+        self.head = GroupConv(w[0], levels, kernel=1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         skips = [nonlinearity(self.lift(x))]
@@ -77,7 +83,7 @@ class EquiUNet(nn.Module):
         for level in reversed(range(len(skips))):
             up = F.interpolate(self.lateral[level](h), scale_factor=2.0)
             h = nonlinearity(self.refine[level](nonlinearity(up + skips[level])))
-        return group_pool(self.head(h)).squeeze(1)
+        return group_pool(self.head(h))
 
 
 class EquiRotationNet(nn.Module):
@@ -121,8 +127,11 @@ class QNetwork(nn.Module):
         if config.rotations != 1 and config.rotations % 2:
             raise ValueError("rotation bins must be 1 (planar actions) or even: half come "
                              "from each crop's two axes")
+        if config.levels < 1 or (config.levels > 1 and config.rotations != 1):
+            raise ValueError("levels must be >= 1, and above 1 only for a planar policy")
         self.config = config
-        self.q1 = EquiUNet(config.widths, in_channels=3 if config.radial_plane else 2)
+        self.q1 = EquiUNet(config.widths, in_channels=3 if config.radial_plane else 2,
+                           levels=config.levels)
         # Planar primitives (push, pre-push, drag) have no rotation: Q1 is the whole Q.
         self.planar = config.rotations == 1
         self.sub_rotations = max(config.rotations // 2, 1)
@@ -145,13 +154,18 @@ class QNetwork(nn.Module):
             planes.append(radius.expand(b, 1, h, w))
         return torch.cat(planes, 1)
 
-    def q1_map(self, heightmaps: torch.Tensor, flags: torch.Tensor) -> torch.Tensor:
-        """[B, H, W] heights (m), [B] flags -> [B, H, W] Q-values."""
+    def q1_levels(self, heightmaps: torch.Tensor, flags: torch.Tensor) -> torch.Tensor:
+        """[B, H, W] heights (m), [B] flags -> [B, L, H, W] Q-values, one map per level."""
         p = self.config.border_px
         if not p:
             return self.q1(self._input(heightmaps, flags))
         walled = F.pad(heightmaps, (p, p, p, p), value=self.config.border_height_m)
-        return self.q1(self._input(walled, flags, heightmaps.shape[-2]))[:, p:-p, p:-p]
+        return self.q1(self._input(walled, flags, heightmaps.shape[-2]))[..., p:-p, p:-p]
+
+    def q1_map(self, heightmaps: torch.Tensor, flags: torch.Tensor) -> torch.Tensor:
+        """[B, H, W] heights (m), [B] flags -> [B, H, W] Q-values of level 0 (the only one
+        of a policy without levels, and the one its second primitive uses)."""
+        return self.q1_levels(heightmaps, flags)[:, 0]
 
     def crops(self, heightmaps: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
         """[B, H, W], [B, 2] (row, col) -> [B * R, 1, S, S] crops at the sub-rotations."""

@@ -148,3 +148,44 @@ def test_the_radial_plane_is_the_distance_from_the_heightmap_s_centre():
         assert radius[c, c].item() == pytest.approx(np.hypot(0.5, 0.5) / 64)
         assert radius[c, border].item() == pytest.approx(np.hypot(0.5, 63.5) / 64)  # the edge
         assert torch.equal(radius, torch.rot90(radius, 1))
+
+
+def test_a_planar_network_with_levels_keeps_each_level_equivariant_after_training():
+    """Targeted-Pick's supporting net: two Q1 channels (push, sweep), each an invariant
+    field, trained on both levels' transitions."""
+    from dataclasses import replace
+
+    from learning.networks import NetConfig
+
+    config = AgentConfig(lr=1e-3, gamma=0.9, target_update_steps=3,
+                         flag_masks=("near-objects", "all"), level_heights_m=(0.01, 0.043),
+                         net=replace(NetConfig(), rotations=1, border_px=8, radial_plane=True,
+                                     levels=2))
+    agent = ASRAgent(config, seed=6)
+    rng = np.random.default_rng(7)
+    hm = _random_scene(5, b=8).numpy()
+    before = [p.clone() for p in agent.net.parameters()]
+    for _ in range(8):
+        batch = Batch(hm, rng.integers(0, 2, 8).astype(np.float32), rng.integers(0, 128, (8, 2)),
+                      rng.integers(0, 2, 8), rng.normal(0, 0.3, 8).astype(np.float32),
+                      hm[::-1].copy(), rng.integers(0, 2, 8).astype(np.float32),
+                      np.zeros(8, np.float32))
+        agent.update(batch)
+    assert any(not torch.equal(a, b) for a, b in zip(agent.net.parameters(), before))
+    x, flags = torch.from_numpy(hm[:2]), torch.tensor([0.0, 1.0])
+    with torch.no_grad():
+        q = agent.net.q1_levels(x, flags)
+        assert q.shape == (2, 2, 128, 128)
+        assert not torch.allclose(q[:, 0], q[:, 1], atol=1e-4)  # two different maps
+        for k in (1, 2, 3):
+            qk = agent.net.q1_levels(torch.rot90(x, k, dims=(-2, -1)), flags)
+            assert torch.allclose(qk, torch.rot90(q, k, dims=(-2, -1)), atol=TOL)
+
+
+def test_levels_are_for_planar_policies_only():
+    from dataclasses import replace
+
+    from learning.networks import NetConfig
+
+    with pytest.raises(ValueError, match="planar"):
+        QNetwork(replace(NetConfig(), rotations=16, levels=2))
