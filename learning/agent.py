@@ -156,10 +156,16 @@ class ASRAgent:
         masked = np.where(mask, q1, -np.inf)
         value = float(masked.max())
         explored = bool(self.rng.random() < epsilon)
-        if explored:  # uniform over the allowed (level, pixel) pairs
-            levels, rows, cols = np.nonzero(mask)
+        if explored:
+            # a level first, uniformly among those with an allowed pixel, then a pixel of it:
+            # uniform over (level, pixel) pairs starved the sweep, whose mask is the smaller
+            # (Targeted-Pick, 300 steps: 2-7 of 14-20 exploring pre-pushes were sweeps)
+            open_levels = [k for k in range(len(mask)) if mask[k].any()]
+            level = open_levels[int(self.rng.integers(len(open_levels)))] \
+                if len(open_levels) > 1 else open_levels[0]
+            rows, cols = np.nonzero(mask[level])
             k = int(self.rng.integers(len(rows)))
-            level, pixel = int(levels[k]), (int(rows[k]), int(cols[k]))
+            pixel = (int(rows[k]), int(cols[k]))
         else:
             level, row, col = (int(v) for v in np.unravel_index(int(np.argmax(masked)), q1.shape))
             pixel = (row, col)

@@ -49,12 +49,20 @@ def test_the_policy_chooses_among_both_levels_only_where_each_is_allowed():
     agent = _agent()
     hm = _covered_block()
     masks = agent.level_masks(hm, 0)
-    levels = set()
-    for _ in range(60):
+    levels = []
+    for _ in range(80):
         d = agent.act(hm, 0, 1.0)
         assert masks[d.rotation_bin][d.pixel]
-        levels.add(d.rotation_bin)
-    assert levels == {0, 1}
+        levels.append(d.rotation_bin)
+    assert set(levels) == {0, 1}
+    # exploring, a level is drawn first: a sweep's smaller mask is not starved
+    spread = _covered_block()
+    for r, c in ((15, 15), (15, 100), (100, 20), (105, 105), (100, 64)):
+        spread[r:r + 8, c:c + 8] = 0.02  # low objects all over: pushes along the table
+    masks = agent.level_masks(spread, 0)
+    assert masks[1].sum() < 0.3 * masks[0].sum()
+    levels = [agent.act(spread, 0, 1.0).rotation_bin for _ in range(80)]
+    assert 0.35 < np.mean(levels) < 0.65
     greedy = agent.act(hm, 0, 0.0)
     q = agent.q1_levels(hm, 0)
     assert greedy.value == pytest.approx(float(np.where(masks, q, -np.inf).max()))
