@@ -12,16 +12,13 @@ import numpy as np
 
 from app.learner import Learner
 from app.resets import DEFAULT_HELD_Z_M, RELEASE_CLEARANCE_M, grasp_z
-from app.tasks import PRE_PUSH_Z_M, PolicySpec
+from app.tasks import PRE_PRIMITIVE_Z_M, PolicySpec
 from learning.agent import AgentConfig, ASRAgent, Decision
 from learning.push_lines import through_objects
 from learning.selector import RepeatGuard
 from robot.fingers import draw_fingers
 from robot.interfaces import Arm, Cell
 from robot.types import Pose, Primitive, PrimitiveResult
-
-PRE_PRIMITIVE_Z_M = PRE_PUSH_Z_M  # fingertips 1 cm above the table: the descent stops on contact
-
 
 @dataclass(frozen=True)
 class Observation:
@@ -45,8 +42,10 @@ def primitive_for(spec: PolicySpec, flag: int) -> Primitive:
 
 
 def pose_for(primitive: Primitive, decision: Decision, obs: Observation, cell: Cell,
-             arm: Arm, spec: PolicySpec) -> Pose:
-    ws, rotations = cell.workspace, spec.rotations
+             arm: Arm, rotations: int, level_heights_m: tuple[float, ...] = ()) -> Pose:
+    """`level_heights_m`: a planar policy's pre-primitive heights (AgentConfig's), indexed by
+    the decision's level."""
+    ws = cell.workspace
     row, col = decision.pixel
     x, y = ws.pixel_to_world(row, col)
     yaw = ws.yaw_from_bin(decision.rotation_bin, rotations) if rotations > 1 else 0.0
@@ -56,11 +55,9 @@ def pose_for(primitive: Primitive, decision: Decision, obs: Observation, cell: C
         held = obs.held_z_m if obs.held_z_m is not None else DEFAULT_HELD_Z_M
         return Pose(x, y, min(ws.grasp_height(obs.scene, row, col, radius_px=8) + held
                               + RELEASE_CLEARANCE_M, ws.height_m), yaw)
-    if primitive is Primitive.PRE_PUSH and decision.rotation_bin == 1 \
-            and spec.sweep_height_m is not None:  # level 1: the sweep
-        return Pose(x, y, ws.table_z_m + spec.sweep_height_m, yaw)
     if primitive in (Primitive.PRE_PUSH, Primitive.PRE_DRAG):
-        return Pose(x, y, ws.table_z_m + PRE_PRIMITIVE_Z_M, yaw)
+        z = level_heights_m[decision.rotation_bin] if level_heights_m else PRE_PRIMITIVE_Z_M
+        return Pose(x, y, ws.table_z_m + z, yaw)
     # Push, Drag: planar, at the height and yaw where the pre-primitive left the arm
     tcp = arm.tcp_pose()
     return Pose(x, y, min(max(tcp.z_m, ws.table_z_m), ws.height_m), tcp.yaw_rad)
@@ -152,7 +149,8 @@ def act(agent: ASRAgent, spec: PolicySpec, obs: Observation, cell: Cell, arm: Ar
     if learner is not None:
         learner.after_act()
     compute_s = time.perf_counter() - t0
-    pose = pose_for(primitive, decision, obs, cell, arm, spec)
+    pose = pose_for(primitive, decision, obs, cell, arm, spec.rotations,
+                    agent.config.level_heights_m)
     result = arm.execute(primitive, pose)
     after = next_observation(primitive, result, pose, obs, cell, arm)
     return Step(primitive, decision, pose, result, obs, after, compute_s)

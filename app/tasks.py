@@ -9,7 +9,7 @@ from robot.placement import PlacementRegion
 from robot.types import Primitive
 
 
-PRE_PUSH_Z_M = 0.01  # a Pre-Push's fingertips 1 cm above the table: it stops on contact
+PRE_PRIMITIVE_Z_M = 0.01  # Pre-Push / Pre-Drag fingertips 1 cm above the table: the descent stops on contact
 
 
 class TaskError(ValueError):
@@ -46,7 +46,7 @@ class PolicySpec:
         if self.push_through_centres:
             space += "; push through its centre"
         if self.sweep_height_m is not None:
-            space += (f"; pre-push at {PRE_PUSH_Z_M * 100:.0f} or "
+            space += (f"; pre-push at {PRE_PRIMITIVE_Z_M * 100:.0f} or "
                       f"{self.sweep_height_m * 100:.1f} cm (sweep)")
         return f"{acts} ({space})"
 
@@ -195,7 +195,7 @@ def support_agent_config(policy: PolicySpec) -> AgentConfig:
             config = replace(config, push_max_px=policy.push_max_px)
         config = replace(config, push_through_centres=policy.push_through_centres)
         if policy.sweep_height_m is not None:
-            config = replace(config, level_heights_m=(PRE_PUSH_Z_M, policy.sweep_height_m),
+            config = replace(config, level_heights_m=(PRE_PRIMITIVE_Z_M, policy.sweep_height_m),
                              net=replace(config.net, levels=2))
     return config
 

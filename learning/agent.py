@@ -56,6 +56,11 @@ class AgentConfig:
     level_margin_m: float = 0.005
     net: NetConfig = field(default_factory=NetConfig)
 
+    def __post_init__(self) -> None:
+        if self.net.levels != max(len(self.level_heights_m), 1):
+            raise ValueError(f"net.levels is {self.net.levels} but there are "
+                             f"{len(self.level_heights_m)} level heights")
+
 
 @dataclass(frozen=True)
 class Decision:

@@ -20,6 +20,17 @@ def test_a_chosen_sigma_round_trips_and_one_outside_0_1_is_refused():
             config_from_toml(f'task = "targeted-pick"\nsigma = {bad}\n')
 
 
+def test_a_support_agent_with_levels_round_trips_and_mismatched_levels_are_refused():
+    from app.tasks import get_task, support_agent_config
+
+    config = RunConfig(task="targeted-pick",
+                       support_agent=support_agent_config(get_task("targeted-pick").support))
+    assert config_from_toml(config_to_toml(config)) == config
+    text = config_to_toml(config).replace("levels = 2", "levels = 3")
+    with pytest.raises(RunError, match="malformed.*net.levels is 3 but there are 2 level heights"):
+        config_from_toml(text)
+
+
 def test_unknown_config_key_is_named():
     with pytest.raises(RunError, match="malformed"):
         config_from_toml('task = "block-pick"\nstepz = 3\n')

@@ -7,7 +7,7 @@ import pytest
 
 from app.acting import Observation, pose_for, push_ends
 from app.backends import make_cell
-from app.tasks import PRE_PUSH_Z_M, TARGET_SWEEP_HEIGHT_M, get_task, support_agent_config
+from app.tasks import PRE_PRIMITIVE_Z_M, TARGET_SWEEP_HEIGHT_M, get_task, support_agent_config
 from learning.agent import ASRAgent, Decision
 from learning.push_lines import through_objects
 from robot.types import Pose, Primitive
@@ -70,13 +70,14 @@ def test_the_policy_chooses_among_both_levels_only_where_each_is_allowed():
 
 
 def test_a_level_1_pre_push_goes_to_the_sweep_height(workspace):
-    spec = get_task("targeted-pick").support
+    heights = _agent().config.level_heights_m
+    assert heights == (PRE_PRIMITIVE_Z_M, TARGET_SWEEP_HEIGHT_M)
     cell = make_cell("sim", workspace, get_task("block-push"), 0)
     try:
         obs = Observation(cell.heightmap(), 0, cell.heightmap())
-        for level, z in ((0, PRE_PUSH_Z_M), (1, TARGET_SWEEP_HEIGHT_M)):
+        for level, z in ((0, PRE_PRIMITIVE_Z_M), (1, TARGET_SWEEP_HEIGHT_M)):
             d = Decision((64, 64), level, np.zeros((128, 128), np.float32), np.zeros(1), 0.0, False)
-            pose = pose_for(Primitive.PRE_PUSH, d, obs, cell, cell.support_arm, spec)
+            pose = pose_for(Primitive.PRE_PUSH, d, obs, cell, cell.support_arm, 1, heights)
             assert pose.z_m == pytest.approx(workspace.table_z_m + z)
     finally:
         cell.close()
@@ -86,7 +87,7 @@ def test_a_sweep_s_push_must_meet_what_lies_on_the_block_not_the_block():
     config = _agent().config
     hm = _covered_block()
     start = (60, 40)  # left of the block, level with its lower half (below the box)
-    low = push_ends(config, hm, start, PRE_PUSH_Z_M)
+    low = push_ends(config, hm, start, PRE_PRIMITIVE_Z_M)
     high = push_ends(config, hm, start, TARGET_SWEEP_HEIGHT_M)
     assert low[60, 100] and not high[60, 100]  # along the block's lower half: misses the box
     assert high[50, 100] and low[50, 100]  # through the box
@@ -116,7 +117,7 @@ def _position(cell, body):
 
 @pytest.mark.parametrize("z, box_stays_on, block_moves", [
     (TARGET_SWEEP_HEIGHT_M, False, False),  # the sweep clears the block's top
-    (PRE_PUSH_Z_M, True, True),  # a push along the table carries the box with the block
+    (PRE_PRIMITIVE_Z_M, True, True),  # a push along the table carries the box with the block
 ])
 def test_a_sweep_pushes_the_box_off_the_block_a_low_push_moves_both(covered_cell, z,
                                                                     box_stays_on, block_moves):

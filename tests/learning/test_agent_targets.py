@@ -50,7 +50,6 @@ def test_unfinished_episodes_and_plain_dqn_bootstrap(monkeypatch):
         assert calls == [1]
 
 
-
 def _level_agent():
     config = AgentConfig(gamma=0.9, return_target=True, flag_masks=("near-objects", "all"),
                          level_heights_m=(0.01, 0.043), net=NetConfig(rotations=1, levels=2))
