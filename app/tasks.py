@@ -5,8 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 from learning.agent import AgentConfig
+from robot.fingers import PREGRASP_WIDTH_M, FingerGeometry
 from robot.placement import PlacementRegion
 from robot.types import Primitive
+from robot.workspace import Workspace
 
 
 PRE_PRIMITIVE_Z_M = 0.01  # Pre-Push / Pre-Drag fingertips 1 cm above the table: the descent stops on contact
@@ -31,6 +33,9 @@ class PolicySpec:
     # A second Pre-Push level: the fingertips this high above the table (a sweep over a
     # block's top, under what lies on it); the policy chooses the level with the pixel.
     sweep_height_m: float | None = None
+    # A Pick only where both open jaw pads come down this far below the grasp's top, clear
+    # of neighbours and walls (learning.jaw_clearance); None: wherever the policy likes.
+    jaw_clearance_m: float | None = None
 
     @property
     def planar_only(self) -> bool:
@@ -48,6 +53,8 @@ class PolicySpec:
         if self.sweep_height_m is not None:
             space += (f"; pre-push at {PRE_PRIMITIVE_Z_M * 100:.0f} or "
                       f"{self.sweep_height_m * 100:.1f} cm (sweep)")
+        if self.jaw_clearance_m is not None:
+            space += f"; jaws {self.jaw_clearance_m * 100:.0f} cm down, clear of neighbours"
         return f"{acts} ({space})"
 
 
@@ -100,6 +107,10 @@ PICK_MAIN = PolicySpec((Primitive.PICK,))
 # on 19 and 20 such test scenes the main policy then picked 11 and 14 targets, against 6 and
 # 2 without); so its supporting policy may also pre-push at that height.
 TARGET_SWEEP_HEIGHT_M = 0.043
+# Its main policy's confident picks that came up empty: a pad of the open jaws landed on a
+# neighbour and the descent stopped there. So its Picks need room for the jaws: both pads at
+# least 1 cm (half the grasp depth) below the grasp's top (learning.jaw_clearance).
+TARGET_JAW_CLEARANCE_M = 0.01
 BLOCK_PRE_PUSH_NEAR_PX = 10
 BLOCK_PUSH_MAX_PX = 48
 
@@ -130,7 +141,7 @@ TASKS: dict[str, TaskSpec] = {
             summary="pick the red target block among distractors; half the time it is "
                     "buried among them and the supporting policy pushes it free",
             sigma=0.7, beta=None, bonus_condition=None,
-            main=PICK_MAIN,
+            main=replace(PICK_MAIN, jaw_clearance_m=TARGET_JAW_CLEARANCE_M),
             support=PolicySpec((Primitive.PRE_PUSH, Primitive.PUSH), rotations=1,
                                sweep_height_m=TARGET_SWEEP_HEIGHT_M),
             scene="target-clutter", reset="place-held", success="target-colour",
@@ -180,8 +191,16 @@ PUSH_INSIDE_PX = 3
 def agent_config(policy: PolicySpec, gamma: float = 0.0, base: AgentConfig = AgentConfig()
                  ) -> AgentConfig:
     """The agent of one policy: its rotation bins, one action mask per state flag."""
-    return replace(base, gamma=gamma, flag_masks=tuple(PRIMITIVE_MASKS[p] for p in policy.primitives),
-                   net=replace(base.net, rotations=policy.rotations))
+    config = replace(base, gamma=gamma,
+                     flag_masks=tuple(PRIMITIVE_MASKS[p] for p in policy.primitives),
+                     net=replace(base.net, rotations=policy.rotations))
+    if policy.jaw_clearance_m is not None:
+        px, pads = Workspace().resolution_m, FingerGeometry()
+        config = replace(config, jaw_clearance_m=policy.jaw_clearance_m,
+                         jaw_opening_px=PREGRASP_WIDTH_M / px,
+                         jaw_pad_length_px=pads.pad_length_m / px,
+                         jaw_pad_thickness_px=pads.pad_thickness_m / px)
+    return config
 
 
 def support_agent_config(policy: PolicySpec) -> AgentConfig:

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from learning.jaw_clearance import JawGeometry, clear_grasps
 from learning.networks import NetConfig, QNetwork
 from learning.replay import Batch
 
@@ -54,6 +55,14 @@ class AgentConfig:
     # fingers (less `level_margin_m`): what a push at that height meets, and what blocks them.
     level_heights_m: tuple[float, ...] = ()
     level_margin_m: float = 0.005
+    # A grasping policy's "objects" mask offers a (pixel, rotation) only where both open jaw
+    # pads come down at least `jaw_clearance_m` below the grasp's top, clear of neighbours
+    # and of the bin walls (learning.jaw_clearance; 0: off). The jaws in pixels: app.tasks
+    # sets them from the gripper's pre-grasp opening and pads.
+    jaw_clearance_m: float = 0.0
+    jaw_opening_px: float = 27.2  # 8.5 cm
+    jaw_pad_length_px: float = 7.04  # 2.2 cm
+    jaw_pad_thickness_px: float = 3.84  # 1.2 cm
     net: NetConfig = field(default_factory=NetConfig)
 
     def __post_init__(self) -> None:
@@ -85,6 +94,7 @@ class ASRAgent:
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.lr)
         self.rng = np.random.default_rng(seed)
         self.updates = 0
+        self._clear_cache: tuple[np.ndarray, np.ndarray] | None = None
 
     # -- acting --------------------------------------------------------------------------------
     @property
@@ -107,6 +117,22 @@ class ASRAgent:
         return np.stack([self.action_mask(heightmap, flag, level)
                          for level in range(self.levels_at(flag))])
 
+    def clear_grasps(self, heightmap: np.ndarray) -> np.ndarray | None:
+        """[R, H, W]: the rotations at each pixel where the open jaws fit (None: not checked).
+        The last heightmap's answer is kept: act and value ask it of the same scene."""
+        cfg = self.config
+        if cfg.jaw_clearance_m <= 0 or self.net.planar:
+            return None
+        hm = np.asarray(heightmap, dtype=np.float32)
+        if self._clear_cache is not None and np.array_equal(self._clear_cache[0], hm):
+            return self._clear_cache[1]
+        rotations = cfg.net.rotations
+        jaws = JawGeometry(cfg.jaw_opening_px, cfg.jaw_pad_length_px, cfg.jaw_pad_thickness_px)
+        clear = clear_grasps(hm, tuple(k * np.pi / rotations for k in range(rotations)), jaws,
+                             cfg.jaw_clearance_m)
+        self._clear_cache = (hm.copy(), clear)
+        return clear
+
     def action_mask(self, heightmap: np.ndarray, flag: int, level: int = 0) -> np.ndarray:
         cfg = self.config
         flag = int(flag)
@@ -119,7 +145,12 @@ class ASRAgent:
         if mode == "all" or not objects.any():
             return np.ones(heightmap.shape, dtype=bool)
         if mode == "objects":
-            return objects
+            clear = self.clear_grasps(heightmap)
+            if clear is None:
+                return objects
+            fits = objects & clear.any(0)
+            # packed clutter may leave no grasp with room for the jaws: then any object
+            return fits if fits.any() else objects
         occupied = torch.from_numpy(objects).float()[None, None]
         k, c = 2 * cfg.near_objects_px + 1, 2 * cfg.finger_clearance_px + 1
         near = F.max_pool2d(occupied, k, 1, k // 2)[0, 0].numpy().astype(bool)
@@ -180,8 +211,25 @@ class ASRAgent:
         hm = torch.from_numpy(np.ascontiguousarray(heightmap, dtype=np.float32)).unsqueeze(0)
         q2 = self.net.q2_values(hm, torch.tensor([float(flag)]),
                                 torch.tensor([pixel]))[0].numpy()
-        rotation = int(self.rng.integers(len(q2))) if explored else int(np.argmax(q2))
+        fits = self._rotations_at(heightmap, flag, pixel, len(q2))
+        if explored:
+            options = np.nonzero(fits)[0]
+            rotation = int(options[int(self.rng.integers(len(options)))]) if not fits.all() \
+                else int(self.rng.integers(len(q2)))
+        else:
+            rotation = int(np.argmax(np.where(fits, q2, -np.inf)))
         return Decision(pixel, rotation, q1, q2, value, explored)  # type: ignore[arg-type]
+
+    def _rotations_at(self, heightmap: np.ndarray, flag: int, pixel: tuple[int, int],
+                      rotations: int) -> np.ndarray:
+        """[R] bool: the rotations open at a pixel (all, unless the jaws' room is checked
+        there and some rotation has it)."""
+        cfg = self.config
+        mode = cfg.flag_masks[flag] if 0 <= flag < len(cfg.flag_masks) else "all"
+        clear = self.clear_grasps(heightmap) if mode == "objects" else None
+        if clear is None or not clear[:, pixel[0], pixel[1]].any():
+            return np.ones(rotations, dtype=bool)
+        return clear[:, pixel[0], pixel[1]]
 
     # -- learning ------------------------------------------------------------------------------
     def update(self, batch: Batch) -> dict[str, float]:

@@ -16,6 +16,9 @@ from robot.types import Pose
 from robot.workspace import Workspace
 
 
+PREGRASP_WIDTH_M = 0.085  # the jaws' opening on the way down to a grasp (sim and real cell)
+
+
 @dataclass(frozen=True)
 class FingerGeometry:
     """Robotiq 2F-140 fingertip pads, as seen from above."""

@@ -1,7 +1,8 @@
 """Learning costs: action selection latency (batch 1, 128 x 128) and one training update of
 the main agent; one update of Block-Push's supporting agent (batch 8) with bootstrapped and
-with return targets, and its Push action mask. Prints one JSON object. Each figure is
-measured with 1 and 2 torch threads."""
+with return targets, and its Push action mask; Targeted-Pick's jaw-clearance mask of the Pick
+and its main policy's action selection with it. Prints one JSON object. Each figure is
+measured with 1 and 2 torch threads (the mask, numpy only, once)."""
 
 from __future__ import annotations
 
@@ -93,6 +94,35 @@ def bench_support(threads: int, repeats: int) -> dict:
     return out
 
 
+def bench_jaws(repeats: int) -> dict:
+    """Targeted-Pick's Pick mask (16 yaws, learning.jaw_clearance) on scenes of 8 objects, and
+    its main policy's selection with it (1 thread): the mask is computed once per scene."""
+    from app.tasks import agent_config, get_task
+
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(0)
+    agent = ASRAgent(agent_config(get_task("targeted-pick").main), seed=0)
+    scenes = []
+    for _ in range(repeats):
+        hm = np.zeros((128, 128), np.float32)
+        for _ in range(8):
+            r, c = rng.integers(10, 100, size=2)
+            hm[r:r + rng.integers(12, 32), c:c + rng.integers(12, 24)] = rng.uniform(0.02, 0.07)
+        scenes.append(hm)
+    agent.act(scenes[0], 0, 0.0)  # warm-up
+    masks, select = [], []
+    for hm in scenes:  # each scene new to the agent: its mask is not the cached one
+        t0 = time.perf_counter()
+        agent.act(hm, 0, 0.0)
+        agent.value(hm, 0)  # the selector's question on the same scene reuses the mask
+        select.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        agent.clear_grasps(hm + np.float32(0.001))
+        masks.append(time.perf_counter() - t0)
+    return {"jaw_mask_ms_p50": 1e3 * statistics.median(masks),
+            "select_and_value_ms_p50": 1e3 * statistics.median(select)}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--repeats", type=int, default=40)
@@ -104,6 +134,7 @@ def main() -> None:
         for batch in (8, 16):
             out[f"threads{threads}_batch{batch}"] = bench(threads, args.repeats, batch)
         out[f"threads{threads}_support"] = bench_support(threads, args.repeats)
+    out["targeted_pick_jaws"] = bench_jaws(args.repeats)
     print(json.dumps(out, indent=2))
 
 

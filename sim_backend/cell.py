@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
+from robot.fingers import PREGRASP_WIDTH_M
 from robot.interfaces import Arm, Cell, Gripper
 from robot.placement import PLACEMENTS, PlacementRegion
 from robot.types import Pose, Primitive, PrimitiveResult, RobotError
@@ -35,7 +36,7 @@ class SimConfig:
     region: PlacementRegion = PlacementRegion()
     main_reach_limited: bool = True  # Block-Pick/-Push: the main arm reaches the easy square
     objects: str = "train"  # Targeted-Pick's distractor set: train | test
-    pregrasp_width_m: float = 0.085
+    pregrasp_width_m: float = PREGRASP_WIDTH_M
 
 
 class SimGripper(Gripper):

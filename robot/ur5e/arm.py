@@ -20,6 +20,7 @@ from typing import Any, Callable
 import numpy as np
 
 from robot.cell_file import ArmSettings
+from robot.fingers import PREGRASP_WIDTH_M
 from robot.interfaces import Arm
 from robot.types import Pose, Primitive, PrimitiveResult, RobotError, WorkspaceError
 from robot.ur5e.poses import from_ur, to_ur
@@ -30,7 +31,6 @@ SAFETY_NORMAL, SAFETY_REDUCED, SAFETY_PROTECTIVE_STOP = 1, 2, 3
 Z_FLOOR_M = 0.002  # fingertips never commanded below 2 mm above the table
 CONTACT_FORCE_N = 15.0  # |Fz| that ends a guarded descent
 AT_TARGET_M = 0.003
-PREGRASP_WIDTH_M = 0.085
 
 
 class ProtectiveStop(RobotError):
