@@ -152,8 +152,32 @@ def _open_for_resume(spec, run_dir: Optional[Path]) -> RunDir:
     return run
 
 
+def _check_resume_matches(ctx: typer.Context, config: RunConfig) -> None:
+    """A resumed run keeps what it started with (config.toml): an option given again must
+    say the same, or the command would silently not do what it says."""
+    stages = {"all": STAGES, "main": ("main",), "support": ("support",)}
+    run_has = {"backend": config.backend, "seed": config.seed, "steps": config.steps,
+               "support_steps": config.support_steps, "support_reward": config.support_reward,
+               "stage": config.stages, "main_from": config.main_from,
+               "cell": config.backend_options.get("cell_file")}
+    for name, kept in run_has.items():
+        if getattr(ctx.get_parameter_source(name), "name", "") != "COMMANDLINE":
+            continue
+        given = ctx.params[name]
+        if name == "stage":
+            given = stages.get(given, given)
+        elif name in ("main_from", "cell") and given is not None:
+            given = str(Path(given).resolve())
+        if given != kept:
+            shown = "+".join(kept) if name == "stage" else kept
+            raise RunError(f"--{name.replace('_', '-')} {ctx.params[name]} differs from the "
+                           f"run's {shown}: a resumed run keeps what it started with "
+                           "(config.toml)")
+
+
 @cli.command()
 def train(
+    ctx: typer.Context,
     task: str = typer.Argument(..., help=f"one of: {', '.join(TASKS)}"),
     backend: str = typer.Option("sim", help=f"one of: {', '.join(BACKENDS)}"),
     cell: Optional[Path] = typer.Option(None, help="the real cell's file (--backend ur5e)"),
@@ -199,6 +223,7 @@ def train(
             raise RunError("--sigma is fixed when a run starts; a resumed run keeps its own "
                            "(the console's slider changes it live, and a resume keeps that)")
         run = _open_for_resume(spec, run_dir)
+        _check_resume_matches(ctx, run.config())
     else:
         run = _new_run(spec, backend, stage, steps, support_steps, main_from, support_reward,
                        seed, run_dir, cell, sigma)

@@ -181,8 +181,17 @@ def test_review_summarises_the_recording_and_serves_the_web_viewer(tmp_path, cap
     (run / "session.rrd").unlink()
     assert main(["review", str(run), "--no-open"]) == 1
     assert "has no session.rrd" in capsys.readouterr().err
+    # a resumed run keeps what it started with: an option that says otherwise is refused
     assert main(["train", "block-pick", "--stage", "main", "--steps", "4", "--run-dir", str(run),
-                 "--no-console", "--resume"]) == 0
+                 "--no-console", "--resume"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.endswith("--steps 4 differs from the run's 3: a resumed run keeps what it "
+                        "started with (config.toml)") and len(err.splitlines()) == 1
+    assert main(["train", "block-pick", "--stage", "support", "--run-dir", str(run),
+                 "--no-console", "--resume"]) == 1
+    assert "--stage support differs from the run's main" in capsys.readouterr().err
+    assert main(["train", "block-pick", "--stage", "main", "--steps", "3", "--seed", "1",
+                 "--run-dir", str(run), "--no-console", "--resume"]) == 0  # the same: fine
     assert "continuing at step 3 with 3 stored transitions" in capsys.readouterr().out
     ports = []
     for _ in range(2):  # free ports for the web viewer and its data stream
