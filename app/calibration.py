@@ -52,7 +52,9 @@ def propose_sigma(values: np.ndarray, successes: np.ndarray) -> SigmaProposal:
 
 def rollout_values(task: TaskSpec, cell: Cell, main: ASRAgent, episodes: int,
                    seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """V^M(s) and the outcome of one greedy pick on each of `episodes` fresh scenes."""
+    """V^M(s) and the outcome of one greedy pick on each of `episodes` fresh scenes, the main
+    policy frozen as stage 2 will use it."""
+    main = main.frozen()
     rng = np.random.default_rng(seed)
     values, successes = [], []
     for i in range(episodes):

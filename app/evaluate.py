@@ -85,7 +85,9 @@ def evaluate(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | Non
              episodes: int, max_actions: int = 13, seed: int = 0,
              on_episode=None, max_support_episodes: int = 3,
              sigma: float | None = None) -> EvalResult:
-    """`sigma` None: the task's (Table III)."""
+    """`sigma` None: the task's (Table III). The main policy acts frozen (ASRAgent.frozen),
+    alone and with the supporting one."""
+    main = main.frozen()
     selector = ThresholdSelector(task.sigma if sigma is None else sigma, max_support_episodes)
     rng = np.random.default_rng(seed)
     successes = support_actions = actions = 0

@@ -257,7 +257,7 @@ class SupportTrainer(_Trainer):
         rng = np.random.default_rng(np.random.SeedSequence(config.seed).spawn(3)[2])
         self.s = _Stage("support", config, task, cell, run, rng, support, config.support_steps,
                         sigma=config.selector_sigma(task.sigma))
-        self.main = main
+        self.main = main.frozen()
         self.support = support
         self._last: tuple[int, float] | None = None  # last supporting transition, its base reward
         self._bonus_of: dict[int, tuple[int, float]] = {}  # episode -> its bonus transition

@@ -108,8 +108,12 @@ PICK_MAIN = PolicySpec((Primitive.PICK,))
 # 2 without); so its supporting policy may also pre-push at that height.
 TARGET_SWEEP_HEIGHT_M = 0.043
 # Its main policy's confident picks that came up empty: a pad of the open jaws landed on a
-# neighbour and the descent stopped there. So its Picks need room for the jaws: both pads at
-# least 1 cm (half the grasp depth) below the grasp's top (learning.jaw_clearance).
+# neighbour and the descent stopped there. So the frozen main policy (stage 2, evaluation)
+# picks only where the jaws have room: both pads at least 1 cm (half the grasp depth) below
+# the grasp's top (learning.jaw_clearance). Stage 1 tries every grasp: mains that learnt
+# under the check were confident on buried scenes (0.5-1.9 supporting primitives per
+# episode against 1.1-2.3) and M-S-Equi fell to 0.87, against 0.96 with mains that learnt
+# without it (3 seeds, 5,000 picks, 30 scenes each; README, "Targeted-Pick").
 TARGET_JAW_CLEARANCE_M = 0.01
 BLOCK_PRE_PUSH_NEAR_PX = 10
 BLOCK_PUSH_MAX_PX = 48

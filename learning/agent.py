@@ -7,6 +7,7 @@ pick) the target is the reward and no target network is needed.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -55,10 +56,11 @@ class AgentConfig:
     # fingers (less `level_margin_m`): what a push at that height meets, and what blocks them.
     level_heights_m: tuple[float, ...] = ()
     level_margin_m: float = 0.005
-    # A grasping policy's "objects" mask offers a (pixel, rotation) only where both open jaw
-    # pads come down at least `jaw_clearance_m` below the grasp's top, clear of neighbours
-    # and of the bin walls (learning.jaw_clearance; 0: off). The jaws in pixels: app.tasks
-    # sets them from the gripper's pre-grasp opening and pads.
+    # Once frozen (ASRAgent.frozen), a grasping policy's "objects" mask offers a (pixel,
+    # rotation) only where both open jaw pads come down at least `jaw_clearance_m` below the
+    # grasp's top, clear of neighbours and of the bin walls (learning.jaw_clearance; 0: off).
+    # While it learns it tries every grasp: its V^M must learn that clutter is hard (see
+    # app.tasks). The jaws in pixels: app.tasks sets them from the gripper's opening and pads.
     jaw_clearance_m: float = 0.0
     jaw_opening_px: float = 27.2  # 8.5 cm
     jaw_pad_length_px: float = 7.04  # 2.2 cm
@@ -94,7 +96,16 @@ class ASRAgent:
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.lr)
         self.rng = np.random.default_rng(seed)
         self.updates = 0
+        self.checks_jaws = False  # see frozen()
         self._clear_cache: tuple[np.ndarray, np.ndarray] | None = None
+
+    def frozen(self) -> "ASRAgent":
+        """This policy as stage 2 and evaluation use it: the same network (its weights are
+        shared, not copied), acting with the jaws' room checked where its config asks."""
+        view = copy.copy(self)
+        view.checks_jaws = True
+        view._clear_cache = None
+        return view
 
     # -- acting --------------------------------------------------------------------------------
     @property
@@ -118,10 +129,11 @@ class ASRAgent:
                          for level in range(self.levels_at(flag))])
 
     def clear_grasps(self, heightmap: np.ndarray) -> np.ndarray | None:
-        """[R, H, W]: the rotations at each pixel where the open jaws fit (None: not checked).
+        """[R, H, W]: the rotations at each pixel where the open jaws fit (None: not checked:
+        a policy that is learning, or one whose config does not ask for it).
         The last heightmap's answer is kept: act and value ask it of the same scene."""
         cfg = self.config
-        if cfg.jaw_clearance_m <= 0 or self.net.planar:
+        if not self.checks_jaws or cfg.jaw_clearance_m <= 0 or self.net.planar:
             return None
         hm = np.asarray(heightmap, dtype=np.float32)
         if self._clear_cache is not None and np.array_equal(self._clear_cache[0], hm):

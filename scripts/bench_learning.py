@@ -101,7 +101,7 @@ def bench_jaws(repeats: int) -> dict:
 
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
-    agent = ASRAgent(agent_config(get_task("targeted-pick").main), seed=0)
+    agent = ASRAgent(agent_config(get_task("targeted-pick").main), seed=0).frozen()
     scenes = []
     for _ in range(repeats):
         hm = np.zeros((128, 128), np.float32)

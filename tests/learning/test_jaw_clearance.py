@@ -81,8 +81,9 @@ def test_turning_the_scene_by_90_degrees_turns_the_mask_and_shifts_the_bins_by_8
 
 
 def _main(clearance: bool = True) -> ASRAgent:
+    """Targeted-Pick's main policy (or one without the check), frozen as stage 2 uses it."""
     spec = replace(PICK_MAIN, jaw_clearance_m=TARGET_JAW_CLEARANCE_M if clearance else None)
-    return ASRAgent(agent_config(spec), seed=3)
+    return ASRAgent(agent_config(spec), seed=3).frozen()
 
 
 def test_the_main_policy_picks_only_where_the_jaws_fit_greedy_or_exploring():
@@ -97,6 +98,42 @@ def test_the_main_policy_picks_only_where_the_jaws_fit_greedy_or_exploring():
     q1 = agent.q1_map(hm, 0)
     assert agent.value(hm, 0) == pytest.approx(float(q1[(hm > 0.01) & clear.any(0)].max()))
     assert agent.value(hm, 0) <= _main(clearance=False).value(hm, 0) + 1e-6
+
+
+def test_a_main_policy_tries_every_grasp_while_it_learns_and_checks_once_frozen():
+    hm = _block()
+    hm[58:71, 78:90] = 0.05
+    learning = ASRAgent(agent_config(get_task("targeted-pick").main), seed=3)
+    frozen = learning.frozen()
+    assert learning.clear_grasps(hm) is None and frozen.clear_grasps(hm) is not None
+    assert frozen.net is learning.net  # the same weights: stage 1's training shows through
+    blocked = ~frozen.clear_grasps(hm)
+    explored = [learning.act(hm, 0, 1.0) for _ in range(80)]
+    assert any(blocked[d.rotation_bin, d.pixel[0], d.pixel[1]] for d in explored)
+
+
+def test_stage_2_and_evaluation_use_the_frozen_main(workspace):
+    from app.runs import RunConfig
+    from app.supervisor import SupportTrainer
+    from app.tasks import support_agent_config
+
+    task = get_task("targeted-pick")
+    config = RunConfig(task=task.name, agent=agent_config(task.main),
+                       support_agent=support_agent_config(task.support))
+    cell = make_cell("sim", workspace, task, 0)
+    try:
+        main = ASRAgent(config.agent, seed=0)
+        trainer = SupportTrainer(config, task, cell, main, ASRAgent(config.support_agent, seed=1))
+        assert trainer.main.checks_jaws and trainer.main.net is main.net
+        from app.evaluate import evaluate
+
+        used = []
+        freeze = main.frozen
+        main.frozen = lambda: used.append(freeze()) or used[-1]  # type: ignore[method-assign]
+        evaluate(task, cell, main, None, 1)
+        assert len(used) == 1 and used[0].checks_jaws
+    finally:
+        cell.close()
 
 
 def test_with_no_room_anywhere_the_policy_still_picks_among_the_objects():
