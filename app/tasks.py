@@ -54,7 +54,8 @@ class PolicySpec:
             space += (f"; pre-push at {PRE_PRIMITIVE_Z_M * 100:.0f} or "
                       f"{self.sweep_height_m * 100:.1f} cm (sweep)")
         if self.jaw_clearance_m is not None:
-            space += f"; jaws {self.jaw_clearance_m * 100:.0f} cm down, clear of neighbours"
+            space += (f"; once frozen, only where the jaws get {self.jaw_clearance_m * 100:.0f} cm "
+                      "down clear of neighbours")
         return f"{acts} ({space})"
 
 

@@ -35,6 +35,9 @@ class Scripted:
     def value(self, heightmap, flag):
         return self.values(heightmap)
 
+    def frozen(self):  # as stage 2 and evaluation use a main policy: a script has no mask
+        return self
+
 
 def _pixel(ws, x, y):
     return ws.world_to_pixel(x, y)
