@@ -33,8 +33,9 @@ class PolicySpec:
     # A second Pre-Push level: the fingertips this high above the table (a sweep over a
     # block's top, under what lies on it); the policy chooses the level with the pixel.
     sweep_height_m: float | None = None
-    # A Pick only where both open jaw pads come down this far below the grasp's top, clear
-    # of neighbours and walls (learning.jaw_clearance); None: wherever the policy likes.
+    # Once frozen (stage 2, evaluation), a Pick only where both open jaw pads come down this
+    # far below the grasp's top, clear of neighbours and walls (learning.jaw_clearance);
+    # None: wherever the policy likes. Stage 1 always tries every grasp.
     jaw_clearance_m: float | None = None
 
     @property

@@ -145,10 +145,14 @@ class ASRAgent:
         self._clear_cache = (hm.copy(), clear)
         return clear
 
+    def mask_mode(self, flag: int) -> str:
+        """The action mask of a state flag (AgentConfig.flag_masks; missing: "all")."""
+        masks, flag = self.config.flag_masks, int(flag)
+        return masks[flag] if 0 <= flag < len(masks) else "all"
+
     def action_mask(self, heightmap: np.ndarray, flag: int, level: int = 0) -> np.ndarray:
         cfg = self.config
-        flag = int(flag)
-        mode = cfg.flag_masks[flag] if 0 <= flag < len(cfg.flag_masks) else "all"
+        mode = self.mask_mode(flag)
         if mode not in MASK_MODES:
             raise ValueError(f"unknown action mask {mode!r}; choose one of: {', '.join(MASK_MODES)}")
         objects = heightmap > self.object_height_m(level)
@@ -186,9 +190,8 @@ class ASRAgent:
     def value(self, heightmap: np.ndarray, flag: int) -> float:
         """V(s) = max over allowed pixels (and levels) of the Q1 map; 0 for a grasping policy
         facing a scene with nothing to grasp (its confidence that a pick succeeds)."""
-        cfg = self.config
-        mode = cfg.flag_masks[flag] if 0 <= flag < len(cfg.flag_masks) else "all"
-        if mode == "objects" and not (heightmap > cfg.mask_min_height_m).any():
+        if self.mask_mode(flag) == "objects" and \
+                not (heightmap > self.config.mask_min_height_m).any():
             return 0.0
         return float(self.q1_levels(heightmap, flag)[self.level_masks(heightmap, flag)].max())
 
@@ -226,8 +229,7 @@ class ASRAgent:
         fits = self._rotations_at(heightmap, flag, pixel, len(q2))
         if explored:
             options = np.nonzero(fits)[0]
-            rotation = int(options[int(self.rng.integers(len(options)))]) if not fits.all() \
-                else int(self.rng.integers(len(q2)))
+            rotation = int(options[int(self.rng.integers(len(options)))])
         else:
             rotation = int(np.argmax(np.where(fits, q2, -np.inf)))
         return Decision(pixel, rotation, q1, q2, value, explored)  # type: ignore[arg-type]
@@ -236,9 +238,7 @@ class ASRAgent:
                       rotations: int) -> np.ndarray:
         """[R] bool: the rotations open at a pixel (all, unless the jaws' room is checked
         there and some rotation has it)."""
-        cfg = self.config
-        mode = cfg.flag_masks[flag] if 0 <= flag < len(cfg.flag_masks) else "all"
-        clear = self.clear_grasps(heightmap) if mode == "objects" else None
+        clear = self.clear_grasps(heightmap) if self.mask_mode(flag) == "objects" else None
         if clear is None or not clear[:, pixel[0], pixel[1]].any():
             return np.ones(rotations, dtype=bool)
         return clear[:, pixel[0], pixel[1]]
