@@ -40,10 +40,12 @@ def _torch_one_thread() -> None:
 @cli.command()
 def tasks() -> None:
     """List the tasks and their policies (paper Tables II-IV)."""
-    table = Table("task", "sigma", "beta", "main policy", "picks", "supporting policy")
+    table = Table("task", "sigma", "beta", "main policy", "picks", "supporting policy",
+                  "supporting episodes")
     for t in TASKS.values():
         table.add_row(t.name, f"{t.sigma:.2f}", "-" if t.beta is None else f"{t.beta:.2f}",
-                      t.main.describe(), str(t.main_steps), t.support.describe())
+                      t.main.describe(), str(t.main_steps), t.support.describe(),
+                      f"<= {t.max_support_episodes}")
     out.print(table)
     for t in TASKS.values():
         out.print(f"[bold]{t.name}[/]: {t.summary}")
@@ -303,10 +305,10 @@ def train(
 def evaluate_cmd(
     run_dir: Path = typer.Argument(..., help="a run directory made by `train`"),
     episodes: int = typer.Option(50, min=1),
-    max_actions: int = typer.Option(13, min=1, help="cap on an episode's primitives: the "
-                                    "supporting ones and the main policy's one pick (3 "
-                                    "supporting episodes of up to 3 pre-primitive tries and "
-                                    "an action, then the pick, fit in 13)"),
+    max_actions: Optional[int] = typer.Option(
+        None, min=1, help="cap on an episode's primitives: the supporting ones and the main "
+        "policy's one pick (default: room for the run's supporting episodes, each of up to 3 "
+        "pre-primitive tries and an action, then the pick: 13 for 3)"),
     seed: Optional[int] = typer.Option(None, help="scene seed (default: the run's seed + 10000)"),
     placement: Optional[str] = typer.Option(
         None, help="sim only: any | reachable | unreachable placements"),
@@ -315,7 +317,7 @@ def evaluate_cmd(
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
     """Declutter rate of M-Equi (main only) and, once trained, M-S-Equi (main + support)."""
-    from app.evaluate import evaluate
+    from app.evaluate import action_cap, evaluate
 
     _check_sigma(sigma)
     run = RunDir.open(run_dir)
@@ -334,16 +336,18 @@ def evaluate_cmd(
     if spec.eval_objects != "train":
         options["objects"] = spec.eval_objects
     scene_seed = config.seed + 10_000 if seed is None else seed
+    cap = config.support_episode_cap(spec.max_support_episodes)
+    max_actions = action_cap(cap, config.max_pre_attempts) if max_actions is None else max_actions
     summary = {"run_dir": str(run.path), "task": spec.name, "episodes": episodes,
                "placement": placement or "any", "max_actions": max_actions, "sigma": sigma,
-               "max_support_episodes": config.max_support_episodes,
+               "max_support_episodes": cap,
                "main_checkpoint_step": main_step}
     agents = {"M-Equi": None} | ({"M-S-Equi": support} if support is not None else {})
     for name, sup in agents.items():
         cell = make_cell(config.backend, Workspace(), spec, scene_seed, options)
         try:  # the same scenes for both: the cell is rebuilt from the same seed
             result = evaluate(spec, cell, main_agent, sup, episodes, max_actions, scene_seed,
-                              max_support_episodes=config.max_support_episodes, sigma=sigma)
+                              max_support_episodes=cap, sigma=sigma)
         finally:
             cell.close()
         lo, hi = result.wilson()

@@ -81,14 +81,23 @@ def run_episode(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | 
     return success, support_actions + 1, support_actions
 
 
+def action_cap(max_support_episodes: int, max_pre_attempts: int = 3) -> int:
+    """Primitives in one episode when every supporting episode needs all its pre-primitive
+    tries: each episode's tries and its act, then the main pick."""
+    return max_support_episodes * (max_pre_attempts + 1) + 1
+
+
 def evaluate(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | None,
-             episodes: int, max_actions: int = 13, seed: int = 0,
-             on_episode=None, max_support_episodes: int = 3,
+             episodes: int, max_actions: int | None = None, seed: int = 0,
+             on_episode=None, max_support_episodes: int | None = None,
              sigma: float | None = None) -> EvalResult:
-    """`sigma` None: the task's (Table III). The main policy acts frozen (ASRAgent.frozen),
+    """`sigma` and `max_support_episodes` None: the task's; `max_actions` None: room for
+    every supporting episode (action_cap). The main policy acts frozen (ASRAgent.frozen),
     alone and with the supporting one."""
     main = main.frozen()
-    selector = ThresholdSelector(task.sigma if sigma is None else sigma, max_support_episodes)
+    cap = task.max_support_episodes if max_support_episodes is None else max_support_episodes
+    max_actions = action_cap(cap) if max_actions is None else max_actions
+    selector = ThresholdSelector(task.sigma if sigma is None else sigma, cap)
     rng = np.random.default_rng(seed)
     successes = support_actions = actions = 0
     for i in range(episodes):

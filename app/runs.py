@@ -55,7 +55,9 @@ class RunConfig:
     support_epsilon_start: float = 0.5
     support_epsilon_end: float = 0.05
     support_epsilon_decay_steps: int = 150
-    max_support_episodes: int = 3  # per episode, then the main policy acts regardless
+    # Supporting episodes in one task episode, then the main policy acts regardless (the
+    # paper has none: the supporting policy acts until V^M recovers); None: the task's.
+    max_support_episodes: int | None = None
     max_pre_attempts: int = 3  # a failed pre-primitive is retried this often in an episode
     train_start: int = 8  # transitions in replay before the first update
     updates_per_step: int = 1  # gradient steps per stored transition, main policy
@@ -71,9 +73,15 @@ class RunConfig:
     def __post_init__(self) -> None:
         if self.sigma is not None and not valid_sigma(self.sigma):
             raise ValueError(sigma_error(self.sigma))
+        if self.max_support_episodes is not None and self.max_support_episodes < 0:
+            raise ValueError(f"max_support_episodes must be >= 0, "
+                             f"got {self.max_support_episodes}")
 
     def selector_sigma(self, task_sigma: float) -> float:
         return task_sigma if self.sigma is None else self.sigma
+
+    def support_episode_cap(self, task_cap: int) -> int:
+        return task_cap if self.max_support_episodes is None else self.max_support_episodes
 
     def epsilon(self, step: int) -> float:
         return _linear(step, self.epsilon_start, self.epsilon_end, self.epsilon_decay_steps)

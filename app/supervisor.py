@@ -268,7 +268,8 @@ class SupportTrainer(_Trainer):
     @property
     def selector(self) -> ThresholdSelector:
         assert self.s.sigma is not None
-        return ThresholdSelector(self.s.sigma, self.s.config.max_support_episodes)
+        cap = self.s.config.support_episode_cap(self.s.task.max_support_episodes)
+        return ThresholdSelector(self.s.sigma, cap)
 
     def set_sigma(self, sigma: float) -> None:
         """The operator's change (console slider): it holds from the selector's next decision

@@ -86,6 +86,10 @@ class TaskSpec:
     # calibrated sigma, 300 supporting steps: 20 / 18 / 23 picked against 13 / 13 / 23 with
     # the 3,000-pick mains (main alone 12 / 11 / 12 against 10 / 11 / 11).
     main_steps: int = 1500
+    # Supporting episodes (pre -> act) in one task episode before the main policy acts
+    # regardless. The paper caps none; the cap keeps a policy that cannot raise V^M from
+    # pushing forever. One push brings a block into reach; a pile takes more (TARGET_...).
+    max_support_episodes: int = 3
 
 
 PICK_MAIN = PolicySpec((Primitive.PICK,))
@@ -117,6 +121,11 @@ TARGET_SWEEP_HEIGHT_M = 0.043
 # episode against 1.1-2.3) and M-S-Equi fell to 0.87, against 0.96 with mains that learnt
 # without it (3 seeds, 5,000 picks, 30 scenes each; README, "Targeted-Pick").
 TARGET_JAW_CLEARANCE_M = 0.01
+# A buried target takes several pushes. Supporting policies trained under a cap of 3, then
+# evaluated on 300 test scenes (3 seeds, 100 each) with caps 3 / 6 / 12 / 20: 276 / 284 /
+# 288 / 288 targets picked. Under 20 the successes used up to 19 supporting episodes (279 of
+# 288 at most 8); under 12, 7 of seed 1's 9 failures were confident hand-overs, not the cap.
+TARGET_MAX_SUPPORT_EPISODES = 12
 BLOCK_PRE_PUSH_NEAR_PX = 10
 BLOCK_PUSH_MAX_PX = 48
 
@@ -152,6 +161,7 @@ TASKS: dict[str, TaskSpec] = {
                                sweep_height_m=TARGET_SWEEP_HEIGHT_M),
             scene="target-clutter", reset="place-held", success="target-colour",
             main_reach_limited=False, scene_every=6, eval_objects="test", main_steps=5000,
+            max_support_episodes=TARGET_MAX_SUPPORT_EPISODES,
         ),
     )
 }

@@ -188,7 +188,8 @@ def run_support(task_name: str, seed: int, reward: str, steps: int, eval_every: 
         # weights saved after its training)
         trainer.learner.drain()
         result = evaluate(task, eval_cell, main, agent, episodes, seed=seed, sigma=sigma,
-                          max_support_episodes=config.max_support_episodes)
+                          max_support_episodes=config.support_episode_cap(
+                              task.max_support_episodes))
         if agent is not None:
             agent.rng.bit_generator.state = saved
         eval_cell.close()

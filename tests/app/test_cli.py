@@ -158,8 +158,9 @@ def test_targeted_pick_two_stages_end_to_end(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["sigma"] == 0.6
     # the run's cap on supporting episodes is evaluation's too (one episode: <= 3 tries + act)
     config = support / "config.toml"
-    config.write_text(config.read_text().replace("max_support_episodes = 3",
-                                                 "max_support_episodes = 1"))
+    text = config.read_text()
+    assert "max_support_episodes" not in text  # the task's cap (3) unless the run sets one
+    config.write_text(text.replace("\nseed = ", "\nmax_support_episodes = 1\nseed = ", 1))
     assert main(["eval", str(support), "--episodes", "2", "--json", "--sigma", "0.99"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["max_support_episodes"] == 1

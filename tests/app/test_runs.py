@@ -20,6 +20,22 @@ def test_a_chosen_sigma_round_trips_and_one_outside_0_1_is_refused():
             config_from_toml(f'task = "targeted-pick"\nsigma = {bad}\n')
 
 
+def test_the_cap_on_supporting_episodes_is_the_tasks_unless_the_run_sets_one():
+    from app.evaluate import action_cap
+    from app.tasks import TASKS
+
+    assert {t.name: t.max_support_episodes for t in TASKS.values()} == {
+        "block-pick": 3, "block-push": 3, "targeted-pick": 12}
+    assert RunConfig(task="targeted-pick").support_episode_cap(12) == 12
+    config = RunConfig(task="targeted-pick", max_support_episodes=2)
+    assert config.support_episode_cap(12) == 2
+    assert config_from_toml(config_to_toml(config)) == config
+    with pytest.raises(RunError, match="malformed.*max_support_episodes must be >= 0, got -1"):
+        config_from_toml('task = "targeted-pick"\nmax_support_episodes = -1\n')
+    # evaluation's room for primitives: every episode's 3 pre-primitive tries and act, the pick
+    assert (action_cap(3), action_cap(12), action_cap(0)) == (13, 49, 1)
+
+
 def test_a_support_agent_with_levels_round_trips_and_mismatched_levels_are_refused():
     from app.tasks import get_task, support_agent_config
 

@@ -1,5 +1,7 @@
 """Flags, finger superimposition, retries, the value reward and the hand-over, on the sim."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -147,6 +149,12 @@ def test_hand_over_main_when_confident_support_when_not(block_cell, workspace):
     trainer.episode()
     assert support.seen_flags == [0, 1, 0, 1]  # two supporting episodes (the cap)...
     assert unsure.seen_flags == [0]  # ...then the main policy acts regardless
+    # without a cap of its own the run takes the task's
+    assert _support_trainer(block_cell, task, unsure, support, 5).selector.max_support_episodes \
+        == task.max_support_episodes == 3
+    capped = replace(task, max_support_episodes=1)
+    assert _support_trainer(block_cell, capped, unsure, support, 5).selector.max_support_episodes \
+        == 1
 
 
 def test_a_supporting_stage_restores_from_its_run_directory(workspace, tmp_path):
