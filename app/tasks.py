@@ -8,7 +8,7 @@ from learning.agent import AgentConfig
 from robot.fingers import PREGRASP_WIDTH_M, FingerGeometry
 from robot.placement import PlacementRegion
 from robot.types import Primitive
-from robot.workspace import Workspace
+from robot.workspace import GRASP_TOP_RADIUS_PX, Workspace
 
 
 PRE_PRIMITIVE_Z_M = 0.01  # Pre-Push / Pre-Drag fingertips 1 cm above the table: the descent stops on contact
@@ -125,6 +125,8 @@ TARGET_JAW_CLEARANCE_M = 0.01
 # evaluated on 300 test scenes (3 seeds, 100 each) with caps 3 / 6 / 12 / 20: 276 / 284 /
 # 288 / 288 targets picked. Under 20 the successes used up to 19 supporting episodes (279 of
 # 288 at most 8); under 12, 7 of seed 1's 9 failures were confident hand-overs, not the cap.
+# Trained under 12 as well (`train` + `eval`, the same mains and scenes): 98 / 98 / 97 picked
+# against 97 / 83 / 96 trained and evaluated under 3; the main policy alone 83 / 67 / 71.
 TARGET_MAX_SUPPORT_EPISODES = 12
 BLOCK_PRE_PUSH_NEAR_PX = 10
 BLOCK_PUSH_MAX_PX = 48
@@ -215,7 +217,8 @@ def agent_config(policy: PolicySpec, gamma: float = 0.0, base: AgentConfig = Age
         config = replace(config, jaw_clearance_m=policy.jaw_clearance_m,
                          jaw_opening_px=PREGRASP_WIDTH_M / px,
                          jaw_pad_length_px=pads.pad_length_m / px,
-                         jaw_pad_thickness_px=pads.pad_thickness_m / px)
+                         jaw_pad_thickness_px=pads.pad_thickness_m / px,
+                         jaw_top_window_px=GRASP_TOP_RADIUS_PX)
     return config
 
 

@@ -65,6 +65,7 @@ class AgentConfig:
     jaw_opening_px: float = 27.2  # 8.5 cm
     jaw_pad_length_px: float = 7.04  # 2.2 cm
     jaw_pad_thickness_px: float = 3.84  # 1.2 cm
+    jaw_top_window_px: int = 3  # the grasp's top: the highest point this near (the app's)
     net: NetConfig = field(default_factory=NetConfig)
 
     def __post_init__(self) -> None:
@@ -139,7 +140,8 @@ class ASRAgent:
         if self._clear_cache is not None and np.array_equal(self._clear_cache[0], hm):
             return self._clear_cache[1]
         rotations = cfg.net.rotations
-        jaws = JawGeometry(cfg.jaw_opening_px, cfg.jaw_pad_length_px, cfg.jaw_pad_thickness_px)
+        jaws = JawGeometry(cfg.jaw_opening_px, cfg.jaw_pad_length_px, cfg.jaw_pad_thickness_px,
+                           cfg.jaw_top_window_px)
         clear = clear_grasps(hm, tuple(k * np.pi / rotations for k in range(rotations)), jaws,
                              cfg.jaw_clearance_m)
         self._clear_cache = (hm.copy(), clear)

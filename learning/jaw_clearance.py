@@ -28,7 +28,7 @@ class JawGeometry:
     opening_px: float  # between the pads' inner faces (the pre-grasp opening)
     pad_length_px: float  # along the jaw
     pad_thickness_px: float  # along the closing axis
-    top_window_px: int = 3  # the grasp's top: the highest pixel this near (Workspace.grasp_height)
+    top_window_px: int = 3  # the grasp's top: the highest pixel this near (AgentConfig's)
     border_blocked: bool = True  # the bin walls stand just outside the heightmap
 
 

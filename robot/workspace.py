@@ -15,6 +15,9 @@ import numpy as np
 from robot.types import Pose, WorkspaceError
 
 
+
+GRASP_TOP_RADIUS_PX = 3  # a grasp's top: the highest point this near its pixel
+
 @dataclass(frozen=True)
 class Workspace:
     """An axis-aligned box in the robot base frame, seen as a square heightmap."""
@@ -110,7 +113,8 @@ class Workspace:
         heightmap[flat[order]] = heights[order]
         return heightmap.reshape(self.pixels, self.pixels).astype(np.float32)
 
-    def grasp_height(self, heightmap: np.ndarray, row: int, col: int, radius_px: int = 3) -> float:
+    def grasp_height(self, heightmap: np.ndarray, row: int, col: int,
+                     radius_px: int = GRASP_TOP_RADIUS_PX) -> float:
         """Maximum height in the (2r+1)^2 window around (row, col): where the jaws must clear."""
         r0, r1 = max(row - radius_px, 0), min(row + radius_px + 1, self.pixels)
         c0, c1 = max(col - radius_px, 0), min(col + radius_px + 1, self.pixels)

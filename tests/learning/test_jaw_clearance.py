@@ -146,7 +146,11 @@ def test_with_no_room_anywhere_the_policy_still_picks_among_the_objects():
 
 
 def test_targeted_pick_s_main_policy_checks_the_jaws_and_the_block_tasks_do_not():
-    assert agent_config(get_task("targeted-pick").main).jaw_clearance_m == TARGET_JAW_CLEARANCE_M
+    from robot.workspace import GRASP_TOP_RADIUS_PX
+
+    config = agent_config(get_task("targeted-pick").main)
+    assert config.jaw_clearance_m == TARGET_JAW_CLEARANCE_M
+    assert config.jaw_top_window_px == GRASP_TOP_RADIUS_PX  # where the arm's descent stops
     assert agent_config(get_task("block-push").main).jaw_clearance_m == 0.0
 
 
