@@ -40,15 +40,14 @@ def _torch_one_thread() -> None:
 @cli.command()
 def tasks() -> None:
     """List the tasks and their policies (paper Tables II-IV)."""
-    table = Table("task", "sigma", "beta", "main policy", "picks", "supporting policy",
-                  "supporting episodes")
+    table = Table("task", "sigma", "beta", "main policy", "picks", "supporting policy")
     for t in TASKS.values():
         table.add_row(t.name, f"{t.sigma:.2f}", "-" if t.beta is None else f"{t.beta:.2f}",
-                      t.main.describe(), str(t.main_steps), t.support.describe(),
-                      f"<= {t.max_support_episodes}")
+                      t.main.describe(), str(t.main_steps), t.support.describe())
     out.print(table)
     for t in TASKS.values():
-        out.print(f"[bold]{t.name}[/]: {t.summary}")
+        out.print(f"[bold]{t.name}[/]: {t.summary} (at most {t.max_support_episodes} "
+                  "supporting episodes, then the main policy picks)")
 
 
 class _TerminalView:

@@ -27,6 +27,7 @@ def test_tasks_lists_both_block_tasks(capsys):
     text = capsys.readouterr().out
     assert "block-pick" in text and "block-push" in text and "pre-push -> push" in text
     assert "5000" in text  # Targeted-Pick's main picks
+    assert "at most 12 supporting episodes" in " ".join(text.split())  # Targeted-Pick's cap
 
 
 def test_stage_1_runs_the_task_s_number_of_picks_unless_told(tmp_path):
