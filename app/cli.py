@@ -310,13 +310,15 @@ def evaluate_cmd(
         "pre-primitive tries and an action, then the pick: 13 for 3)"),
     seed: Optional[int] = typer.Option(None, help="scene seed (default: the run's seed + 10000)"),
     placement: Optional[str] = typer.Option(
-        None, help="sim only: any | reachable | unreachable placements"),
+        None, help="sim only: any | reachable | unreachable placements, or split: half the "
+        "episodes unreachable (Targeted-Pick: buried), half reachable, reported each and as "
+        "their even mix"),
     sigma: Optional[float] = typer.Option(None, help="the selector's threshold (default: "
                                           "the run's, else the task's)"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
     """Declutter rate of M-Equi (main only) and, once trained, M-S-Equi (main + support)."""
-    from app.evaluate import action_cap, evaluate
+    from app.evaluate import action_cap, evaluate, evaluate_split
 
     _check_sigma(sigma)
     run = RunDir.open(run_dir)
@@ -329,8 +331,13 @@ def evaluate_cmd(
     if run.checkpoint_files("support"):
         support, support_step = _load_agent(run, "support", config.support_agent, config.seed)
     _torch_one_thread()
+    from robot.placement import PLACEMENTS
+
+    if placement is not None and placement not in (*PLACEMENTS, "split"):
+        raise RunError(f"unknown placement {placement!r}; choose one of: "
+                       f"{', '.join((*PLACEMENTS, 'split'))}")
     options = dict(config.backend_options)
-    if placement is not None:
+    if placement is not None and placement != "split":
         options["placement"] = placement
     if spec.eval_objects != "train":
         options["objects"] = spec.eval_objects
@@ -342,17 +349,31 @@ def evaluate_cmd(
                "max_support_episodes": cap,
                "main_checkpoint_step": main_step}
     agents = {"M-Equi": None} | ({"M-S-Equi": support} if support is not None else {})
+    def cell_for(kind: str | None):
+        chosen = options if kind is None else options | {"placement": kind}
+        return make_cell(config.backend, Workspace(), spec, scene_seed, chosen)
+
+    def described(result) -> dict:
+        lo, hi = result.wilson()
+        return {"declutter_rate": result.rate, "ci95": [lo, hi], "successes": result.successes,
+                "episodes": result.episodes,
+                "support_actions_per_episode": result.support_actions / result.episodes}
+
     for name, sup in agents.items():
-        cell = make_cell(config.backend, Workspace(), spec, scene_seed, options)
-        try:  # the same scenes for both: the cell is rebuilt from the same seed
-            result = evaluate(spec, cell, main_agent, sup, episodes, max_actions, scene_seed,
-                              max_support_episodes=cap, sigma=sigma)
+        # the same scenes for both: the cell is rebuilt from the same seed
+        settings = dict(max_actions=max_actions, seed=scene_seed, max_support_episodes=cap,
+                        sigma=sigma)
+        if placement == "split":
+            split = evaluate_split(spec, cell_for, main_agent, sup, episodes, **settings)
+            summary[name] = described(split) | {
+                "by_placement": {p: described(r) for p, r in split.parts.items()}}
+            continue
+        cell = cell_for(None)
+        try:
+            result = evaluate(spec, cell, main_agent, sup, episodes, **settings)
         finally:
             cell.close()
-        lo, hi = result.wilson()
-        summary[name] = {"declutter_rate": result.rate, "ci95": [lo, hi],
-                         "successes": result.successes,
-                         "support_actions_per_episode": result.support_actions / episodes}
+        summary[name] = described(result)
     if support is not None:
         summary["support_checkpoint_step"] = support_step
         base = summary["M-Equi"]["declutter_rate"]
@@ -362,9 +383,13 @@ def evaluate_cmd(
         return
     for name in agents:
         r = summary[name]
-        out.print(f"{spec.name} {name:8s}: declutter {r['successes']}/{episodes} = "
-                  f"{r['declutter_rate']:.2f} (95 % CI {r['ci95'][0]:.2f}-{r['ci95'][1]:.2f}), "
-                  f"{r['support_actions_per_episode']:.1f} supporting actions per episode",
+        parts = r.get("by_placement", {})
+        count = "an even mix" if parts else f"{r['successes']}/{episodes}"
+        out.print(f"{spec.name} {name:8s}: declutter {count} = {r['declutter_rate']:.2f} "
+                  f"(95 % CI {r['ci95'][0]:.2f}-{r['ci95'][1]:.2f}), "
+                  f"{r['support_actions_per_episode']:.1f} supporting actions per episode"
+                  + "".join(f"; {p} {q['successes']}/{q['episodes']} = "
+                            f"{q['declutter_rate']:.2f}" for p, q in parts.items()),
                   highlight=False)
 
 

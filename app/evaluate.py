@@ -16,6 +16,7 @@ figure is 0.60).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,6 +48,41 @@ class EvalResult:
         centre = (p + z * z / (2 * n)) / (1 + z * z / n)
         half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
         return max(0.0, centre - half), min(1.0, centre + half)
+
+
+# The hard and the easy scenes of a task that makes a scene hard half of the time (Targeted-
+# Pick: the target buried / apart; the block tasks: the block out of / in the main arm's reach).
+SPLIT_PLACEMENTS = ("unreachable", "reachable")
+
+
+@dataclass(frozen=True)
+class SplitResult:
+    """An even mix of the hard and the easy scenes, each half on scenes of its own kind: the
+    tasks' "half of the time" exactly, without a random draw's luck in how many are hard
+    (Targeted-Pick: 134 buried of the learning curve's 300 scenes, 151 of 300 others)."""
+
+    parts: dict[str, EvalResult]
+
+    @property
+    def episodes(self) -> int:
+        return sum(r.episodes for r in self.parts.values())
+
+    @property
+    def successes(self) -> int:
+        return sum(r.successes for r in self.parts.values())
+
+    @property
+    def support_actions(self) -> int:
+        return sum(r.support_actions for r in self.parts.values())
+
+    @property
+    def rate(self) -> float:
+        return sum(r.rate for r in self.parts.values()) / len(self.parts)
+
+    def wilson(self, z: float = 1.96) -> tuple[float, float]:
+        """The halves' Wilson bounds, averaged (conservative for the mean of the two)."""
+        bounds = [r.wilson(z) for r in self.parts.values()]
+        return (sum(b[0] for b in bounds) / len(bounds), sum(b[1] for b in bounds) / len(bounds))
 
 
 def run_episode(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | None,
@@ -115,3 +151,18 @@ def evaluate_main(agent: ASRAgent, cell: Cell, task: TaskSpec, episodes: int,
                   on_episode=None) -> EvalResult:
     """The main policy alone, one greedy pick per fresh scene (the learning curve's metric)."""
     return evaluate(task, cell, agent, None, episodes, on_episode=on_episode)
+
+
+def evaluate_split(task: TaskSpec, cell_for: Callable[[str], Cell], main: ASRAgent,
+                   support: ASRAgent | None, episodes: int, **options) -> SplitResult:
+    """`evaluate` on half the episodes with hard scenes and half with easy ones: `cell_for`
+    builds the cell of a placement (the same seed for both methods: the same scenes)."""
+    parts = {}
+    for k, placement in enumerate(SPLIT_PLACEMENTS):
+        cell = cell_for(placement)
+        try:
+            n = episodes - episodes // 2 if k == 0 else episodes // 2
+            parts[placement] = evaluate(task, cell, main, support, n, **options)
+        finally:
+            cell.close()
+    return SplitResult(parts)

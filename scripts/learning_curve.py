@@ -154,12 +154,13 @@ def calibrated_sigma(task_name: str, seed: int, main_dir: str, episodes: int = 6
 
 
 def run_support(task_name: str, seed: int, reward: str, steps: int, eval_every: int,
-                episodes: int, main_dir: str, sigma: float | None = None) -> list[dict]:
+                episodes: int, main_dir: str, sigma: float | None = None,
+                placement: str = "any") -> list[dict]:
     import torch
 
     torch.set_num_threads(1)
     from app.backends import make_cell
-    from app.evaluate import evaluate
+    from app.evaluate import evaluate, evaluate_split
     from app.runs import RunConfig
     from app.supervisor import SupportTrainer
     from app.tasks import get_task, support_agent_config
@@ -179,7 +180,6 @@ def run_support(task_name: str, seed: int, reward: str, steps: int, eval_every: 
     t0 = time.perf_counter()
 
     def measure(agent, name: str, step: int) -> None:
-        eval_cell = make_cell("sim", ws, task, 10_000 + seed, eval_options)  # same scenes
         # evaluation must not change training: keep the exploration RNG where it was
         saved = None if agent is None else agent.rng.bit_generator.state
         # the policy of this step, as its checkpoint would hold it: without the drain the last
@@ -187,18 +187,26 @@ def run_support(task_name: str, seed: int, reward: str, steps: int, eval_every: 
         # the weights, and the owed ones never (seed 3 of Block-Push: 0.87 so, 0.97 from the
         # weights saved after its training)
         trainer.learner.drain()
-        result = evaluate(task, eval_cell, main, agent, episodes, seed=seed, sigma=sigma,
-                          max_support_episodes=config.support_episode_cap(
-                              task.max_support_episodes))
+        cap = config.support_episode_cap(task.max_support_episodes)
+        settings = dict(seed=seed, sigma=sigma, max_support_episodes=cap)
+        if placement == "split":  # half hard, half easy scenes, each kind from the same seed
+            result = evaluate_split(task, lambda kind: make_cell(
+                "sim", ws, task, 10_000 + seed, eval_options | {"placement": kind}),
+                main, agent, episodes, **settings)
+            by_kind = {f"rate_{kind}": r.rate for kind, r in result.parts.items()}
+        else:
+            eval_cell = make_cell("sim", ws, task, 10_000 + seed, eval_options)  # same scenes
+            result = evaluate(task, eval_cell, main, agent, episodes, **settings)
+            eval_cell.close()
+            by_kind = {}
         if agent is not None:
             agent.rng.bit_generator.state = saved
-        eval_cell.close()
         lo, hi = result.wilson()
         rows.append({"task": task.name, "seed": seed, "method": name, "support_step": step,
                      "declutter_rate": result.rate, "ci_lo": lo, "ci_hi": hi,
                      "support_actions_per_episode": result.support_actions / episodes,
-                     "sigma": config.selector_sigma(task.sigma),
-                     "wall_s": round(time.perf_counter() - t0, 1)})
+                     "sigma": config.selector_sigma(task.sigma), "placement": placement,
+                     **by_kind, "wall_s": round(time.perf_counter() - t0, 1)})
 
     if reward == "value":  # the main policy alone, once per seed (it does not change)
         measure(None, "M-Equi", 0)
@@ -255,10 +263,12 @@ def support_main(args) -> None:
         else:
             sigmas = {s: None if args.sigma == "task" else float(args.sigma) for s in args.seeds}
         jobs = [(args.task, s, reward, args.support_steps, args.eval_every, args.episodes,
-                 mains[s], sigmas[s]) for s in args.seeds for reward in ("value", "scene")]
+                 mains[s], sigmas[s], args.placement)
+                for s in args.seeds for reward in ("value", "scene")]
         per_job = pool.starmap(run_support, jobs)
     rows = [r for job in per_job for r in job]
-    name = args.task + ("" if args.sigma == "task" else f"-sigma-{args.sigma}")
+    name = args.task + ("" if args.sigma == "task" else f"-sigma-{args.sigma}") \
+        + ("" if args.placement == "any" else f"-{args.placement}")
     csv_path, png_path = args.out / f"{name}-support.csv", args.out / f"{name}-support.png"
     write_csv(rows, csv_path)
     plot_support(rows, png_path, f"{args.task}: supporting policy (main frozen)")
@@ -271,8 +281,8 @@ def support_main(args) -> None:
     print(json.dumps({"task": args.task, "stage": "support", "seeds": args.seeds,
                       "main_steps": args.main_steps, "support_steps": args.support_steps,
                       "sigma": {str(s): v for s, v in sigmas.items()},
-                      "eval_episodes": args.episodes, "wall_s": round(time.perf_counter() - t0, 1),
-                      "final_declutter": final, "mean_final_declutter": mean,
+                      "eval_episodes": args.episodes, "placement": args.placement,
+                      "wall_s": round(time.perf_counter() - t0, 1), "final_declutter": final, "mean_final_declutter": mean,
                       "ratio_M-S-Equi_over_M-Equi": mean["M-S-Equi"] / mean["M-Equi"]
                       if mean["M-Equi"] else None,
                       "csv": str(csv_path), "png": str(png_path)}, indent=2))
@@ -316,6 +326,9 @@ def main() -> None:
                         help="default: 250 main steps, 100 supporting steps")
     parser.add_argument("--episodes", type=int, default=None, help="default: 50 main, 30 support")
     parser.add_argument("--processes", type=int, default=2)
+    parser.add_argument("--placement", choices=("any", "split"), default="any",
+                        help="support stage: evaluation scenes drawn as the task draws them "
+                        "(any) or half hard, half easy (split; app.evaluate.SplitResult)")
     parser.add_argument("--sigma", default="task", help="support stage: task (Table III) | "
                         "calibrated (calibrate-sigma's proposal per seed's main policy) | a value")
     parser.add_argument("--out", type=Path, default=Path("runs/learning_curve"))

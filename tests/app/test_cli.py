@@ -131,7 +131,26 @@ def test_eval_on_a_placement_the_sim_does_not_know(tmp_path, capsys):
                  "--run-dir", str(tmp_path / "r"), "--no-console"]) == 0
     capsys.readouterr()
     assert main(["eval", str(tmp_path / "r"), "--placement", "on-the-moon"]) == 1
-    assert "unknown placement 'on-the-moon'" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "unknown placement 'on-the-moon'; choose one of: any, reachable, unreachable, split" \
+        in " ".join(err.split())
+
+
+def test_eval_split_reports_the_hard_and_the_easy_half_and_their_even_mix(tmp_path, capsys):
+    assert main(["train", "block-pick", "--stage", "main", "--steps", "1",
+                 "--run-dir", str(tmp_path / "r"), "--no-console"]) == 0
+    capsys.readouterr()
+    assert main(["eval", str(tmp_path / "r"), "--placement", "split", "--episodes", "3",
+                 "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["placement"] == "split"
+    parts = result["M-Equi"]["by_placement"]
+    assert list(parts) == ["unreachable", "reachable"]
+    # out of reach, the main arm cannot pick the block: that half is 0 whatever it learnt
+    assert parts["unreachable"]["successes"] == 0
+    rates = [q["declutter_rate"] for q in parts.values()]
+    assert result["M-Equi"]["declutter_rate"] == sum(rates) / 2  # 2 + 1 episodes, even weights
+    assert result["M-Equi"]["successes"] == parts["reachable"]["successes"]
 
 
 def test_targeted_pick_two_stages_end_to_end(tmp_path, capsys):

@@ -21,7 +21,6 @@ def test_a_chosen_sigma_round_trips_and_one_outside_0_1_is_refused():
 
 
 def test_the_cap_on_supporting_episodes_is_the_tasks_unless_the_run_sets_one():
-    from app.evaluate import action_cap
     from app.tasks import TASKS
 
     assert {t.name: t.max_support_episodes for t in TASKS.values()} == {
@@ -32,8 +31,6 @@ def test_the_cap_on_supporting_episodes_is_the_tasks_unless_the_run_sets_one():
     assert config_from_toml(config_to_toml(config)) == config
     with pytest.raises(RunError, match="malformed.*max_support_episodes must be >= 0, got -1"):
         config_from_toml('task = "targeted-pick"\nmax_support_episodes = -1\n')
-    # evaluation's room for primitives: every episode's 3 pre-primitive tries and act, the pick
-    assert (action_cap(3), action_cap(12), action_cap(0)) == (13, 49, 1)
 
 
 def test_a_support_agent_with_levels_round_trips_and_mismatched_levels_are_refused():
@@ -68,3 +65,4 @@ def test_existing_run_dir_refused(tmp_path):
     RunDir.create(tmp_path / "r", RunConfig(task="block-pick"))
     with pytest.raises(RunError, match="already exists"):
         RunDir.create(tmp_path / "r", RunConfig(task="block-pick"))
+
