@@ -127,7 +127,8 @@ TARGET_JAW_CLEARANCE_M = 0.01
 # 288 at most 8); under 12, 7 of seed 1's 9 failures were confident hand-overs, not the cap.
 # Trained under 12 as well (`train` + `eval`, the same mains and scenes): 98 / 98 / 97 picked
 # against 97 / 83 / 96 trained and evaluated under 3; the main policy alone 83 / 67 / 71.
-# The learning curve under 12, 100 scenes per seed: 0.99 against 0.79 (README, "Targeted-Pick").
+# The learning curve under 12, 100 scenes per seed: 0.99 against 0.79; on 50 buried and 50
+# apart scenes per seed, 0.98 against 0.71 (README, "Targeted-Pick").
 TARGET_MAX_SUPPORT_EPISODES = 12
 BLOCK_PRE_PUSH_NEAR_PX = 10
 BLOCK_PUSH_MAX_PX = 48
