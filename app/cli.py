@@ -20,6 +20,7 @@ from app.journal import JournalError
 from app.runs import STAGES, SUPPORT_REWARDS, RunConfig, RunDir, RunError, sigma_error, valid_sigma
 from app.tasks import TASKS, TaskError, agent_config, get_task, support_agent_config
 from learning.agent import AgentConfig
+from robot.placement import PLACEMENTS
 from robot.types import RobotError
 from robot.workspace import Workspace
 
@@ -321,6 +322,9 @@ def evaluate_cmd(
     from app.evaluate import action_cap, evaluate, evaluate_split
 
     _check_sigma(sigma)
+    if placement is not None and placement not in (*PLACEMENTS, "split"):
+        raise RunError(f"unknown placement {placement!r}; choose one of: "
+                       f"{', '.join((*PLACEMENTS, 'split'))}")
     run = RunDir.open(run_dir)
     config = run.config()
     spec = get_task(config.task)
@@ -331,11 +335,6 @@ def evaluate_cmd(
     if run.checkpoint_files("support"):
         support, support_step = _load_agent(run, "support", config.support_agent, config.seed)
     _torch_one_thread()
-    from robot.placement import PLACEMENTS
-
-    if placement is not None and placement not in (*PLACEMENTS, "split"):
-        raise RunError(f"unknown placement {placement!r}; choose one of: "
-                       f"{', '.join((*PLACEMENTS, 'split'))}")
     options = dict(config.backend_options)
     if placement is not None and placement != "split":
         options["placement"] = placement
@@ -349,6 +348,7 @@ def evaluate_cmd(
                "max_support_episodes": cap,
                "main_checkpoint_step": main_step}
     agents = {"M-Equi": None} | ({"M-S-Equi": support} if support is not None else {})
+
     def cell_for(kind: str | None):
         chosen = options if kind is None else options | {"placement": kind}
         return make_cell(config.backend, Workspace(), spec, scene_seed, chosen)

@@ -88,7 +88,8 @@ class TaskSpec:
     main_steps: int = 1500
     # Supporting episodes (pre -> act) in one task episode before the main policy acts
     # regardless. The paper caps none; the cap keeps a policy that cannot raise V^M from
-    # pushing forever. One push brings a block into reach; a pile takes more (TARGET_...).
+    # pushing forever. One push brings a block into reach; a pile takes more
+    # (TARGET_MAX_SUPPORT_EPISODES).
     max_support_episodes: int = 3
 
 

@@ -14,9 +14,8 @@ import numpy as np
 
 from robot.types import Pose, WorkspaceError
 
-
-
 GRASP_TOP_RADIUS_PX = 3  # a grasp's top: the highest point this near its pixel
+
 
 @dataclass(frozen=True)
 class Workspace:

@@ -282,7 +282,8 @@ def support_main(args) -> None:
                       "main_steps": args.main_steps, "support_steps": args.support_steps,
                       "sigma": {str(s): v for s, v in sigmas.items()},
                       "eval_episodes": args.episodes, "placement": args.placement,
-                      "wall_s": round(time.perf_counter() - t0, 1), "final_declutter": final, "mean_final_declutter": mean,
+                      "wall_s": round(time.perf_counter() - t0, 1), "final_declutter": final,
+                      "mean_final_declutter": mean,
                       "ratio_M-S-Equi_over_M-Equi": mean["M-S-Equi"] / mean["M-Equi"]
                       if mean["M-Equi"] else None,
                       "csv": str(csv_path), "png": str(png_path)}, indent=2))
