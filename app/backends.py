@@ -16,7 +16,8 @@ from robot.types import RobotError
 from robot.workspace import Workspace
 
 
-def _sim(workspace: Workspace, task: TaskSpec, seed: int, options: dict[str, Any]) -> Cell:
+def _sim(workspace: Workspace, task: TaskSpec, seed: int, options: dict[str, Any],
+         speed_scale: float = 1.0) -> Cell:
     from sim_backend.cell import SimCell, SimConfig
 
     unknown = set(options) - {"placement", "objects"}
@@ -26,7 +27,8 @@ def _sim(workspace: Workspace, task: TaskSpec, seed: int, options: dict[str, Any
                                         main_reach_limited=task.main_reach_limited, **options))
 
 
-def _ur5e(workspace: Workspace, task: TaskSpec, seed: int, options: dict[str, Any]) -> Cell:
+def _ur5e(workspace: Workspace, task: TaskSpec, seed: int, options: dict[str, Any],
+          speed_scale: float = 1.0) -> Cell:
     from robot.cell_file import load_cell_file
     from robot.ur5e.cell import UR5eCell
 
@@ -35,18 +37,26 @@ def _ur5e(workspace: Workspace, task: TaskSpec, seed: int, options: dict[str, An
         raise RobotError("the ur5e backend takes exactly one option, cell_file "
                          f"(got {', '.join(sorted(options)) or 'none'})")
     # the cell file's workspace box (in the robot base frame) replaces the default one
-    return UR5eCell(load_cell_file(options["cell_file"]))
+    return UR5eCell(load_cell_file(options["cell_file"]), speed_scale=speed_scale)
 
 
 @dataclass(frozen=True)
 class Backend:
-    make: Callable[[Workspace, TaskSpec, int, dict[str, Any]], Cell]
+    make: Callable[..., Cell]
     needs_cell_file: bool  # a real cell: `--cell cell.toml`
     operator: str  # who answers reset prompts by default: "auto" (the mock) or "console"
 
 
 BACKENDS: dict[str, Backend] = {"sim": Backend(_sim, needs_cell_file=False, operator="auto"),
                                 "ur5e": Backend(_ur5e, needs_cell_file=True, operator="console")}
+
+
+def check_speed_scale(name: str, speed_scale: float) -> float:
+    if not 0.0 < speed_scale <= 1.0:
+        raise RobotError(f"--speed-scale must lie in (0, 1], got {speed_scale}")
+    if speed_scale != 1.0 and not get_backend(name).needs_cell_file:
+        raise RobotError(f"--speed-scale is for a real cell, not --backend {name}")
+    return speed_scale
 
 
 def get_backend(name: str) -> Backend:
@@ -67,10 +77,11 @@ def backend_options(name: str, cell_file: Path | None) -> dict[str, Any]:
         raise RobotError(f"--backend {name} needs --cell cell.toml (see cell.example.toml)")
     from robot.cell_file import load_cell_file
 
-    load_cell_file(cell_file)
+    load_cell_file(cell_file).depth_camera.require_hand_eye()  # a session needs heightmaps
     return {"cell_file": str(Path(cell_file).resolve())}
 
 
 def make_cell(name: str, workspace: Workspace, task: TaskSpec, seed: int,
-              options: dict[str, Any] | None = None) -> Cell:
-    return get_backend(name).make(workspace, task, seed, options or {})
+              options: dict[str, Any] | None = None, speed_scale: float = 1.0) -> Cell:
+    return get_backend(name).make(workspace, task, seed, options or {},
+                                  check_speed_scale(name, speed_scale))

@@ -12,6 +12,7 @@ import numpy as np
 import typer
 from typer.exceptions import TyperException
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
@@ -112,7 +113,9 @@ def _check_sigma(sigma: Optional[float]) -> None:
 
 
 def _new_run(spec, backend, stage, steps, support_steps, main_from, support_reward, seed,
-             run_dir, cell=None, sigma=None) -> RunDir:
+             run_dir, cell=None, sigma=None) -> tuple[Path, RunConfig]:
+    """A new run's directory and config, validated; nothing is written yet (that waits until
+    the cell answered, so a refused start leaves nothing behind)."""
     _check_sigma(sigma)
     options = backend_options(backend, cell)
     stages = {"all": STAGES, "main": ("main",), "support": ("support",)}.get(stage)
@@ -140,7 +143,8 @@ def _new_run(spec, backend, stage, steps, support_steps, main_from, support_rewa
                        agent=agent_config(spec.main),
                        support_agent=support_agent_config(spec.support))
     path = run_dir or Path("runs") / spec.name / f"{time.strftime('%Y%m%d-%H%M%S')}-s{seed}"
-    return RunDir.create(path, config)
+    RunDir.check_new(path)
+    return path, config
 
 
 def _open_for_resume(spec, run_dir: Optional[Path]) -> RunDir:
@@ -207,6 +211,8 @@ def train(
                                          "reset prompt pauses the session"),
     wait_for_start: bool = typer.Option(False, "--wait-for-start",
                                         help="stay idle until Start in the console"),
+    speed_scale: float = typer.Option(1.0, help="real cell: every move at this fraction of "
+                                      "the cell file's speeds (0.3 for a first session)"),
 ) -> None:
     """Train the main picking policy, then the supporting policy (console, recording; Ctrl-C
     stops cleanly)."""
@@ -227,17 +233,21 @@ def train(
         run = _open_for_resume(spec, run_dir)
         _check_resume_matches(ctx, run.config())
     else:
-        run = _new_run(spec, backend, stage, steps, support_steps, main_from, support_reward,
-                       seed, run_dir, cell, sigma)
-    config = run.config()
+        new_path, config = _new_run(spec, backend, stage, steps, support_steps, main_from,
+                                    support_reward, seed, run_dir, cell, sigma)
+    if resume:
+        config = run.config()
     operator = operator or get_backend(config.backend).operator  # the run's, when resumed
     if operator == "console" and not console:
         raise RunError(f"--backend {config.backend} needs the console to answer reset prompts "
                        "(drop --no-console, or pass --operator auto)")
     _torch_one_thread()
-    cell = make_cell(config.backend, Workspace(), spec, config.seed, config.backend_options)
+    cell = make_cell(config.backend, Workspace(), spec, config.seed, config.backend_options,
+                     speed_scale)
     bus, closers = EventBus(), []
     try:
+        if not resume:
+            run = RunDir.create(new_path, config)
         out.print(f"run directory: {run.path}" + (" (resumed)" if resume else ""))
         trainers = []
         if "main" in config.stages:
@@ -511,19 +521,54 @@ def _cell_file(cell: Path):
 
 
 @cli.command()
-def check(cell: Path = typer.Option(..., help="the real cell's file (cell.toml)")) -> None:
-    """Try each device of the real cell and print what answered."""
+def check(
+    cell: Path = typer.Option(..., help="the real cell's file (cell.toml)"),
+    motion: bool = typer.Option(False, "--motion", help="then move the empty arm to the box's "
+                                "four corners, slowly, and home"),
+    speed_scale: float = typer.Option(0.3, help="--motion: fraction of the cell file's speeds"),
+    yes: bool = typer.Option(False, "--yes", help="--motion: do not ask before moving"),
+) -> None:
+    """Try each device of the real cell and print what answered (the hand-eye transform is a
+    row too); with --motion, show the workspace box with the arm."""
     from robot.ur5e import cell as ur_cell
     from robot.ur5e.tools import check_devices
 
-    results = check_devices(_cell_file(cell), ur_cell.CONNECT_RTDE)
+    cell_file = _cell_file(cell)
+    results = check_devices(cell_file, ur_cell.CONNECT_RTDE)
     table = Table("device", "answered", "detail", "s")
+    colours = {"yes": "green", "no": "red", "missing": "yellow"}
     for r in results:
-        table.add_row(r.device, "[green]yes[/]" if r.ok else "[red]no[/]", r.detail,
+        table.add_row(r.device, f"[{colours[r.state]}]{r.state}[/]", escape(r.detail),
                       f"{r.seconds:.1f}")
     out.print(table)
     if not all(r.ok for r in results):
         raise typer.Exit(1)
+    if motion:
+        _check_motion(cell_file, speed_scale, yes)
+
+
+def _check_motion(cell_file, speed_scale: float, yes: bool) -> None:
+    from robot.ur5e import cell as ur_cell
+    from robot.ur5e.tools import connect_arm, disconnect, visit_corners
+
+    above = cell_file.arm.approach_m
+    if not yes and not typer.confirm(f"The arm will move to the box's four corners, "
+                                     f"{above * 100:.0f} cm above the table, at "
+                                     f"{speed_scale:.0%} speed. Is the box empty and the "
+                                     "emergency stop at hand?"):
+        raise RunError("check --motion: not confirmed; nothing moved")
+    arm, rtde = connect_arm(cell_file, ur_cell.CONNECT_RTDE, speed_scale)
+    try:
+        visits = visit_corners(arm, above)
+    finally:
+        disconnect(rtde)
+    table = Table("corner", "commanded (m)", "reached (m)", "error (mm)")
+    for v in visits:
+        table.add_row(v.corner, "(%.3f, %.3f, %.3f)" % v.commanded_m,
+                      "(%.3f, %.3f, %.3f)" % v.reached_m, f"{v.error_mm:.1f}")
+    out.print(table)
+    out.print("the arm is home; if the corners were not where the box is, fix [workspace] in "
+              "the cell file", highlight=False)
 
 
 calibrate = typer.Typer(help="Calibrate the real cell: hand-eye, target colour.",
@@ -536,40 +581,35 @@ def calibrate_hand_eye_cmd(
     cell: Path = typer.Option(..., help="the real cell's file (cell.toml)"),
     poses: Path = typer.Option(..., help="TOML with `poses = [[x, y, z, rx, ry, rz], ...]`: "
                                "UR poses (m, rotation vector) with the board in view"),
-    output: Optional[Path] = typer.Option(None, help="default: hand_eye.npy beside the cell file"),
+    speed_scale: float = typer.Option(0.5, help="fraction of the cell file's speeds"),
 ) -> None:
     """Eye-to-hand calibration with Zivid's API over robot poses; prints the residuals and
-    writes the camera -> base transform."""
+    writes the camera -> base transform where the cell file names it (hand_eye.npy)."""
     import tomllib
 
     from robot.ur5e import cell as ur_cell
-    from robot.ur5e.arm import UR5eArm
-    from robot.ur5e.tools import calibrate_hand_eye
+    from robot.ur5e.tools import calibrate_hand_eye, connect_arm, disconnect, write_hand_eye
 
     cell_file = _cell_file(cell)
     try:
         ur_poses = [list(map(float, p)) for p in tomllib.loads(poses.read_text())["poses"]]
     except (OSError, KeyError, TypeError, ValueError, tomllib.TOMLDecodeError) as exc:
         raise RunError(f"{poses}: needs `poses = [[x, y, z, rx, ry, rz], ...]` ({exc})") from None
-    rtde = ur_cell.CONNECT_RTDE(cell_file.arm.ip)
-    arm = UR5eArm(Workspace(cell_file.workspace.center_x_m, cell_file.workspace.center_y_m),
-                  cell_file.arm, cell_file.workspace.table_z_m, rtde.control, rtde.receive,
-                  rtde.dashboard, None)
+    arm, rtde = connect_arm(cell_file, ur_cell.CONNECT_RTDE, speed_scale)
     try:
         result = calibrate_hand_eye(cell_file, arm.move_ur, rtde.receive.getActualTCPPose,
                                     ur_poses)
-        arm.move_ur(list(cell_file.arm.home_pose))
+        arm.home()
     finally:
-        for part in (rtde.control, rtde.receive):
-            part.disconnect()
+        disconnect(rtde)
     table = Table("pose", "rotation residual (deg)", "translation residual (mm)")
     for i, (rot, trans) in enumerate(result.residuals, 1):
         table.add_row(str(i), f"{rot:.3f}", f"{trans:.2f}")
     out.print(table)
-    target = output or cell.parent / "hand_eye.npy"
-    np.save(target, result.transform)
-    out.print(f"wrote {target}; in {cell}: [depth_camera] hand_eye = \"{target.name}\"",
-              highlight=False)
+    target, edited = write_hand_eye(cell_file, result)
+    out.print(f"wrote {target}" + (f"; added hand_eye = \"{target.name}\" to {cell}"
+                                   if edited else "") + "; next: symrl-robot check --cell "
+              f"{cell} (the hand-eye row now reads yes)", highlight=False, soft_wrap=True)
 
 
 @calibrate.command("colour")

@@ -17,7 +17,7 @@ import tomli_w
 import torch
 
 from learning.agent import AgentConfig
-from learning.networks import NetConfig
+from robot.strict_config import build, strict_model, validate
 
 
 class RunError(Exception):
@@ -114,24 +114,16 @@ def config_to_toml(config: RunConfig) -> str:
     return tomli_w.dumps(_plain(config))
 
 
-def _agent_from(raw: dict[str, Any]) -> AgentConfig:
-    raw = dict(raw)
-    net = NetConfig(**{k: tuple(v) if isinstance(v, list) else v
-                       for k, v in raw.pop("net", {}).items()})
-    raw = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}  # flag_masks, levels
-    return AgentConfig(**raw, net=net)
-
-
 def config_from_toml(text: str, source: str = "config.toml") -> RunConfig:
+    """Strictly: an unknown key or a wrong type is one line naming it (robot.strict_config)."""
     try:
         raw = tomllib.loads(text)
-        agent = _agent_from(raw.pop("agent", {}))
-        support = _agent_from(raw.pop("support_agent", {}))
-        if "stages" in raw:
-            raw["stages"] = tuple(raw["stages"])
-        return RunConfig(**raw, agent=agent, support_agent=support)
-    except (tomllib.TOMLDecodeError, TypeError, ValueError) as exc:
-        raise RunError(f"{source} is malformed: {exc}") from None
+        return build(RunConfig, validate(_RUN_FILE, raw, source))
+    except (tomllib.TOMLDecodeError, ValueError) as exc:
+        raise RunError(f"{source} is malformed: {str(exc).removeprefix(source + ': ')}") from None
+
+
+_RUN_FILE = strict_model(RunConfig)
 
 
 CSV_FIELDS = ("step", "episode", "policy", "primitive", "row", "col", "rotation_bin", "reward",
@@ -148,12 +140,17 @@ class RunDir:
         self.metrics_path = self.path / "metrics.csv"
         self.recording_path = self.path / "session.rrd"
 
+    @staticmethod
+    def check_new(path: Path) -> None:
+        path = Path(path)
+        if path.exists() and (not path.is_dir() or any(path.iterdir())):
+            raise RunError(f"run directory {path} already exists; choose another --run-dir "
+                           "(an existing run is never overwritten)")
+
     @classmethod
     def create(cls, path: Path, config: RunConfig) -> "RunDir":
         path = Path(path)
-        if path.exists() and any(path.iterdir()):
-            raise RunError(f"run directory {path} already exists; choose another --run-dir "
-                           "(an existing run is never overwritten)")
+        cls.check_new(path)
         run = cls(path)
         run.checkpoints.mkdir(parents=True, exist_ok=True)
         _atomic_write(run.config_path, config_to_toml(config).encode())

@@ -122,6 +122,11 @@ class Cell(ABC):
     depth_camera: DepthCamera
     side_camera: SideCamera
     colour_thresholds = None  # the target's colour (cell file); None: the default filter
+    speed_scale = 1.0  # the arm's moves at this fraction of their configured speeds
+
+    def deliver_held(self) -> None:
+        """Put the object the gripper holds (at home, after a pick) into the output tray."""
+        raise NotImplementedError(f"{type(self).__name__} cannot deliver picked objects")
 
     def heightmap(self) -> np.ndarray:
         """The one projection path: camera cloud -> workspace crop -> orthographic heightmap."""

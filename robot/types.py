@@ -24,6 +24,7 @@ class Primitive(str, Enum):
     PRE_PUSH = "pre-push"
     DRAG = "drag"
     PRE_DRAG = "pre-drag"
+    HOME = "home"  # not a policy's action: the arm's return to its home, clear of the camera
 
     @property
     def is_grasping(self) -> bool:

@@ -20,7 +20,7 @@ from robot.types import Pose, Primitive, PrimitiveResult, RobotError
 from robot.workspace import Workspace
 from sim_backend import scenes
 from sim_backend.cameras import OrthoDepthCamera, SimSideCamera
-from sim_backend.jaw_gripper import SIM_HZ, JawGripper
+from sim_backend.jaw_gripper import FINGER_TRAVEL_M, SIM_HZ, JawGripper
 
 APPROACH_Z_M = 0.22  # TCP height for free-space moves: clears anything in the 0.2 m box
 OBJECT_MIN_WIDTH_M = 0.004  # jaws stopped wider than this: an object is between them
@@ -172,7 +172,7 @@ class SimArm(Arm):
             if z < APPROACH_Z_M - 0.01:
                 cell.jaws.move_linear((x, y, z + 0.03), DESCEND_MPS, settle_steps=0)
             cell.jaws.teleport(cell.home_xyz, 0.0)
-        return PrimitiveResult(Primitive.PICK, completed=True,
+        return PrimitiveResult(Primitive.HOME, completed=True,
                                gripper_width_m=cell.jaws.opening_m(),
                                motion_s=time.perf_counter() - t0)
 
@@ -235,6 +235,13 @@ class SimCell(Cell):
     def holding(self) -> bool:
         """From the gripper's own signal, so an object that slipped out is not 'held'."""
         return self.gripper.object_detected()
+
+    def deliver_held(self) -> None:
+        """The arm is home, outside the bin: open, and the object drops onto the table there
+        (the output tray), out of the camera's box."""
+        self.jaws.set_opening(2 * FINGER_TRAVEL_M)
+        self.grasping = False
+        self._settle(240)
 
     def request_scene(self, instruction: str) -> None:
         self._build(placement=self.config.placement)

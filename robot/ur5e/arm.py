@@ -3,11 +3,16 @@ pass fakes that behave like them).
 
 Every move is started asynchronously and watched: ur_rtde returns False (it does not raise)
 on a protective stop, so each result is checked, the safety state polled, and every wait has
-a timeout; `abort()` (any thread) stops the motion. Safety in layers: the HAL refuses NaN and
-out-of-box targets before anything moves (robot/interfaces.py), a z floor above the table,
-then the controller's own `isPoseWithinSafetyLimits`. A protective stop is waited out (> 5 s:
-the dashboard refuses an earlier unlock), unlocked through the dashboard, the control script
-re-uploaded and the move retried; more than `max_protective_stops` in the window faults.
+a timeout; `abort()` (any thread) stops the motion. A move has ended when
+getAsyncOperationProgress turns negative *and differs from its value before the move* (its
+documented toggle between -1 and -2), so a move that has not started yet is not mistaken for
+one that has finished. Safety in layers: the HAL refuses NaN and out-of-box targets before
+anything moves (robot/interfaces.py), a z floor above the table, then the controller's own
+`isPoseWithinSafetyLimits` / `isJointsWithinSafetyLimits`. The force/torque reading is
+zeroed before every force-guarded descent (its bias depends on payload and pose). A
+protective stop is waited out (> 5 s: the dashboard refuses an earlier unlock), unlocked
+through the dashboard, the control script re-uploaded and the move retried; more than
+`max_protective_stops` in the window faults. `speed_scale` slows every move (first sessions).
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ SAFETY_NORMAL, SAFETY_REDUCED, SAFETY_PROTECTIVE_STOP = 1, 2, 3
 Z_FLOOR_M = 0.002  # fingertips never commanded below 2 mm above the table
 CONTACT_FORCE_N = 15.0  # |Fz| that ends a guarded descent
 AT_TARGET_M = 0.003
+AT_JOINTS_RAD = 0.01
 
 
 class ProtectiveStop(RobotError):
@@ -44,10 +50,13 @@ class MotionAborted(RobotError):
 class UR5eArm(Arm):
     def __init__(self, workspace: Workspace, settings: ArmSettings, table_z_m: float,
                  control: Any, receive: Any, dashboard: Any, gripper: RobotiqGripper | None,
-                 clock: Callable[[], float] = time.monotonic,
+                 speed_scale: float = 1.0, clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep) -> None:
         super().__init__(workspace)
+        if not 0.0 < speed_scale <= 1.0:
+            raise RobotError(f"the speed scale must lie in (0, 1], got {speed_scale}")
         self.s = settings
+        self.speed_scale = speed_scale
         self.table_z_m = table_z_m
         self.control, self.receive, self.dashboard = control, receive, dashboard
         self.gripper = gripper
@@ -73,13 +82,23 @@ class UR5eArm(Arm):
             raise WorkspaceError(f"refused pose outside the robot's safety limits: {pose}")
         return target
 
-    def _move(self, target: list[float], guard_force_n: float | None = None) -> bool:
-        """moveL to a UR pose; True when a force guard ended it early (contact)."""
+    def _move(self, target: list[float], guard_force_n: float | None = None,
+              joints: bool = False) -> bool:
+        """A watched moveL to a UR pose (moveJ to joint angles with `joints`); True when a
+        force guard ended it early (contact)."""
         while True:
             if self._abort.is_set():
                 raise MotionAborted("stop requested: the arm was not moved")
-            started = self.control.moveL(target, self.s.speed_mps, self.s.accel_mps2, True)
-            outcome = self._watch(target, guard_force_n) if started else "refused"
+            if guard_force_n is not None:
+                self.control.zeroFtSensor()  # the arm is still: the bias is what it reads now
+            before = self.control.getAsyncOperationProgress()
+            if joints:
+                started = self.control.moveJ(target, self.s.joint_speed_rps * self.speed_scale,
+                                             self.s.joint_accel_rps2 * self.speed_scale, True)
+            else:
+                started = self.control.moveL(target, self.s.speed_mps * self.speed_scale,
+                                             self.s.accel_mps2 * self.speed_scale, True)
+            outcome = self._watch(target, guard_force_n, before, joints) if started else "refused"
             if outcome in ("arrived", "contact"):
                 return outcome == "contact"
             if self._protective_stopped():
@@ -89,27 +108,40 @@ class UR5eArm(Arm):
             raise RobotError(f"the controller did not run the move (safety mode {mode}); "
                              "check the teach pendant")
 
-    def _watch(self, target: list[float], guard_force_n: float | None) -> str:
+    def _watch(self, target: list[float], guard_force_n: float | None, before: int,
+               joints: bool) -> str:
         deadline = self.clock() + self.s.move_timeout_s
         while True:
             if self._abort.is_set():
-                self.control.stopL(2.0)
+                self._stop(joints)
                 raise MotionAborted("stop requested: motion aborted")
             if self._protective_stopped():
                 return "stopped"
             if guard_force_n is not None and \
                     abs(self.receive.getActualTCPForce()[2]) > guard_force_n:
-                self.control.stopL(2.0)
+                self._stop(joints)
                 return "contact"
-            if self.control.getAsyncOperationProgress() < 0:  # no motion running
-                reached = np.linalg.norm(np.subtract(self.receive.getActualTCPPose()[:3],
-                                                     target[:3])) < AT_TARGET_M
-                return "arrived" if reached else "stopped"
+            progress = self.control.getAsyncOperationProgress()
+            if progress < 0 and progress != before:  # this move has ended
+                return "arrived" if self._reached(target, joints) else "stopped"
             if self.clock() > deadline:
-                self.control.stopL(2.0)
+                self._stop(joints)
                 raise RobotError(f"a move did not finish within {self.s.move_timeout_s:.0f} s; "
                                  "the arm was stopped")
             self.sleep(0.008)
+
+    def _reached(self, target: list[float], joints: bool) -> bool:
+        if joints:
+            return float(np.max(np.abs(np.subtract(self.receive.getActualQ(), target)))) \
+                < AT_JOINTS_RAD
+        return float(np.linalg.norm(np.subtract(self.receive.getActualTCPPose()[:3],
+                                                target[:3]))) < AT_TARGET_M
+
+    def _stop(self, joints: bool) -> None:
+        if joints:
+            self.control.stopJ(2.0)
+        else:
+            self.control.stopL(2.0)
 
     def _protective_stopped(self) -> bool:
         return bool(self.receive.isProtectiveStopped()) or \
@@ -142,28 +174,44 @@ class UR5eArm(Arm):
             raise WorkspaceError(f"refused UR pose outside the robot's safety limits: {ur_pose}")
         self._move(list(ur_pose))
 
+    def move_to(self, pose: Pose) -> None:
+        """A watched moveL to a HAL pose (commissioning), inside the box and the limits."""
+        self._move(self._target(self.workspace.check_pose(pose)))
+
     def _above(self, pose: Pose) -> Pose:
         return Pose(pose.x_m, pose.y_m, pose.z_m + self.s.approach_m, pose.yaw_rad)
 
     # -- the HAL --------------------------------------------------------------------------------
     def home(self) -> PrimitiveResult:
+        """Straight up, clear of the objects, then a moveJ to the cell file's home joints."""
         t0 = time.perf_counter()
         self._abort.clear()
         tcp = self.tcp_pose()
-        if tcp.z_m < self.s.approach_m:  # straight up first, clear of the objects
+        if tcp.z_m < self.s.approach_m:
             self._move(self._target(Pose(tcp.x_m, tcp.y_m, self.s.approach_m, tcp.yaw_rad)))
-        self._move(list(self.s.home_pose))
+        self.move_joints(list(self.s.home_joints))
         self._pre = None
-        return PrimitiveResult(Primitive.PICK, completed=True,
-                               gripper_width_m=self.gripper.width_m(),
+        return PrimitiveResult(Primitive.HOME, completed=True,
+                               gripper_width_m=self._gripper_width(),
                                motion_s=time.perf_counter() - t0)
+
+    def move_joints(self, q: list[float]) -> None:
+        """A watched moveJ, inside the controller's joint and safety limits."""
+        if len(q) != 6 or not all(np.isfinite(q)):
+            raise WorkspaceError(f"refused joint target {q}: six finite angles needed")
+        if not self.control.isJointsWithinSafetyLimits(list(q)):
+            raise WorkspaceError(f"refused joint target outside the robot's safety limits: {q}")
+        self._move(list(q), joints=True)
+
+    def _gripper_width(self) -> float:
+        return 0.0 if self.gripper is None else self.gripper.width_m()
 
     def tcp_pose(self) -> Pose:
         return from_ur(self.receive.getActualTCPPose(), self.table_z_m)
 
     def _result(self, primitive: Primitive, t0: float, **kw) -> PrimitiveResult:
         return PrimitiveResult(primitive, completed=kw.pop("completed", True),
-                               gripper_width_m=self.gripper.width_m(),
+                               gripper_width_m=self._gripper_width(),
                                motion_s=time.perf_counter() - t0, **kw)
 
     def _pick(self, pose: Pose) -> PrimitiveResult:

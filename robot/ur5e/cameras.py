@@ -68,7 +68,8 @@ class ZividCamera(DepthCamera):
         return frame.point_cloud().copy_data("xyz")
 
     def capture_points(self) -> np.ndarray:
-        points = cloud_to_base(self.capture_xyz_mm(), self.settings.hand_eye, self.table_z_m)
+        hand_eye = self.settings.require_hand_eye()
+        points = cloud_to_base(self.capture_xyz_mm(), hand_eye, self.table_z_m)
         if len(points) == 0:
             raise CameraError("the Zivid capture holds no valid point; check the lens and "
                               "the settings file's exposure")

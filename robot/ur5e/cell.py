@@ -47,8 +47,11 @@ CONNECT_RTDE: Callable[[str], RTDE] = connect_rtde
 
 class UR5eCell(Cell):
     def __init__(self, cell_file: CellFile, connect: Callable[[str], RTDE] | None = None,
-                 open_side_capture: Callable[[Any], Any] | None = None) -> None:
+                 open_side_capture: Callable[[Any], Any] | None = None,
+                 speed_scale: float = 1.0) -> None:
         self.file = cell_file
+        self.speed_scale = speed_scale
+        cell_file.depth_camera.require_hand_eye()  # before anything connects
         ws = cell_file.workspace
         # The HAL's z is the height above the table (as in the heightmap); the arm and the
         # camera add / remove the table's height in the base frame.
@@ -65,7 +68,8 @@ class UR5eCell(Cell):
             self.rtde = (connect or CONNECT_RTDE)(cell_file.arm.ip)
             self._closers.append(self._disconnect_rtde)
             arm = UR5eArm(self.workspace, cell_file.arm, ws.table_z_m, self.rtde.control,
-                          self.rtde.receive, self.rtde.dashboard, self.gripper)
+                          self.rtde.receive, self.rtde.dashboard, self.gripper,
+                          speed_scale=speed_scale)
             self.main_arm = self.support_arm = arm
             self.depth_camera = ZividCamera(cell_file.depth_camera, ws.table_z_m)
             self._closers.append(self.depth_camera.close)
@@ -75,6 +79,17 @@ class UR5eCell(Cell):
         except BaseException:
             self.close()
             raise
+
+    def deliver_held(self) -> None:
+        """A picked object to the output tray: the cell file's drop_pose, open, home."""
+        drop = self.file.arm.drop_pose
+        if drop is None:
+            raise RobotError("[robot] drop_pose is missing in the cell file: `run` needs a "
+                             "UR pose above the output tray for the picked objects")
+        arm = self.main_arm
+        arm.move_ur(list(drop))
+        self.gripper.open()
+        arm.home()
 
     def request_scene(self, instruction: str) -> None:
         # A person set the scene up and confirmed in the console (app/session.py).

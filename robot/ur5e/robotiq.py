@@ -1,13 +1,23 @@
-"""Robotiq 2F-140 through the Robotiq URCap's socket (robot_ip:63352, ASCII lines).
+"""Robotiq 2F-140 through the Robotiq URCap's socket (robot_ip:63352).
 
-`SET ACT 1`, `SET GTO 1`, `SET POS n SPE n FOR n` (0-255) answer `ack`; `GET OBJ` answers
-`OBJ n`: 0 moving, 1 / 2 stopped on an object while opening / closing, 3 arrived with no
-object. The gripper is driven here, never by URScript (that would interrupt the RTDE
-control script). Every read has a timeout; a dropped connection is re-opened once per command.
+Requests are ASCII lines: `SET ACT 1`, `SET GTO 1`, `SET POS n SPE n FOR n` (0-255) answer
+`ack`; `GET VAR` answers `VAR n`. The URCap's replies carry no terminator (its own URScript
+reads the ack as exactly 3 bytes), so a reply is whatever one request got back, with or
+without trailing whitespace: it is complete when it has the shape of an answer and nothing
+more arrives for a moment.
+
+The registers are the gripper's (2F-140 instruction manual, "Robot input registers"):
+`STA` 0 reset / 1 activating / 3 active; `OBJ` 0 moving, 1 / 2 stopped on an object while
+opening / closing, 3 at the requested position; `PRE` echoes the registered position
+request, and until it does `OBJ` still describes the previous move; `FLT` a fault code.
+The gripper is driven here, never by URScript (that would interrupt the RTDE control
+script). Every read has a timeout; a dropped connection is re-opened once per command.
 """
 
 from __future__ import annotations
 
+import re
+import select
 import socket
 import time
 from typing import Callable
@@ -16,6 +26,20 @@ from robot.interfaces import Gripper
 from robot.types import RobotError
 
 STROKE_M = 0.140  # 2F-140: position 0 = open 140 mm, 255 = closed
+SETTLE_S = 0.01  # a reply that may still grow (`POS 1` of `POS 128`) is waited on this long
+_ANSWER = re.compile(rb"^(ack|[A-Z]{3} -?\d+|\?)\s*$")
+
+# gFLT, from the 2F-140 instruction manual's fault-status table
+FAULTS = {5: "action delayed: the activation must complete first",
+          7: "the activation bit must be set before an action",
+          8: "maximum operating temperature exceeded (let it cool)",
+          9: "no communication for at least 1 s",
+          10: "under the minimum operating voltage",
+          11: "automatic release in progress",
+          12: "internal fault (contact Robotiq support)",
+          13: "activation fault: check that nothing blocks the fingers",
+          14: "overcurrent triggered",
+          15: "automatic release completed"}
 
 
 class GripperError(RobotError):
@@ -30,6 +54,10 @@ def position_to_width(position: int) -> float:
     return STROKE_M * (1.0 - min(max(position, 0), 255) / 255)
 
 
+def describe_fault(code: int) -> str:
+    return f"fault {code:#04x}: {FAULTS.get(code, 'unknown fault code')}"
+
+
 class RobotiqGripper(Gripper):
     max_width_m = STROKE_M
 
@@ -40,9 +68,8 @@ class RobotiqGripper(Gripper):
         self.timeout_s = timeout_s
         self.sleep = sleep
         self._sock: socket.socket | None = None
-        self._buffer = b""
 
-    # -- the line protocol ------------------------------------------------------------------------
+    # -- the request / reply protocol -----------------------------------------------------------
     def connect(self) -> None:
         self.close()
         try:
@@ -51,7 +78,6 @@ class RobotiqGripper(Gripper):
             raise GripperError(f"no Robotiq gripper at {self.host}:{self.port} ({exc}); is the "
                                "Robotiq URCap installed and the gripper powered?") from None
         self._sock.settimeout(self.timeout_s)
-        self._buffer = b""
 
     def close(self) -> None:
         if self._sock is not None:
@@ -65,16 +91,31 @@ class RobotiqGripper(Gripper):
             self.connect()
         assert self._sock is not None
         self._sock.sendall(line.encode() + b"\n")
-        while b"\n" not in self._buffer:
-            chunk = self._sock.recv(1024)
-            if not chunk:
-                raise ConnectionResetError("the gripper closed the connection")
-            self._buffer += chunk
-        answer, self._buffer = self._buffer.split(b"\n", 1)
-        return answer.decode().strip()
+        reply = self._recv()  # blocks up to the timeout for the first bytes
+        while True:
+            complete = _ANSWER.match(reply) is not None
+            if complete and (reply.startswith(b"ack") or reply[-1:].isspace()
+                             or len(reply.split()[-1]) >= 3):
+                break  # nothing can follow: "ack", a terminated line, three digits
+            # a number that may still grow, or a reply cut by the network: wait a moment
+            ready, _, _ = select.select([self._sock], [], [], SETTLE_S if complete
+                                        else self.timeout_s)
+            if not ready:
+                if complete:
+                    break
+                raise socket.timeout()
+            reply += self._recv()
+        return reply.decode(errors="replace").strip()
+
+    def _recv(self) -> bytes:
+        assert self._sock is not None
+        chunk = self._sock.recv(1024)
+        if not chunk:
+            raise ConnectionResetError("the gripper closed the connection")
+        return chunk
 
     def command(self, line: str) -> str:
-        """One request/answer, re-connecting once if the connection dropped."""
+        """One request and its reply, re-connecting once if the connection dropped."""
         for attempt in (1, 2):
             try:
                 return self._exchange(line)
@@ -103,23 +144,32 @@ class RobotiqGripper(Gripper):
 
     # -- operations -------------------------------------------------------------------------------
     def activate(self) -> None:
-        if self.get("STA") == 3:
+        """Active and fault-free, or reset and re-activated as the URCap does it (ACT 0 until
+        STA reads 0, then ACT 1 until STA reads 3); a fault that remains is an error."""
+        if self.get("STA") == 3 and self.get("FLT") == 0:
             return
+        self._set("SET ACT 0")
+        self._wait(lambda: self.get("STA") == 0, "the reset before activation")
         self._set("SET ACT 1")
         self._wait(lambda: self.get("STA") == 3, "activation")
+        fault = self.get("FLT")
+        if fault:
+            raise GripperError(f"the gripper activated with {describe_fault(fault)}")
 
-    def move(self, width_m: float, wait: bool = True) -> int:
-        """To an opening; returns the final OBJ status (1/2: stopped on an object)."""
-        self._set(f"SET POS {width_to_position(width_m)} SPE {self.speed} FOR {self.force}")
+    def move(self, width_m: float) -> int:
+        """To an opening; returns the final OBJ status (1 / 2: stopped on an object). Waits
+        until the gripper echoes the request (PRE), then until the fingers stopped (OBJ)."""
+        position = width_to_position(width_m)
+        self._set(f"SET POS {position} SPE {self.speed} FOR {self.force}")
         self._set("SET GTO 1")
-        if not wait:
-            return 0
+        what = f"the move to {width_m * 1000:.0f} mm"
+        self._wait(lambda: self.get("PRE") == position, f"registering {what}")
         status = {}
 
-        def arrived() -> bool:
+        def stopped() -> bool:
             status["obj"] = self.get("OBJ")
             return status["obj"] != 0
-        self._wait(arrived, f"the move to {width_m * 1000:.0f} mm")
+        self._wait(stopped, what)
         return status["obj"]
 
     def open(self) -> int:
@@ -128,12 +178,14 @@ class RobotiqGripper(Gripper):
     def close_jaws(self) -> int:
         return self.move(0.0)
 
-    def _wait(self, done: Callable[[], bool], what: str, poll_s: float = 0.02) -> None:
+    def _wait(self, done: Callable[[], bool], what: str, poll_s: float = 0.01) -> None:
         deadline = time.monotonic() + self.timeout_s
         while not done():
             if time.monotonic() > deadline:
+                fault = self.get("FLT")
                 raise GripperError(f"the gripper did not finish {what} within "
-                                   f"{self.timeout_s:.1f} s")
+                                   f"{self.timeout_s:.1f} s"
+                                   + (f" ({describe_fault(fault)})" if fault else ""))
             self.sleep(poll_s)
 
     # -- the HAL ------------------------------------------------------------------------------------

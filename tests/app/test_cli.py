@@ -36,7 +36,7 @@ def test_stage_1_runs_the_task_s_number_of_picks_unless_told(tmp_path):
 
     def steps(task, given):
         return _new_run(get_task(task), "sim", "all", given, 300, None, "value", 0,
-                        tmp_path / f"{task}-{given}").config().steps
+                        tmp_path / f"{task}-{given}")[1].steps
 
     assert steps("block-pick", None) == 1500 and steps("targeted-pick", None) == 5000
     assert steps("targeted-pick", 20) == 20

@@ -16,7 +16,7 @@ def test_a_chosen_sigma_round_trips_and_one_outside_0_1_is_refused():
     assert config_from_toml(config_to_toml(config)) == config
     assert config.selector_sigma(0.7) == 0.86 and RunConfig(task="t").selector_sigma(0.7) == 0.7
     for bad in ("1.2", "0.0", "nan"):
-        with pytest.raises(RunError, match="malformed.*sigma must lie in"):
+        with pytest.raises(RunError, match="malformed.*sigma must (lie in|be a number)"):
             config_from_toml(f'task = "targeted-pick"\nsigma = {bad}\n')
 
 
@@ -66,3 +66,20 @@ def test_existing_run_dir_refused(tmp_path):
     with pytest.raises(RunError, match="already exists"):
         RunDir.create(tmp_path / "r", RunConfig(task="block-pick"))
 
+
+
+@pytest.mark.parametrize("edit,needle", [
+    (("seed = 0", 'seed = "zero"'), "seed must be an integer (got 'zero')"),
+    (("seed = 0", "sede = 0"), "sede: unknown key (did you mean seed?)"),
+    (("lr = ", "lrr = "), "[agent] lrr: unknown key (did you mean [agent] lr?)"),
+    (("steps = ", "steps = 1.5\nx_steps = "), "steps must be an integer (got 1.5)"),
+])
+def test_a_typo_or_wrong_type_in_config_toml_is_one_line(tmp_path, edit, needle):
+    from app.runs import config_to_toml
+
+    text = config_to_toml(RunConfig(task="block-pick")).replace(*edit, 1)
+    (tmp_path / "config.toml").write_text(text)
+    with pytest.raises(RunError) as err:
+        RunDir.open(tmp_path).config()
+    assert needle in str(err.value) and "malformed" in str(err.value)
+    assert "\n" not in str(err.value)

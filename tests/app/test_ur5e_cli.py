@@ -13,17 +13,18 @@ from app.backends import make_cell
 from app.cli import main
 from app.tasks import get_task
 from robot.workspace import Workspace
-from tests.fakes.plant import (FakeRobotiqServer, Robot, fake_zivid_module, plant_cloud_mm,
-                               rtde_fakes)
-from tests.robot.test_ur5e_backend import HAND_EYE, write_cell
+from tests.fakes.plant import Robot, WallClock, fake_zivid_module, plant_cloud_mm, rtde_fakes
+from tests.fakes.robotiq import FakeRobotiqServer
+from robot.types import RobotError
+from tests.robot.test_ur5e_backend import HAND_EYE, REPO, write_cell
 
 
 @pytest.fixture
 def plant_cell(tmp_path, monkeypatch):
     """A cell file whose devices are fakes over one PyBullet plant."""
     plant = make_cell("sim", Workspace(), get_task("block-pick"), 2)
-    robot = Robot(plant=plant)
-    server = FakeRobotiqServer(plant=plant)
+    robot = Robot(plant=plant, clock=WallClock(), time_scale=200.0)
+    server = FakeRobotiqServer(plant=plant, latency_s=0.01, stroke_s=0.03)
     zivid = fake_zivid_module(lambda: plant_cloud_mm(plant, HAND_EYE, 0.0))
     monkeypatch.setitem(sys.modules, "zivid", zivid)
     monkeypatch.setattr("robot.ur5e.cell.CONNECT_RTDE", lambda ip: rtde_fakes(robot))
@@ -54,7 +55,7 @@ def test_train_block_pick_on_the_ur5e_backend_against_fakes(plant_cell, tmp_path
     assert "config.toml" in {p.name for p in run.iterdir()}
     assert (run / "checkpoints" / "main_0000004.pt").is_file()
     assert (run / "checkpoints" / "support_0000003.pt").is_file()
-    assert robot.tcp[:3] == pytest.approx([0.18, 0.0, 0.35])  # home at the end
+    assert robot.tcp[:3] == pytest.approx([0.18, 0.0, 0.35], abs=2e-3)  # home at the end
     # the motions had consequences in the plant: the block was moved (picked and re-placed
     # by the resets, or pushed)
     moved = np.hypot(*np.subtract(before[0][0][:2], plant.object_poses()[0][0][:2]))
@@ -67,7 +68,7 @@ def test_check_prints_what_answered(plant_cell, capsys):
     text = capsys.readouterr().out
     for device in ("robot (ur_rtde)", "gripper (Robotiq", "depth camera (Zivid)", "side camera"):
         assert device in text
-    assert text.count("yes") == 4
+    assert text.count("yes") == 5  # the four devices and the hand-eye transform
 
 
 def test_check_with_nothing_there(tmp_path, monkeypatch, capsys):
@@ -76,7 +77,11 @@ def test_check_with_nothing_there(tmp_path, monkeypatch, capsys):
                                    "gripper.timeout_s": 0.5})
     assert main(["check", "--cell", str(cell)]) == 1
     text = capsys.readouterr().out
-    assert text.count("yes") == 0 and "no UR controller" in text and "Zivid" in text
+    rows = {line.split("│")[1].strip(): line.split("│")[2].strip()
+            for line in text.splitlines() if line.count("│") >= 4}
+    assert [rows[d] for d in ("robot (ur_rtde)", "gripper (Robotiq socket)",
+                              "depth camera (Zivid)", "side camera (OpenCV)")] == ["no"] * 4
+    assert "no UR controller" in text and "Zivid" in text
 
 
 def test_calibrate_hand_eye_and_colour(plant_cell, tmp_path, capsys):
@@ -125,7 +130,7 @@ def test_a_bad_cell_file_is_refused_before_anything_connects(tmp_path, monkeypat
     assert main(["train", "block-pick", "--backend", "ur5e", "--cell", str(cell), "--no-console",
                  "--operator", "auto", "--run-dir", str(tmp_path / "r")]) == 1
     err = capsys.readouterr().err
-    assert "[robot] ip is missing" in err and "[robot] speed_mps must be within" in err
+    assert "[robot] ip is missing" in err and "[robot] speed_mps must be a number within" in err
     assert not connected and not (tmp_path / "r").exists()
 
 
@@ -141,3 +146,92 @@ def test_a_resumed_real_cell_run_keeps_the_console_operator(plant_cell, tmp_path
     err = capsys.readouterr().err.strip()
     assert "--backend ur5e needs the console to answer reset prompts" in err
     assert len(err.splitlines()) == 1
+
+
+def test_commissioning_walkthrough_from_a_cell_file_without_hand_eye(tmp_path, monkeypatch,
+                                                                     capsys):
+    """The README's steps, in order, against the fakes: check (hand-eye missing), a session
+    refused until calibrated, calibrate hand-eye, calibrate colour, check --motion, train."""
+    plant = make_cell("sim", Workspace(), get_task("block-pick"), 5)
+    robot = Robot(plant=plant, clock=WallClock(), time_scale=200.0)
+    server = FakeRobotiqServer(plant=plant, latency_s=0.01, stroke_s=0.03)
+    zivid = fake_zivid_module(lambda: plant_cloud_mm(plant, HAND_EYE, 0.0))
+    monkeypatch.setitem(sys.modules, "zivid", zivid)
+    monkeypatch.setattr("robot.ur5e.cell.CONNECT_RTDE", lambda ip: rtde_fakes(robot))
+    monkeypatch.setattr("robot.ur5e.cell.UR5eCell.request_scene",
+                        lambda self, instruction: plant.request_scene(instruction))
+    red = np.zeros((48, 64, 3), np.uint8)
+    red[...] = (30, 30, 200)  # BGR: the red target held up to the side camera
+    for i in range(400):
+        cv2.imwrite(str(tmp_path / f"side_{i}.png"), red)
+    text = (REPO / "cell.example.toml").read_text().replace('"192.168.1.10"', '"127.0.0.1"')
+    text = text.replace("port = 63352", f"port = {server.port}")
+    text = text.replace("device = 0 ", f'device = "{tmp_path}/side_%d.png" ')
+    cell = tmp_path / "cell.toml"
+    cell.write_text(text)
+    (tmp_path / "zivid_settings.yml").write_text("__version__: 1\n")
+    try:
+        # 1. check: every device answers; the hand-eye transform is still to do
+        assert main(["check", "--cell", str(cell)]) == 0, capsys.readouterr().err
+        rows = _rows(capsys.readouterr().out)
+        assert rows["hand-eye transform"] == "missing"
+        assert [v for k, v in rows.items() if k != "hand-eye transform"] == ["yes"] * 4
+        # 2. a session needs it: refused in one line, nothing written
+        assert main(["train", "block-pick", "--backend", "ur5e", "--cell", str(cell),
+                     "--no-console", "--run-dir", str(tmp_path / "early")]) == 1
+        err = capsys.readouterr().err.strip()
+        assert "hand_eye is missing" in err and len(err.splitlines()) == 1
+        assert not (tmp_path / "early").exists()
+        # 3. calibrate hand-eye: residuals, the transform written where the cell file says
+        poses = [[0.45 + 0.02 * i, -0.05 + 0.02 * i, 0.30, 3.1, 0.1 * (i % 2), 0.0]
+                 for i in range(6)]
+        (tmp_path / "poses.toml").write_text(f"poses = {poses}\n")
+        assert main(["calibrate", "hand-eye", "--cell", str(cell), "--poses",
+                     str(tmp_path / "poses.toml")]) == 0, capsys.readouterr().err
+        assert "translation residual" in capsys.readouterr().out
+        assert np.allclose(np.load(tmp_path / "hand_eye.npy"), HAND_EYE)
+        # 4. calibrate colour, from the side camera alone
+        assert main(["calibrate", "colour", "--cell", str(cell)]) == 0
+        assert "channel = 0" in capsys.readouterr().out
+        # 5. check --motion: hand-eye found with its residuals; the box's corners, slowly
+        assert main(["check", "--cell", str(cell), "--motion", "--yes"]) == 0, \
+            capsys.readouterr().err
+        out = capsys.readouterr().out
+        assert _rows(out)["hand-eye transform"] == "yes" and "residuals median" in out
+        for corner in ("x-min y-min", "x-max y-min", "x-max y-max", "x-min y-max"):
+            assert corner in out
+        assert robot.tcp[:3] == pytest.approx([0.18, 0.0, 0.35], abs=2e-3)
+        # 6. the first session, at 30 % speed
+        before = len(robot.speeds)
+        assert main(["train", "block-pick", "--backend", "ur5e", "--cell", str(cell),
+                     "--steps", "2", "--support-steps", "2", "--no-console", "--operator",
+                     "auto", "--no-record", "--speed-scale", "0.3",
+                     "--run-dir", str(tmp_path / "run")]) == 0, capsys.readouterr().err
+        assert (tmp_path / "run" / "checkpoints" / "support_0000002.pt").is_file()
+        linear, joint = 0.3 * 0.10, 0.3 * 0.5  # the cell file's moveL and moveJ speeds, scaled
+        assert set(np.round(robot.speeds[before:], 9)) == {linear, joint}
+    finally:
+        server.close()
+        plant.close()
+
+
+def _rows(table_text: str) -> dict[str, str]:
+    return {line.split("│")[1].strip(): line.split("│")[2].strip()
+            for line in table_text.splitlines() if line.count("│") >= 4
+            and line.split("│")[1].strip()}
+
+
+def test_a_refused_real_cell_start_leaves_no_run_directory(tmp_path, monkeypatch, capsys):
+    def unreachable(ip):
+        raise RobotError(f"no UR controller answered at {ip}")
+    monkeypatch.setattr("robot.ur5e.cell.CONNECT_RTDE", unreachable)
+    server = FakeRobotiqServer(sta=3)
+    try:
+        cell = write_cell(tmp_path, **{"robot.ip": '"127.0.0.1"', "gripper.port": server.port})
+        argv = ["train", "block-pick", "--backend", "ur5e", "--cell", str(cell), "--no-console",
+                "--operator", "auto", "--run-dir", str(tmp_path / "r")]
+        assert main(argv) == 1
+        assert "no UR controller answered" in capsys.readouterr().err
+        assert not (tmp_path / "r").exists()
+    finally:
+        server.close()

@@ -87,6 +87,7 @@ def test_console_drives_a_session(workspace, tmp_path):
             _wait(lambda: qmap_src() != at_prompt)  # the Q-map image follows the steps
             page.get_by_role("button", name="Pause").click()
             _wait(lambda: session.state is State.PAUSED)
+            thread.join(0.5)  # the step published just before the pause reaches `steps` late
             paused_at = len(steps)
             thread.join(1.0)
             assert len(steps) == paused_at and thread.is_alive()

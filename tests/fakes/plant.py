@@ -1,28 +1,39 @@
 """Fakes of the real cell's interfaces, with the PyBullet cell as the plant behind them, so a
-motion through the fake ur_rtde moves the mock's jaws, the fake Robotiq socket closes its
-fingers and the fake Zivid sees the result.
+motion through the fake ur_rtde moves the mock's jaws, the fake Robotiq socket
+(tests/fakes/robotiq.py) closes its fingers and the fake Zivid sees the result.
 
-- FakeControl / FakeReceive / FakeDashboard: the ur_rtde calls the backend makes, with
-  scripted protective stops (`stop_on_moves`), refusal to unlock within 5 s of a stop, and a
-  fake clock so waits cost no time.
-- FakeRobotiqServer: the URCap's ASCII protocol on a loopback socket, with slow answers,
-  a dropped connection and an object that slips after the lift.
-- fake_zivid_module: a `zivid` module whose camera returns H x W x 3 millimetre clouds with
-  NaNs, in the camera frame given by a hand-eye transform.
+FakeControl / FakeReceive / FakeDashboard behave as ur_rtde 1.6 documents its interfaces
+(the docstrings of rtde_control / rtde_receive / dashboard_client, FIELD-NOTES "Real cell"):
+- An asynchronous moveL / moveJ returns True once accepted and runs on the controller's
+  clock: it starts `start_delay_s` later, takes distance / speed, and only then does the TCP
+  pose (or getActualQ) reach the target.
+- getAsyncOperationProgress: < 0 while no operation runs, 0.. while one runs; the negative
+  value toggles between -1 and -2 from one operation to the next ("the returned values of
+  two consecutive async operations is never equal"), so until a new move has started it
+  still reads the previous move's end.
+- getActualTCPForce reads the sensor with a payload-dependent `ft_bias_n` until zeroFtSensor
+  "subtracts the current measurement from the subsequent" ones.
+- A protective stop makes moves return False (no exception); the dashboard refuses to unlock
+  within 5 s of the stop; isPoseWithinSafetyLimits / isJointsWithinSafetyLimits answer for
+  the controller's limits; getForwardKinematics uses the UR5e's nominal DH parameters.
+A fake clock makes the controller's waits cost no wall time.
+
+fake_zivid_module: a `zivid` module whose camera returns H x W x 3 millimetre clouds with
+NaNs (Zivid's `copy_data("xyz")`), in the camera frame given by a hand-eye transform.
 """
 
 from __future__ import annotations
 
-import socket
-import threading
+import math
 import time
 import types
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from robot.types import Pose
-from robot.ur5e.poses import from_ur
+from robot.ur5e.poses import from_ur, matrix_from_ur
 
 DESCEND_MPS, TRANSPORT_MPS = 0.25, 0.8
 
@@ -40,37 +51,139 @@ class FakeClock:
         self.t += s
 
 
+# UR5e nominal DH parameters (Universal Robots' published kinematics)
+_DH_D = (0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996)
+_DH_A = (0.0, -0.425, -0.3922, 0.0, 0.0, 0.0)
+_DH_ALPHA = (math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0)
+DEFAULT_TCP = (0.0, 0.0, 0.232, 0.0, 0.0, 0.0)
+
+
+def forward_kinematics(q, tcp=DEFAULT_TCP) -> list[float]:
+    """The UR5e's TCP pose (x, y, z, rotation vector) at joint angles q."""
+    t = np.eye(4)
+    for theta, d, a, alpha in zip(q, _DH_D, _DH_A, _DH_ALPHA):
+        ct, st, ca, sa = math.cos(theta), math.sin(theta), math.cos(alpha), math.sin(alpha)
+        t = t @ np.array([[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st],
+                          [0, sa, ca, d], [0, 0, 0, 1]])
+    t = t @ matrix_from_ur(list(tcp))
+    return [*map(float, t[:3, 3]), *map(float, cv2.Rodrigues(t[:3, :3])[0].ravel())]
+
+
+class WallClock:
+    """The real clock, for fakes behind a UR5eCell (which waits with time.sleep)."""
+
+    def __call__(self) -> float:
+        return time.monotonic()
+
+    def sleep(self, s: float) -> None:
+        time.sleep(s)
+
+
 @dataclass
 class Robot:
     """The controller's state, shared by the three fake interfaces."""
 
     plant: object | None  # a SimCell, or None for a plant-less arm that just arrives
     table_z_m: float = 0.0
-    clock: FakeClock = field(default_factory=FakeClock)
-    stop_on_moves: set[int] = field(default_factory=set)  # protective stop on these moveL
+    clock: FakeClock | WallClock = field(default_factory=FakeClock)
+    time_scale: float = 1.0  # motions take duration / time_scale (a fast controller on a wall clock)
+    stop_on_moves: set[int] = field(default_factory=set)  # protective stop on these moves
+    start_delay_s: float = 0.0  # an accepted async move starts this much later
+    ft_bias_n: float = 0.0  # the F/T sensor's reading at rest until zeroFtSensor
+    obstacle_z_m: float | None = None  # plant-less: a descent below this meets something
     moves: int = 0
     protective_stop: bool = False
     stopped_at: float | None = None
     unlocks: int = 0
     refused_unlocks: int = 0
     reuploads: int = 0
-    force_z: float = 0.0
-    tcp: list[float] = field(default_factory=lambda: [0.18, 0.0, 0.35, 3.14159, 0.0, 0.0])
+    zeroings: int = 0
+    contact_force_n: float = 0.0
+    ft_offset_n: float = 0.0
+    q: list[float] = field(default_factory=lambda: [2.3077, -2.3639, 1.7656, -0.9725,
+                                                     -1.5708, -2.4047])
+    tcp_offset: tuple = DEFAULT_TCP
+    tcp: list[float] = field(default_factory=list)
     safety_checks: int = 0
     unsafe_above_z_m: float = 0.9  # isPoseWithinSafetyLimits says no above this
+    speeds: list[float] = field(default_factory=list)  # every move's commanded speed
+    # the current operation: (starts at, ends at, tcp before, tcp after, q after)
+    _op: tuple | None = None
+    _end_value: int = -1  # getAsyncOperationProgress's value once the last operation ended
 
+    def __post_init__(self) -> None:
+        if not self.tcp:
+            self.tcp = forward_kinematics(self.q, self.tcp_offset)
+
+    # -- the controller's timeline --------------------------------------------------------------
+    def _begin(self, before: list[float], after: list[float], q_after: list[float] | None,
+               speed: float, linear: bool) -> None:
+        start = self.clock() + self.start_delay_s
+        if linear:
+            duration = float(np.linalg.norm(np.subtract(after[:3], before[:3]))) / max(speed, 1e-6)
+        else:
+            duration = float(np.max(np.abs(np.subtract(q_after, self.q)))) / max(speed, 1e-6)
+        self._op = (start, start + duration / self.time_scale, list(before), list(after), q_after)
+
+    def _settle(self) -> None:
+        if self._op is not None and self.clock() >= self._op[1]:
+            _, _, _, after, q_after = self._op
+            self.tcp = list(after)
+            if q_after is not None:
+                self.q = list(q_after)
+            self._op = None
+            self._end_value = -2 if self._end_value == -1 else -1
+
+    def progress(self) -> int:
+        self._settle()
+        if self._op is not None and self.clock() >= self._op[0]:
+            return 0
+        return self._end_value  # none running; accepted but not started reads the same
+
+    def actual_tcp(self) -> list[float]:
+        self._settle()
+        if self._op is None or self.clock() < self._op[0]:
+            return list(self.tcp)
+        start, end, before, after, _ = self._op
+        f = (self.clock() - start) / max(end - start, 1e-9)
+        return [b + f * (a - b) for a, b in zip(after[:3], before[:3])] + list(after[3:])
+
+    def force_z(self) -> float:
+        self._settle()
+        touching = self._op is None and self.contact_force_n
+        return self.ft_bias_n + (touching or 0.0) - self.ft_offset_n
+
+    def stop(self) -> None:
+        """stopL / stopJ: the arm stays where it is now."""
+        if self._op is not None:
+            self.tcp = self.actual_tcp()
+            self._op = None
+            self._end_value = -2 if self._end_value == -1 else -1
+
+    # -- motions --------------------------------------------------------------------------------
     def move(self, target: list[float], speed: float) -> bool:
         self.moves += 1
+        self.speeds.append(speed)
+        self._settle()
         if self.protective_stop:
             return False
+        before = list(self.tcp)
         if self.moves in self.stop_on_moves:  # a collision halfway: the arm stops there
             self.protective_stop, self.stopped_at = True, self.clock()
-            self.tcp = [(a + b) / 2 for a, b in zip(self.tcp[:3], target[:3])] + list(target[3:])
+            self.tcp = [(a + b) / 2 for a, b in zip(before[:3], target[:3])] + list(target[3:])
             return True  # asynchronous start succeeded; the watcher sees the stop
-        self.force_z = 0.0
+        self.contact_force_n = 0.0
+        after = list(target)
         if self.plant is None:
-            self.tcp = list(target)
-            return True
+            if self.obstacle_z_m is not None and target[2] < self.obstacle_z_m + self.table_z_m:
+                after[2] = self.obstacle_z_m + self.table_z_m
+                self.contact_force_n = -30.0
+        else:
+            after = self._plant_move(target)
+        self._begin(before, after, None, speed, linear=True)
+        return True
+
+    def _plant_move(self, target: list[float]) -> list[float]:
         pose = from_ur(target, self.table_z_m)
         jaws = self.plant.jaws
         holding = self.plant.gripper.object_detected()
@@ -82,10 +195,21 @@ class Robot:
                              abs(pose.x_m - x) else TRANSPORT_MPS, yaw_rad=pose.yaw_rad)
         x, y, z, yaw = jaws.tcp()
         if z > pose.z_m + 0.004:  # the jaws stopped on something: the force sensor sees it
-            self.force_z = -30.0
-        self.tcp = [x, y, z + self.table_z_m, *target[3:]]
-        if self.force_z == 0.0:
-            self.tcp[:3] = target[:3]  # within tolerance: report the commanded pose
+            self.contact_force_n = -30.0
+            return [x, y, z + self.table_z_m, *target[3:]]
+        return list(target)  # within tolerance: report the commanded pose
+
+    def move_joints(self, q: list[float], speed: float) -> bool:
+        self.moves += 1
+        self.speeds.append(speed)
+        self._settle()
+        if self.protective_stop:
+            return False
+        after = forward_kinematics(q, self.tcp_offset)
+        if self.plant is not None:
+            self._plant_move(after)
+        self.contact_force_n = 0.0
+        self._begin(list(self.tcp), after, list(q), speed, linear=False)
         return True
 
 
@@ -97,6 +221,7 @@ class FakeControl:
 
     def setTcp(self, tcp):
         self.tcp_set = tcp
+        self.r.tcp_offset = tuple(tcp)
         return True
 
     def setPayload(self, mass, cog):
@@ -107,15 +232,38 @@ class FakeControl:
         self.r.safety_checks += 1
         return pose[2] < self.r.unsafe_above_z_m
 
+    def isJointsWithinSafetyLimits(self, q):
+        self.r.safety_checks += 1
+        return all(abs(v) <= 2 * math.pi for v in q)
+
+    def getForwardKinematics(self, q=(), tcp_offset=()):
+        return forward_kinematics(q or self.r.q, tcp_offset or self.r.tcp_offset)
+
     def moveL(self, pose, speed, acc, asynchronous=False):
         self.calls.append("moveL")
         return self.r.move(list(pose), speed)
 
+    def moveJ(self, q, speed, acc, asynchronous=False):
+        self.calls.append("moveJ")
+        return self.r.move_joints(list(q), speed)
+
     def getAsyncOperationProgress(self):
-        return -1  # the plant moved synchronously inside moveL
+        return self.r.progress()
+
+    def zeroFtSensor(self):
+        self.calls.append("zeroFtSensor")
+        self.r.zeroings += 1
+        self.r.ft_offset_n = self.r.ft_bias_n + (0.0 if self.r._op else self.r.contact_force_n)
+        return True
 
     def stopL(self, acc=10.0):
         self.calls.append("stopL")
+        self.r.stop()
+        return True
+
+    def stopJ(self, acc=2.0):
+        self.calls.append("stopJ")
+        self.r.stop()
         return True
 
     def reuploadScript(self):
@@ -131,10 +279,14 @@ class FakeReceive:
         self.r = robot
 
     def getActualTCPPose(self):
-        return list(self.r.tcp)
+        return self.r.actual_tcp()
+
+    def getActualQ(self):
+        self.r._settle()
+        return list(self.r.q)
 
     def getActualTCPForce(self):
-        return [0.0, 0.0, self.r.force_z, 0.0, 0.0, 0.0]
+        return [0.0, 0.0, self.r.force_z(), 0.0, 0.0, 0.0]
 
     def isProtectiveStopped(self):
         return self.r.protective_stop
@@ -172,118 +324,6 @@ def rtde_fakes(robot: Robot):
     from robot.ur5e.cell import RTDE
 
     return RTDE(FakeControl(robot), FakeReceive(robot), FakeDashboard(robot))
-
-
-# -- Robotiq URCap socket --------------------------------------------------------------------------
-class FakeRobotiqServer:
-    """The URCap's line protocol on 127.0.0.1. With a plant, SET GTO moves its fingers and OBJ
-    comes from where they stopped; without one, `object_width_m` is what the jaws close on."""
-
-    def __init__(self, plant=None, object_width_m: float | None = None) -> None:
-        self.plant = plant
-        self.object_width_m = object_width_m
-        self.delay_s = 0.0
-        self.drop_after: int | None = None  # close the connection after this many commands
-        self.slip_after_gets: int | None = None  # OBJ 2 this many more times, then it slips
-        self.commands: list[str] = []
-        self.sta, self.pos, self.req, self.obj = 0, 0, 0, 3
-        self.sock = socket.socket()
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.listen(4)
-        self.port = self.sock.getsockname()[1]
-        self._stop = threading.Event()
-        threading.Thread(target=self._serve, daemon=True).start()
-
-    def close(self) -> None:
-        self._stop.set()
-        try:
-            self.sock.shutdown(socket.SHUT_RDWR)  # wakes the accept() so the port is freed
-        except OSError:
-            pass
-        self.sock.close()
-
-    def _serve(self) -> None:
-        while not self._stop.is_set():
-            try:
-                conn, _ = self.sock.accept()
-            except OSError:
-                return
-            threading.Thread(target=self._client, args=(conn,), daemon=True).start()
-
-    def _client(self, conn: socket.socket) -> None:
-        buf = b""
-        with conn:
-            while True:
-                try:
-                    chunk = conn.recv(1024)
-                except OSError:
-                    return
-                if not chunk:
-                    return
-                buf += chunk
-                while b"\n" in buf:
-                    line, buf = buf.split(b"\n", 1)
-                    self.commands.append(line.decode().strip())
-                    if self.drop_after is not None and len(self.commands) > self.drop_after:
-                        self.drop_after = None
-                        return  # the connection drops; the command was not executed
-                    answer = self._answer(line.decode().strip())
-                    if self.delay_s:
-                        time.sleep(self.delay_s)
-                    try:
-                        conn.sendall(answer.encode() + b"\n")
-                    except OSError:
-                        return
-
-    def _answer(self, line: str) -> str:
-        parts = line.split()
-        if parts[:1] == ["GET"] and len(parts) == 2:
-            var = parts[1]
-            if var == "OBJ" and self.slip_after_gets is not None and self.obj in (1, 2):
-                if self.slip_after_gets == 0:
-                    self.obj = 3
-                    if self.plant is not None:
-                        self.plant.jaws.set_opening(0.0)  # it fell out: the fingers close
-                else:
-                    self.slip_after_gets -= 1
-            value = {"STA": self.sta, "POS": self._pos(), "OBJ": self.obj,
-                     "ACT": int(self.sta > 0), "GTO": 1}.get(var)
-            return "?" if value is None else f"{var} {value}"
-        if parts[:1] == ["SET"]:
-            kv = dict(zip(parts[1::2], parts[2::2]))
-            if "ACT" in kv:
-                self.sta = 3 if kv["ACT"] == "1" else 0
-            if "POS" in kv:
-                self.req = int(kv["POS"])
-            if kv.get("GTO") == "1":
-                self._go()
-            return "ack"
-        return "?"
-
-    def _pos(self) -> int:
-        if self.plant is not None:
-            from robot.ur5e.robotiq import width_to_position
-            return width_to_position(self.plant.jaws.opening_m())
-        return self.pos
-
-    def _go(self) -> None:
-        from robot.ur5e.robotiq import position_to_width, width_to_position
-        target = position_to_width(self.req)
-        if self.plant is not None:
-            before = self.plant.jaws.opening_m()
-            closing = target < before
-            self.plant.jaws.set_opening(target)
-            self.plant.grasping = closing
-            after = self.plant.jaws.opening_m()
-            on_object = abs(after - target) > 0.004
-            self.obj = (2 if closing else 1) if on_object else 3
-            return
-        closing = self.req > self.pos
-        if closing and self.object_width_m is not None and target < self.object_width_m:
-            self.pos, self.obj = width_to_position(self.object_width_m), 2
-        else:
-            self.pos, self.obj = self.req, 3
 
 
 # -- zivid ---------------------------------------------------------------------------------------------

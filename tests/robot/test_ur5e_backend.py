@@ -17,8 +17,8 @@ from robot.ur5e.cameras import CameraError, OpenCVSideCamera, ZividCamera, cloud
 from robot.ur5e.poses import from_ur, to_ur
 from robot.ur5e.robotiq import GripperError, RobotiqGripper
 from robot.workspace import Workspace
-from tests.fakes.plant import (FakeClock, FakeRobotiqServer, Robot, fake_zivid_module,
-                               rtde_fakes)
+from tests.fakes.plant import FakeClock, Robot, fake_zivid_module, forward_kinematics, rtde_fakes
+from tests.fakes.robotiq import FakeRobotiqServer
 
 REPO = Path(__file__).resolve().parents[2]
 HAND_EYE = np.array([[0.0, -1.0, 0.0, 0.50], [-1.0, 0.0, 0.0, 0.00], [0.0, 0.0, -1.0, 1.10],
@@ -65,14 +65,20 @@ def test_the_example_cell_file_loads(tmp_path):
 @pytest.mark.parametrize("changes,needles", [
     ({"robot.ip": None}, ["[robot] ip is missing"]),
     ({"robot.speed_mps": 2.0, "gripper.force": 300},
-     ["[robot] speed_mps must be within [0.005, 0.5] (got 2.0)",
-      "[gripper] force must be within [0, 255] (got 300)"]),
-    ({"robot.home_pose": "[0.1, 0.2]"}, ["[robot] home_pose must be a list of 6 finite numbers"]),
+     ["[robot] speed_mps must be a number within [0.005, 0.5] (got 2.0)",
+      "[gripper] force must be an integer within [0, 255] (got 300)"]),
+    ({"robot.home_joints": "[0.1, 0.2]"},
+     ["[robot] home_joints must be a list of 6 numbers (got [0.1, 0.2])"]),
+    ({"robot.sped_mps": 0.05}, ["[robot] sped_mps: unknown key (did you mean [robot] speed_mps?)"]),
+    ({"robot.speed_mps": '"fast"'}, ["[robot] speed_mps must be a number within"]),
+    ({"gripper.port": '"63352"'}, ["[gripper] port must be an integer within [1, 65535]"]),
+    ({"robot.speed_mps": "nan"}, ["[robot] speed_mps must be a number within"]),
     ({"depth_camera.hand_eye": "[[1, 0], [0, 1]]"},
      ["[depth_camera] hand_eye must be a finite 4 x 4 matrix"]),
     ({"depth_camera.hand_eye": str([[2.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])},
      ["[depth_camera] hand_eye is not a rigid transform"]),
-    ({"side_camera.device": "true"}, ["[side_camera] device must be a device index or a URL"]),
+    ({"side_camera.device": "true"},
+     ["[side_camera] device must be an integer >= 0 or a non-empty string (got True)"]),
     ({"workspace.table_z_m": None, "robot.max_protective_stops": 0.5},
      ["[workspace] table_z_m is missing", "[robot] max_protective_stops must be an integer"]),
 ])
@@ -103,7 +109,33 @@ def test_ur_pose_round_trip_points_the_tool_down(yaw):
     assert math.remainder(back.yaw_rad - yaw, 2 * math.pi) == pytest.approx(0.0, abs=1e-9)
 
 
-# -- Robotiq socket -----------------------------------------------------------------------------
+def test_typos_and_wrong_tables_are_refused_in_one_line(tmp_path):
+    text = write_cell(tmp_path).read_text()
+    cases = {text.replace("[colour]", "[color]"): "[color]: unknown table (did you mean [colour]?)",
+             "colour = 5\n" + text.replace("[colour]", "[spare]"):
+                 "[colour] must be a table (got 5)",
+             text.replace("[gripper]", "[gripper]\nhots = 1"):
+                 "[gripper] hots: unknown key (did you mean [gripper] host?)"}
+    for bad, needle in cases.items():
+        (tmp_path / "bad.toml").write_text(bad)
+        with pytest.raises(CellFileError) as err:
+            load_cell_file(tmp_path / "bad.toml")
+        assert needle in str(err.value) and "\n" not in str(err.value), str(err.value)
+
+
+def test_a_cell_file_without_hand_eye_loads_for_commissioning(tmp_path):
+    text = (REPO / "cell.example.toml").read_text()  # names hand_eye.npy, not written yet
+    (tmp_path / "cell.toml").write_text(text)
+    cell = load_cell_file(tmp_path / "cell.toml")
+    assert cell.depth_camera.hand_eye is None
+    assert cell.depth_camera.hand_eye_file == (tmp_path / "hand_eye.npy").resolve()
+    with pytest.raises(CellFileError, match="hand_eye is missing .*calibrate hand-eye"):
+        cell.depth_camera.require_hand_eye()
+    (tmp_path / "cell.toml").write_text(text.replace('hand_eye = "hand_eye.npy"', ""))
+    assert load_cell_file(tmp_path / "cell.toml").depth_camera.hand_eye_file is None
+
+
+# -- Robotiq socket: a fake that behaves like the gripper (tests/fakes/robotiq.py) --------------
 @pytest.fixture
 def robotiq():
     server = FakeRobotiqServer(object_width_m=0.05)
@@ -111,21 +143,91 @@ def robotiq():
     server.close()
 
 
-def test_gripper_activates_closes_on_an_object_and_reports_it(robotiq):
-    g = RobotiqGripper("127.0.0.1", robotiq.port, timeout_s=2.0)
-    g.activate()
-    assert robotiq.commands[:2] == ["GET STA", "SET ACT 1"]
-    assert g.move(0.14) == 3 and g.width_m() == pytest.approx(0.14)
-    assert g.close_jaws() == 2 and g.object_detected()
-    assert g.width_m() == pytest.approx(0.05, abs=0.001)
-    assert "SET POS 255 SPE 255 FOR 100" in robotiq.commands
-    g.close()
+@pytest.mark.parametrize("latency_s", [0.0, 0.05, 0.2])
+def test_close_returns_only_after_the_jaws_stopped_on_the_object(latency_s):
+    server = FakeRobotiqServer(object_width_m=0.05, latency_s=latency_s, stroke_s=0.8)
+    try:
+        g = RobotiqGripper("127.0.0.1", server.port, timeout_s=3.0)
+        g.activate()
+        assert server.commands[:4] == ["GET STA", "SET ACT 0", "GET STA", "SET ACT 1"]
+        t0 = time.monotonic()
+        assert g.open() == 3  # already open: arrives at once, after the registration
+        assert g.width_m() == pytest.approx(0.14)
+        t0 = time.monotonic()
+        assert g.close_jaws() == 2  # stopped on the object while closing
+        stroke_s = 0.8 * (255 - 91) / 255  # 140 mm -> 50 mm of the 0.8 s full stroke
+        assert time.monotonic() - t0 >= latency_s + stroke_s
+        assert g.object_detected()
+        assert g.width_m() == pytest.approx(0.05, abs=0.001)
+        t0 = time.monotonic()
+        assert g.open() == 3
+        assert time.monotonic() - t0 >= latency_s + stroke_s
+        assert g.width_m() == pytest.approx(0.14)
+        g.close()
+    finally:
+        server.close()
+
+
+def test_the_replies_are_bare_and_a_terminator_is_tolerated():
+    for terminator in (b"", b"\n", b"\r\n"):
+        server = FakeRobotiqServer(terminator=terminator, sta=3)
+        try:
+            g = RobotiqGripper("127.0.0.1", server.port, timeout_s=1.0)
+            assert g.get("STA") == 3 and g.get("POS") == 0 and g.get("PRE") == 0
+            assert g.command("SET GTO 1") == "ack"
+            g.close()
+        finally:
+            server.close()
+
+
+def test_a_previous_moves_status_is_not_taken_for_this_one():
+    """Until PRE echoes the new request, OBJ still reads 3 from the last move: the driver that
+    polled OBJ at once would return before the jaws even started closing."""
+    server = FakeRobotiqServer(object_width_m=0.05, latency_s=0.15, stroke_s=0.3)
+    try:
+        g = RobotiqGripper("127.0.0.1", server.port, timeout_s=2.0)
+        g.activate()
+        g.open()
+        g._set("SET POS 255 SPE 255 FOR 100")
+        g._set("SET GTO 1")
+        assert g.get("OBJ") == 3 and g.get("PRE") == 0  # stale: the open's status
+        assert g.move(0.0) == 2  # the same request again: waits for the echo, then the stop
+        assert g.object_detected()
+        g.close()
+    finally:
+        server.close()
+
+
+def test_activation_resets_a_faulted_gripper_and_names_a_lasting_fault():
+    server = FakeRobotiqServer(sta=3, flt=14)  # active, but an overcurrent fault latched
+    try:
+        g = RobotiqGripper("127.0.0.1", server.port, timeout_s=0.5)
+        g.activate()
+        assert "SET ACT 0" in server.commands and server.flt == 0 and server.sta == 3
+        server.persistent_fault = 13
+        server.flt = 13
+        with pytest.raises(GripperError, match="fault 0x0d: activation fault"):
+            g.activate()
+        g.close()
+    finally:
+        server.close()
+
+
+def test_a_move_before_activation_times_out_with_the_fault_code():
+    server = FakeRobotiqServer()  # powered up, never activated (STA 0)
+    try:
+        g = RobotiqGripper("127.0.0.1", server.port, timeout_s=0.3)
+        with pytest.raises(GripperError, match="within 0.3 s .*fault 0x07: the activation bit"):
+            g.close_jaws()
+        g.close()
+    finally:
+        server.close()
 
 
 def test_gripper_timeouts_and_reconnects(robotiq):
     g = RobotiqGripper("127.0.0.1", robotiq.port, timeout_s=0.3)
     g.activate()
-    robotiq.drop_after = len(robotiq.commands) + 1  # the next command's connection drops
+    robotiq.drop_after = len(robotiq.commands)  # the next command's connection drops
     assert g.close_jaws() == 2  # re-connected once and carried on
     robotiq.delay_s = 0.6
     t0 = time.monotonic()
@@ -140,13 +242,13 @@ def test_gripper_timeouts_and_reconnects(robotiq):
 
 
 # -- the arm with fake ur_rtde interfaces --------------------------------------------------------
-def _arm(tmp_path, robot, gripper_server, **changes):
+def _arm(tmp_path, robot, gripper_server, speed_scale=1.0, **changes):
     cell = load_cell_file(write_cell(tmp_path, **changes))
     gripper = RobotiqGripper("127.0.0.1", gripper_server.port, timeout_s=2.0)
     gripper.activate()
     rtde = rtde_fakes(robot)
     arm = UR5eArm(Workspace(), cell.arm, 0.0, rtde.control, rtde.receive, rtde.dashboard,
-                  gripper, clock=robot.clock, sleep=robot.clock.sleep)
+                  gripper, speed_scale=speed_scale, clock=robot.clock, sleep=robot.clock.sleep)
     return arm, rtde
 
 
@@ -174,7 +276,7 @@ def test_pick_with_an_object_that_slips_after_the_lift(bare, robotiq):
     arm, robot = bare
     held = arm.pick(Pose(0.5, 0.0, 0.02, 0.3))
     assert held.completed and held.object_detected
-    assert robot.tcp[:3] == pytest.approx([0.18, 0.0, 0.35])  # back home
+    assert robot.tcp[:3] == pytest.approx([0.18, 0.0, 0.35], abs=2e-3)  # back home
     robotiq.slip_after_gets = 0  # the next OBJ query (the re-check after lifting) sees it gone
     robotiq.obj = 3
     slipped = arm.pick(Pose(0.5, 0.0, 0.02, 0.3))
@@ -189,7 +291,7 @@ def test_a_protective_stop_mid_push_is_waited_out_unlocked_and_retried(bare):
     assert result.completed
     assert robot.unlocks == 1 and robot.reuploads == 1 and robot.refused_unlocks == 0
     assert max(robot.clock.slept) >= 5.0  # the dashboard refuses an unlock within 5 s
-    assert robot.tcp[:3] == pytest.approx([0.18, 0.0, 0.35])
+    assert robot.tcp[:3] == pytest.approx([0.18, 0.0, 0.35], abs=2e-3)
 
 
 def test_a_stop_storm_faults_the_session(bare):
@@ -208,6 +310,56 @@ def test_an_abort_stops_the_motion(bare):
     assert robot.moves == 0
     arm.home()  # homing clears the abort
     assert robot.moves == 1
+
+
+def test_a_move_that_starts_late_is_waited_for_not_taken_as_ended(tmp_path, robotiq):
+    """ur_rtde: an accepted async move may not have started when its progress is first read;
+    the progress still reads the last move's end (-1 / -2 toggle) until it has."""
+    robot = Robot(plant=None, start_delay_s=0.05)
+    arm, _ = _arm(tmp_path, robot, robotiq)
+    result = arm.pre_push(Pose(0.5, 0.05, 0.01))
+    assert result.completed
+    assert robot.tcp[:3] == pytest.approx([0.5, 0.05, 0.01])
+    assert arm.push(Pose(0.45, 0.05, 0.01)).completed
+    assert robot.tcp[:3] == pytest.approx([0.18, 0.0, 0.35], abs=2e-3)  # home
+
+
+def test_the_force_sensor_is_zeroed_before_every_guarded_descent(tmp_path, robotiq):
+    """A payload bias above the 15 N threshold would end every descent at once."""
+    robot = Robot(plant=None, ft_bias_n=-22.0, obstacle_z_m=0.03)
+    arm, rtde = _arm(tmp_path, robot, robotiq)
+    result = arm.pick(Pose(0.5, 0.0, 0.01))  # a 3 cm object under a 1 cm target
+    assert result.contact and robot.zeroings == 1
+    calls = rtde.control.calls
+    assert calls[calls.index("zeroFtSensor") + 1] == "moveL"  # right before the descent
+    robot.obstacle_z_m = None
+    free = arm.pre_push(Pose(0.5, 0.0, 0.01))
+    assert not free.contact and robot.zeroings == 2
+    assert robot.tcp[:3] == pytest.approx([0.5, 0.0, 0.01])  # it went all the way down
+
+
+def test_home_lifts_straight_up_then_moves_the_joints_home(tmp_path, robotiq):
+    robot = Robot(plant=None)
+    arm, rtde = _arm(tmp_path, robot, robotiq)
+    arm.pre_push(Pose(0.4, -0.1, 0.01, 0.5))
+    rtde.control.calls.clear()
+    result = arm.home()
+    assert result.primitive.value == "home" and result.completed
+    assert rtde.control.calls == ["moveL", "moveJ"]
+    home = load_cell_file(write_cell(tmp_path)).arm.home_joints
+    assert robot.q == pytest.approx(list(home))
+    assert robot.tcp[:3] == pytest.approx(forward_kinematics(home)[:3])
+
+
+def test_the_speed_scale_slows_every_move(tmp_path, robotiq):
+    robot = Robot(plant=None)
+    arm, _ = _arm(tmp_path, robot, robotiq, speed_scale=0.3)
+    arm.pick(Pose(0.5, 0.0, 0.02))
+    cell = load_cell_file(write_cell(tmp_path))
+    allowed = (0.3 * cell.arm.speed_mps, 0.3 * cell.arm.joint_speed_rps)
+    assert robot.speeds and all(min(abs(v - a) for a in allowed) < 1e-9 for v in robot.speeds)
+    with pytest.raises(RobotError, match="speed scale must lie in"):
+        _arm(tmp_path, robot, robotiq, speed_scale=1.5)
 
 
 def test_the_real_ur_rtde_path_fails_fast_where_nothing_listens():
