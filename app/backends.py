@@ -65,9 +65,10 @@ def get_backend(name: str) -> Backend:
     return BACKENDS[name]
 
 
-def backend_options(name: str, cell_file: Path | None) -> dict[str, Any]:
+def backend_options(name: str, cell_file: Path | None, production: bool = False
+                    ) -> dict[str, Any]:
     """The options a new run stores for its backend; a cell file is validated now, before
-    anything connects or moves."""
+    anything connects or moves (`production`: picked objects need somewhere to go)."""
     backend = get_backend(name)
     if not backend.needs_cell_file:
         if cell_file is not None:
@@ -77,7 +78,11 @@ def backend_options(name: str, cell_file: Path | None) -> dict[str, Any]:
         raise RobotError(f"--backend {name} needs --cell cell.toml (see cell.example.toml)")
     from robot.cell_file import load_cell_file
 
-    load_cell_file(cell_file).depth_camera.require_hand_eye()  # a session needs heightmaps
+    loaded = load_cell_file(cell_file)
+    loaded.depth_camera.require_hand_eye()  # a session needs heightmaps
+    if production and loaded.arm.drop_pose is None:
+        raise RobotError(f"{cell_file}: [robot] drop_pose is missing: `run` needs a UR pose "
+                         "above the output tray for the picked objects")
     return {"cell_file": str(Path(cell_file).resolve())}
 
 

@@ -55,30 +55,35 @@ def tasks() -> None:
 class _TerminalView:
     """Progress bars and session messages in the terminal: one more bus subscriber."""
 
-    def __init__(self, totals: dict[str, int], task: str) -> None:
+    def __init__(self, totals: dict[str, int | None], task: str) -> None:
         columns = (TextColumn("[bold]{task.description}"), BarColumn(),
-                   TextColumn("{task.completed}/{task.total} steps"),
+                   TextColumn("{task.completed}/{task.fields[shown_total]} {task.fields[unit]}"),
                    TextColumn("success {task.fields[success]:.2f}"),
                    TextColumn("eps {task.fields[eps]:.2f}"),
                    TextColumn("V {task.fields[value]:.2f}"),
                    TimeElapsedColumn(), TimeRemainingColumn())
         self.progress = Progress(*columns, console=out, transient=False)
-        self.bars = {stage: self.progress.add_task(f"{task} {stage}", total=total, success=0.0,
-                                                   eps=1.0, value=0.0)
-                     for stage, total in totals.items()}
+        self.bars = {stage: self.progress.add_task(
+            f"{task} {stage}", total=total, success=0.0, eps=1.0, value=0.0,
+            shown_total="-" if total is None else total,
+            unit="steps" if stage in ("main", "support") else "episodes")
+            for stage, total in totals.items()}
         self.progress.start()
 
     def __call__(self, event) -> None:
         from app.events import StepEvent
 
         if isinstance(event, StepEvent):
-            self.progress.update(self.bars[event.stage], completed=event.step,
+            by_episode = event.stage not in ("main", "support")  # eval, run: episodes
+            self.progress.update(self.bars[event.stage],
+                                 completed=event.episode if by_episode else event.step,
                                  success=event.rolling_success, eps=event.epsilon,
                                  value=event.main_value)
         elif event.kind in ("prompt", "fault", "operator", "info") or event.state is not None:
             style = {"fault": "red", "prompt": "yellow", "info": "yellow"}.get(event.kind, "dim")
             state = f"[{event.state.value}] " if event.state is not None else ""
-            self.progress.console.print(f"[{style}]{state}{event.text}[/]", highlight=False)
+            self.progress.console.print(f"[{style}]{escape(state + event.text)}[/]",
+                                        highlight=False)
 
     def close(self) -> None:
         self.progress.stop()
@@ -280,7 +285,8 @@ def train(
 
             sigma_now = next((t.selector.sigma for t in trainers
                               if isinstance(t, SupportTrainer)), config.selector_sigma(spec.sigma))
-            view = Console(session.send, spec.name, sigma_now, host=host, port=port)
+            view = Console(session.send, spec.name, sigma_now, host=host, port=port,
+                           speed_scale=cell.speed_scale)
             bus.subscribe(view, "console", maxsize=256)
             closers.append(view.close)
             out.print(f"console: {view.url}" + ("" if view.port == port else
@@ -311,6 +317,85 @@ def train(
         cell.close()
 
 
+def _cell_options(config: RunConfig, backend: Optional[str], cell: Optional[Path],
+                  production: bool = False) -> tuple[str, dict]:
+    """The backend a trained policy runs on now (default: the one it was trained on) and
+    its options: a real cell's file may be given anew (a policy trained in the sim)."""
+    name = backend or config.backend
+    if name == config.backend and cell is None:
+        cell = config.backend_options.get("cell_file")
+        if cell is None:
+            return name, dict(config.backend_options)
+    return name, backend_options(name, None if cell is None else Path(cell), production)
+
+
+def _session_wiring(cell, stages, spec, sigma: float, console: bool, operator: Optional[str],
+                    backend: str, host: str, port: int, record_to: Optional[Path],
+                    run_name: str, totals: dict[str, Optional[int]]):
+    """A Session over `stages` with the console, the recording and the terminal subscribed;
+    returns (session, bus, closers)."""
+    from app.events import EventBus
+    from app.session import Session, SessionOptions
+
+    operator = operator or get_backend(backend).operator
+    if operator not in ("auto", "console"):
+        raise RunError(f"unknown operator {operator!r}; choose auto or console")
+    if operator == "console" and not console:
+        raise RunError(f"--backend {backend} needs the console to answer reset prompts (drop "
+                       "--no-console, or pass --operator auto)")
+    bus, closers = EventBus(), []
+    session = Session(cell, stages, bus, SessionOptions(operator=operator, interactive=console))
+    try:
+        if record_to is not None:
+            from app.recording import Recorder, next_recording_path
+
+            recorder = Recorder(next_recording_path(record_to), run_name, spec.name)
+            bus.subscribe(recorder, "recorder")
+            closers.append(recorder.close)
+            out.print(f"recording: {recorder.path}", highlight=False)
+        if console:
+            from console.server import Console
+
+            view = Console(session.send, spec.name, sigma, host=host, port=port,
+                           speed_scale=cell.speed_scale)
+            bus.subscribe(view, "console", maxsize=256)
+            closers.append(view.close)
+            out.print(f"console: {view.url}", highlight=False)
+        terminal = _TerminalView(totals, spec.name)
+        bus.subscribe(terminal, "terminal", maxsize=256)
+        closers.insert(0, terminal.close)
+    except BaseException:
+        bus.close()
+        for close in closers:
+            close()
+        raise
+    return session, bus, closers
+
+
+def _run_session(session, bus, closers) -> None:
+    import signal
+
+    from app.session import send_stop_on_interrupt
+
+    previous = send_stop_on_interrupt(session, lambda m: out.print(f"[yellow]{escape(m)}[/]"))
+    try:
+        session.run()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        bus.close()
+        for close in closers:
+            close()
+
+
+def _write_json(run_path: Path, stem: str, summary: dict) -> Path:
+    path, n = run_path / f"{stem}.json", 1
+    while path.exists():  # an earlier evaluation is never overwritten
+        n += 1
+        path = run_path / f"{stem}-{n}.json"
+    path.write_text(json.dumps(summary, indent=1) + "\n")
+    return path
+
+
 @cli.command("eval")
 def evaluate_cmd(
     run_dir: Path = typer.Argument(..., help="a run directory made by `train`"),
@@ -326,10 +411,21 @@ def evaluate_cmd(
         "their even mix"),
     sigma: Optional[float] = typer.Option(None, help="the selector's threshold (default: "
                                           "the run's, else the task's)"),
+    backend: Optional[str] = typer.Option(None, help="where to evaluate (default: where the "
+                                          f"run trained): {', '.join(BACKENDS)}"),
+    cell: Optional[Path] = typer.Option(None, help="the real cell's file (--backend ur5e)"),
+    console: Optional[bool] = typer.Option(None, "--console/--no-console", help="the viser "
+                                           "console (default: on a real cell)"),
+    operator: Optional[str] = typer.Option(None, help="who sets up scenes: auto | console"),
+    host: str = typer.Option("127.0.0.1", help="console address"),
+    port: int = typer.Option(8080, help="console port"),
+    speed_scale: float = typer.Option(1.0, help="real cell: fraction of the move speeds"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
-    """Declutter rate of M-Equi (main only) and, once trained, M-S-Equi (main + support)."""
-    from app.evaluate import action_cap, evaluate, evaluate_split
+    """Declutter rate of M-Equi (main only) and, once trained, M-S-Equi (main + support),
+    in the sim or on the real cell; the results go to RUN_DIR/eval-*.json."""
+    from app.evaluate import EvalResult, action_cap, evaluate, evaluate_split
+    from app.policy_stages import EvalStage
 
     _check_sigma(sigma)
     if placement is not None and placement not in (*PLACEMENTS, "split"):
@@ -338,6 +434,11 @@ def evaluate_cmd(
     run = RunDir.open(run_dir)
     config = run.config()
     spec = get_task(config.task)
+    name, options = _cell_options(config, backend, cell)
+    real = get_backend(name).needs_cell_file
+    if real and placement is not None:
+        raise RunError("--placement is for the sim: on a real cell the operator sets the "
+                       "scenes up")
     sigma = config.selector_sigma(spec.sigma) if sigma is None else sigma
     main_agent, main_step = _load_agent(run.main_policy_run(config), "main", config.agent,
                                         config.seed)
@@ -345,23 +446,22 @@ def evaluate_cmd(
     if run.checkpoint_files("support"):
         support, support_step = _load_agent(run, "support", config.support_agent, config.seed)
     _torch_one_thread()
-    options = dict(config.backend_options)
     if placement is not None and placement != "split":
         options["placement"] = placement
-    if spec.eval_objects != "train":
+    if spec.eval_objects != "train" and not real:
         options["objects"] = spec.eval_objects
     scene_seed = config.seed + 10_000 if seed is None else seed
     cap = config.support_episode_cap(spec.max_support_episodes)
     max_actions = action_cap(cap, config.max_pre_attempts) if max_actions is None else max_actions
-    summary = {"run_dir": str(run.path), "task": spec.name, "episodes": episodes,
-               "placement": placement or "any", "max_actions": max_actions, "sigma": sigma,
-               "max_support_episodes": cap,
-               "main_checkpoint_step": main_step}
+    summary = {"run_dir": str(run.path), "task": spec.name, "backend": name,
+               "episodes": episodes, "placement": placement or "any",
+               "max_actions": max_actions, "sigma": sigma, "max_support_episodes": cap,
+               "seed": scene_seed, "main_checkpoint_step": main_step}
     agents = {"M-Equi": None} | ({"M-S-Equi": support} if support is not None else {})
 
     def cell_for(kind: str | None):
         chosen = options if kind is None else options | {"placement": kind}
-        return make_cell(config.backend, Workspace(), spec, scene_seed, chosen)
+        return make_cell(name, Workspace(), spec, scene_seed, chosen, speed_scale)
 
     def described(result) -> dict:
         lo, hi = result.wilson()
@@ -369,38 +469,133 @@ def evaluate_cmd(
                 "episodes": result.episodes,
                 "support_actions_per_episode": result.support_actions / result.episodes}
 
-    for name, sup in agents.items():
-        # the same scenes for both: the cell is rebuilt from the same seed
-        settings = dict(max_actions=max_actions, seed=scene_seed, max_support_episodes=cap,
-                        sigma=sigma)
-        if placement == "split":
-            split = evaluate_split(spec, cell_for, main_agent, sup, episodes, **settings)
-            summary[name] = described(split) | {
-                "by_placement": {p: described(r) for p, r in split.parts.items()}}
-            continue
-        cell = cell_for(None)
+    settings = dict(max_actions=max_actions, seed=scene_seed, max_support_episodes=cap,
+                    sigma=sigma, max_pre_attempts=config.max_pre_attempts)
+    if real or console:  # a session: the operator's prompts, the console, stop and faults
+        the_cell = cell_for(None)
         try:
-            result = evaluate(spec, cell, main_agent, sup, episodes, **settings)
+            stages = [EvalStage(method, episodes, max_actions, task=spec, cell=the_cell,
+                                main=main_agent, support=sup, sigma=sigma,
+                                max_support_episodes=cap,
+                                max_pre_attempts=config.max_pre_attempts, seed=scene_seed)
+                      for method, sup in agents.items()]
+            wiring = _session_wiring(the_cell, stages, spec, sigma, console is not False,
+                                     operator, name, host, port, None, run.path.name,
+                                     {stage.stage: episodes for stage in stages})
+            _run_session(*wiring)
         finally:
-            cell.close()
-        summary[name] = described(result)
+            the_cell.close()
+        for stage in stages:
+            if stage.result is None:
+                raise RunError(f"evaluation stopped before {stage.name} finished; nothing "
+                               "written")
+            summary[stage.name] = described(stage.result)
+    else:
+        for method, sup in agents.items():
+            # the same scenes for both: the cell is rebuilt from the same seed
+            with out.status(f"evaluating {method} on {episodes} scenes", spinner="dots"):
+                if placement == "split":
+                    split = evaluate_split(spec, cell_for, main_agent, sup, episodes, **settings)
+                    summary[method] = described(split) | {
+                        "by_placement": {p: described(r) for p, r in split.parts.items()}}
+                    continue
+                the_cell = cell_for(None)
+                try:
+                    result: EvalResult = evaluate(spec, the_cell, main_agent, sup, episodes,
+                                                  **settings)
+                finally:
+                    the_cell.close()
+            summary[method] = described(result)
     if support is not None:
         summary["support_checkpoint_step"] = support_step
         base = summary["M-Equi"]["declutter_rate"]
         summary["ratio"] = summary["M-S-Equi"]["declutter_rate"] / base if base else None
+    stem = ("eval" if name == "sim" else f"eval-{name}") + f"-{placement or 'any'}-{scene_seed}"
+    written = _write_json(run.path, stem, summary)
     if as_json:
         print(json.dumps(summary))
         return
-    for name in agents:
-        r = summary[name]
+    for method in agents:
+        r = summary[method]
         parts = r.get("by_placement", {})
         count = "an even mix" if parts else f"{r['successes']}/{episodes}"
-        out.print(f"{spec.name} {name:8s}: declutter {count} = {r['declutter_rate']:.2f} "
+        out.print(f"{spec.name} {method:8s}: declutter {count} = {r['declutter_rate']:.2f} "
                   f"(95 % CI {r['ci95'][0]:.2f}-{r['ci95'][1]:.2f}), "
                   f"{r['support_actions_per_episode']:.1f} supporting actions per episode"
                   + "".join(f"; {p} {q['successes']}/{q['episodes']} = "
                             f"{q['declutter_rate']:.2f}" for p, q in parts.items()),
                   highlight=False)
+    out.print(f"results: {written}", highlight=False, soft_wrap=True)
+
+
+@cli.command("run")
+def run_cmd(
+    task: str = typer.Argument(..., help=f"one of: {', '.join(TASKS)}"),
+    policies: Path = typer.Option(..., help="the run directory whose trained policies pick"),
+    backend: Optional[str] = typer.Option(None, help="default: where the policies trained"),
+    cell: Optional[Path] = typer.Option(None, help="the real cell's file (--backend ur5e)"),
+    episodes: Optional[int] = typer.Option(None, min=1, help="stop after this many picks "
+                                           "attempted (default: until stopped)"),
+    sigma: Optional[float] = typer.Option(None, help="the selector's threshold (default: "
+                                          "the run's, else the task's)"),
+    seed: int = typer.Option(0, help="seeds the sim's scenes and the put-backs"),
+    console: bool = typer.Option(True, "--console/--no-console", help="the viser console"),
+    operator: Optional[str] = typer.Option(None, help="who refills the bin: auto (the sim's "
+                                           "automatic operator) | console (a person)"),
+    host: str = typer.Option("127.0.0.1", help="console address"),
+    port: int = typer.Option(8080, help="console port"),
+    record: bool = typer.Option(True, "--record/--no-record", help="OUT/session.rrd"),
+    out_dir: Optional[Path] = typer.Option(None, "--out", help="default: "
+                                           "POLICIES/production-DATE"),
+    speed_scale: float = typer.Option(1.0, help="real cell: fraction of the move speeds"),
+) -> None:
+    """Production picking: the trained main and supporting policies act greedily with the
+    selector, nothing learns, until stopped; picks, picks per hour and supporting actions per
+    pick in the terminal and the console; a summary in OUT/production.json."""
+    from app.events import SessionEvent
+    from app.policy_stages import ProductionStage
+
+    spec = get_task(task)
+    _check_sigma(sigma)
+    run = RunDir.open(policies)
+    config = run.config()
+    source = get_task(config.task)
+    if (source.main, source.support) != (spec.main, spec.support):
+        raise RunError(f"{policies} holds {source.name} policies, not {spec.name}'s")
+    if not run.checkpoint_files("support"):
+        raise RunError(f"{policies} has no supporting policy yet; train it first (or `eval` "
+                       "the main policy alone)")
+    name, options = _cell_options(config, backend, cell, production=True)
+    target = out_dir or run.path / f"production-{time.strftime('%Y%m%d-%H%M%S')}"
+    RunDir.check_new(target)
+    sigma = config.selector_sigma(spec.sigma) if sigma is None else sigma
+    main_agent, _ = _load_agent(run.main_policy_run(config), "main", config.agent, config.seed)
+    support, _ = _load_agent(run, "support", config.support_agent, config.seed)
+    _torch_one_thread()
+    the_cell = make_cell(name, Workspace(), spec, seed, options, speed_scale)
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+        reports: list = []
+        stage = ProductionStage(max_episodes=episodes, report=lambda t: reports.append(t),
+                                task=spec, cell=the_cell, main=main_agent, support=support,
+                                sigma=sigma,
+                                max_support_episodes=config.support_episode_cap(
+                                    spec.max_support_episodes),
+                                max_pre_attempts=config.max_pre_attempts, seed=seed)
+        session, bus, closers = _session_wiring(
+            the_cell, [stage], spec, sigma, console, operator, name, host, port,
+            target if record else None, target.name, {"run": episodes})
+        stage.report = lambda text: bus.publish(SessionEvent("info", text, stage.step_count))
+        out.print(f"picking with {policies}" + (f" at {speed_scale:.0%} speed"
+                                               if speed_scale != 1.0 else ""), highlight=False)
+        _run_session(session, bus, closers)
+    finally:
+        the_cell.close()
+    summary = {"task": spec.name, "policies": str(run.path), "backend": name,
+               "sigma": sigma} | stage.summary()
+    (target / "production.json").write_text(json.dumps(summary, indent=1) + "\n")
+    out.print(f"{stage.describe()}; summary: {target / 'production.json'}", highlight=False,
+              soft_wrap=True)
 
 
 @cli.command("calibrate-sigma")

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.acting import Observation, act, observe
+from app.acting import Observation, Step, act, observe
 from app.resets import place_held
 from app.success import pick_succeeded
 from app.tasks import TaskSpec
@@ -85,21 +85,42 @@ class SplitResult:
         return (sum(b[0] for b in bounds) / len(bounds), sum(b[1] for b in bounds) / len(bounds))
 
 
+OnAct = Callable[[str, Step, float], None]  # (policy, the primitive it ran, V^M before)
+
+
+@dataclass(frozen=True)
+class EpisodeOutcome:
+    success: bool
+    actions: int  # primitives, the main pick included
+    support_actions: int
+    held_z_m: float | None = None  # keep_held: the grasp height of what the gripper holds
+
+    def __iter__(self):  # (success, actions, support_actions), as callers unpack it
+        return iter((self.success, self.actions, self.support_actions))
+
+
 def run_episode(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | None,
                 selector: ThresholdSelector, max_actions: int, rng: np.random.Generator,
-                max_pre_attempts: int = 3) -> tuple[bool, int, int]:
-    """(target picked, primitives used, of which supporting). `max_actions` caps the
-    supporting primitives plus the main pick (a pre-primitive may be retried)."""
+                max_pre_attempts: int = 3, on_act: OnAct | None = None,
+                keep_held: bool = False) -> EpisodeOutcome:
+    """One greedy task episode: supporting episodes while V^M < sigma, then the main pick.
+    `max_actions` caps the supporting primitives plus the main pick (a pre-primitive may be
+    retried). `on_act` sees every primitive; with `keep_held` a picked object stays in the
+    gripper (production delivers it), else it is put back before the next scene."""
     obs = observe(cell)
     support_actions = support_episodes = 0
     guard = RepeatGuard(cell.workspace.resolution_m)
-    while support is not None and support_actions < max_actions - 1 \
-            and selector.choose(main.value(obs.scene, 0), support_episodes) == "support":
+    while support is not None and support_actions < max_actions - 1:
+        v = main.value(obs.scene, 0)
+        if selector.choose(v, support_episodes) != "support":
+            break
         support_episodes += 1
         attempts = 0
         while support_actions < max_actions - 1:
             step = act(support, task.support, obs, cell, cell.support_arm, 0.0, guard=guard)
             support_actions += 1
+            if on_act is not None:
+                on_act("support", step, v)
             obs = step.after
             attempts += int(obs.flag == 0)
             if step.ends_sequence or (obs.flag == 0 and attempts >= max_pre_attempts):
@@ -110,11 +131,16 @@ def run_episode(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | 
             else:
                 cell.support_arm.home()
             obs = observe(cell)
+    v = main.value(obs.scene, 0) if on_act is not None else float("nan")
     step = act(main, task.main, obs, cell, cell.main_arm, 0.0)
     success = pick_succeeded(task.success, step.result, cell)
-    if step.after.held_z_m is not None:  # put down what was picked before the next scene
-        place_held(task, cell, rng, step.after.held_z_m)
-    return success, support_actions + 1, support_actions
+    if on_act is not None:
+        on_act("main", step, v)
+    held_z_m = step.after.held_z_m
+    if held_z_m is not None and not keep_held:  # put down what was picked before the next scene
+        place_held(task, cell, rng, held_z_m)
+        held_z_m = None
+    return EpisodeOutcome(success, support_actions + 1, support_actions, held_z_m)
 
 
 def action_cap(max_support_episodes: int, max_pre_attempts: int = 3) -> int:
@@ -126,10 +152,12 @@ def action_cap(max_support_episodes: int, max_pre_attempts: int = 3) -> int:
 def evaluate(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | None,
              episodes: int, max_actions: int | None = None, seed: int = 0,
              on_episode=None, max_support_episodes: int | None = None,
-             sigma: float | None = None) -> EvalResult:
+             sigma: float | None = None, fresh_scene: Callable[[int], None] | None = None,
+             on_act: OnAct | None = None, max_pre_attempts: int = 3) -> EvalResult:
     """`sigma` and `max_support_episodes` None: the task's; `max_actions` None: room for
     every supporting episode (action_cap). The main policy acts frozen (ASRAgent.frozen),
-    alone and with the supporting one."""
+    alone and with the supporting one. `fresh_scene(i)` sets up episode i's scene (default:
+    the cell's own request, which the mock answers from its seeded generator)."""
     main = main.frozen()
     cap = task.max_support_episodes if max_support_episodes is None else max_support_episodes
     max_actions = action_cap(cap) if max_actions is None else max_actions
@@ -137,8 +165,12 @@ def evaluate(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | Non
     rng = np.random.default_rng(seed)
     successes = support_actions = actions = 0
     for i in range(episodes):
-        cell.request_scene(f"evaluation episode {i + 1}: set up a {task.name} scene")
-        ok, n, k = run_episode(task, cell, main, support, selector, max_actions, rng)
+        if fresh_scene is None:
+            cell.request_scene(f"evaluation episode {i + 1}: set up a {task.name} scene")
+        else:
+            fresh_scene(i)
+        ok, n, k = run_episode(task, cell, main, support, selector, max_actions, rng,
+                               max_pre_attempts, on_act)
         successes += ok
         actions += n
         support_actions += k

@@ -68,9 +68,11 @@ _BEEP = base64.b64encode(beep_wav()).decode()
 class Console:
     def __init__(self, send: Callable[[Command], None], task: str, sigma: float,
                  host: str = "127.0.0.1", port: int = 8080, max_hz: float = 10.0,
-                 pixels: int = 128, height_m: float = 0.2, cell_m: float = 0.4 / 128) -> None:
+                 pixels: int = 128, height_m: float = 0.2, cell_m: float = 0.4 / 128,
+                 speed_scale: float = 1.0) -> None:
         self.send = send
         self.task = task
+        self.speed_scale = speed_scale
         self.max_hz = max_hz
         self.height_m = height_m
         self.cell_m = cell_m
@@ -215,6 +217,8 @@ class Console:
 
     def _status_text(self, e: StepEvent | None, note: str = "") -> str:
         head = f"### symrl-robot · {self.task}\n**state: {self.state.value}**"
+        if self.speed_scale != 1.0:
+            head += f" · arm at **{self.speed_scale:.0%} speed**"
         if e is not None:
             head += (f" · stage {e.stage} · step {e.step} · episode {e.episode} · "
                      f"{e.policy} acted ({e.primitive})")

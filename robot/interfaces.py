@@ -123,6 +123,7 @@ class Cell(ABC):
     side_camera: SideCamera
     colour_thresholds = None  # the target's colour (cell file); None: the default filter
     speed_scale = 1.0  # the arm's moves at this fraction of their configured speeds
+    rebuilds_scenes = False  # True: request_scene makes the scene itself (the mock's operator)
 
     def deliver_held(self) -> None:
         """Put the object the gripper holds (at home, after a pick) into the output tray."""

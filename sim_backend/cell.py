@@ -180,6 +180,8 @@ class SimArm(Arm):
 class SimCell(Cell):
     """The mock cell. `request_scene` is its automatic operator: it rebuilds the scene."""
 
+    rebuilds_scenes = True  # a scene request draws a fresh scene from the seeded generator
+
     def __init__(self, workspace: Workspace, config: SimConfig = SimConfig()) -> None:
         if config.scene not in scenes.SCENES:
             raise RobotError(f"unknown sim scene {config.scene!r}; "

@@ -212,14 +212,14 @@ def test_an_evaluation_episode_is_decided_by_the_main_policy_s_one_pick(workspac
         rng = np.random.default_rng(0)
         selector = ThresholdSelector(task.sigma)
         miss = Scripted([empty, on_target], lambda hm: 0.9)
-        assert run_episode(task, cell, miss, None, selector, 13, rng) == (False, 1, 0)
+        assert tuple(run_episode(task, cell, miss, None, selector, 13, rng)) == (False, 1, 0)
         assert len(miss.actions) == 1  # no second pick
         hit = Scripted([on_target], lambda hm: 0.9)
-        assert run_episode(task, cell, hit, None, selector, 13, rng) == (True, 1, 0)
+        assert tuple(run_episode(task, cell, hit, None, selector, 13, rng)) == (True, 1, 0)
         assert not cell.gripper.object_detected()  # what was picked is put down again
         unsure = Scripted([empty], lambda hm: 0.1)
         pushes = Scripted([(_pixel(workspace, 0.5 + 0.17, 0.17), 0)] * 6)  # pre-push -> push
-        assert run_episode(task, cell, unsure, pushes, selector, 13, rng) == (False, 7, 6)
+        assert tuple(run_episode(task, cell, unsure, pushes, selector, 13, rng)) == (False, 7, 6)
         assert pushes.seen_flags == [0, 1] * 3 and unsure.seen_flags == [0]
     finally:
         cell.close()

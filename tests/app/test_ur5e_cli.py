@@ -3,6 +3,7 @@ with the PyBullet cell as the plant behind them, `check`, `calibrate hand-eye`,
 `calibrate colour`, and bad cell files refused before anything connects."""
 
 import csv
+import json
 import sys
 
 import cv2
@@ -235,3 +236,48 @@ def test_a_refused_real_cell_start_leaves_no_run_directory(tmp_path, monkeypatch
         assert not (tmp_path / "r").exists()
     finally:
         server.close()
+
+
+def test_eval_and_run_a_trained_policy_on_the_ur5e_backend(plant_cell, tmp_path, capsys):
+    """A policy trained in the sim, evaluated and put to work on the (fake) real cell."""
+    cell, plant, robot, server, zivid = plant_cell
+    run = tmp_path / "trained"
+    assert main(["train", "block-pick", "--steps", "3", "--support-steps", "2", "--no-console",
+                 "--no-record", "--run-dir", str(run)]) == 0
+    capsys.readouterr()
+    assert main(["eval", str(run), "--backend", "ur5e", "--cell", str(cell), "--episodes", "2",
+                 "--no-console", "--operator", "auto", "--seed", "5"]) == 0, \
+        capsys.readouterr().err
+    written = json.loads((run / "eval-ur5e-any-5.json").read_text())
+    assert written["backend"] == "ur5e" and written["M-S-Equi"]["episodes"] == 2
+    assert len(written["M-Equi"]["ci95"]) == 2 and "results:" in capsys.readouterr().out
+    # production needs somewhere for the picks to go: refused in one line, nothing moved
+    moves = robot.moves
+    assert main(["run", "block-pick", "--policies", str(run), "--backend", "ur5e", "--cell",
+                 str(cell), "--episodes", "2", "--no-console", "--operator", "auto"]) == 1
+    assert "drop_pose is missing" in capsys.readouterr().err and robot.moves == moves
+    with_drop = write_cell(tmp_path, **{"gripper.host": '"127.0.0.1"', "gripper.port": server.port,
+                                        "side_camera.device": f'"{tmp_path}/side_%d.png"',
+                                        "robot.drop_pose": "[0.3, -0.3, 0.3, 3.14159, 0.0, 0.0]"})
+    out_dir = tmp_path / "production"
+    assert main(["run", "block-pick", "--policies", str(run), "--backend", "ur5e", "--cell",
+                 str(with_drop), "--episodes", "2", "--no-console", "--operator", "auto",
+                 "--out", str(out_dir)]) == 0, capsys.readouterr().err
+    summary = json.loads((out_dir / "production.json").read_text())
+    assert summary["attempts"] == 2 and summary["backend"] == "ur5e"
+    assert (out_dir / "session.rrd").is_file() and "picks/h" in capsys.readouterr().out
+
+
+def test_run_on_the_sim_reports_picks_per_hour(tmp_path, capsys):
+    run = tmp_path / "trained"
+    assert main(["train", "block-push", "--steps", "3", "--support-steps", "2", "--no-console",
+                 "--no-record", "--run-dir", str(run)]) == 0
+    capsys.readouterr()
+    assert main(["run", "block-push", "--policies", str(run), "--episodes", "3",
+                 "--no-console", "--no-record", "--out", str(tmp_path / "p")]) == 0
+    out = capsys.readouterr().out
+    assert "picks/h" in out and "supporting actions per pick" in out
+    summary = json.loads((tmp_path / "p" / "production.json").read_text())
+    assert summary["attempts"] == 3 and summary["picks_per_hour"] >= 0
+    assert main(["run", "block-pick", "--policies", str(run), "--no-console"]) == 1
+    assert "holds block-push policies" in capsys.readouterr().err

@@ -438,3 +438,13 @@ def test_side_camera_through_opencv_and_the_cell_colour(tmp_path):
     with pytest.raises(CameraError, match="did not open"):
         OpenCVSideCamera(load_cell_file(write_cell(
             tmp_path, **{"side_camera.device": '"/nonexistent/cam%d.png"'})).side_camera)
+
+
+def test_the_console_shows_a_reduced_speed():
+    from console.server import Console
+
+    console = Console(lambda command: None, "block-push", 0.5, port=8797, speed_scale=0.3)
+    try:
+        assert "arm at **30% speed**" in console._status_text(None)
+    finally:
+        console.close()
