@@ -207,7 +207,8 @@ def train(
                                 "(same step counter, every stored transition)"),
     console: bool = typer.Option(True, "--console/--no-console", help="the viser console"),
     host: str = typer.Option("127.0.0.1", help="console address (127.0.0.1: this machine)"),
-    port: int = typer.Option(8080, help="console port (the next free one if taken)"),
+    port: int = typer.Option(8080, min=1, max=65535,
+                            help="console port (the next free one if taken)"),
     record: bool = typer.Option(True, "--record/--no-record", help="RUN_DIR/session.rrd"),
     operator: Optional[str] = typer.Option(
         None, help="who answers reset prompts: auto (the sim's automatic operator) | console "
@@ -418,7 +419,7 @@ def evaluate_cmd(
                                            "console (default: on a real cell)"),
     operator: Optional[str] = typer.Option(None, help="who sets up scenes: auto | console"),
     host: str = typer.Option("127.0.0.1", help="console address"),
-    port: int = typer.Option(8080, help="console port"),
+    port: int = typer.Option(8080, min=1, max=65535, help="console port"),
     speed_scale: float = typer.Option(1.0, help="real cell: fraction of the move speeds"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
@@ -543,7 +544,7 @@ def run_cmd(
     operator: Optional[str] = typer.Option(None, help="who refills the bin: auto (the sim's "
                                            "automatic operator) | console (a person)"),
     host: str = typer.Option("127.0.0.1", help="console address"),
-    port: int = typer.Option(8080, help="console port"),
+    port: int = typer.Option(8080, min=1, max=65535, help="console port"),
     record: bool = typer.Option(True, "--record/--no-record", help="OUT/session.rrd"),
     out_dir: Optional[Path] = typer.Option(None, "--out", help="default: "
                                            "POLICIES/production-DATE"),

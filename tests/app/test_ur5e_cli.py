@@ -20,10 +20,9 @@ from robot.types import RobotError
 from tests.robot.test_ur5e_backend import HAND_EYE, REPO, write_cell
 
 
-@pytest.fixture
-def plant_cell(tmp_path, monkeypatch):
-    """A cell file whose devices are fakes over one PyBullet plant."""
-    plant = make_cell("sim", Workspace(), get_task("block-pick"), 2)
+def _fakes_over_a_plant(monkeypatch, seed: int):
+    """Fake ur_rtde, Robotiq and Zivid over one PyBullet plant, in place of the real ones."""
+    plant = make_cell("sim", Workspace(), get_task("block-pick"), seed)
     robot = Robot(plant=plant, clock=WallClock(), time_scale=200.0)
     server = FakeRobotiqServer(plant=plant, latency_s=0.01, stroke_s=0.03)
     zivid = fake_zivid_module(lambda: plant_cloud_mm(plant, HAND_EYE, 0.0))
@@ -31,6 +30,13 @@ def plant_cell(tmp_path, monkeypatch):
     monkeypatch.setattr("robot.ur5e.cell.CONNECT_RTDE", lambda ip: rtde_fakes(robot))
     monkeypatch.setattr("robot.ur5e.cell.UR5eCell.request_scene",
                         lambda self, instruction: plant.request_scene(instruction))
+    return plant, robot, server, zivid
+
+
+@pytest.fixture
+def plant_cell(tmp_path, monkeypatch):
+    """A cell file whose devices are fakes over one PyBullet plant."""
+    plant, robot, server, zivid = _fakes_over_a_plant(monkeypatch, 2)
     frame = np.zeros((48, 64, 3), np.uint8)
     for i in range(200):
         cv2.imwrite(str(tmp_path / f"side_{i}.png"), frame)
@@ -153,14 +159,7 @@ def test_commissioning_walkthrough_from_a_cell_file_without_hand_eye(tmp_path, m
                                                                      capsys):
     """The README's steps, in order, against the fakes: check (hand-eye missing), a session
     refused until calibrated, calibrate hand-eye, calibrate colour, check --motion, train."""
-    plant = make_cell("sim", Workspace(), get_task("block-pick"), 5)
-    robot = Robot(plant=plant, clock=WallClock(), time_scale=200.0)
-    server = FakeRobotiqServer(plant=plant, latency_s=0.01, stroke_s=0.03)
-    zivid = fake_zivid_module(lambda: plant_cloud_mm(plant, HAND_EYE, 0.0))
-    monkeypatch.setitem(sys.modules, "zivid", zivid)
-    monkeypatch.setattr("robot.ur5e.cell.CONNECT_RTDE", lambda ip: rtde_fakes(robot))
-    monkeypatch.setattr("robot.ur5e.cell.UR5eCell.request_scene",
-                        lambda self, instruction: plant.request_scene(instruction))
+    plant, robot, server, zivid = _fakes_over_a_plant(monkeypatch, 5)
     red = np.zeros((48, 64, 3), np.uint8)
     red[...] = (30, 30, 200)  # BGR: the red target held up to the side camera
     for i in range(400):
