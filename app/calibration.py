@@ -28,6 +28,13 @@ class SigmaProposal:
     false_positive_rate: float  # of failures at or above sigma
 
 
+MIN_SEPARATION = 0.2  # Youden's J below this: V^M says next to nothing about a pick
+
+
+class NotSeparating(ValueError):
+    """V^M does not tell good picks from bad ones: a threshold on it would be noise."""
+
+
 def propose_sigma(values: np.ndarray, successes: np.ndarray) -> SigmaProposal:
     values, successes = np.asarray(values, float), np.asarray(successes, bool)
     if successes.all() or not successes.any():
@@ -45,13 +52,18 @@ def propose_sigma(values: np.ndarray, successes: np.ndarray) -> SigmaProposal:
     # Q1 is a regression onto 0/1 rewards, so V^M can leave [0, 1]; the selector's sigma may not
     sigma = min(max(sigma, SIGMA_RANGE[0]), SIGMA_RANGE[1])
     grid = min(SIGMA_GRID, key=lambda g: abs(g - sigma))
-    return SigmaProposal(values, successes, sigma, grid,
-                         float((values[successes] >= sigma).mean()),
-                         float((values[~successes] >= sigma).mean()))
+    tpr = float((values[successes] >= sigma).mean())
+    fpr = float((values[~successes] >= sigma).mean())
+    if best_j < MIN_SEPARATION:
+        raise NotSeparating(f"the main policy's V^M does not separate successful from failed "
+                            f"picks (at best {max(best_j, 0):.0%} more of the successes than of "
+                            "the failures lie above any threshold): no sigma is proposed; "
+                            "train the main policy longer, then calibrate again")
+    return SigmaProposal(values, successes, sigma, grid, tpr, fpr)
 
 
 def rollout_values(task: TaskSpec, cell: Cell, main: ASRAgent, episodes: int,
-                   seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+                   seed: int = 0, on_episode=None) -> tuple[np.ndarray, np.ndarray]:
     """V^M(s) and the outcome of one greedy pick on each of `episodes` fresh scenes, the main
     policy frozen as stage 2 will use it."""
     main = main.frozen()
@@ -65,6 +77,8 @@ def rollout_values(task: TaskSpec, cell: Cell, main: ASRAgent, episodes: int,
         successes.append(pick_succeeded(task.success, step.result, cell))
         if step.after.held_z_m is not None:
             place_held(task, cell, rng, step.after.held_z_m)
+        if on_episode is not None:
+            on_episode(i + 1)
     return np.array(values), np.array(successes)
 
 

@@ -18,6 +18,8 @@ from rich.table import Table
 
 from app.backends import BACKENDS, backend_options, get_backend, make_cell
 from app.journal import JournalError
+from app.provenance import RunLock, start_session, stop_session
+from console.access import ConsoleError
 from app.runs import STAGES, SUPPORT_REWARDS, RunConfig, RunDir, RunError, sigma_error, valid_sigma
 from app.tasks import TASKS, TaskError, agent_config, get_task, support_agent_config
 from learning.agent import AgentConfig
@@ -26,9 +28,26 @@ from robot.types import RobotError
 from robot.workspace import Workspace
 
 cli = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  rich_markup_mode=None,  # help text is plain: "[colour]" stays as written
                   help="On-robot learning of pick + support policies (C4-equivariant DQN).")
 out = Console()
-USER_ERRORS = (TaskError, RobotError, RunError, JournalError)
+
+
+def _version(value: bool) -> None:
+    if value:
+        from importlib.metadata import version
+
+        print(f"symrl-robot {version('symrl-robot')}")
+        raise typer.Exit()
+
+
+@cli.callback()
+def _root(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                       help="print the version and exit")) -> None:
+    """On-robot learning of pick + support policies (C4-equivariant DQN)."""
+
+
+USER_ERRORS = (TaskError, RobotError, RunError, JournalError, ConsoleError)
 
 
 def _torch_one_thread() -> None:
@@ -48,23 +67,31 @@ def tasks() -> None:
                       t.main.describe(), str(t.main_steps), t.support.describe())
     out.print(table)
     for t in TASKS.values():
-        out.print(f"[bold]{t.name}[/]: {t.summary} (at most {t.max_support_episodes} "
+        out.print(f"[bold]{t.name}[/]: {escape(t.summary)} (at most {t.max_support_episodes} "
                   "supporting episodes, then the main policy picks)")
 
 
 class _TerminalView:
     """Progress bars and session messages in the terminal: one more bus subscriber."""
 
-    def __init__(self, totals: dict[str, int | None], task: str) -> None:
-        columns = (TextColumn("[bold]{task.description}"), BarColumn(),
+    def __init__(self, totals: dict[str, int | None], task: str,
+                 start: dict[str, tuple[int, float]] | None = None) -> None:
+        """`start`: a resumed stage's (step, epsilon), where its bar begins."""
+        narrow = out.width < 110  # an 80-column terminal: shorter names, no elapsed time
+        columns = [TextColumn("[bold]{task.description}"), BarColumn(bar_width=10 if narrow
+                                                                     else 30),
                    TextColumn("{task.completed}/{task.fields[shown_total]} {task.fields[unit]}"),
                    TextColumn("success {task.fields[success]:.2f}"),
                    TextColumn("eps {task.fields[eps]:.2f}"),
-                   TextColumn("V {task.fields[value]:.2f}"),
-                   TimeElapsedColumn(), TimeRemainingColumn())
+                   TextColumn("V {task.fields[value]:.2f}"), TimeRemainingColumn()]
+        if not narrow:
+            columns.insert(-1, TimeElapsedColumn())
         self.progress = Progress(*columns, console=out, transient=False)
+        start = start or {}
         self.bars = {stage: self.progress.add_task(
-            f"{task} {stage}", total=total, success=0.0, eps=1.0, value=0.0,
+            stage if narrow else f"{task} {stage}", total=total,
+            completed=start.get(stage, (0, 1.0))[0], success=0.0,
+            eps=start.get(stage, (0, 1.0))[1], value=0.0,
             shown_total="-" if total is None else total,
             unit="steps" if stage in ("main", "support") else "episodes")
             for stage, total in totals.items()}
@@ -103,12 +130,41 @@ def _load_agent(run: RunDir, stage: str, config: AgentConfig, seed: int):
         else:
             state, warnings = run.load_latest_checkpoint(stage)
         for w in warnings:
-            out.print(f"[yellow]warning:[/] {w}", highlight=False)
+            out.print(f"[yellow]warning:[/] {escape(w)}", highlight=False)
         agent.load_state_dict(state["agent"])
     except (KeyError, RuntimeError, ValueError) as exc:
         raise RunError(f"the {stage} checkpoint in {run.path} does not fit this task's "
                        f"network ({type(exc).__name__})") from None
     return agent, state["step"]
+
+
+def _console(send, task: str, sigma: float, host: str, port: int, token: Optional[str],
+             speed_scale: float):
+    from console.server import Console
+
+    return Console(send, task, sigma, host=host, port=port, speed_scale=speed_scale,
+                   token=token, log=lambda m: out.print(f"[yellow]{escape(m)}[/]"))
+
+
+def _announce(view, asked_port: int, extra: str = "") -> None:
+    out.print(f"console: {view.url}" + ("" if view.port == asked_port else
+                                        f" (port {asked_port} was busy)") + extra,
+              highlight=False, soft_wrap=True, markup=False)
+    if view.public:
+        out.print("[yellow]the console is reachable from the network: anyone with this URL "
+                  "(its token included) can drive the cell[/]")
+
+
+def _stay_up(url: str) -> None:
+    """The console stays up with the session's summary until Ctrl-C."""
+    import threading
+
+    out.print(f"the console stays up at {url} with the summary; Ctrl-C to exit",
+              highlight=False, soft_wrap=True, markup=False)
+    try:
+        threading.Event().wait()
+    except KeyboardInterrupt:
+        pass
 
 
 def _check_sigma(sigma: Optional[float]) -> None:
@@ -209,6 +265,8 @@ def train(
     host: str = typer.Option("127.0.0.1", help="console address (127.0.0.1: this machine)"),
     port: int = typer.Option(8080, min=1, max=65535,
                             help="console port (the next free one if taken)"),
+    token: Optional[str] = typer.Option(None, help="the console's access token (default: a "
+                                        "random one when --host is not loopback)"),
     record: bool = typer.Option(True, "--record/--no-record", help="RUN_DIR/session.rrd"),
     operator: Optional[str] = typer.Option(
         None, help="who answers reset prompts: auto (the sim's automatic operator) | console "
@@ -219,6 +277,9 @@ def train(
                                         help="stay idle until Start in the console"),
     speed_scale: float = typer.Option(1.0, help="real cell: every move at this fraction of "
                                       "the cell file's speeds (0.3 for a first session)"),
+    exit_when_done: bool = typer.Option(False, "--exit-when-done", help="end with the "
+                                        "session (default, from a terminal: the console "
+                                        "stays up with its summary until Ctrl-C)"),
 ) -> None:
     """Train the main picking policy, then the supporting policy (console, recording; Ctrl-C
     stops cleanly)."""
@@ -238,6 +299,7 @@ def train(
                            "(the console's slider changes it live, and a resume keeps that)")
         run = _open_for_resume(spec, run_dir)
         _check_resume_matches(ctx, run.config())
+        lock = RunLock(run.path)  # before anything reads the journal
     else:
         new_path, config = _new_run(spec, backend, stage, steps, support_steps, main_from,
                                     support_reward, seed, run_dir, cell, sigma)
@@ -251,10 +313,21 @@ def train(
     cell = make_cell(config.backend, Workspace(), spec, config.seed, config.backend_options,
                      speed_scale)
     bus, closers = EventBus(), []
+    final = None
+    sends: list = []  # the session's, once there is one (the console starts before it)
+    view = None
     try:
+        if console:  # before the run directory: a console that cannot start leaves none
+            view = _console(lambda command: sends[0](command) if sends else None, spec.name,
+                            config.selector_sigma(spec.sigma), host, port, token,
+                            cell.speed_scale)
+            closers.append(view.close)
         if not resume:
             run = RunDir.create(new_path, config)
-        out.print(f"run directory: {run.path}" + (" (resumed)" if resume else ""))
+            lock = RunLock(run.path)
+        start_session(run.path, "train")
+        out.print(f"run directory: {run.path}" + (" (resumed)" if resume else ""),
+                  highlight=False, soft_wrap=True, markup=False)
         trainers = []
         if "main" in config.stages:
             main_agent = ASRAgent(config.agent, seed=config.seed)
@@ -268,9 +341,9 @@ def train(
         if resume:
             for trainer in trainers:
                 for w in trainer.restore():
-                    out.print(f"[yellow]warning:[/] {w}", highlight=False)
+                    out.print(f"[yellow]warning:[/] {escape(w)}", highlight=False)
                 out.print(f"{trainer.stage} stage: continuing at step {trainer.step_count} "
-                          f"with {len(trainer.replay)} stored transitions", highlight=False)
+                          f"with {len(trainer.replay)} stored transitions", highlight=False, markup=False)
         options = SessionOptions(operator=operator, prompt_timeout_s=prompt_timeout,
                                  wait_for_start=wait_for_start, interactive=console)
         session = Session(cell, trainers, bus, options)
@@ -280,24 +353,21 @@ def train(
             recorder = Recorder(next_recording_path(run.path), run.path.name, spec.name)
             bus.subscribe(recorder, "recorder")
             closers.append(recorder.close)
-            out.print(f"recording: {recorder.path}")
-        if console:
-            from console.server import Console
-
-            sigma_now = next((t.selector.sigma for t in trainers
-                              if isinstance(t, SupportTrainer)), config.selector_sigma(spec.sigma))
-            view = Console(session.send, spec.name, sigma_now, host=host, port=port,
-                           speed_scale=cell.speed_scale)
+            out.print(f"recording: {recorder.path}", highlight=False, markup=False)
+        sends.append(session.send)
+        if view is not None:
+            view.sigma.value = next((t.selector.sigma for t in trainers  # a resume's own
+                                     if isinstance(t, SupportTrainer)), view.sigma.value)
             bus.subscribe(view, "console", maxsize=256)
-            closers.append(view.close)
-            out.print(f"console: {view.url}" + ("" if view.port == port else
-                                                 f" (port {port} was busy)")
-                      + (" - press Start there" if wait_for_start else ""))
+            _announce(view, port, " - press Start there" if wait_for_start else "")
         totals = {"main": config.steps, "support": config.support_steps}
-        terminal = _TerminalView({s: totals[s] for s in config.stages}, spec.name)
+        epsilon = {"main": config.epsilon, "support": config.support_epsilon}
+        terminal = _TerminalView({s: totals[s] for s in config.stages}, spec.name,
+                                 {t.stage: (t.step_count, epsilon[t.stage](t.step_count))
+                                  for t in trainers})
         bus.subscribe(terminal, "terminal", maxsize=256)
         closers.insert(0, terminal.close)
-        previous = send_stop_on_interrupt(session, lambda m: out.print(f"[yellow]{m}[/]"))
+        previous = send_stop_on_interrupt(session, lambda m: out.print(f"[yellow]{escape(m)}[/]"))
         try:
             final = session.run()
         finally:
@@ -310,12 +380,25 @@ def train(
                   + (f"; evaluate with: symrl-robot eval {run.path}"
                      if all(t.done for t in trainers) else
                      f"; continue with: symrl-robot train {spec.name} --run-dir {run.path} "
-                     "--resume"), highlight=False)
+                     "--resume"), highlight=False, soft_wrap=True, markup=False)
+        if console and not exit_when_done and sys.stdin.isatty():  # a person is there
+            from app.plots import session_summary
+
+            view.show_summary(f"**Session {final.value}.**  \n"
+                              + session_summary(run.path, config.stages))
+            _stay_up(view.url)
     finally:
         bus.close()
         for close in closers:
             close()
         cell.close()
+        if "lock" in locals():
+            from app.plots import write_stage_plot
+
+            for stage_name in config.stages:
+                write_stage_plot(run.path, stage_name)
+            stop_session(run.path, "unknown" if final is None else final.value)
+            lock.release()
 
 
 def _cell_options(config: RunConfig, backend: Optional[str], cell: Optional[Path],
@@ -332,7 +415,8 @@ def _cell_options(config: RunConfig, backend: Optional[str], cell: Optional[Path
 
 def _session_wiring(cell, stages, spec, sigma: float, console: bool, operator: Optional[str],
                     backend: str, host: str, port: int, record_to: Optional[Path],
-                    run_name: str, totals: dict[str, Optional[int]]):
+                    run_name: str, totals: dict[str, Optional[int]],
+                    token: Optional[str] = None):
     """A Session over `stages` with the console, the recording and the terminal subscribed;
     returns (session, bus, closers)."""
     from app.events import EventBus
@@ -353,15 +437,14 @@ def _session_wiring(cell, stages, spec, sigma: float, console: bool, operator: O
             recorder = Recorder(next_recording_path(record_to), run_name, spec.name)
             bus.subscribe(recorder, "recorder")
             closers.append(recorder.close)
-            out.print(f"recording: {recorder.path}", highlight=False)
+            out.print(f"recording: {recorder.path}", highlight=False, markup=False)
         if console:
             from console.server import Console
 
-            view = Console(session.send, spec.name, sigma, host=host, port=port,
-                           speed_scale=cell.speed_scale)
+            view = _console(session.send, spec.name, sigma, host, port, token, cell.speed_scale)
             bus.subscribe(view, "console", maxsize=256)
             closers.append(view.close)
-            out.print(f"console: {view.url}", highlight=False)
+            _announce(view, port)
         terminal = _TerminalView(totals, spec.name)
         bus.subscribe(terminal, "terminal", maxsize=256)
         closers.insert(0, terminal.close)
@@ -420,6 +503,8 @@ def evaluate_cmd(
     operator: Optional[str] = typer.Option(None, help="who sets up scenes: auto | console"),
     host: str = typer.Option("127.0.0.1", help="console address"),
     port: int = typer.Option(8080, min=1, max=65535, help="console port"),
+    token: Optional[str] = typer.Option(None, help="the console's access token (default: a "
+                                        "random one when --host is not loopback)"),
     speed_scale: float = typer.Option(1.0, help="real cell: fraction of the move speeds"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
@@ -482,7 +567,7 @@ def evaluate_cmd(
                       for method, sup in agents.items()]
             wiring = _session_wiring(the_cell, stages, spec, sigma, console is not False,
                                      operator, name, host, port, None, run.path.name,
-                                     {stage.stage: episodes for stage in stages})
+                                     {stage.stage: episodes for stage in stages}, token)
             _run_session(*wiring)
         finally:
             the_cell.close()
@@ -525,8 +610,8 @@ def evaluate_cmd(
                   f"{r['support_actions_per_episode']:.1f} supporting actions per episode"
                   + "".join(f"; {p} {q['successes']}/{q['episodes']} = "
                             f"{q['declutter_rate']:.2f}" for p, q in parts.items()),
-                  highlight=False)
-    out.print(f"results: {written}", highlight=False, soft_wrap=True)
+                  highlight=False, markup=False)
+    out.print(f"results: {written}", highlight=False, soft_wrap=True, markup=False)
 
 
 @cli.command("run")
@@ -545,6 +630,8 @@ def run_cmd(
                                            "automatic operator) | console (a person)"),
     host: str = typer.Option("127.0.0.1", help="console address"),
     port: int = typer.Option(8080, min=1, max=65535, help="console port"),
+    token: Optional[str] = typer.Option(None, help="the console's access token (default: a "
+                                        "random one when --host is not loopback)"),
     record: bool = typer.Option(True, "--record/--no-record", help="OUT/session.rrd"),
     out_dir: Optional[Path] = typer.Option(None, "--out", help="default: "
                                            "POLICIES/production-DATE"),
@@ -585,10 +672,10 @@ def run_cmd(
                                 max_pre_attempts=config.max_pre_attempts, seed=seed)
         session, bus, closers = _session_wiring(
             the_cell, [stage], spec, sigma, console, operator, name, host, port,
-            target if record else None, target.name, {"run": episodes})
+            target if record else None, target.name, {"run": episodes}, token)
         stage.report = lambda text: bus.publish(SessionEvent("info", text, stage.step_count))
         out.print(f"picking with {policies}" + (f" at {speed_scale:.0%} speed"
-                                               if speed_scale != 1.0 else ""), highlight=False)
+                                               if speed_scale != 1.0 else ""), highlight=False, markup=False)
         _run_session(session, bus, closers)
     finally:
         the_cell.close()
@@ -596,7 +683,7 @@ def run_cmd(
                "sigma": sigma} | stage.summary()
     (target / "production.json").write_text(json.dumps(summary, indent=1) + "\n")
     out.print(f"{stage.describe()}; summary: {target / 'production.json'}", highlight=False,
-              soft_wrap=True)
+              soft_wrap=True, markup=False)
 
 
 @cli.command("calibrate-sigma")
@@ -616,7 +703,13 @@ def calibrate_sigma(
     scene_seed = config.seed + 20_000 if seed is None else seed
     cell = make_cell(config.backend, Workspace(), spec, scene_seed, dict(config.backend_options))
     try:
-        values, successes = rollout_values(spec, cell, main_agent, episodes, scene_seed)
+        with Progress(TextColumn("rolling out the main policy"), BarColumn(),
+                      TextColumn("{task.completed}/{task.total} picks"), TimeRemainingColumn(),
+                      console=out, transient=True) as bar:
+            picks = bar.add_task("picks", total=episodes)
+            values, successes = rollout_values(
+                spec, cell, main_agent, episodes, scene_seed,
+                on_episode=lambda n: bar.update(picks, completed=n))
     finally:
         cell.close()
     try:
@@ -634,9 +727,9 @@ def calibrate_sigma(
     out.print(f"proposed sigma {proposal.sigma:.3f} (Table III grid: {proposal.grid_sigma:.1f}; "
               f"task default {spec.sigma:.1f}): {proposal.true_positive_rate:.0%} of successful "
               f"and {proposal.false_positive_rate:.0%} of failed picks at or above it; "
-              f"plot: {plot}", highlight=False)
+              f"plot: {plot}", highlight=False, markup=False)
     out.print(f"use it: symrl-robot train {spec.name} --stage support --main-from {run.path} "
-              f"--sigma {proposal.sigma:.2f}", highlight=False)
+              f"--sigma {proposal.sigma:.2f}", highlight=False, markup=False)
 
 
 @cli.command()
@@ -671,7 +764,7 @@ def review(
         table.add_row(f"events: {kind}", str(n))
     out.print(table)
     for fault in summary.faults:
-        out.print(f"[red]{fault}[/]", highlight=False)
+        out.print(f"[red]{escape(fault)}[/]", highlight=False)
     if no_open:
         return
     files = [str(p) for p in summary.recordings]
@@ -681,7 +774,7 @@ def review(
 
         proxy = quote(f"rerun+http://{bind}:{grpc_port}/proxy", safe="")
         out.print(f"serving the Rerun web viewer: open http://{bind}:{port}?url={proxy} "
-                  "(Ctrl-C to end)", highlight=False)
+                  "(Ctrl-C to end)", highlight=False, markup=False)
         cmd = rerun + ["--serve-web", "--bind", bind, "--web-viewer-port", str(port),
                        "--port", str(grpc_port), *files]
     else:
@@ -768,6 +861,7 @@ def _check_motion(cell_file, speed_scale: float, yes: bool) -> None:
 
 
 calibrate = typer.Typer(help="Calibrate the real cell: hand-eye, target colour.",
+                        rich_markup_mode=None,
                         no_args_is_help=True)
 cli.add_typer(calibrate, name="calibrate")
 
@@ -805,7 +899,7 @@ def calibrate_hand_eye_cmd(
     target, edited = write_hand_eye(cell_file, result)
     out.print(f"wrote {target}" + (f"; added hand_eye = \"{target.name}\" to {cell}"
                                    if edited else "") + "; next: symrl-robot check --cell "
-              f"{cell} (the hand-eye row now reads yes)", highlight=False, soft_wrap=True)
+              f"{cell} (the hand-eye row now reads yes)", highlight=False, soft_wrap=True, markup=False)
 
 
 @calibrate.command("colour")
@@ -824,7 +918,7 @@ def calibrate_colour_cmd(
         cam.close()
     names = ("red", "green", "blue")
     out.print(f"median colour {sample.median_rgb} (RGB): {names[sample.channel]}; put this in "
-              f"{cell}:", highlight=False)
+              f"{cell}:", highlight=False, markup=False)
     print(f"[colour]\nchannel = {sample.channel}\nmin_value = {sample.min_value}\n"
           f"dominance = {sample.dominance}\nmin_fraction = 0.01")
 

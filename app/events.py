@@ -58,7 +58,8 @@ class StepEvent:
     wall_time: float = field(default_factory=time.time, compare=False)
 
     def as_row(self) -> dict:
-        return {"step": self.step, "episode": self.episode, "policy": self.policy,
+        return {"stage": self.stage, "step": self.step, "episode": self.episode,
+                "wall_time_s": round(self.wall_time, 3), "policy": self.policy,
                 "primitive": self.primitive, "row": self.pixel[0], "col": self.pixel[1],
                 "rotation_bin": self.rotation_bin, "reward": round(self.reward, 5),
                 "success": int(self.success), "explored": int(self.explored),
@@ -78,6 +79,8 @@ class SessionEvent:
     text: str
     step: int
     state: State | None = None
+    image: np.ndarray | None = field(default=None, repr=False, compare=False)  # a prompt's
+    #                                                  last side-camera frame (RGB)
     wall_time: float = field(default_factory=time.time, compare=False)
 
 

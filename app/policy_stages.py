@@ -17,7 +17,7 @@ import numpy as np
 from app.acting import Step
 from app.evaluate import EvalResult, action_cap, evaluate, run_episode
 from app.events import StepEvent
-from app.resets import RESETS, place_held
+from app.resets import RESETS, place_held, targeted_scene
 from app.tasks import TaskSpec
 from learning.agent import ASRAgent
 from learning.selector import ThresholdSelector
@@ -94,7 +94,7 @@ class _FrozenStage:
                                     request_scene=self.request_scene)
         else:
             self.request_scene(f"episode {i + 1}: set up a {self.task.name} scene"
-                               + (" (bury the target, or leave it free)"
+                               + (f" ({targeted_scene(i + 1)})"
                                   if self.task.scene_every else ""))
 
 

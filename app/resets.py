@@ -92,10 +92,17 @@ def reset_place_held(task: TaskSpec, cell: Cell, rng: np.random.Generator,
     if held:
         place_held(task, cell, rng, DEFAULT_HELD_Z_M if held_at_z_m is None else held_at_z_m)
     if task.scene_every and episode % task.scene_every == 0:
-        (request_scene or cell.request_scene)(
-            "bury the target among the distractors, or leave it free")
+        (request_scene or cell.request_scene)(targeted_scene(episode))
         return ResetOutcome(placed=held, regrasps=0, scene_requested=True)
     return ResetOutcome(placed=held, regrasps=0, scene_requested=False)
+
+
+def targeted_scene(episode: int) -> str:
+    """Which scene the operator makes: buried or free with the task's 50 %, drawn from the
+    episode number (its own stream: the reset's random placements stay as they were)."""
+    if np.random.default_rng(episode).random() < 0.5:
+        return "bury the target: put the distractors on and around it"
+    return "leave the target free: the distractors apart from it"
 
 
 RESETS = {"block-centroid": reset_block, "place-held": reset_place_held}

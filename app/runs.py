@@ -126,7 +126,7 @@ def config_from_toml(text: str, source: str = "config.toml") -> RunConfig:
 _RUN_FILE = strict_model(RunConfig)
 
 
-CSV_FIELDS = ("step", "episode", "policy", "primitive", "row", "col", "rotation_bin", "reward",
+CSV_FIELDS = ("stage", "step", "episode", "wall_time_s", "policy", "primitive", "row", "col", "rotation_bin", "reward",
               "success", "explored", "epsilon", "value", "main_value", "sigma", "loss_q1",
               "loss_q2", "compute_ms",
               "motion_ms", "rolling_success", "fault")
@@ -229,7 +229,7 @@ class RunDir:
 
 
 def read_checkpoint(path: Path) -> dict[str, Any]:
-    state = torch.load(path, map_location="cpu", weights_only=False)
+    state = torch.load(path, map_location="cpu", weights_only=True)  # no pickled code runs
     if not isinstance(state, dict) or "agent" not in state:
         raise ValueError("not a symrl-robot checkpoint")
     return state

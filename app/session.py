@@ -152,7 +152,15 @@ class Session:
         """A reset prompt: the operator sets up a scene and confirms; the automatic operator
         (sim) confirms at once and the mock cell builds the scene. Unanswered within the
         timeout, the session pauses until it is answered."""
-        self._set(State.AWAITING_OPERATOR, instruction, kind="prompt")
+        image = None
+        if self.options.operator == "console":  # what the operator looks at: the side camera
+            try:
+                image = self.cell.side_camera.capture()
+            except RobotError:
+                image = None
+        self.state = State.AWAITING_OPERATOR
+        self._publish(SessionEvent("prompt", instruction, self._step(), self.state, image))
+        asked = time.monotonic()
         if self.options.operator == "auto":
             self.send(Command("reset-done", source="auto-operator"))
         deadline = time.monotonic() + self.options.prompt_timeout_s
@@ -172,7 +180,8 @@ class Session:
                 continue  # the prompt stays open; it is the reset that unblocks
             self._handle(command)
         self.cell.request_scene(instruction)
-        self._set(State.RUNNING, f"scene confirmed ({command.source})", kind="prompt-answered")
+        self._set(State.RUNNING, f"scene confirmed ({command.source}) after "
+                  f"{time.monotonic() - asked:.1f} s: {instruction}", kind="prompt-answered")
 
     # -- publishing ------------------------------------------------------------------------------
     def _step(self) -> int:

@@ -12,6 +12,7 @@ import base64
 import contextlib
 import io
 import math
+import socket
 import threading
 import time
 import wave
@@ -23,31 +24,57 @@ import viser
 import viser.uplot as uplot
 
 from app.events import Command, Event, SessionEvent, State, StepEvent, lower_thread_priority
+from console.access import ConsoleError, TokenGate, free_port, is_loopback, new_token
 from console.colours import colour_map
 
 HISTORY = 2000  # steps kept for the time-series plots
 
 
+
 def overlay(heightmap: np.ndarray, q1_map: np.ndarray | None, pixel: tuple[int, int] | None,
-            scale: int = 2, height_m: float = 0.2) -> np.ndarray:
-    """The heightmap in grey with the Q1 map blended over it and the chosen pixel marked:
-    an [H*scale, W*scale, 3] uint8 image (row = image row, as in the heightmap)."""
+            scale: int = 2, height_m: float = 0.2, yaw_rad: float | None = None) -> np.ndarray:
+    """The heightmap in grey with the Q1 map blended over it and the chosen pixel marked (a
+    cross; with `yaw_rad`, the jaws' closing line through it): an [H*scale, W*scale, 3]
+    uint8 image (row = image row, as in the heightmap)."""
     grey = np.clip(heightmap / height_m, 0, 1)[..., None] * 255 * np.ones(3)
-    img = grey if q1_map is None else 0.45 * grey + 0.55 * colour_map(q1_map)
+    q = None if q1_map is None else np.asarray(q1_map, dtype=np.float64)
+    if q is not None and np.isfinite(q).any():  # its own range, so a flat early map shows
+        lo, hi = np.nanmin(q), np.nanmax(q)
+        q = (q - lo) / (hi - lo) if hi > lo else np.zeros_like(q)
+    img = grey if q is None else 0.45 * grey + 0.55 * colour_map(q)
     img = np.repeat(np.repeat(img.astype(np.uint8), scale, 0), scale, 1)
-    if pixel is not None:
-        r, c = pixel[0] * scale + scale // 2, pixel[1] * scale + scale // 2
-        for dr, dc in ((0, 1), (1, 0)):  # a white cross with a black outline
-            for k in range(-7, 8):
-                rr, cc = r + dr * k, c + dc * k
-                if 0 <= rr < img.shape[0] and 0 <= cc < img.shape[1]:
-                    img[max(rr - 1, 0):rr + 2, max(cc - 1, 0):cc + 2] = (0, 0, 0)
-        for dr, dc in ((0, 1), (1, 0)):
-            for k in range(-6, 7):
-                rr, cc = r + dr * k, c + dc * k
-                if 0 <= rr < img.shape[0] and 0 <= cc < img.shape[1]:
-                    img[rr, cc] = (255, 255, 255)
+    if pixel is None:
+        return img
+    r, c = pixel[0] * scale + scale // 2, pixel[1] * scale + scale // 2
+    if yaw_rad is not None:  # closing axis: (dx, dy) = (-sin, cos), rows along x
+        dr, dc = -math.sin(yaw_rad), math.cos(yaw_rad)
+        _line(img, r, c, dr, dc, 11 * scale, (0, 0, 0), 2)
+        _line(img, r, c, dr, dc, 11 * scale, (255, 255, 255), 1)
+    for dr, dc in ((0, 1), (1, 0)):  # a white cross with a black outline
+        _line(img, r, c, dr, dc, 7, (0, 0, 0), 1)
+    for dr, dc in ((0, 1), (1, 0)):
+        _line(img, r, c, dr, dc, 6, (255, 255, 255), 0)
     return img
+
+
+def _line(img: np.ndarray, r: int, c: int, dr: float, dc: float, half: int,
+          colour: tuple[int, int, int], width: int) -> None:
+    for k in range(-half, half + 1):
+        rr, cc = int(round(r + dr * k)), int(round(c + dc * k))
+        if 0 <= rr < img.shape[0] and 0 <= cc < img.shape[1]:
+            img[max(rr - width, 0):rr + width + 1, max(cc - width, 0):cc + width + 1] = colour
+
+
+def finite_range(*series: np.ndarray, pad: float = 0.05) -> tuple[float, float]:
+    """A y range over the finite values of all series (uPlot finds none in all-NaN data,
+    and then draws nothing)."""
+    values = np.concatenate([np.asarray(v, dtype=np.float64).ravel() for v in series])
+    values = values[np.isfinite(values)]
+    if not len(values):
+        return (0.0, 1.0)
+    lo, hi = float(values.min()), float(values.max())
+    span = hi - lo if hi > lo else max(abs(hi), 1.0) * 0.5
+    return (lo - pad * span, hi + pad * span)
 
 
 def beep_wav(freq_hz: float = 880.0, seconds: float = 0.35, rate: int = 16000) -> bytes:
@@ -69,18 +96,23 @@ class Console:
     def __init__(self, send: Callable[[Command], None], task: str, sigma: float,
                  host: str = "127.0.0.1", port: int = 8080, max_hz: float = 10.0,
                  pixels: int = 128, height_m: float = 0.2, cell_m: float = 0.4 / 128,
-                 speed_scale: float = 1.0) -> None:
+                 speed_scale: float = 1.0, token: str | None = None,
+                 log: Callable[[str], None] = print) -> None:
+        """Beyond loopback (or with a `token`), browsers need the token (console.access)."""
         self.send = send
         self.task = task
         self.speed_scale = speed_scale
+        self.public = not is_loopback(host)
+        self.token = token or (new_token() if self.public else None)
+        self._gate: TokenGate | None = None
+        try:
+            self._serve(host, port, log)
+        except OSError as exc:
+            raise ConsoleError(f"the console cannot listen on {host}:{port} ({exc}); choose "
+                               "another --host / --port, or --no-console") from None
         self.max_hz = max_hz
         self.height_m = height_m
         self.cell_m = cell_m
-        with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own banner anyway
-            self.server = viser.ViserServer(host=host, port=port, label="symrl-robot",
-                                            verbose=False)
-        self.port = self.server.get_port()  # viser moves to the next port when this one is busy
-        self.host = host
         self._lock = threading.Lock()
         self._latest: StepEvent | None = None
         self._latest_support: StepEvent | None = None
@@ -98,14 +130,33 @@ class Console:
         self._published = 0
         self.state = State.IDLE
         self._modal = None
+        self._ranges: dict[int, tuple[float, float]] = {}
         self._build(sigma, pixels)
         self._thread = threading.Thread(target=self._render_loop, name="console-render",
                                         daemon=True)
         self._thread.start()
 
+    def _serve(self, host: str, port: int, log: Callable[[str], None]) -> None:
+        inner_host, inner_port = (host, port) if self.token is None else \
+            ("127.0.0.1", free_port("127.0.0.1", 20000 + port % 10000))
+        with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own banner anyway
+            self.server = viser.ViserServer(host=inner_host, port=inner_port,
+                                            label="symrl-robot", verbose=False)
+        self.port = self.server.get_port()  # viser moves to the next port when this one is busy
+        self.host = host
+        if self.token is not None:
+            try:
+                self.port = free_port(host, port)
+                self._gate = TokenGate(host, self.port, self.server.get_port(), self.token, log)
+            except OSError:
+                with contextlib.redirect_stdout(io.StringIO()):
+                    self.server.stop()
+                raise
+
     @property
     def url(self) -> str:
-        return f"http://{self.host}:{self.port}"
+        shown = socket.gethostname() if self.host in ("0.0.0.0", "::") else self.host
+        return f"http://{shown}:{self.port}" + (f"/?token={self.token}" if self.token else "")
 
     # -- layout ----------------------------------------------------------------------------------
     def _build(self, sigma: float, pixels: int) -> None:
@@ -113,15 +164,19 @@ class Console:
         gui.configure_theme(control_width="large", dark_mode=False)
         self.status = gui.add_markdown(self._status_text(None))
         self.banner = gui.add_markdown("", visible=False)
+        self.summary = gui.add_markdown("", visible=False)
         with gui.add_folder("Session"):
+            self.buttons = {}
             for kind, label, colour in (("start", "Start", "green"), ("pause", "Pause", "yellow"),
                                         ("resume", "Resume", "green"), ("stop", "Stop", "red")):
                 button = gui.add_button(label, color=colour)
                 button.on_click(lambda _e, k=kind: self.send(Command(k)))
+                self.buttons[kind] = button
             ok = gui.add_button("Last pick: success", hint="relabel it in the replay memory")
             ok.on_click(lambda _e: self._relabel(1.0))
             bad = gui.add_button("Last pick: failure", hint="relabel it in the replay memory")
             bad.on_click(lambda _e: self._relabel(0.0))
+            self.buttons["relabel-ok"], self.buttons["relabel-bad"] = ok, bad
             self.sigma = gui.add_slider("sigma", 0.0, 1.0, 0.05, sigma,
                                         hint="the main policy acts while V^M >= sigma")
             apply = gui.add_button("Apply sigma")
@@ -136,7 +191,7 @@ class Console:
                 title="Q2 over the 16 rotations", scales={"x": uplot.Scale(time=False)},
                 aspect=2.0)
             self.support_map = gui.add_image(blank, label="supporting policy Q1 (when it acts)",
-                                             format="png")
+                                             format="png", visible=False)  # until it acts
         with gui.add_folder("Progress"):
             empty = (np.zeros(1), np.zeros(1), np.zeros(1), np.full(1, np.nan))
             self.values = gui.add_uplot(
@@ -158,7 +213,35 @@ class Console:
                  uplot.Series(label="loss Q2", stroke="#8c564b")),
                 title="losses", scales={"x": uplot.Scale(time=False)}, aspect=2.0)
             self.timings = gui.add_markdown("")
-        self.server.scene.set_up_direction("+z")
+        scene = self.server.scene
+        scene.set_up_direction("+z")
+        half = pixels * self.cell_m / 2
+        # The main view: the heightmap with the acting policy's Q1 map as a plane under the
+        # point cloud (image rows run along x, as the heightmap's), seen from above.
+        self.plane = scene.add_image("/qmap", blank, render_width=2 * half,
+                                     render_height=2 * half, format="png",
+                                     wxyz=(math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)),
+                                     position=(0.0, 0.0, -0.001))
+        self.server.initial_camera.position = (-1.6 * half, 0.0, 4.2 * half)
+        self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
+        self.server.initial_camera.up = (0.0, 0.0, 1.0)
+        self._enable_for(State.IDLE)
+
+    # which command each state accepts (app/session.py acts on the others only later)
+    ENABLED = {State.IDLE: {"start", "stop"}, State.RUNNING: {"pause", "stop", "relabel"},
+               State.PAUSED: {"resume", "stop", "relabel"},
+               State.AWAITING_OPERATOR: {"stop", "relabel"},
+               State.FAULTED: {"resume", "stop"}, State.STOPPING: set(), State.STOPPED: set()}
+
+    def _enable_for(self, state: State) -> None:
+        allowed = self.ENABLED.get(state, set())
+        for kind, button in self.buttons.items():
+            button.disabled = kind.split("-")[0] not in allowed
+
+    def show_summary(self, text: str) -> None:
+        """The session's end: what it did and where the run lives, until the process ends."""
+        self.summary.content = text
+        self.summary.visible = True
 
     def _relabel(self, reward: float) -> None:
         with self._lock:
@@ -184,8 +267,9 @@ class Console:
     def _on_session_event(self, e: SessionEvent) -> None:
         if e.state is not None:
             self.state = e.state
+            self._enable_for(e.state)
         if e.kind == "prompt" and e.state is State.AWAITING_OPERATOR:
-            self._open_prompt(e.text)
+            self._open_prompt(e.text, e.image)
         elif e.kind == "prompt-answered":
             self._close_prompt()
         if e.kind == "fault":
@@ -198,12 +282,15 @@ class Console:
             latest = self._latest
         self.status.content = self._status_text(latest, e.text)
 
-    def _open_prompt(self, instruction: str) -> None:
+    def _open_prompt(self, instruction: str, image: np.ndarray | None = None) -> None:
         self._close_prompt()
         modal = self.server.gui.add_modal("Reset the scene")
         with modal:
             self.server.gui.add_markdown(f"**{instruction}**  \nThen press confirm. Unanswered, "
                                          "the session pauses.")
+            if image is not None:
+                self.server.gui.add_image(np.ascontiguousarray(image[..., :3], np.uint8),
+                                          label="side camera, last frame", format="jpeg")
             self.server.gui.add_html(f'<audio autoplay src="data:audio/wav;base64,{_BEEP}">'
                                      "</audio>")
             confirm = self.server.gui.add_button("Scene is ready: confirm", color="green")
@@ -246,7 +333,10 @@ class Console:
         if e is None:
             return
         if e.heightmap is not None:
-            self.qmap.image = overlay(e.heightmap, e.q1_map, e.pixel, height_m=self.height_m)
+            image = overlay(e.heightmap, e.q1_map, e.pixel, height_m=self.height_m,
+                            yaw_rad=self._yaw(e))
+            self.qmap.image = image
+            self.plane.image = image[::-1]  # the plane's first row lies at its -y edge
             self.qmap.label = f"heightmap + Q1 ({e.policy} policy, {e.primitive})"
             if time.monotonic() - self._cloud_at >= self.cloud_period_s:
                 self._point_cloud(e.heightmap)
@@ -255,11 +345,32 @@ class Console:
             self.q2.data = (np.arange(e.q2.size, dtype=np.float64), e.q2.astype(np.float64))
         if sup is not None and sup.heightmap is not None:
             self.support_map.image = overlay(sup.heightmap, sup.q1_map, sup.pixel,
-                                             height_m=self.height_m)
+                                             height_m=self.height_m, yaw_rad=self._yaw(sup))
+            self.support_map.visible = True
         if time.monotonic() - self._plots_at >= self.plot_period_s:
             self._plots_at = time.monotonic()
             self._plots(hist)
         self.status.content = self._status_text(e)
+
+    @staticmethod
+    def _yaw(e: StepEvent) -> float | None:
+        """Grasping primitives carry a rotation: bin k of 16 over [0, pi)."""
+        return e.rotation_bin * math.pi / 16 if e.primitive in ("pick", "place") else None
+
+    def _set(self, plot, data: tuple) -> None:
+        """uPlot finds no range in a series that is all NaN ("support acted" in stage 1, a
+        planar policy's Q2 loss) and then draws nothing: the y range is set here, from the
+        finite values, and only widened (each change of scales re-creates the chart)."""
+        lo, hi = finite_range(*data[1:])
+        old = self._ranges.get(id(plot))
+        if old is None or lo < old[0] or hi > old[1]:
+            span = hi - lo
+            new = (lo - 0.1 * span, hi + 0.3 * span) if old is None else \
+                (min(lo, old[0]) - 0.1 * span, max(hi, old[1]) + 0.3 * span)
+            self._ranges[id(plot)] = new
+            plot.scales = {"x": uplot.Scale(time=False, auto=True),
+                           "y": uplot.Scale(auto=False, range=new)}
+        plot.data = data
 
     def _plots(self, hist: list[tuple[int, StepEvent]]) -> None:
         steps = np.array([n for n, _ in hist], dtype=np.float64)
@@ -267,11 +378,11 @@ class Console:
         e = hist[-1]
         v = np.array([h.main_value for h in hist])
         acted = np.array([h.main_value if h.policy == "support" else np.nan for h in hist])
-        self.values.data = (steps, v, np.array([h.sigma for h in hist]), acted)
-        self.rates.data = (steps, np.array([h.rolling_success for h in hist]),
-                           np.array([h.epsilon for h in hist]))
-        self.losses.data = (steps, np.array([h.losses.get("loss_q1", np.nan) for h in hist]),
-                            np.array([h.losses.get("loss_q2", np.nan) for h in hist]))
+        self._set(self.values, (steps, v, np.array([h.sigma for h in hist]), acted))
+        self._set(self.rates, (steps, np.array([h.rolling_success for h in hist]),
+                               np.array([h.epsilon for h in hist])))
+        self._set(self.losses, (steps, np.array([h.losses.get("loss_q1", np.nan) for h in hist]),
+                                np.array([h.losses.get("loss_q2", np.nan) for h in hist])))
         recent = hist[-50:]
         self.timings.content = (
             f"rolling success **{e.rolling_success:.2f}** · epsilon {e.epsilon:.2f} · "
@@ -280,18 +391,24 @@ class Console:
             f"{np.median([h.motion_ms for h in recent]):.0f} ms (medians of the last "
             f"{len(recent)} steps)")
 
-    def _point_cloud(self, heightmap: np.ndarray, stride: int = 4) -> None:
+    def _point_cloud(self, heightmap: np.ndarray, stride: int = 2,
+                     floor_m: float = 0.005) -> None:
+        """The objects (what stands above the table) as points over the Q-map plane."""
         hm = heightmap[::stride, ::stride]
-        rows, cols = np.indices(hm.shape)
-        n = hm.shape[0]
-        half = n * stride * self.cell_m / 2
-        pts = np.stack([rows.ravel() * stride * self.cell_m - half,
-                        cols.ravel() * stride * self.cell_m - half, hm.ravel()], 1)
-        colours = colour_map(hm.ravel()[None, :], 0.0, 0.1)[0]
+        rows, cols = np.nonzero(hm > floor_m)
+        half = heightmap.shape[0] * self.cell_m / 2
+        step = stride * self.cell_m
+        pts = np.stack([rows * step - half + step / 2, cols * step - half + step / 2,
+                        hm[rows, cols]], 1)
+        if not len(pts):
+            pts = np.zeros((1, 3))
+        colours = colour_map(pts[:, 2][None, :], 0.0, 0.1)[0]
         self.server.scene.add_point_cloud("/workspace", pts.astype(np.float32), colours,
-                                          point_size=self.cell_m * stride)
+                                          point_size=step * 0.8)
 
     def close(self) -> None:
+        if self._gate is not None:
+            self._gate.close()
         self._closed.set()
         self._dirty.set()
         self._thread.join(timeout=5)

@@ -22,6 +22,16 @@ def test_a_proposal_stays_inside_0_1_where_v_m_does_not():
     assert p.sigma == 0.95 and p.true_positive_rate == 1.0 and p.false_positive_rate == 1.0
 
 
+def test_no_sigma_is_proposed_when_v_m_does_not_separate_the_picks():
+    from app.calibration import NotSeparating
+
+    rng = np.random.default_rng(1)
+    ok = rng.random(200) < 0.5
+    values = rng.uniform(0.0, 0.1, 200)  # the same spread for good and bad picks
+    with pytest.raises(NotSeparating, match="does not separate successful from failed picks"):
+        propose_sigma(values, ok)
+
+
 def test_sigma_needs_both_outcomes():
     with pytest.raises(ValueError, match="both"):
         propose_sigma(np.array([0.5, 0.6]), np.array([True, True]))
@@ -48,11 +58,12 @@ def test_calibrate_sigma_cli_prints_and_plots(tmp_path, capsys, monkeypatch):
     capsys.readouterr()
     values = np.r_[np.linspace(0.6, 0.9, 8), np.linspace(0.05, 0.4, 6)]
     monkeypatch.setattr(app.calibration, "rollout_values",
-                        lambda *a: (values, values > 0.5))
+                        lambda *a, **k: (values, values > 0.5))
     assert main(["calibrate-sigma", str(run), "--episodes", "14"]) == 0
     text = capsys.readouterr().out
     assert "proposed sigma 0.500" in text and (run / "plots" / "sigma.png").is_file()
     assert f"--main-from {run} --sigma 0.50" in text.replace("\n", "")
-    monkeypatch.setattr(app.calibration, "rollout_values", lambda *a: (values, values > -1))
+    monkeypatch.setattr(app.calibration, "rollout_values",
+                        lambda *a, **k: (values, values > -1))
     assert main(["calibrate-sigma", str(run)]) == 1
     assert "cannot calibrate sigma" in capsys.readouterr().err

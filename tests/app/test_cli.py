@@ -1,5 +1,6 @@
 """CLI flows: good paths end to end, bad input as one line and a non-zero exit."""
 
+import csv
 import json
 import os
 import subprocess
@@ -45,6 +46,7 @@ def test_stage_1_runs_the_task_s_number_of_picks_unless_told(tmp_path):
 def test_train_then_eval_end_to_end(tmp_path):
     run_dir = tmp_path / "run"
     done = run_cli("train", "block-pick", "--steps", "8", "--support-steps", "6", "--seed", "3",
+                   "--exit-when-done",
                    "--run-dir", str(run_dir))
     assert done.returncode == 0, done.stderr
     assert "8/8" in done.stdout and "6/6" in done.stdout and "run directory" in done.stdout
@@ -169,8 +171,9 @@ def test_targeted_pick_two_stages_end_to_end(tmp_path, capsys):
                  "--support-steps", "2", "--sigma", "0.86", "--run-dir", str(support),
                  "--no-console", "--no-record"]) == 0
     assert 'sigma = 0.86' in (support / "config.toml").read_text()
-    rows = (support / "metrics.csv").read_text().splitlines()
-    assert all(row.split(",")[13] == "0.86" for row in rows[1:])  # the sigma column
+    with (support / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert rows and all(row["sigma"] == "0.86" and row["stage"] == "support" for row in rows)
     capsys.readouterr()
     assert main(["eval", str(support), "--episodes", "1", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["sigma"] == 0.86

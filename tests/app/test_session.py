@@ -177,11 +177,24 @@ def test_reset_prompts_block_until_answered(workspace, tmp_path, operator):
     bus.close()
     prompts = [e for e in seen.events if isinstance(e, SessionEvent) and e.kind == "prompt"]
     done = [e for e in seen.events if isinstance(e, SessionEvent) and e.kind == "prompt-answered"]
-    assert len(prompts) == 1 and "bury the target" in prompts[0].text and len(done) == 1
-    assert done[0].text == f"scene confirmed ({'auto-operator' if operator == 'auto' else 'test'})"
+    from app.resets import targeted_scene
+
+    assert len(prompts) == 1 and prompts[0].text == targeted_scene(2) and len(done) == 1
+    source = "auto-operator" if operator == "auto" else "test"
+    assert done[0].text.startswith(f"scene confirmed ({source}) after ")
+    assert done[0].text.endswith(f"s: {targeted_scene(2)}")  # the answer and its time, recorded
     if operator == "console":
         assert answered == [State.AWAITING_OPERATOR]
+        assert prompts[0].image is not None and prompts[0].image.ndim == 3  # the side camera
     assert len(seen.steps()) == 3
+
+
+def test_targeted_pick_prompts_draw_buried_and_free_scenes_evenly():
+    from app.resets import targeted_scene
+
+    scenes = [targeted_scene(e) for e in range(1, 401)]
+    buried = sum(s.startswith("bury") for s in scenes)
+    assert 160 <= buried <= 240 and buried + sum(s.startswith("leave") for s in scenes) == 400
 
 
 def test_an_unanswered_prompt_pauses_the_session(workspace, tmp_path):

@@ -3,6 +3,7 @@ no downloaded browser): it loads offline, the Q-map follows the steps, confirm a
 prompt, pause stops the steps, stop ends the session."""
 
 import dataclasses
+import re
 import os
 import shutil
 import threading
@@ -75,7 +76,8 @@ def test_console_drives_a_session(workspace, tmp_path):
             # episode 3 asks the operator for a fresh scene: the modal blocks the supervisor
             confirm = page.get_by_role("button", name="Scene is ready: confirm")
             confirm.wait_for(timeout=60_000)
-            page.get_by_text("bury the target").first.wait_for()
+            page.get_by_text(re.compile("bury the target|leave the target free")).first.wait_for()
+            page.get_by_text("side camera, last frame").first.wait_for()
             assert session.state is State.AWAITING_OPERATOR
             held = len(steps)
             thread.join(0.5)
@@ -106,3 +108,28 @@ def test_console_drives_a_session(workspace, tmp_path):
         cell.close()
     assert hosts <= {f"127.0.0.1:{console.port}", "local"}, hosts  # nothing from the network
     assert console.renders <= len(steps) + 5
+
+
+def test_a_console_with_a_token_refuses_a_browser_without_it():
+    """Bound beyond loopback the console needs its token (here forced on 127.0.0.1): the
+    printed URL opens it, the bare address gets 403, and the refusal is logged."""
+    from console.server import Console
+
+    logged = []
+    console = Console(lambda command: None, "block-push", 0.5, port=8767, token="s3cret",
+                      log=logged.append)
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            stranger = browser.new_context().new_page()
+            response = stranger.goto(f"http://127.0.0.1:{console.port}/")
+            assert response.status == 403 and "token" in stranger.content()
+            operator = browser.new_context().new_page()
+            operator.goto(console.url)  # http://127.0.0.1:PORT/?token=s3cret
+            operator.get_by_text("state: idle").first.wait_for(timeout=30_000)
+            assert "token=" not in operator.url  # the token went into a cookie
+            operator.get_by_role("button", name="Stop").wait_for(timeout=10_000)
+            browser.close()
+    finally:
+        console.close()
+    assert logged and "refused a connection from 127.0.0.1" in logged[0]
