@@ -122,8 +122,8 @@ class Console:
         self._closed = threading.Event()
         self.renders = 0
         # The 3D view is the browser's costliest update (WebGL; software-rendered on a
-        # headless box it took a whole core at 3 Hz): the point cloud follows every 5 s.
-        self.cloud_period_s = 5.0
+        # headless box it took a whole core at 3 Hz): it follows every 2 s (objects only).
+        self.cloud_period_s = 2.0
         self._cloud_at = -1e9
         self.plot_period_s = 1.0  # time series: once a second is plenty
         self._plots_at = -1e9
@@ -336,9 +336,10 @@ class Console:
             image = overlay(e.heightmap, e.q1_map, e.pixel, height_m=self.height_m,
                             yaw_rad=self._yaw(e))
             self.qmap.image = image
-            self.plane.image = image[::-1]  # the plane's first row lies at its -y edge
             self.qmap.label = f"heightmap + Q1 ({e.policy} policy, {e.primitive})"
             if time.monotonic() - self._cloud_at >= self.cloud_period_s:
+                # the 3D view's plane and points together, so they show the same scene
+                self.plane.image = image[::-1]  # the plane's first row lies at its -y edge
                 self._point_cloud(e.heightmap)
                 self._cloud_at = time.monotonic()
         if e.q2 is not None and e.q2.size > 1:
