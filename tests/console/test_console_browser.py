@@ -42,6 +42,17 @@ def _wait(predicate, timeout_s=60.0):
     raise AssertionError("condition not reached in time")
 
 
+def end_session(thread, session, bus, console, cell) -> None:
+    """Stop a session that a failed test left running, then release what it held."""
+    if thread.is_alive():
+        from app.events import Command
+        session.send(Command("stop"))
+        thread.join(60)
+    bus.close()
+    console.close()
+    cell.close()
+
+
 def test_console_drives_a_session(workspace, tmp_path):
     from console.server import Console
 
@@ -99,13 +110,7 @@ def test_console_drives_a_session(workspace, tmp_path):
             assert not thread.is_alive() and session.state is State.STOPPED
             browser.close()
     finally:
-        if thread.is_alive():
-            from app.events import Command
-            session.send(Command("stop"))
-            thread.join(60)
-        bus.close()
-        console.close()
-        cell.close()
+        end_session(thread, session, bus, console, cell)
     assert hosts <= {f"127.0.0.1:{console.port}", "local"}, hosts  # nothing from the network
     assert console.renders <= len(steps) + 5
 

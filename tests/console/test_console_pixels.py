@@ -15,7 +15,8 @@ from app.session import Session, SessionOptions
 from app.supervisor import MainPolicyTrainer
 from app.tasks import get_task
 from learning.agent import ASRAgent
-from tests.console.test_console_browser import ARGS, CHROMIUM, _wait, pytestmark  # noqa: F401
+from tests.console.test_console_browser import (  # noqa: F401
+    ARGS, CHROMIUM, _wait, end_session, pytestmark)
 
 try:
     from playwright.sync_api import sync_playwright
@@ -101,10 +102,4 @@ def test_every_chart_and_image_draws(workspace, tmp_path):
             assert session.state is State.STOPPED
             browser.close()
     finally:
-        if thread.is_alive():
-            from app.events import Command
-            session.send(Command("stop"))
-            thread.join(60)
-        bus.close()
-        console.close()
-        cell.close()
+        end_session(thread, session, bus, console, cell)
