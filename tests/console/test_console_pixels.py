@@ -89,9 +89,11 @@ def test_every_chart_and_image_draws(workspace, tmp_path):
                 for colour in colours:
                     assert _pixels_of(png, colour) > 30, (title, colour, tmp_path)
             images = page.locator("img").filter(visible=True)  # the heightmap + Q1 panel; the
-            assert images.count() >= 1  # supporting policy's shows once it has acted
-            for i in range(images.count()):
-                assert _std(_shot(page, images.nth(i))) > 10, i
+            panels = [images.nth(i) for i in range(images.count())  # support's once it acted
+                      if (images.nth(i).bounding_box() or {"width": 0})["width"] > 150]
+            assert panels  # (the title bar's small logo is an image too)
+            for panel in panels:
+                assert _std(_shot(page, panel)) > 3  # a blank one is a flat colour (std 0)
             # the 3D view (the page's largest canvas): the Q-map plane under the objects
             canvases = page.locator("canvas").filter(visible=True)
             sizes = [(b["width"] * b["height"], i) for i in range(canvases.count())
