@@ -9,8 +9,7 @@ on the real cell the operator sets it up). Block tasks and Targeted-Pick have on
 interest, so the declutter rate (grasped / total objects of interest) is the episode success
 rate; in Targeted-Pick picking a distractor first is a failure, as a mis-pick of an order
 is (with several main picks allowed the main policy alone clears a buried target by picking
-the distractors out of the way: 0.98 then, 0.67 with one pick; the paper's hardware
-figure is 0.60).
+the distractors out of the way; docs/experiments.md has the figures).
 """
 
 from __future__ import annotations

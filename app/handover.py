@@ -1,9 +1,7 @@
 """Which main-policy checkpoint stage 2 freezes (and `eval` and `calibrate-sigma` use).
 
-A main policy's weights can lose in a few updates what they knew. One Block-Push seed's last
-checkpoint (step 1,500) valued every scene at 0.07-0.09 and picked 11 of 30 reachable
-blocks; its checkpoint 50 picks earlier valued them at 0.95 and picked 30 of 30 (README,
-"A main policy that collapsed"). The supporting stage is rewarded by V^M and handed over
+A main policy's weights can lose in a few updates what they knew: its Q1 map goes flat
+(docs/experiments.md, "A main policy that collapsed"). The supporting stage is rewarded by V^M and handed over
 to by it, so it takes the newest checkpoint whose V^M on the main stage's last successful
 picks holds up: a median at least half the best median among the kept checkpoints. The
 picks are replayed from the main stage's journal, so the check costs no robot time; a run

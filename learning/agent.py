@@ -212,7 +212,6 @@ class ASRAgent:
         if explored:
             # a level first, uniformly among those with an allowed pixel, then a pixel of it:
             # uniform over (level, pixel) pairs starved the sweep, whose mask is the smaller
-            # (Targeted-Pick, 300 steps: 2-7 of 14-20 exploring pre-pushes were sweeps)
             open_levels = [k for k in range(len(mask)) if mask[k].any()]
             level = open_levels[int(self.rng.integers(len(open_levels)))] \
                 if len(open_levels) > 1 else open_levels[0]

@@ -3,8 +3,9 @@
 A Pick descends with the jaws open and stops on the first contact. When a finger pad lands
 on a neighbour, the descent stops there and the jaws close on air above the object: on
 Targeted-Pick's buried scenes the main policy was confident at such grasps (V^M >= sigma)
-and came up empty (README, "Targeted-Pick"). So a grasp is offered only where both pads,
-at the grasp's yaw, come down at least `reach_m` below the top of what is between them.
+and came up empty (docs/experiments.md, "Targeted-Pick"). So a grasp is offered only where
+both pads, at the grasp's yaw, come down at least `reach_m` below the top of what is between
+them.
 
 The footprint follows `robot.fingers.draw_fingers` (u along the jaw, v along the closing
 axis; a pixel's row is x, its column y); the two pads are point-symmetric about the grasp,

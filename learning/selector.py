@@ -24,16 +24,12 @@ class RepeatGuard:
     """Keeps the supporting policy from repeating, within one episode, a first primitive
     (Pre-Push, Pick) that left the scene as it was: a greedy policy facing the same heightmap
     picks the same pixel again, and a push that missed the block, or a pick that closed on
-    nothing, would then be tried the same way until the episode's cap (Block-Push, seed 0
-    after 300 steps: each of its three evaluation failures was one missed push played three
-    times; with the guard that policy went from 0.90 to 0.97 on the same 30 scenes, seed
-    2's stayed at 0.73).
+    nothing, would then be tried the same way until the episode's cap.
     Each spot tried on a heightmap that is still the current one (learning.rewards.
     scene_changed is false) is ruled out within `radius_m`; what the policy may choose
     otherwise is unchanged. One guard per episode of the task (several supporting episodes).
     Greedy acting only (evaluation, deployment): in training, exploration already varies
-    the actions, and a probe with the guard in training too learnt worse on 2 of 3 seeds
-    (Block-Push 0.90 / 0.63 / 0.63, evaluated without it, against 0.90 / 1.00 / 0.77).
+    the actions (with the guard in training too it learnt worse; docs/experiments.md).
     """
 
     def __init__(self, cell_m: float, radius_m: float = 0.025) -> None:
