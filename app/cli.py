@@ -299,10 +299,11 @@ def train(
                            "(the console's slider changes it live, and a resume keeps that)")
         run = _open_for_resume(spec, run_dir)
         _check_resume_matches(ctx, run.config())
-        lock = RunLock(run.path)  # before anything reads the journal
+        lock: RunLock | None = RunLock(run.path)  # before anything reads the journal
     else:
         new_path, config = _new_run(spec, backend, stage, steps, support_steps, main_from,
                                     support_reward, seed, run_dir, cell, sigma)
+        lock = None  # taken once the run directory exists
     if resume:
         config = run.config()
     operator = operator or get_backend(config.backend).operator  # the run's, when resumed
@@ -392,7 +393,7 @@ def train(
         for close in closers:
             close()
         cell.close()
-        if "lock" in locals():
+        if lock is not None:
             from app.plots import write_stage_plot
 
             for stage_name in config.stages:
@@ -838,7 +839,8 @@ def check(
 
 def _check_motion(cell_file, speed_scale: float, yes: bool) -> None:
     from robot.ur5e import cell as ur_cell
-    from robot.ur5e.tools import connect_arm, disconnect, visit_corners
+    from robot.ur5e.cell import disconnect_rtde
+    from robot.ur5e.tools import connect_arm, visit_corners
 
     above = cell_file.arm.approach_m
     if not yes and not typer.confirm(f"The arm will move to the box's four corners, "
@@ -850,7 +852,7 @@ def _check_motion(cell_file, speed_scale: float, yes: bool) -> None:
     try:
         visits = visit_corners(arm, above)
     finally:
-        disconnect(rtde)
+        disconnect_rtde(rtde)
     table = Table("corner", "commanded (m)", "reached (m)", "error (mm)")
     for v in visits:
         table.add_row(v.corner, "(%.3f, %.3f, %.3f)" % v.commanded_m,
@@ -878,7 +880,8 @@ def calibrate_hand_eye_cmd(
     import tomllib
 
     from robot.ur5e import cell as ur_cell
-    from robot.ur5e.tools import calibrate_hand_eye, connect_arm, disconnect, write_hand_eye
+    from robot.ur5e.cell import disconnect_rtde
+    from robot.ur5e.tools import calibrate_hand_eye, connect_arm, write_hand_eye
 
     cell_file = _cell_file(cell)
     try:
@@ -891,7 +894,7 @@ def calibrate_hand_eye_cmd(
                                     ur_poses)
         arm.home()
     finally:
-        disconnect(rtde)
+        disconnect_rtde(rtde)
     table = Table("pose", "rotation residual (deg)", "translation residual (mm)")
     for i, (rot, trans) in enumerate(result.residuals, 1):
         table.add_row(str(i), f"{rot:.3f}", f"{trans:.2f}")

@@ -145,7 +145,6 @@ class ProductionStage(_FrozenStage):
         self.report = report
         self.picks = self.attempts = self.support_actions = self.faults = 0
         self.started = time.monotonic()
-        self.done = False
 
     @property
     def picks_per_hour(self) -> float:

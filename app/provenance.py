@@ -27,7 +27,9 @@ def _git_commit() -> str | None:
                               text=True, timeout=5)
     except (OSError, subprocess.TimeoutExpired):
         return None
-    return done.stdout.strip() or None if done.returncode == 0 else None
+    if done.returncode != 0:
+        return None
+    return done.stdout.strip() or None
 
 
 def _packages() -> dict[str, str]:

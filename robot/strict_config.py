@@ -51,11 +51,11 @@ def strict_model(cls: type) -> type[BaseModel]:
 def build(cls: type, model: BaseModel) -> Any:
     """The dataclass from a validated model (its own __post_init__ checks run here)."""
     kw = {}
+    hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         if not f.init:
             continue
         value = getattr(model, f.name)
-        hints = typing.get_type_hints(cls)
         kw[f.name] = build(hints[f.name], value) if dataclasses.is_dataclass(hints[f.name]) \
             else value
     return cls(**kw)

@@ -41,6 +41,15 @@ def connect_rtde(ip: str) -> RTDE:
     return RTDE(control, receive, dashboard)
 
 
+def disconnect_rtde(rtde: RTDE) -> None:
+    """Close the three interfaces; one that is already gone is no reason to stop."""
+    for part in (rtde.control, rtde.receive, rtde.dashboard):
+        try:
+            part.disconnect()
+        except Exception:
+            pass
+
+
 # Seams for tests: fakes that speak like the real interfaces replace these.
 CONNECT_RTDE: Callable[[str], RTDE] = connect_rtde
 
@@ -66,7 +75,7 @@ class UR5eCell(Cell):
             self._closers.append(self.gripper.close)
             self.gripper.activate()
             self.rtde = (connect or CONNECT_RTDE)(cell_file.arm.ip)
-            self._closers.append(self._disconnect_rtde)
+            self._closers.append(lambda: disconnect_rtde(self.rtde))
             arm = UR5eArm(self.workspace, cell_file.arm, ws.table_z_m, self.rtde.control,
                           self.rtde.receive, self.rtde.dashboard, self.gripper,
                           speed_scale=speed_scale)
@@ -95,17 +104,6 @@ class UR5eCell(Cell):
         # A person set the scene up and confirmed in the console (app/session.py).
         if self.scene_hook is not None:
             self.scene_hook(instruction)
-
-    def _disconnect_rtde(self) -> None:
-        for part in (self.rtde.control, self.rtde.receive):
-            try:
-                part.disconnect()
-            except Exception:
-                pass
-        try:
-            self.rtde.dashboard.disconnect()
-        except Exception:
-            pass
 
     def close(self) -> None:
         while self._closers:

@@ -16,6 +16,7 @@ import numpy as np
 from robot.cell_file import CellFile
 from robot.types import Pose, RobotError
 from robot.ur5e.arm import UR5eArm
+from robot.ur5e.cell import disconnect_rtde
 from robot.ur5e.cameras import CameraError, OpenCVSideCamera, ZividCamera, import_zivid
 from robot.ur5e.poses import matrix_from_ur
 from robot.ur5e.robotiq import RobotiqGripper
@@ -65,8 +66,7 @@ def check_devices(cell: CellFile, connect: Callable[[str], Any],
                     f"{'within' if home_ok else 'OUTSIDE'} the safety limits, TCP there "
                     f"({home_tcp[0]:.3f}, {home_tcp[1]:.3f}, {home_tcp[2]:.3f}) m")
         finally:
-            for part in (rtde.control, rtde.receive):
-                part.disconnect()
+            disconnect_rtde(rtde)
 
     def gripper() -> str:
         g = cell.gripper
@@ -141,14 +141,6 @@ def connect_arm(cell: CellFile, connect: Callable[[str], Any], speed_scale: floa
     arm = UR5eArm(_workspace(cell), cell.arm, cell.workspace.table_z_m, rtde.control,
                   rtde.receive, rtde.dashboard, None, speed_scale=speed_scale, **kw)
     return arm, rtde
-
-
-def disconnect(rtde: Any) -> None:
-    for part in (rtde.control, rtde.receive, rtde.dashboard):
-        try:
-            part.disconnect()
-        except Exception:
-            pass
 
 
 @dataclass(frozen=True)

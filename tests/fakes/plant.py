@@ -161,11 +161,15 @@ class Robot:
             self._end_value = -2 if self._end_value == -1 else -1
 
     # -- motions --------------------------------------------------------------------------------
-    def move(self, target: list[float], speed: float) -> bool:
+    def _accepts(self, speed: float) -> bool:
+        """Every move is counted; none runs while protectively stopped (it returns False)."""
         self.moves += 1
         self.speeds.append(speed)
         self._settle()
-        if self.protective_stop:
+        return not self.protective_stop
+
+    def move(self, target: list[float], speed: float) -> bool:
+        if not self._accepts(speed):
             return False
         before = list(self.tcp)
         if self.moves in self.stop_on_moves:  # a collision halfway: the arm stops there
@@ -200,10 +204,7 @@ class Robot:
         return list(target)  # within tolerance: report the commanded pose
 
     def move_joints(self, q: list[float], speed: float) -> bool:
-        self.moves += 1
-        self.speeds.append(speed)
-        self._settle()
-        if self.protective_stop:
+        if not self._accepts(speed):
             return False
         after = forward_kinematics(q, self.tcp_offset)
         if self.plant is not None:

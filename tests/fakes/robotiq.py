@@ -190,7 +190,3 @@ class FakeRobotiqServer:
         if self.plant is not None:
             self.plant.jaws.set_opening(0.0)
             self.plant.grasping = False
-
-    # -- for tests ---------------------------------------------------------------------------------
-    def registered_moves(self) -> int:
-        return sum(c.startswith("SET") and "GTO 1" in c for c in self.commands)
