@@ -7,16 +7,16 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, replace
 
-import cv2
+from contextlib import nullcontext
+
 import numpy as np
 
 from app.learner import Learner
-from app.resets import DEFAULT_HELD_Z_M, RELEASE_CLEARANCE_M, grasp_z
 from app.tasks import PRE_PRIMITIVE_Z_M, PolicySpec
-from learning.agent import AgentConfig, ASRAgent, Decision
-from learning.push_lines import through_objects
+from learning.agent import AgentConfig, ASRAgent, Decision, push_ends
+from learning.replay import Transition
 from learning.selector import RepeatGuard
-from robot.fingers import draw_fingers
+from robot.fingers import DEFAULT_HELD_Z_M, RELEASE_CLEARANCE_M, draw_fingers, grasp_z
 from robot.interfaces import Arm, Cell
 from robot.types import Pose, Primitive, PrimitiveResult
 
@@ -97,44 +97,26 @@ def next_observation(primitive: Primitive, result: PrimitiveResult, pose: Pose,
     return Observation(hm, 0, hm)
 
 
-MIN_OBJECT_PX = 10  # smaller blobs on the heightmap are noise, not something to push
+def primitive_code(primitive: Primitive) -> int:
+    """What a transition stores of its primitive (learning/ knows no robot types): 1 + its
+    place in Table I's order; 0 is a journal written before transitions carried it."""
+    return list(Primitive).index(primitive) + 1
 
 
-def object_centres(objects: np.ndarray) -> np.ndarray:
-    """A mask holding the centre pixel (the centroid, rounded) of each object blob."""
-    count, _, stats, centroids = cv2.connectedComponentsWithStats(
-        objects.astype(np.uint8), connectivity=8)
-    out = np.zeros(objects.shape, dtype=bool)
-    for k in range(1, count):
-        if stats[k, cv2.CC_STAT_AREA] >= MIN_OBJECT_PX:
-            col, row = centroids[k]
-            out[int(round(row)), int(round(col))] = True
-    return out
+def transition(step: Step, reward: float, done: bool) -> Transition:
+    """A supporting transition: the observation before, the executed action, the one after."""
+    before, after, d = step.before, step.after, step.decision
+    return Transition(heightmap=before.heightmap, flag=before.flag, pixel=d.pixel,
+                      rotation_bin=d.rotation_bin, reward=reward,
+                      next_heightmap=after.heightmap, next_flag=after.flag, done=done,
+                      primitive=primitive_code(step.primitive))
 
 
-def push_ends(config: AgentConfig, scene: np.ndarray, start: tuple[int, int],
-              fingers_z_m: float = 0.0) -> np.ndarray:
-    """Where a Push from `start` (the fingers' pixel, `fingers_z_m` above the table) may end:
-    learning.push_lines under the policy's settings, through what stands taller than the
-    fingers (a sweep's line must meet what lies on the block, not the block)."""
-    floor = config.mask_min_height_m
-    if config.level_heights_m:
-        floor = max(floor, fingers_z_m - config.level_margin_m)
-    objects = scene > floor
-    cores = object_centres(objects) if config.push_through_centres else None
-    return through_objects(objects, start, inside_px=config.push_inside_px,
-                           max_px=config.push_max_px, cores=cores)
-
-
-def act(agent: ASRAgent, spec: PolicySpec, obs: Observation, cell: Cell, arm: Arm,
-        epsilon: float, learner: "Learner | None" = None,
-        guard: RepeatGuard | None = None) -> Step:
-    """Decide, then execute. With the agent's `learner`, its updates wait while it decides
-    and run during the motion. With a `guard`, a first primitive (flag 0) avoids the spots
-    already tried on this same scene, and is recorded."""
-    t0 = time.perf_counter()
-    if learner is not None:
-        learner.before_act()
+def decide(agent: ASRAgent, spec: PolicySpec, obs: Observation, cell: Cell, arm: Arm,
+           epsilon: float, guard: RepeatGuard | None = None) -> tuple[Primitive, Decision]:
+    """The primitive the flag calls for and the agent's choice of where. With a `guard`, a
+    first primitive (flag 0) avoids the spots already tried on this same scene, and is
+    recorded; a Push may end only where the agent's push mask allows."""
     guarded = guard is not None and obs.flag == 0
     avoid = guard.avoid(obs.heightmap) if guarded else None
     primitive = primitive_for(spec, obs.flag)
@@ -146,11 +128,28 @@ def act(agent: ASRAgent, spec: PolicySpec, obs: Observation, cell: Cell, arm: Ar
     decision = agent.act(obs.heightmap, obs.flag, epsilon, avoid)
     if guarded:
         guard.record(obs.heightmap, decision.pixel)
-    if learner is not None:
-        learner.after_act()
-    compute_s = time.perf_counter() - t0
-    pose = pose_for(primitive, decision, obs, cell, arm, spec.rotations,
-                    agent.config.level_heights_m)
+    return primitive, decision
+
+
+def execute(primitive: Primitive, decision: Decision, obs: Observation, cell: Cell, arm: Arm,
+            spec: PolicySpec, config: AgentConfig, compute_s: float = 0.0) -> Step:
+    """The decision as a pose, run on the arm; then the observation Table I says follows."""
+    pose = pose_for(primitive, decision, obs, cell, arm, spec.rotations, config.level_heights_m)
     result = arm.execute(primitive, pose)
     after = next_observation(primitive, result, pose, obs, cell, arm)
     return Step(primitive, decision, pose, result, obs, after, compute_s)
+
+
+def act(agent: ASRAgent, spec: PolicySpec, obs: Observation, cell: Cell, arm: Arm,
+        epsilon: float, learner: Learner | None = None,
+        guard: RepeatGuard | None = None) -> Step:
+    """Decide, then execute. With the agent's `learner`, the decision waits for the updates
+    in flight and the owed ones run while the arm moves. `compute_s` is the critical path:
+    the wait, the decision and the learner's hand-off."""
+    t0 = time.perf_counter()
+    if learner is not None:
+        learner.wait()  # decide on weights no update is writing
+    primitive, decision = decide(agent, spec, obs, cell, arm, epsilon, guard)
+    with learner.updating_during_motion() if learner is not None else nullcontext():
+        return execute(primitive, decision, obs, cell, arm, spec, agent.config,
+                       time.perf_counter() - t0)

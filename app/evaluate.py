@@ -23,6 +23,7 @@ import numpy as np
 from app.acting import Observation, Step, act, observe
 from app.resets import place_held
 from app.success import pick_succeeded
+from app.support_episode import SupportStep, support_episode
 from app.tasks import TaskSpec
 from learning.agent import ASRAgent
 from learning.selector import RepeatGuard, ThresholdSelector
@@ -94,9 +95,6 @@ class EpisodeOutcome:
     support_actions: int
     held_z_m: float | None = None  # keep_held: the grasp height of what the gripper holds
 
-    def __iter__(self):  # (success, actions, support_actions), as callers unpack it
-        return iter((self.success, self.actions, self.support_actions))
-
 
 def run_episode(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | None,
                 selector: ThresholdSelector, max_actions: int, rng: np.random.Generator,
@@ -109,28 +107,31 @@ def run_episode(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | 
     obs = observe(cell)
     support_actions = support_episodes = 0
     guard = RepeatGuard(cell.workspace.resolution_m)
-    while support is not None and support_actions < max_actions - 1:
-        v = main.value(obs.scene, 0)
+    budget = max_actions - 1  # the main pick's primitive is kept free
+    v = main.value(obs.scene, 0) if support is not None else float("nan")
+    while support is not None and support_actions < budget:
         if selector.choose(v, support_episodes) != "support":
             break
         support_episodes += 1
-        attempts = 0
-        while support_actions < max_actions - 1:
-            step = act(support, task.support, obs, cell, cell.support_arm, 0.0, guard=guard)
+
+        def count(ss: SupportStep) -> bool:
+            nonlocal support_actions
             support_actions += 1
             if on_act is not None:
-                on_act("support", step, v)
-            obs = step.after
-            attempts += int(obs.flag == 0)
-            if step.ends_sequence or (obs.flag == 0 and attempts >= max_pre_attempts):
-                break
+                on_act("support", ss.step, ss.v_before)
+            return support_actions < budget
+
+        obs, v = support_episode(support, task.support, main, cell, obs, v, max_pre_attempts,
+                                 count, guard=guard)
         if obs.held_z_m is not None or obs.flag:  # the cap came mid-sequence
             if obs.held_z_m is not None:
                 place_held(task, cell, rng, obs.held_z_m)
             else:
                 cell.support_arm.home()
             obs = observe(cell)
-    v = main.value(obs.scene, 0) if on_act is not None else float("nan")
+            v = main.value(obs.scene, 0)
+    if on_act is not None and math.isnan(v):
+        v = main.value(obs.scene, 0)
     step = act(main, task.main, obs, cell, cell.main_arm, 0.0)
     success = pick_succeeded(task.success, step.result, cell)
     if on_act is not None:
@@ -168,13 +169,13 @@ def evaluate(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | Non
             cell.request_scene(f"evaluation episode {i + 1}: set up a {task.name} scene")
         else:
             fresh_scene(i)
-        ok, n, k = run_episode(task, cell, main, support, selector, max_actions, rng,
-                               max_pre_attempts, on_act)
-        successes += ok
-        actions += n
-        support_actions += k
+        outcome = run_episode(task, cell, main, support, selector, max_actions, rng,
+                              max_pre_attempts, on_act)
+        successes += outcome.success
+        actions += outcome.actions
+        support_actions += outcome.support_actions
         if on_episode is not None:
-            on_episode(i + 1, ok)
+            on_episode(i + 1, outcome.success)
     return EvalResult(episodes, successes, support_actions, actions)
 
 

@@ -3,9 +3,9 @@
 `updates_per_transition` gradient steps are owed per stored transition once `train_start`
 are stored (on a robot, updates are cheap beside seconds of motion: more of them per
 transition buys sample efficiency). With
-`background=True` the steps run on a worker thread while the arm moves: `before_act` waits
-for the steps in flight (acting must not read weights an update is writing) and `after_act`
-starts the owed ones, so this primitive's motion hides them. Batches are sampled on the
+`background=True` the steps run on a worker thread while the arm moves: `wait` collects the
+steps in flight before a decision (acting must not read weights an update is writing) and
+`updating_during_motion` starts the owed ones around the primitive, so its motion hides them. Batches are sampled on the
 control thread when the steps start, and steps and decisions alternate in a fixed order, so
 a seeded run is as reproducible as with inline updates; only action selection stays on the
 critical path.
@@ -13,7 +13,9 @@ critical path.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -57,12 +59,14 @@ class Learner:
             self.journal.set_reward(index, reward)
         self.replay.set_reward(index, reward)
 
-    def before_act(self) -> None:
-        self.wait()
-
-    def after_act(self) -> None:
+    @contextmanager
+    def updating_during_motion(self) -> Iterator[None]:
+        """Around a primitive's motion: the owed updates start on the learner's thread (their
+        batches sampled here, on the control thread) and run while the arm moves; the next
+        `wait()`, before the next decision, collects them. Inline updates ran in `store`."""
         if self._pool is not None and self.owed:
             self._in_flight = self._pool.submit(self._run, self._batches())
+        yield
 
     def wait(self) -> None:
         """Block until the updates in flight are done (re-raising what failed in them)."""

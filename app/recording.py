@@ -15,6 +15,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from console.colours import colour_map
+
 from app.events import Event, SessionEvent, StepEvent
 
 APP_ID = "symrl-robot"
@@ -26,10 +28,9 @@ def heightmap_png(heightmap: np.ndarray) -> bytes:
 
 
 def q_map_png(q1_map: np.ndarray, lo: float = 0.0, hi: float = 1.0) -> bytes:
-    """A Q-map as a PNG in OpenCV's turbo colours (blue low, red high), clipped to [lo, hi]."""
-    v = np.nan_to_num((np.asarray(q1_map, dtype=np.float64) - lo) / (hi - lo), nan=0.0)
-    grey = (np.clip(v, 0.0, 1.0) * 255).astype(np.uint8)
-    return cv2.imencode(".png", cv2.applyColorMap(grey, cv2.COLORMAP_TURBO))[1].tobytes()
+    """A Q-map as a PNG in the console's colours (console.colours), clipped to [lo, hi]."""
+    rgb = colour_map(q1_map, lo, hi)
+    return cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))[1].tobytes()
 
 
 def next_recording_path(run_path: Path) -> Path:

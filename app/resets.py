@@ -15,14 +15,11 @@ from typing import Callable
 import numpy as np
 
 from app.tasks import TaskSpec
+from robot.fingers import DEFAULT_HELD_Z_M, RELEASE_CLEARANCE_M, grasp_z
 from robot.interfaces import Cell
 from robot.types import Pose
 
 OBJECT_MIN_HEIGHT_M = 0.01
-GRASP_DEPTH_M = 0.02  # fingertips this far below the local top of the object
-MIN_TCP_Z_M = 0.005  # never drive the fingertips into the table
-DEFAULT_HELD_Z_M = 0.02  # release height when the grasp height is unknown
-RELEASE_CLEARANCE_M = 0.003  # a held object is released this far above where it was grasped
 
 
 @dataclass(frozen=True)
@@ -30,10 +27,6 @@ class ResetOutcome:
     placed: bool
     regrasps: int
     scene_requested: bool
-
-
-def grasp_z(top_m: float) -> float:
-    return max(top_m - GRASP_DEPTH_M, MIN_TCP_Z_M)
 
 
 def blob_grasp(heightmap: np.ndarray, cell: Cell) -> Pose | None:

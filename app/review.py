@@ -14,7 +14,6 @@ class SessionSummary:
     by_policy: Counter = field(default_factory=Counter)
     main_picks: int = 0
     main_successes: int = 0
-    support_bonuses: int = 0
     last_step: dict[str, int] = field(default_factory=dict)  # stage -> its last step counter
     events: Counter = field(default_factory=Counter)  # kind -> count
     faults: list[str] = field(default_factory=list)
@@ -58,8 +57,6 @@ def summarise(run_path: Path) -> SessionSummary:
                     if policy == "main":
                         summary.main_picks += 1
                         summary.main_successes += bool(ok)
-                    else:
-                        summary.support_bonuses += bool(ok)
             elif chunk.entity_path == "/events":
                 for text in _flat(_column(batch, "TextLog:text")):
                     kind = text.split(":", 1)[0].split(" [", 1)[0]

@@ -22,7 +22,7 @@ from typing import Callable
 
 import numpy as np
 
-from app.acting import Observation, Step, act, observe
+from app.acting import Observation, Step, act, decide, execute, observe, primitive_code, transition
 from app.events import StepEvent
 from app.journal import Counters, ReplayJournal
 from app.learner import Learner
@@ -30,6 +30,7 @@ from app.plots import write_stage_plot
 from app.resets import RESETS
 from app.runs import RunConfig, RunDir, sigma_error, valid_sigma
 from app.success import pick_succeeded
+from app.support_episode import SupportStep, support_episode
 from app.tasks import TaskSpec
 from learning.agent import ASRAgent
 from learning.replay import ReplayMemory, Transition
@@ -150,14 +151,22 @@ class _Stage:
         """Success of the recent episodes' main picks."""
         return sum(self.recent) / max(len(self.recent), 1)
 
-    def event(self, policy: str, step: Step, reward: float, success: bool, epsilon: float,
-              main_value: float, losses: dict[str, float], compute_s: float,
-              motion_s: float, rolling: float, sigma: float) -> StepEvent:
+    def event(self, policy: str, step: Step, *, reward: float, success: bool, epsilon: float,
+              main_value: float, losses: dict[str, float], compute_s: float, motion_s: float,
+              rolling: float) -> StepEvent:
         d = step.decision
-        return StepEvent(self.step_count, self.episode, self.name, policy, step.primitive.value,
-                         d.pixel, d.rotation_bin, reward, success, d.explored, epsilon, d.value,
-                         main_value, sigma, losses, compute_s * 1e3, motion_s * 1e3, rolling,
-                         step.result.fault, step.before.heightmap, d.q1_map, d.q2)
+        return StepEvent(
+            step=self.step_count, episode=self.episode, stage=self.name, policy=policy,
+            primitive=step.primitive.value, pixel=d.pixel, rotation_bin=d.rotation_bin,
+            reward=reward, success=success, explored=d.explored, epsilon=epsilon,
+            value=d.value, main_value=main_value, sigma=self.live_sigma(), losses=losses,
+            compute_ms=compute_s * 1e3, motion_ms=motion_s * 1e3, rolling_success=rolling,
+            fault=step.result.fault, heightmap=step.before.heightmap, q1_map=d.q1_map,
+            q2=d.q2)
+
+    def live_sigma(self) -> float:
+        """The selector's threshold: the operator's live one in stage 2, the run's in stage 1."""
+        return self.sigma if self.sigma is not None else self.config.selector_sigma(self.task.sigma)
 
 
 class _Trainer:
@@ -218,23 +227,33 @@ class MainPolicyTrainer(_Trainer):
         return self.s.recent
 
     def step(self, on_step: OnStep | None = None) -> StepEvent:
+        """One pick: observe, decide, act on the cell (the learner's owed updates run during
+        the motion), store the outcome, reset the scene, publish."""
         s, cfg = self.s, self.s.config
         epsilon = cfg.epsilon(s.step_count)
         obs = observe(s.cell)
-        step = act(self.agent, s.task.main, obs, s.cell, s.cell.main_arm, epsilon, s.learner)
+        t0 = time.perf_counter()
+        s.learner.wait()  # decide on weights no update is writing
+        primitive, decision = decide(self.agent, s.task.main, obs, s.cell, s.cell.main_arm,
+                                     epsilon)
+        with s.learner.updating_during_motion():
+            step = execute(primitive, decision, obs, s.cell, s.cell.main_arm, s.task.main,
+                           self.agent.config, time.perf_counter() - t0)
         success = pick_succeeded(s.task.success, step.result, s.cell)
-        reward = float(success)
         t0 = time.perf_counter()
         s.step_count += 1
         s.episode += 1
+        # a bandit transition: the episode ends with the pick, so its next state is unused
         s.learner.store(Transition(
-            obs.heightmap, 0, step.decision.pixel, step.decision.rotation_bin, reward,
-            obs.heightmap, 0, True), s.counters())
+            heightmap=obs.heightmap, flag=0, pixel=decision.pixel,
+            rotation_bin=decision.rotation_bin, reward=float(success),
+            next_heightmap=obs.heightmap, next_flag=0, done=True,
+            primitive=primitive_code(primitive)), s.counters())
         compute_s = step.compute_s + time.perf_counter() - t0
         motion_s = step.result.motion_s + s.reset_scene(step.after.held_z_m)
-        event = s.event("main", step, reward, success, epsilon, step.decision.value,
-                        s.learner.last_losses, compute_s, motion_s, s.rolling(success),
-                        cfg.selector_sigma(s.task.sigma))
+        event = s.event("main", step, reward=float(success), success=success, epsilon=epsilon,
+                        main_value=decision.value, losses=s.learner.last_losses,
+                        compute_s=compute_s, motion_s=motion_s, rolling=s.rolling(success))
         s.publish(event, on_step)
         return event
 
@@ -294,14 +313,17 @@ class SupportTrainer(_Trainer):
         s, cfg, task = self.s, self.s.config, self.s.task
         s.episode += 1
         obs = observe(s.cell)
+        v = self.main_value(obs)
         support_episodes = 0
         self._last = None
         while not self.done:
-            v = self.main_value(obs)
             if self.selector.choose(v, support_episodes) == "main":
                 break
             support_episodes += 1
-            obs = self._support_episode(obs, v, on_step)
+            obs, v = support_episode(
+                self.support, task.support, self.main, s.cell, obs, v, cfg.max_pre_attempts,
+                lambda ss: self._store_support(ss, on_step),
+                epsilon=lambda: cfg.support_epsilon(s.step_count), learner=s.learner)
         else:
             s.reset_scene(obs.held_z_m)
             return
@@ -317,38 +339,29 @@ class SupportTrainer(_Trainer):
         rolling = s.rolling(success)
         motion_s = step.result.motion_s + s.reset_scene(step.after.held_z_m)
         # the frozen main policy's pick: an event and a metrics row, not a supporting step
-        s.publish(s.event("main", step, float(success), success, 0.0, v, {}, step.compute_s,
-                          motion_s, rolling, self.selector.sigma), on_step)
+        s.publish(s.event("main", step, reward=float(success), success=success, epsilon=0.0,
+                          main_value=v, losses={}, compute_s=step.compute_s,
+                          motion_s=motion_s, rolling=rolling), on_step)
 
-    def _support_episode(self, obs: Observation, v: float, on_step: OnStep | None) -> Observation:
-        """Pre-primitive (retried while it fails) -> action; returns the observation after."""
-        s, cfg, task = self.s, self.s.config, self.s.task
-        attempts = 0
-        while True:
-            epsilon = cfg.support_epsilon(s.step_count)
-            step = act(self.support, task.support, obs, s.cell, s.cell.support_arm, epsilon,
-                       s.learner)
-            after = step.after
-            v_after = self.main_value(after) if after.scene is not obs.scene else v
-            bonus = (task.bonus == "support-pick" and step.primitive is Primitive.PICK
-                     and step.result.object_detected)
-            reward = self._reward(obs, after, v, v_after, bonus)
-            attempts += int(after.flag == 0)
-            done = step.ends_sequence or (after.flag == 0 and attempts >= cfg.max_pre_attempts)
-            t0 = time.perf_counter()
-            s.step_count += 1
-            index = s.learner.store(Transition(
-                obs.heightmap, obs.flag, step.decision.pixel, step.decision.rotation_bin,
-                reward, after.heightmap, after.flag, done), s.counters())
-            # the last transition of the episode gets the main pick's bonus when it lands
-            self._last = (index, reward) if done else None
-            event = s.event("support", step, reward, bonus, epsilon, v, s.learner.last_losses,
-                            step.compute_s + time.perf_counter() - t0, step.result.motion_s,
-                            s.rolling_rate(), self.selector.sigma)
-            s.publish(event, on_step)
-            obs, v = after, v_after
-            if done or self.done:
-                return obs
+    def _store_support(self, ss: SupportStep, on_step: OnStep | None) -> bool:
+        """One supporting primitive: its reward, the transition, the event; False once the
+        stage's budget is spent."""
+        s, task, step = self.s, self.s.task, ss.step
+        bonus = (task.bonus == "support-pick" and step.primitive is Primitive.PICK
+                 and step.result.object_detected)
+        reward = self._reward(step.before, step.after, ss.v_before, ss.v_after, bonus)
+        epsilon = s.config.support_epsilon(s.step_count)  # what the primitive explored at
+        t0 = time.perf_counter()
+        s.step_count += 1
+        index = s.learner.store(transition(step, reward, ss.ends_episode), s.counters())
+        # the last transition of the episode gets the main pick's bonus when it lands
+        self._last = (index, reward) if ss.ends_episode else None
+        s.publish(s.event("support", step, reward=reward, success=bonus,
+                          epsilon=epsilon,
+                          main_value=ss.v_before, losses=s.learner.last_losses,
+                          compute_s=step.compute_s + time.perf_counter() - t0,
+                          motion_s=step.result.motion_s, rolling=s.rolling_rate()), on_step)
+        return not self.done
 
     def relabel(self, step: int, episode: int, success: bool) -> str:
         """A main pick's label, as its bonus on the supporting episode before it."""

@@ -66,7 +66,6 @@ class TaskSpec:
     summary: str
     sigma: float  # Table III: the main policy acts while V^M(s) >= sigma
     beta: float | None  # Table II: bonus reward; None = value-based reward only
-    bonus_condition: str | None
     main: PolicySpec
     support: PolicySpec
     scene: str  # scene generator of the sim backend
@@ -110,7 +109,7 @@ TASKS: dict[str, TaskSpec] = {
             name="block-pick",
             summary="pick one block; half the time it lies outside the main arm's reach and "
                     "the supporting policy picks and re-places it",
-            sigma=0.5, beta=0.05, bonus_condition="pick success", bonus="support-pick",
+            sigma=0.5, beta=0.05, bonus="support-pick",
             main=PICK_MAIN,
             support=PolicySpec((Primitive.PICK, Primitive.PLACE)),
             scene="single-block", reset="block-centroid",
@@ -118,7 +117,7 @@ TASKS: dict[str, TaskSpec] = {
         TaskSpec(
             name="block-push",
             summary="pick one block; out of reach, the supporting policy pushes it back",
-            sigma=0.5, beta=0.05, bonus_condition="pick success", bonus="main-pick",
+            sigma=0.5, beta=0.05, bonus="main-pick",
             main=PICK_MAIN,
             support=PolicySpec((Primitive.PRE_PUSH, Primitive.PUSH), rotations=1,
                                pre_push_near_px=BLOCK_PRE_PUSH_NEAR_PX,
@@ -129,7 +128,7 @@ TASKS: dict[str, TaskSpec] = {
             name="targeted-pick",
             summary="pick the red target block among distractors; half the time it is "
                     "buried among them and the supporting policy pushes it free",
-            sigma=0.7, beta=None, bonus_condition=None,
+            sigma=0.7, beta=None,
             main=replace(PICK_MAIN, jaw_clearance_m=TARGET_JAW_CLEARANCE_M),
             support=PolicySpec((Primitive.PRE_PUSH, Primitive.PUSH), rotations=1,
                                sweep_height_m=TARGET_SWEEP_HEIGHT_M),

@@ -1,4 +1,5 @@
-"""A numpy-only colour map for the console's Q-maps and heights (the recorder uses OpenCV's)."""
+"""The one colour map of Q-maps and heights: the console's and the Rerun recording's (numpy
+only, as the console may import nothing more)."""
 
 from __future__ import annotations
 

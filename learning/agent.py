@@ -16,6 +16,7 @@ import torch.nn.functional as F
 
 from learning.jaw_clearance import JawGeometry, clear_grasps
 from learning.networks import NetConfig, QNetwork
+from learning.push_lines import object_centres, through_objects
 from learning.replay import Batch
 
 
@@ -84,6 +85,20 @@ class Decision:
     q2: np.ndarray  # [rotations] float32 at the chosen pixel
     value: float  # max of Q1 over the allowed pixels: the policy's confidence V(s)
     explored: bool
+
+
+def push_ends(config: AgentConfig, scene: np.ndarray, start: tuple[int, int],
+              fingers_z_m: float = 0.0) -> np.ndarray:
+    """Where a Push from `start` (the fingers' pixel, `fingers_z_m` above the table) may end
+    under a policy's settings (learning.push_lines), through what stands taller than the
+    fingers: a sweep's line must meet what lies on the block, not the block."""
+    floor = config.mask_min_height_m
+    if config.level_heights_m:
+        floor = max(floor, fingers_z_m - config.level_margin_m)
+    objects = scene > floor
+    cores = object_centres(objects) if config.push_through_centres else None
+    return through_objects(objects, start, inside_px=config.push_inside_px,
+                           max_px=config.push_max_px, cores=cores)
 
 
 class ASRAgent:

@@ -19,6 +19,7 @@ import math
 from dataclasses import dataclass
 from functools import lru_cache
 
+import cv2
 import numpy as np
 
 
@@ -91,11 +92,11 @@ def pads_max(heightmap: np.ndarray, yaws_rad: tuple[float, ...], jaws: JawGeomet
 
 
 def grasp_tops(heightmap: np.ndarray, window_px: int) -> np.ndarray:
-    """[H, W]: the highest point within `window_px` of each pixel (robot.Workspace.grasp_height)."""
-    hm = np.asarray(heightmap, dtype=np.float32)
-    padded = np.pad(hm, window_px, constant_values=0.0)
-    rows = _run_max(padded, 2 * window_px + 1)  # [H + 2r, W]
-    return _run_max(rows.T, 2 * window_px + 1).T
+    """[H, W]: the highest point within `window_px` of each pixel (robot.Workspace.grasp_height);
+    outside the image counts as the table (0)."""
+    kernel = np.ones((2 * window_px + 1, 2 * window_px + 1), np.uint8)
+    return cv2.dilate(np.asarray(heightmap, dtype=np.float32), kernel,
+                      borderType=cv2.BORDER_CONSTANT, borderValue=0.0)
 
 
 def clear_grasps(heightmap: np.ndarray, yaws_rad: tuple[float, ...], jaws: JawGeometry,

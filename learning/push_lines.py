@@ -9,21 +9,32 @@ receptive_field.py) and its greedy pushes went anywhere.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 ANGLE_BINS = 180  # 2 degrees each
+MIN_OBJECT_PX = 10  # smaller blobs on the heightmap are noise, not something to push
 
 
 def erode(mask: np.ndarray, px: int) -> np.ndarray:
-    """The pixels of `mask` whose whole (2 px + 1)-square neighbourhood is in it."""
+    """The pixels of `mask` whose whole (2 px + 1)-square neighbourhood is in it (outside the
+    image counts as empty)."""
     if px <= 0:
         return mask
-    padded = np.pad(mask, px, constant_values=False)
-    out = np.ones_like(mask)
-    h, w = mask.shape
-    for dr in range(2 * px + 1):
-        for dc in range(2 * px + 1):
-            out &= padded[dr:dr + h, dc:dc + w]
+    kernel = np.ones((2 * px + 1, 2 * px + 1), np.uint8)
+    return cv2.erode(np.asarray(mask, np.uint8), kernel, borderType=cv2.BORDER_CONSTANT,
+                     borderValue=0).astype(bool)
+
+
+def object_centres(objects: np.ndarray) -> np.ndarray:
+    """A mask holding the centre pixel (the centroid, rounded) of each object blob."""
+    count, _, stats, centroids = cv2.connectedComponentsWithStats(
+        objects.astype(np.uint8), connectivity=8)
+    out = np.zeros(objects.shape, dtype=bool)
+    for k in range(1, count):
+        if stats[k, cv2.CC_STAT_AREA] >= MIN_OBJECT_PX:
+            col, row = centroids[k]
+            out[int(round(row)), int(round(col))] = True
     return out
 
 

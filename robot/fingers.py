@@ -17,6 +17,15 @@ from robot.workspace import Workspace
 
 
 PREGRASP_WIDTH_M = 0.085  # the jaws' opening on the way down to a grasp (sim and real cell)
+GRASP_DEPTH_M = 0.02  # a grasp closes with the fingertips this far below the object's top
+MIN_TCP_Z_M = 0.005  # never drive the fingertips into the table
+DEFAULT_HELD_Z_M = 0.02  # release height when the grasp height is unknown
+RELEASE_CLEARANCE_M = 0.003  # a held object is released this far above where it was grasped
+
+
+def grasp_z(top_m: float) -> float:
+    """The TCP height of a grasp on an object whose top is at `top_m` above the table."""
+    return max(top_m - GRASP_DEPTH_M, MIN_TCP_Z_M)
 
 
 @dataclass(frozen=True)

@@ -1,11 +1,13 @@
 """The hardware abstraction: what every backend (PyBullet mock, real UR5e cell) provides.
 
 An `Arm` executes the primitives of Table I on world poses. The public methods refuse
-non-finite and out-of-box poses *before* anything moves; backends implement the `_`-methods.
+non-finite and out-of-box poses *before* anything moves and sequence the primitives;
+backends implement the motions (the `_`-methods).
 """
 
 from __future__ import annotations
 
+import time
 from abc import ABC, abstractmethod
 
 import numpy as np
@@ -40,11 +42,17 @@ class SideCamera(ABC):
         """An H x W x 3 uint8 RGB image of the gripper at its home pose."""
 
 
+DRAG_PRESS_M = 0.004  # a drag presses this far below its contact height: the friction drags
+
+
 class Arm(ABC):
-    """The primitives of Table I. Pick and Place return home; pre-primitives stay down."""
+    """The primitives of Table I, sequenced here once for every backend: Pick and Place
+    return home; a pre-primitive stays down, and only its own action (Push after Pre-Push,
+    Drag after Pre-Drag) may follow. Backends implement the motions (the `_`-methods)."""
 
     def __init__(self, workspace: Workspace) -> None:
         self.workspace = workspace
+        self.pre_primitive: Primitive | None = None  # the pre-primitive that left the arm down
 
     def execute(self, primitive: Primitive, pose: Pose) -> PrimitiveResult:
         return {
@@ -57,54 +65,102 @@ class Arm(ABC):
         }[primitive](pose)
 
     def pick(self, pose: Pose) -> PrimitiveResult:
-        """To the pose -> open, close -> lift (re-check the grasp) -> home."""
-        return self._pick(self.workspace.check_pose(pose))
+        """To the pose with open jaws -> close -> lift (the grasp re-checked) -> home."""
+        pose, t0 = self.workspace.check_pose(pose), time.perf_counter()
+        if refused := self._refusal(Primitive.PICK, pose):
+            return refused
+        contact, held = self._grasp(pose)
+        self.home()
+        return self._result(Primitive.PICK, t0, contact=contact, object_detected=held)
 
     def place(self, pose: Pose) -> PrimitiveResult:
         """To the pose -> open -> home."""
-        return self._place(self.workspace.check_pose(pose))
+        pose, t0 = self.workspace.check_pose(pose), time.perf_counter()
+        if refused := self._refusal(Primitive.PLACE, pose):
+            return refused
+        contact = self._release(pose)
+        self.home()
+        return self._result(Primitive.PLACE, t0, contact=contact)
 
     def pre_push(self, pose: Pose) -> PrimitiveResult:
         """Down to the pose with closed jaws, and stay."""
-        return self._pre_push(self.workspace.check_pose(pose))
+        return self._pre_contact(Primitive.PRE_PUSH, pose)
 
     def push(self, pose: Pose) -> PrimitiveResult:
         """From the pre-push pose straight to (x, y) at constant height and yaw -> home."""
-        return self._push(self.workspace.check_pose(pose))
+        return self._lateral(Primitive.PUSH, Primitive.PRE_PUSH, pose, press_m=0.0)
 
     def pre_drag(self, pose: Pose) -> PrimitiveResult:
         """Down onto the pose until contact, and stay; reports whether contact was made."""
-        return self._pre_drag(self.workspace.check_pose(pose))
+        return self._pre_contact(Primitive.PRE_DRAG, pose)
 
     def drag(self, pose: Pose) -> PrimitiveResult:
         """From the pre-drag pose to (x, y), pressing down -> home."""
-        return self._drag(self.workspace.check_pose(pose))
+        return self._lateral(Primitive.DRAG, Primitive.PRE_DRAG, pose, press_m=DRAG_PRESS_M)
 
-    @abstractmethod
     def home(self) -> PrimitiveResult:
         """Back to the home pose, clear of the top-down camera."""
+        t0 = time.perf_counter()
+        self._go_home()
+        self.pre_primitive = None
+        return self._result(Primitive.HOME, t0)
+
+    def _pre_contact(self, primitive: Primitive, pose: Pose) -> PrimitiveResult:
+        pose, t0 = self.workspace.check_pose(pose), time.perf_counter()
+        if refused := self._refusal(primitive, pose):
+            return refused
+        contact = self._descend_closed(pose)
+        self.pre_primitive = primitive
+        return self._result(primitive, t0, contact=contact)
+
+    def _lateral(self, primitive: Primitive, needs: Primitive, pose: Pose,
+                 press_m: float) -> PrimitiveResult:
+        pose, t0 = self.workspace.check_pose(pose), time.perf_counter()
+        if self.pre_primitive is not needs:
+            return PrimitiveResult(primitive, completed=False,
+                                   fault=f"{primitive.value} needs a {needs.value} first")
+        if refused := self._refusal(primitive, pose):
+            return refused
+        self._slide(pose, press_m)
+        self.home()
+        return self._result(primitive, t0)
+
+    def _result(self, primitive: Primitive, t0: float, **kw) -> PrimitiveResult:
+        return PrimitiveResult(primitive, completed=True, gripper_width_m=self.gripper_width_m(),
+                               motion_s=time.perf_counter() - t0, **kw)
+
+    def _refusal(self, primitive: Primitive, pose: Pose) -> PrimitiveResult | None:
+        """A primitive this arm declines before moving (the mock's main arm: out of reach)."""
+        return None
 
     @abstractmethod
     def tcp_pose(self) -> Pose:
         """The measured fingertip pose (for drawing the fingers after a pre-primitive)."""
 
     @abstractmethod
-    def _pick(self, pose: Pose) -> PrimitiveResult: ...
+    def gripper_width_m(self) -> float:
+        """The jaws' opening now, as the result of a primitive reports it."""
 
     @abstractmethod
-    def _place(self, pose: Pose) -> PrimitiveResult: ...
+    def _grasp(self, pose: Pose) -> tuple[bool, bool]:
+        """Open, down to the pose, close, lift; (contact on the way down, still held)."""
 
     @abstractmethod
-    def _pre_push(self, pose: Pose) -> PrimitiveResult: ...
+    def _release(self, pose: Pose) -> bool:
+        """Down to the pose, open, up; whether the descent stopped on contact."""
 
     @abstractmethod
-    def _push(self, pose: Pose) -> PrimitiveResult: ...
+    def _descend_closed(self, pose: Pose) -> bool:
+        """Closed jaws down to the pose, staying there; whether it stopped on contact."""
 
     @abstractmethod
-    def _pre_drag(self, pose: Pose) -> PrimitiveResult: ...
+    def _slide(self, pose: Pose, press_m: float) -> None:
+        """From where the pre-primitive left the fingers to (x, y) at their yaw, `press_m`
+        below their height."""
 
     @abstractmethod
-    def _drag(self, pose: Pose) -> PrimitiveResult: ...
+    def _go_home(self) -> None:
+        """The motion to the home pose."""
 
 
 class Cell(ABC):

@@ -14,7 +14,7 @@ import time
 import numpy as np
 import torch
 
-from learning.agent import AgentConfig, ASRAgent
+from learning.agent import AgentConfig, ASRAgent, push_ends
 from learning.replay import ReplayMemory, Transition
 
 
@@ -60,7 +60,6 @@ def bench_support(threads: int, repeats: int) -> dict:
     """Pre-Push -> Push episodes in replay; the same batches for both kinds of target."""
     from dataclasses import replace
 
-    from app.acting import push_ends
     from app.tasks import SUPPORT_GAMMA, get_task, support_agent_config
 
     torch.set_num_threads(threads)
@@ -82,7 +81,7 @@ def bench_support(threads: int, repeats: int) -> dict:
             agent.update(batch)
             times.append(time.perf_counter() - t0)
         out[f"support_update_b8_{name}_ms_median"] = 1e3 * statistics.median(times)
-    # the Push action mask (app.acting), with Block-Push's centre lines and 15 cm cap
+    # the Push action mask (learning.agent.push_ends), with Block-Push's centre lines and 15 cm cap
     masks = []
     for _ in range(repeats):
         hm = _scene(rng)

@@ -7,7 +7,6 @@ are the gripper's own (its jaws stopped on something); nothing here reads ground
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,8 +57,7 @@ class SimArm(Arm):
         self.cell = cell
         self.limited_reach = limited_reach
 
-    # -- helpers -------------------------------------------------------------------------------
-    def _refuse_unreachable(self, primitive: Primitive, pose: Pose) -> PrimitiveResult | None:
+    def _refusal(self, primitive: Primitive, pose: Pose) -> PrimitiveResult | None:
         region = self.cell.config.region
         if self.limited_reach and not region.in_inner(self.workspace, pose.x_m, pose.y_m):
             return PrimitiveResult(primitive, completed=False,
@@ -82,43 +80,8 @@ class SimArm(Arm):
             return True
         return False
 
-    def _result(self, primitive: Primitive, t0: float, **kw) -> PrimitiveResult:
-        return PrimitiveResult(primitive, completed=kw.pop("completed", True),
-                               gripper_width_m=self.cell.jaws.opening_m(),
-                               motion_s=time.perf_counter() - t0, **kw)
-
-    def _pre_contact(self, primitive: Primitive, pose: Pose) -> PrimitiveResult:
-        t0 = time.perf_counter()
-        if refused := self._refuse_unreachable(primitive, pose):
-            return refused
-        cell = self.cell
-        if not cell.holding:
-            cell.jaws.set_opening(0.0, instant=True)
-            cell.grasping = False  # closed to push with, not a grasp
-        contact = self._descend(pose)
-        cell.pre_primitive = primitive
-        return self._result(primitive, t0, contact=contact)
-
-    def _lateral(self, primitive: Primitive, needs: Primitive, pose: Pose,
-                 press_m: float) -> PrimitiveResult:
-        t0 = time.perf_counter()
-        cell = self.cell
-        if cell.pre_primitive is not needs:
-            return PrimitiveResult(primitive, completed=False,
-                                   fault=f"{primitive.value} needs a {needs.value} first")
-        if refused := self._refuse_unreachable(primitive, pose):
-            return refused
-        z = cell.jaws.tcp()[2] - press_m
-        cell.jaws.move_linear((pose.x_m, pose.y_m, z), PUSH_MPS)
-        cell.pre_primitive = None
-        self.home()
-        return self._result(primitive, t0)
-
-    # -- primitives ----------------------------------------------------------------------------
-    def _pick(self, pose: Pose) -> PrimitiveResult:
-        t0 = time.perf_counter()
-        if refused := self._refuse_unreachable(Primitive.PICK, pose):
-            return refused
+    # -- the motions ---------------------------------------------------------------------------
+    def _grasp(self, pose: Pose) -> tuple[bool, bool]:
         cell = self.cell
         if cell.holding:
             raise RobotError("pick while the gripper holds an object; place it first")
@@ -129,42 +92,29 @@ class SimArm(Arm):
         cell.grasping = True
         detected_closed = cell.gripper.object_detected()
         cell.jaws.move_linear((pose.x_m, pose.y_m, APPROACH_Z_M), DESCEND_MPS)
-        held = detected_closed and cell.gripper.object_detected()  # re-check after the lift
-        self.home()
-        return self._result(Primitive.PICK, t0, contact=contact, object_detected=held)
+        return contact, detected_closed and cell.gripper.object_detected()  # after the lift
 
-    def _place(self, pose: Pose) -> PrimitiveResult:
-        t0 = time.perf_counter()
-        if refused := self._refuse_unreachable(Primitive.PLACE, pose):
-            return refused
+    def _release(self, pose: Pose) -> bool:
         cell = self.cell
         contact = self._descend(pose)
         cell.jaws.set_opening(cell.config.pregrasp_width_m)
         cell.grasping = False
-        self.home()
-        return self._result(Primitive.PLACE, t0, contact=contact)
+        return contact
 
-    def _pre_push(self, pose: Pose) -> PrimitiveResult:
-        return self._pre_contact(Primitive.PRE_PUSH, pose)
+    def _descend_closed(self, pose: Pose) -> bool:
+        cell = self.cell
+        if not cell.holding:
+            cell.jaws.set_opening(0.0, instant=True)
+            cell.grasping = False  # closed to push with, not a grasp
+        return self._descend(pose)
 
-    def _push(self, pose: Pose) -> PrimitiveResult:
-        return self._lateral(Primitive.PUSH, Primitive.PRE_PUSH, pose, press_m=0.0)
+    def _slide(self, pose: Pose, press_m: float) -> None:
+        z = self.cell.jaws.tcp()[2] - press_m
+        self.cell.jaws.move_linear((pose.x_m, pose.y_m, z), PUSH_MPS)
 
-    def _pre_drag(self, pose: Pose) -> PrimitiveResult:
-        return self._pre_contact(Primitive.PRE_DRAG, pose)
-
-    def _drag(self, pose: Pose) -> PrimitiveResult:
-        # Pressing a little below the contact height gives the friction that drags.
-        return self._lateral(Primitive.DRAG, Primitive.PRE_DRAG, pose, press_m=0.004)
-
-    def tcp_pose(self) -> Pose:
-        return Pose(*self.cell.jaws.tcp())
-
-    def home(self) -> PrimitiveResult:
-        t0 = time.perf_counter()
+    def _go_home(self) -> None:
         cell = self.cell
         x, y, z, _ = cell.jaws.tcp()
-        cell.pre_primitive = None
         if cell.holding:
             cell.jaws.move_linear((x, y, APPROACH_Z_M), DESCEND_MPS, settle_steps=0)
             cell.jaws.move_linear(cell.home_xyz, TRANSPORT_MPS)
@@ -172,9 +122,12 @@ class SimArm(Arm):
             if z < APPROACH_Z_M - 0.01:
                 cell.jaws.move_linear((x, y, z + 0.03), DESCEND_MPS, settle_steps=0)
             cell.jaws.teleport(cell.home_xyz, 0.0)
-        return PrimitiveResult(Primitive.HOME, completed=True,
-                               gripper_width_m=cell.jaws.opening_m(),
-                               motion_s=time.perf_counter() - t0)
+
+    def tcp_pose(self) -> Pose:
+        return Pose(*self.cell.jaws.tcp())
+
+    def gripper_width_m(self) -> float:
+        return self.cell.jaws.opening_m()
 
 
 class SimCell(Cell):
@@ -217,7 +170,8 @@ class SimCell(Cell):
         scenes.build_static(c, self.workspace)
         self.jaws = JawGripper(c, self.home_xyz)
         self.grasping = False  # a grasp (close) command is what the jaws last did
-        self.pre_primitive: Primitive | None = None
+        for arm in (self.main_arm, self.support_arm):  # a new scene: both arms start at home
+            arm.pre_primitive = None
         self.depth_camera = OrthoDepthCamera(c, self.workspace)
         self.side_camera = SimSideCamera(c, self.home_xyz)
         self.objects = scenes.SCENES[scene](c, self.workspace, self.rng, self.config.region,

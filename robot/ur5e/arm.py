@@ -27,7 +27,7 @@ import numpy as np
 from robot.cell_file import ArmSettings
 from robot.fingers import PREGRASP_WIDTH_M
 from robot.interfaces import Arm
-from robot.types import Pose, Primitive, PrimitiveResult, RobotError, WorkspaceError
+from robot.types import Pose, RobotError, WorkspaceError
 from robot.ur5e.poses import from_ur, to_ur
 from robot.ur5e.robotiq import RobotiqGripper
 from robot.workspace import Workspace
@@ -63,7 +63,6 @@ class UR5eArm(Arm):
         self.clock, self.sleep = clock, sleep
         self.stops: deque[float] = deque()
         self._abort = threading.Event()
-        self._pre: Primitive | None = None
         self.control.setTcp(list(settings.tcp))
         self.control.setPayload(settings.payload_kg, list(settings.payload_cog_m))
 
@@ -181,19 +180,14 @@ class UR5eArm(Arm):
     def _above(self, pose: Pose) -> Pose:
         return Pose(pose.x_m, pose.y_m, pose.z_m + self.s.approach_m, pose.yaw_rad)
 
-    # -- the HAL --------------------------------------------------------------------------------
-    def home(self) -> PrimitiveResult:
+    # -- the motions ----------------------------------------------------------------------------
+    def _go_home(self) -> None:
         """Straight up, clear of the objects, then a moveJ to the cell file's home joints."""
-        t0 = time.perf_counter()
         self._abort.clear()
         tcp = self.tcp_pose()
         if tcp.z_m < self.s.approach_m:
             self._move(self._target(Pose(tcp.x_m, tcp.y_m, self.s.approach_m, tcp.yaw_rad)))
         self.move_joints(list(self.s.home_joints))
-        self._pre = None
-        return PrimitiveResult(Primitive.HOME, completed=True,
-                               gripper_width_m=self._gripper_width(),
-                               motion_s=time.perf_counter() - t0)
 
     def move_joints(self, q: list[float]) -> None:
         """A watched moveJ, inside the controller's joint and safety limits."""
@@ -203,70 +197,42 @@ class UR5eArm(Arm):
             raise WorkspaceError(f"refused joint target outside the robot's safety limits: {q}")
         self._move(list(q), joints=True)
 
-    def _gripper_width(self) -> float:
+    def gripper_width_m(self) -> float:
         return 0.0 if self.gripper is None else self.gripper.width_m()
 
     def tcp_pose(self) -> Pose:
         return from_ur(self.receive.getActualTCPPose(), self.table_z_m)
 
-    def _result(self, primitive: Primitive, t0: float, **kw) -> PrimitiveResult:
-        return PrimitiveResult(primitive, completed=kw.pop("completed", True),
-                               gripper_width_m=self._gripper_width(),
-                               motion_s=time.perf_counter() - t0, **kw)
+    def _jaws(self) -> RobotiqGripper:
+        if self.gripper is None:
+            raise RobotError("this arm was connected without its gripper (commissioning); "
+                             "it moves but runs no primitive")
+        return self.gripper
 
-    def _pick(self, pose: Pose) -> PrimitiveResult:
-        t0 = time.perf_counter()
+    def _grasp(self, pose: Pose) -> tuple[bool, bool]:
         target, above = self._target(pose), self._target(self._above(pose))
-        self.gripper.move(PREGRASP_WIDTH_M)
+        self._jaws().move(PREGRASP_WIDTH_M)
         self._move(above)
         contact = self._move(target, CONTACT_FORCE_N)
-        closed_on_object = self.gripper.close_jaws() in (1, 2)
+        closed_on_object = self._jaws().close_jaws() in (1, 2)
         self._move(above)
-        held = closed_on_object and self.gripper.object_detected()  # re-checked after lifting
-        self.home()
-        return self._result(Primitive.PICK, t0, contact=contact, object_detected=held)
+        return contact, closed_on_object and self._jaws().object_detected()  # after lifting
 
-    def _place(self, pose: Pose) -> PrimitiveResult:
-        t0 = time.perf_counter()
+    def _release(self, pose: Pose) -> bool:
         target, above = self._target(pose), self._target(self._above(pose))
         self._move(above)
         contact = self._move(target, CONTACT_FORCE_N)
-        self.gripper.move(PREGRASP_WIDTH_M)
+        self._jaws().move(PREGRASP_WIDTH_M)
         self._move(above)
-        self.home()
-        return self._result(Primitive.PLACE, t0, contact=contact)
+        return contact
 
-    def _pre_contact(self, primitive: Primitive, pose: Pose) -> PrimitiveResult:
-        t0 = time.perf_counter()
+    def _descend_closed(self, pose: Pose) -> bool:
         target, above = self._target(pose), self._target(self._above(pose))
-        self.gripper.close_jaws()
+        self._jaws().close_jaws()
         self._move(above)
-        contact = self._move(target, CONTACT_FORCE_N)
-        self._pre = primitive
-        return self._result(primitive, t0, contact=contact)
+        return self._move(target, CONTACT_FORCE_N)
 
-    def _lateral(self, primitive: Primitive, needs: Primitive, pose: Pose,
-                 press_m: float) -> PrimitiveResult:
-        t0 = time.perf_counter()
-        if self._pre is not needs:
-            return PrimitiveResult(primitive, completed=False,
-                                   fault=f"{primitive.value} needs a {needs.value} first")
+    def _slide(self, pose: Pose, press_m: float) -> None:
         tcp = self.tcp_pose()
         self._move(self._target(Pose(pose.x_m, pose.y_m, max(tcp.z_m - press_m, 0.0),
                                      tcp.yaw_rad)))
-        self._pre = None
-        self.home()
-        return self._result(primitive, t0)
-
-    def _pre_push(self, pose: Pose) -> PrimitiveResult:
-        return self._pre_contact(Primitive.PRE_PUSH, pose)
-
-    def _push(self, pose: Pose) -> PrimitiveResult:
-        return self._lateral(Primitive.PUSH, Primitive.PRE_PUSH, pose, 0.0)
-
-    def _pre_drag(self, pose: Pose) -> PrimitiveResult:
-        return self._pre_contact(Primitive.PRE_DRAG, pose)
-
-    def _drag(self, pose: Pose) -> PrimitiveResult:
-        return self._lateral(Primitive.DRAG, Primitive.PRE_DRAG, pose, 0.004)
-

@@ -271,10 +271,11 @@ def test_recording_holds_one_entry_per_step_and_the_events(workspace, tmp_path):
     assert any("session finished" in t for t in texts) and any("session running" in t for t in texts)
 
 
-def test_the_recorded_q_map_is_blue_where_low_and_red_where_high():
+def test_the_recorded_q_map_is_blue_where_low_and_red_where_high_as_in_the_console():
     import cv2
 
     from app.recording import q_map_png
+    from console.colours import colour_map
 
     q = np.zeros((8, 8), np.float32)
     q[:, 4:] = 1.0
@@ -284,6 +285,7 @@ def test_the_recorded_q_map_is_blue_where_low_and_red_where_high():
     low, high = bgr[1, 1].astype(int), bgr[1, 6].astype(int)
     assert low[0] > low[2] and high[2] > high[0]  # blue dominates low, red high
     assert (bgr[0, 0] == bgr[1, 1]).all()
+    assert np.array_equal(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), colour_map(q))  # one colour map
 
 
 def _journal_count(path):

@@ -5,7 +5,8 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from app.acting import Observation, pose_for, push_ends
+from app.acting import Observation, pose_for
+from learning.agent import push_ends
 from app.backends import make_cell
 from app.tasks import PRE_PRIMITIVE_Z_M, TARGET_SWEEP_HEIGHT_M, get_task, support_agent_config
 from learning.agent import ASRAgent, Decision

@@ -41,6 +41,10 @@ class Scripted:
         return self
 
 
+def _outcome(episode):
+    return episode.success, episode.actions, episode.support_actions
+
+
 def _pixel(ws, x, y):
     return ws.world_to_pixel(x, y)
 
@@ -128,7 +132,7 @@ def test_failed_pre_primitive_is_retried_within_the_episode(block_cell, workspac
     support = Scripted([(_pixel(workspace, 0.5, -0.06), 0)] * 2 + [(_pixel(workspace, 0.5, 0.05), 0)])
     trainer = _support_trainer(block_cell, task, Scripted(values=lambda hm: 0.0), support, 3)
     records = []
-    trainer._support_episode(observe(block_cell), 0.0, records.append)
+    trainer.episode(records.append)  # three supporting steps are the whole budget
     assert [r.primitive for r in records] == ["pre-push", "pre-push", "push"]
     assert {r.episode for r in records} == {trainer.s.episode}
     assert support.seen_flags == [0, 0, 1]
@@ -212,14 +216,14 @@ def test_an_evaluation_episode_is_decided_by_the_main_policy_s_one_pick(workspac
         rng = np.random.default_rng(0)
         selector = ThresholdSelector(task.sigma)
         miss = Scripted([empty, on_target], lambda hm: 0.9)
-        assert tuple(run_episode(task, cell, miss, None, selector, 13, rng)) == (False, 1, 0)
+        assert _outcome(run_episode(task, cell, miss, None, selector, 13, rng)) == (False, 1, 0)
         assert len(miss.actions) == 1  # no second pick
         hit = Scripted([on_target], lambda hm: 0.9)
-        assert tuple(run_episode(task, cell, hit, None, selector, 13, rng)) == (True, 1, 0)
+        assert _outcome(run_episode(task, cell, hit, None, selector, 13, rng)) == (True, 1, 0)
         assert not cell.gripper.object_detected()  # what was picked is put down again
         unsure = Scripted([empty], lambda hm: 0.1)
         pushes = Scripted([(_pixel(workspace, 0.5 + 0.17, 0.17), 0)] * 6)  # pre-push -> push
-        assert tuple(run_episode(task, cell, unsure, pushes, selector, 13, rng)) == (False, 7, 6)
+        assert _outcome(run_episode(task, cell, unsure, pushes, selector, 13, rng)) == (False, 7, 6)
         assert pushes.seen_flags == [0, 1] * 3 and unsure.seen_flags == [0]
     finally:
         cell.close()
@@ -341,7 +345,7 @@ def test_a_push_may_only_end_on_a_line_from_the_fingers_through_an_object(block_
 @pytest.mark.parametrize("epsilon", [0.0, 1.0])
 def test_the_supporting_policy_s_pushes_end_past_the_block_greedy_or_exploring(
         block_cell, workspace, epsilon):
-    from app.acting import object_centres
+    from learning.push_lines import object_centres
     from app.tasks import (BLOCK_PRE_PUSH_NEAR_PX, BLOCK_PUSH_MAX_PX, PUSH_INSIDE_PX,
                            support_agent_config)
     from learning.agent import ASRAgent
@@ -377,7 +381,7 @@ def test_only_block_push_limits_its_pushes_targeted_pick_s_separate_a_pile():
 
 
 def test_object_centres_are_one_pixel_per_blob_and_ignore_specks():
-    from app.acting import object_centres
+    from learning.push_lines import object_centres
 
     objects = np.zeros((128, 128), bool)
     objects[60:71, 40:72] = True  # a block, centre (65, 56)

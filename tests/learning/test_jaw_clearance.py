@@ -10,7 +10,7 @@ import pybullet as pb
 import pytest
 
 from app.backends import make_cell
-from app.resets import grasp_z
+from robot.fingers import grasp_z
 from app.tasks import PICK_MAIN, TARGET_JAW_CLEARANCE_M, agent_config, get_task
 from learning.agent import ASRAgent
 from learning.jaw_clearance import JawGeometry, clear_grasps, pad_runs
