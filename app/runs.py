@@ -90,12 +90,32 @@ class RunConfig:
         return _linear(step, self.support_epsilon_start, self.support_epsilon_end,
                        self.support_epsilon_decay_steps)
 
+    # `train --resume` options that must repeat what the run started with
+    RESUME_KEPT = ("backend", "seed", "steps", "support_steps", "support_reward", "stage",
+                   "main_from", "cell")
+
+    def check_resumed_with(self, given: dict[str, Any]) -> None:
+        """A resumed run keeps what it started with (config.toml): an option given again
+        must say the same, or the command would silently not do what it says."""
+        kept = {"backend": self.backend, "seed": self.seed, "steps": self.steps,
+                "support_steps": self.support_steps, "support_reward": self.support_reward,
+                "stage": self.stages, "main_from": self.main_from,
+                "cell": self.backend_options.get("cell_file")}
+        for name, value in given.items():
+            if value != kept[name]:
+                shown = "+".join(value) if isinstance(value, tuple) else value
+                ours = "+".join(kept[name]) if name == "stage" else kept[name]
+                raise RunError(f"--{name.replace('_', '-')} {shown} differs from the run's "
+                               f"{ours}: a resumed run keeps what it started with "
+                               "(config.toml)")
+
 
 def _linear(step: int, start: float, end: float, steps: int) -> float:
     return start + min(step / max(steps, 1), 1.0) * (end - start)
 
 
 STAGES = ("main", "support")
+STAGE_CHOICES = {"all": STAGES, "main": ("main",), "support": ("support",)}  # train --stage
 SUPPORT_REWARDS = ("value", "scene")
 
 

@@ -32,7 +32,7 @@ def test_tasks_lists_both_block_tasks(capsys):
 
 
 def test_stage_1_runs_the_task_s_number_of_picks_unless_told(tmp_path):
-    from app.cli import _new_run
+    from app.commands.train import new_run as _new_run
     from app.tasks import get_task
 
     def steps(task, given):

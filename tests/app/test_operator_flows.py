@@ -141,7 +141,7 @@ def test_the_console_stays_up_with_the_summary_until_ctrl_c(tmp_path):
 
 
 def test_a_resumed_stage_s_bar_starts_where_it_stopped():
-    from app.cli import _TerminalView
+    from app.commands.common import TerminalView as _TerminalView
 
     view = _TerminalView({"main": 10, "support": 5}, "block-pick", {"main": (7, 0.18)})
     try:

@@ -213,17 +213,17 @@ def test_an_unanswered_prompt_pauses_the_session(workspace, tmp_path):
     assert trainer.step_count == 2
 
 
-class _StopsMidPush:
+class _StopsMidPick:
     """A cell whose main arm reports a protective stop on the 3rd pick."""
 
-    def __init__(self, arm, fail_on):
-        self.arm, self.count, self.fail_on = arm, 0, fail_on
+    def __init__(self, pick, fail_on):
+        self.pick, self.count, self.fail_on = pick, 0, fail_on
 
     def __call__(self, pose):
         self.count += 1
         if self.count == self.fail_on:
             raise RobotError("protective stop during the pick: clear the cell, then resume")
-        return self.arm.__class__._pick(self.arm, pose)
+        return self.pick(pose)
 
 
 @pytest.mark.parametrize("interactive", [False, True])
@@ -231,7 +231,7 @@ def test_a_fault_checkpoints_and_waits_or_ends(workspace, tmp_path, interactive)
     session, bus, run, trainer = _session(workspace, tmp_path, steps=5,
                                           options=SessionOptions(interactive=interactive))
     arm = trainer.cell.main_arm
-    arm._pick = _StopsMidPush(arm, 3)
+    arm.pick = _StopsMidPick(arm.pick, 3)
     def react(e):
         if isinstance(e, SessionEvent) and e.state is State.FAULTED:
             session.send(Command("resume"))

@@ -1,0 +1,1 @@
+"""The `symrl-robot` commands, one module per concern; app/cli.py assembles them."""
