@@ -5,9 +5,8 @@ observation (paper Table I): the one place that knows primitive sequencing and s
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
-
 from contextlib import nullcontext
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -19,6 +18,7 @@ from learning.selector import RepeatGuard
 from robot.fingers import DEFAULT_HELD_Z_M, RELEASE_CLEARANCE_M, draw_fingers, grasp_z
 from robot.interfaces import Arm, Cell
 from robot.types import Pose, Primitive, PrimitiveResult
+
 
 @dataclass(frozen=True)
 class Observation:
@@ -41,8 +41,15 @@ def primitive_for(spec: PolicySpec, flag: int) -> Primitive:
     return spec.primitives[min(flag, len(spec.primitives) - 1)]
 
 
-def pose_for(primitive: Primitive, decision: Decision, obs: Observation, cell: Cell,
-             arm: Arm, rotations: int, level_heights_m: tuple[float, ...] = ()) -> Pose:
+def pose_for(
+    primitive: Primitive,
+    decision: Decision,
+    obs: Observation,
+    cell: Cell,
+    arm: Arm,
+    rotations: int,
+    level_heights_m: tuple[float, ...] = (),
+) -> Pose:
     """`level_heights_m`: a planar policy's pre-primitive heights (AgentConfig's), indexed by
     the decision's level."""
     ws = cell.workspace
@@ -53,8 +60,15 @@ def pose_for(primitive: Primitive, decision: Decision, obs: Observation, cell: C
         return Pose(x, y, grasp_z(ws.grasp_height(obs.scene, row, col)), yaw)
     if primitive is Primitive.PLACE:
         held = obs.held_z_m if obs.held_z_m is not None else DEFAULT_HELD_Z_M
-        return Pose(x, y, min(ws.grasp_height(obs.scene, row, col, radius_px=8) + held
-                              + RELEASE_CLEARANCE_M, ws.height_m), yaw)
+        return Pose(
+            x,
+            y,
+            min(
+                ws.grasp_height(obs.scene, row, col, radius_px=8) + held + RELEASE_CLEARANCE_M,
+                ws.height_m,
+            ),
+            yaw,
+        )
     if primitive in (Primitive.PRE_PUSH, Primitive.PRE_DRAG):
         z = level_heights_m[decision.rotation_bin] if level_heights_m else PRE_PRIMITIVE_Z_M
         return Pose(x, y, ws.table_z_m + z, yaw)
@@ -79,8 +93,14 @@ class Step:
         return self.primitive in (Primitive.PLACE, Primitive.PUSH, Primitive.DRAG)
 
 
-def next_observation(primitive: Primitive, result: PrimitiveResult, pose: Pose,
-                     before: Observation, cell: Cell, arm: Arm) -> Observation:
+def next_observation(
+    primitive: Primitive,
+    result: PrimitiveResult,
+    pose: Pose,
+    before: Observation,
+    cell: Cell,
+    arm: Arm,
+) -> Observation:
     """Table I: the resulting state of each primitive."""
     if primitive is Primitive.PICK:
         hm = cell.heightmap()
@@ -89,8 +109,7 @@ def next_observation(primitive: Primitive, result: PrimitiveResult, pose: Pose,
     if primitive in (Primitive.PRE_PUSH, Primitive.PRE_DRAG):
         if not result.completed:
             return replace(before, flag=0)
-        drawn = draw_fingers(before.scene, cell.workspace, arm.tcp_pose(),
-                             cell.gripper.width_m())
+        drawn = draw_fingers(before.scene, cell.workspace, arm.tcp_pose(), cell.gripper.width_m())
         flag = 1 if primitive is Primitive.PRE_PUSH else int(result.contact)
         return Observation(drawn, flag, before.scene)
     hm = cell.heightmap()  # Place, Push, Drag end at home: the camera sees the scene
@@ -106,14 +125,28 @@ def primitive_code(primitive: Primitive) -> int:
 def transition(step: Step, reward: float, done: bool) -> Transition:
     """A supporting transition: the observation before, the executed action, the one after."""
     before, after, d = step.before, step.after, step.decision
-    return Transition(heightmap=before.heightmap, flag=before.flag, pixel=d.pixel,
-                      rotation_bin=d.rotation_bin, reward=reward,
-                      next_heightmap=after.heightmap, next_flag=after.flag, done=done,
-                      primitive=primitive_code(step.primitive))
+    return Transition(
+        heightmap=before.heightmap,
+        flag=before.flag,
+        pixel=d.pixel,
+        rotation_bin=d.rotation_bin,
+        reward=reward,
+        next_heightmap=after.heightmap,
+        next_flag=after.flag,
+        done=done,
+        primitive=primitive_code(step.primitive),
+    )
 
 
-def decide(agent: ASRAgent, spec: PolicySpec, obs: Observation, cell: Cell, arm: Arm,
-           epsilon: float, guard: RepeatGuard | None = None) -> tuple[Primitive, Decision]:
+def decide(
+    agent: ASRAgent,
+    spec: PolicySpec,
+    obs: Observation,
+    cell: Cell,
+    arm: Arm,
+    epsilon: float,
+    guard: RepeatGuard | None = None,
+) -> tuple[Primitive, Decision]:
     """The primitive the flag calls for and the agent's choice of where. With a `guard`, a
     first primitive (flag 0) avoids the spots already tried on this same scene, and is
     recorded; a Push may end only where the agent's push mask allows."""
@@ -122,8 +155,12 @@ def decide(agent: ASRAgent, spec: PolicySpec, obs: Observation, cell: Cell, arm:
     primitive = primitive_for(spec, obs.flag)
     if primitive is Primitive.PUSH and agent.config.push_through_objects:
         tcp = arm.tcp_pose()  # where the Pre-Push left the fingers
-        ends = push_ends(agent.config, obs.scene, cell.workspace.world_to_pixel(tcp.x_m, tcp.y_m),
-                         tcp.z_m - cell.workspace.table_z_m)
+        ends = push_ends(
+            agent.config,
+            obs.scene,
+            cell.workspace.world_to_pixel(tcp.x_m, tcp.y_m),
+            tcp.z_m - cell.workspace.table_z_m,
+        )
         avoid = ~ends if avoid is None else avoid | ~ends
     decision = agent.act(obs.heightmap, obs.flag, epsilon, avoid)
     if guarded:
@@ -131,8 +168,16 @@ def decide(agent: ASRAgent, spec: PolicySpec, obs: Observation, cell: Cell, arm:
     return primitive, decision
 
 
-def execute(primitive: Primitive, decision: Decision, obs: Observation, cell: Cell, arm: Arm,
-            spec: PolicySpec, config: AgentConfig, compute_s: float = 0.0) -> Step:
+def execute(
+    primitive: Primitive,
+    decision: Decision,
+    obs: Observation,
+    cell: Cell,
+    arm: Arm,
+    spec: PolicySpec,
+    config: AgentConfig,
+    compute_s: float = 0.0,
+) -> Step:
     """The decision as a pose, run on the arm; then the observation Table I says follows."""
     pose = pose_for(primitive, decision, obs, cell, arm, spec.rotations, config.level_heights_m)
     result = arm.execute(primitive, pose)
@@ -140,9 +185,16 @@ def execute(primitive: Primitive, decision: Decision, obs: Observation, cell: Ce
     return Step(primitive, decision, pose, result, obs, after, compute_s)
 
 
-def act(agent: ASRAgent, spec: PolicySpec, obs: Observation, cell: Cell, arm: Arm,
-        epsilon: float, learner: Learner | None = None,
-        guard: RepeatGuard | None = None) -> Step:
+def act(
+    agent: ASRAgent,
+    spec: PolicySpec,
+    obs: Observation,
+    cell: Cell,
+    arm: Arm,
+    epsilon: float,
+    learner: Learner | None = None,
+    guard: RepeatGuard | None = None,
+) -> Step:
     """Decide, then execute. With the agent's `learner`, the decision waits for the updates
     in flight and the owed ones run while the arm moves. `compute_s` is the critical path:
     the wait, the decision and the learner's hand-off."""
@@ -151,5 +203,6 @@ def act(agent: ASRAgent, spec: PolicySpec, obs: Observation, cell: Cell, arm: Ar
         learner.wait()  # decide on weights no update is writing
     primitive, decision = decide(agent, spec, obs, cell, arm, epsilon, guard)
     with learner.updating_during_motion() if learner is not None else nullcontext():
-        return execute(primitive, decision, obs, cell, arm, spec, agent.config,
-                       time.perf_counter() - t0)
+        return execute(
+            primitive, decision, obs, cell, arm, spec, agent.config, time.perf_counter() - t0
+        )

@@ -6,9 +6,10 @@ is asked for. No other module branches on which backend runs.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from app.tasks import TaskSpec
 from robot.interfaces import Cell
@@ -16,26 +17,46 @@ from robot.types import RobotError
 from robot.workspace import Workspace
 
 
-def _sim(workspace: Workspace, task: TaskSpec, seed: int, options: dict[str, Any],
-         speed_scale: float = 1.0) -> Cell:
+def _sim(
+    workspace: Workspace,
+    task: TaskSpec,
+    seed: int,
+    options: dict[str, Any],
+    speed_scale: float = 1.0,
+) -> Cell:
     from sim_backend.cell import SimCell, SimConfig
 
     unknown = set(options) - {"placement", "objects"}
     if unknown:
         raise RobotError(f"the sim backend has no option(s) {', '.join(sorted(unknown))}")
-    return SimCell(workspace, SimConfig(seed=seed, scene=task.scene, region=task.region,
-                                        main_reach_limited=task.main_reach_limited, **options))
+    return SimCell(
+        workspace,
+        SimConfig(
+            seed=seed,
+            scene=task.scene,
+            region=task.region,
+            main_reach_limited=task.main_reach_limited,
+            **options,
+        ),
+    )
 
 
-def _ur5e(workspace: Workspace, task: TaskSpec, seed: int, options: dict[str, Any],
-          speed_scale: float = 1.0) -> Cell:
+def _ur5e(
+    workspace: Workspace,
+    task: TaskSpec,
+    seed: int,
+    options: dict[str, Any],
+    speed_scale: float = 1.0,
+) -> Cell:
     from robot.cell_file import load_cell_file
     from robot.ur5e.cell import UR5eCell
 
     unknown = set(options) - {"cell_file"}
     if unknown or "cell_file" not in options:
-        raise RobotError("the ur5e backend takes exactly one option, cell_file "
-                         f"(got {', '.join(sorted(options)) or 'none'})")
+        raise RobotError(
+            "the ur5e backend takes exactly one option, cell_file "
+            f"(got {', '.join(sorted(options)) or 'none'})"
+        )
     # the cell file's workspace box (in the robot base frame) replaces the default one
     return UR5eCell(load_cell_file(options["cell_file"]), speed_scale=speed_scale)
 
@@ -47,8 +68,10 @@ class Backend:
     operator: str  # who answers reset prompts by default: "auto" (the mock) or "console"
 
 
-BACKENDS: dict[str, Backend] = {"sim": Backend(_sim, needs_cell_file=False, operator="auto"),
-                                "ur5e": Backend(_ur5e, needs_cell_file=True, operator="console")}
+BACKENDS: dict[str, Backend] = {
+    "sim": Backend(_sim, needs_cell_file=False, operator="auto"),
+    "ur5e": Backend(_ur5e, needs_cell_file=True, operator="console"),
+}
 
 
 def check_speed_scale(name: str, speed_scale: float) -> float:
@@ -65,8 +88,7 @@ def get_backend(name: str) -> Backend:
     return BACKENDS[name]
 
 
-def backend_options(name: str, cell_file: Path | None, production: bool = False
-                    ) -> dict[str, Any]:
+def backend_options(name: str, cell_file: Path | None, production: bool = False) -> dict[str, Any]:
     """The options a new run stores for its backend; a cell file is validated now, before
     anything connects or moves (`production`: picked objects need somewhere to go)."""
     backend = get_backend(name)
@@ -81,12 +103,21 @@ def backend_options(name: str, cell_file: Path | None, production: bool = False
     loaded = load_cell_file(cell_file)
     loaded.depth_camera.require_hand_eye()  # a session needs heightmaps
     if production and loaded.arm.drop_pose is None:
-        raise RobotError(f"{cell_file}: [robot] drop_pose is missing: `run` needs a UR pose "
-                         "above the output tray for the picked objects")
+        raise RobotError(
+            f"{cell_file}: [robot] drop_pose is missing: `run` needs a UR pose "
+            "above the output tray for the picked objects"
+        )
     return {"cell_file": str(Path(cell_file).resolve())}
 
 
-def make_cell(name: str, workspace: Workspace, task: TaskSpec, seed: int,
-              options: dict[str, Any] | None = None, speed_scale: float = 1.0) -> Cell:
-    return get_backend(name).make(workspace, task, seed, options or {},
-                                  check_speed_scale(name, speed_scale))
+def make_cell(
+    name: str,
+    workspace: Workspace,
+    task: TaskSpec,
+    seed: int,
+    options: dict[str, Any] | None = None,
+    speed_scale: float = 1.0,
+) -> Cell:
+    return get_backend(name).make(
+        workspace, task, seed, options or {}, check_speed_scale(name, speed_scale)
+    )

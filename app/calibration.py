@@ -55,15 +55,18 @@ def propose_sigma(values: np.ndarray, successes: np.ndarray) -> SigmaProposal:
     tpr = float((values[successes] >= sigma).mean())
     fpr = float((values[~successes] >= sigma).mean())
     if best_j < MIN_SEPARATION:
-        raise NotSeparating(f"the main policy's V^M does not separate successful from failed "
-                            f"picks (at best {max(best_j, 0):.0%} more of the successes than of "
-                            "the failures lie above any threshold): no sigma is proposed; "
-                            "train the main policy longer, then calibrate again")
+        raise NotSeparating(
+            f"the main policy's V^M does not separate successful from failed "
+            f"picks (at best {max(best_j, 0):.0%} more of the successes than of "
+            "the failures lie above any threshold): no sigma is proposed; "
+            "train the main policy longer, then calibrate again"
+        )
     return SigmaProposal(values, successes, sigma, grid, tpr, fpr)
 
 
-def rollout_values(task: TaskSpec, cell: Cell, main: ASRAgent, episodes: int,
-                   seed: int = 0, on_episode=None) -> tuple[np.ndarray, np.ndarray]:
+def rollout_values(
+    task: TaskSpec, cell: Cell, main: ASRAgent, episodes: int, seed: int = 0, on_episode=None
+) -> tuple[np.ndarray, np.ndarray]:
     """V^M(s) and the outcome of one greedy pick on each of `episodes` fresh scenes, the main
     policy frozen as stage 2 will use it."""
     main = main.frozen()
@@ -94,8 +97,13 @@ def plot_values(proposal: SigmaProposal, path: Path, title: str) -> None:
     ax.hist(v[ok], bins, alpha=0.6, label=f"successful picks ({ok.sum()})", color="tab:green")
     ax.hist(v[~ok], bins, alpha=0.6, label=f"failed picks ({(~ok).sum()})", color="tab:red")
     ax.axvline(proposal.sigma, color="k", lw=1.2, label=f"proposed sigma {proposal.sigma:.2f}")
-    ax.axvline(proposal.grid_sigma, color="k", ls="--", lw=0.8,
-               label=f"Table III grid {proposal.grid_sigma:.1f}")
+    ax.axvline(
+        proposal.grid_sigma,
+        color="k",
+        ls="--",
+        lw=0.8,
+        label=f"Table III grid {proposal.grid_sigma:.1f}",
+    )
     ax.set(xlabel="V^M(s) = max Q1", ylabel="scenes", title=title)
     ax.legend(fontsize=8)
     fig.tight_layout()

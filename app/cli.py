@@ -14,9 +14,13 @@ from app.commands import cell, evaluate, review, train
 from app.commands.common import USER_ERRORS, out
 from app.tasks import TASKS
 
-cli = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
-                  rich_markup_mode=None,  # help text is plain: "[colour]" stays as written
-                  help="On-robot learning of pick + support policies (C4-equivariant DQN).")
+cli = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # help text is plain: "[colour]" stays as written
+    help="On-robot learning of pick + support policies (C4-equivariant DQN).",
+)
 
 
 def _version(value: bool) -> None:
@@ -28,8 +32,11 @@ def _version(value: bool) -> None:
 
 
 @cli.callback()
-def _root(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
-                                       help="print the version and exit")) -> None:
+def _root(
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="print the version and exit"
+    ),
+) -> None:
     """On-robot learning of pick + support policies (C4-equivariant DQN)."""
 
 
@@ -38,12 +45,20 @@ def tasks() -> None:
     """List the tasks and their policies (paper Tables II-IV)."""
     table = Table("task", "sigma", "beta", "main policy", "picks", "supporting policy")
     for t in TASKS.values():
-        table.add_row(t.name, f"{t.sigma:.2f}", "-" if t.beta is None else f"{t.beta:.2f}",
-                      t.main.describe(), str(t.main_steps), t.support.describe())
+        table.add_row(
+            t.name,
+            f"{t.sigma:.2f}",
+            "-" if t.beta is None else f"{t.beta:.2f}",
+            t.main.describe(),
+            str(t.main_steps),
+            t.support.describe(),
+        )
     out.print(table)
     for t in TASKS.values():
-        out.print(f"[bold]{t.name}[/]: {escape(t.summary)} (at most {t.max_support_episodes} "
-                  "supporting episodes, then the main policy picks)")
+        out.print(
+            f"[bold]{t.name}[/]: {escape(t.summary)} (at most {t.max_support_episodes} "
+            "supporting episodes, then the main policy picks)"
+        )
 
 
 cli.command()(train.train)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.acting import Observation, Step, act, observe
+from app.acting import Step, act, observe
 from app.resets import place_held
 from app.success import pick_succeeded
 from app.support_episode import SupportStep, support_episode
@@ -96,10 +96,18 @@ class EpisodeOutcome:
     held_z_m: float | None = None  # keep_held: the grasp height of what the gripper holds
 
 
-def run_episode(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | None,
-                selector: ThresholdSelector, max_actions: int, rng: np.random.Generator,
-                max_pre_attempts: int = 3, on_act: OnAct | None = None,
-                keep_held: bool = False) -> EpisodeOutcome:
+def run_episode(
+    task: TaskSpec,
+    cell: Cell,
+    main: ASRAgent,
+    support: ASRAgent | None,
+    selector: ThresholdSelector,
+    max_actions: int,
+    rng: np.random.Generator,
+    max_pre_attempts: int = 3,
+    on_act: OnAct | None = None,
+    keep_held: bool = False,
+) -> EpisodeOutcome:
     """One greedy task episode: supporting episodes while V^M < sigma, then the main pick.
     `max_actions` caps the supporting primitives plus the main pick (a pre-primitive may be
     retried). `on_act` sees every primitive; with `keep_held` a picked object stays in the
@@ -121,8 +129,9 @@ def run_episode(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | 
                 on_act("support", ss.step, ss.v_before)
             return support_actions < budget
 
-        obs, v = support_episode(support, task.support, main, cell, obs, v, max_pre_attempts,
-                                 count, guard=guard)
+        obs, v = support_episode(
+            support, task.support, main, cell, obs, v, max_pre_attempts, count, guard=guard
+        )
         if obs.held_z_m is not None or obs.flag:  # the cap came mid-sequence
             if obs.held_z_m is not None:
                 place_held(task, cell, rng, obs.held_z_m)
@@ -149,11 +158,21 @@ def action_cap(max_support_episodes: int, max_pre_attempts: int = 3) -> int:
     return max_support_episodes * (max_pre_attempts + 1) + 1
 
 
-def evaluate(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | None,
-             episodes: int, max_actions: int | None = None, seed: int = 0,
-             on_episode=None, max_support_episodes: int | None = None,
-             sigma: float | None = None, fresh_scene: Callable[[int], None] | None = None,
-             on_act: OnAct | None = None, max_pre_attempts: int = 3) -> EvalResult:
+def evaluate(
+    task: TaskSpec,
+    cell: Cell,
+    main: ASRAgent,
+    support: ASRAgent | None,
+    episodes: int,
+    max_actions: int | None = None,
+    seed: int = 0,
+    on_episode=None,
+    max_support_episodes: int | None = None,
+    sigma: float | None = None,
+    fresh_scene: Callable[[int], None] | None = None,
+    on_act: OnAct | None = None,
+    max_pre_attempts: int = 3,
+) -> EvalResult:
     """`sigma` and `max_support_episodes` None: the task's; `max_actions` None: room for
     every supporting episode (action_cap). The main policy acts frozen (ASRAgent.frozen),
     alone and with the supporting one. `fresh_scene(i)` sets up episode i's scene (default:
@@ -169,8 +188,9 @@ def evaluate(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | Non
             cell.request_scene(f"evaluation episode {i + 1}: set up a {task.name} scene")
         else:
             fresh_scene(i)
-        outcome = run_episode(task, cell, main, support, selector, max_actions, rng,
-                              max_pre_attempts, on_act)
+        outcome = run_episode(
+            task, cell, main, support, selector, max_actions, rng, max_pre_attempts, on_act
+        )
         successes += outcome.success
         actions += outcome.actions
         support_actions += outcome.support_actions
@@ -179,14 +199,21 @@ def evaluate(task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | Non
     return EvalResult(episodes, successes, support_actions, actions)
 
 
-def evaluate_main(agent: ASRAgent, cell: Cell, task: TaskSpec, episodes: int,
-                  on_episode=None) -> EvalResult:
+def evaluate_main(
+    agent: ASRAgent, cell: Cell, task: TaskSpec, episodes: int, on_episode=None
+) -> EvalResult:
     """The main policy alone, one greedy pick per fresh scene (the learning curve's metric)."""
     return evaluate(task, cell, agent, None, episodes, on_episode=on_episode)
 
 
-def evaluate_split(task: TaskSpec, cell_for: Callable[[str], Cell], main: ASRAgent,
-                   support: ASRAgent | None, episodes: int, **options) -> SplitResult:
+def evaluate_split(
+    task: TaskSpec,
+    cell_for: Callable[[str], Cell],
+    main: ASRAgent,
+    support: ASRAgent | None,
+    episodes: int,
+    **options,
+) -> SplitResult:
     """`evaluate` on half the episodes with hard scenes and half with easy ones: `cell_for`
     builds the cell of a placement (the same seed for both methods: the same scenes)."""
     parts = {}

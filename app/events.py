@@ -13,8 +13,8 @@ import os
 import queue
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -58,17 +58,30 @@ class StepEvent:
     wall_time: float = field(default_factory=time.time, compare=False)
 
     def as_row(self) -> dict:
-        return {"stage": self.stage, "step": self.step, "episode": self.episode,
-                "wall_time_s": round(self.wall_time, 3), "policy": self.policy,
-                "primitive": self.primitive, "row": self.pixel[0], "col": self.pixel[1],
-                "rotation_bin": self.rotation_bin, "reward": round(self.reward, 5),
-                "success": int(self.success), "explored": int(self.explored),
-                "epsilon": round(self.epsilon, 4), "value": round(self.value, 4),
-                "main_value": round(self.main_value, 4), "sigma": self.sigma,
-                "loss_q1": round(self.losses.get("loss_q1", math.nan), 5),
-                "loss_q2": round(self.losses.get("loss_q2", math.nan), 5),
-                "compute_ms": round(self.compute_ms, 2), "motion_ms": round(self.motion_ms, 2),
-                "rolling_success": round(self.rolling_success, 4), "fault": self.fault or ""}
+        return {
+            "stage": self.stage,
+            "step": self.step,
+            "episode": self.episode,
+            "wall_time_s": round(self.wall_time, 3),
+            "policy": self.policy,
+            "primitive": self.primitive,
+            "row": self.pixel[0],
+            "col": self.pixel[1],
+            "rotation_bin": self.rotation_bin,
+            "reward": round(self.reward, 5),
+            "success": int(self.success),
+            "explored": int(self.explored),
+            "epsilon": round(self.epsilon, 4),
+            "value": round(self.value, 4),
+            "main_value": round(self.main_value, 4),
+            "sigma": self.sigma,
+            "loss_q1": round(self.losses.get("loss_q1", math.nan), 5),
+            "loss_q2": round(self.losses.get("loss_q2", math.nan), 5),
+            "compute_ms": round(self.compute_ms, 2),
+            "motion_ms": round(self.motion_ms, 2),
+            "rolling_success": round(self.rolling_success, 4),
+            "fault": self.fault or "",
+        }
 
 
 @dataclass(frozen=True)
@@ -115,8 +128,9 @@ class EventBus:
     def __init__(self) -> None:
         self._subs: list[_Subscriber] = []
 
-    def subscribe(self, handler: Callable[[Event], None], name: str,
-                  maxsize: int = 10_000) -> "_Subscriber":
+    def subscribe(
+        self, handler: Callable[[Event], None], name: str, maxsize: int = 10_000
+    ) -> _Subscriber:
         sub = _Subscriber(handler, name, maxsize)
         self._subs.append(sub)
         sub.start()
@@ -137,8 +151,11 @@ def lower_thread_priority(increment: int = 10) -> None:
     """Nice the calling thread (Linux: a thread is a schedulable task): on two shared cores
     the console and the recorder then take only the CPU the loop and the learner leave."""
     try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(),
-                       os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) + increment)
+        os.setpriority(
+            os.PRIO_PROCESS,
+            threading.get_native_id(),
+            os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) + increment,
+        )
     except (AttributeError, OSError):  # not Linux: the threads keep the process's priority
         pass
 

@@ -1,11 +1,11 @@
 """Which main-policy checkpoint stage 2 freezes (and `eval` and `calibrate-sigma` use).
 
 A main policy's weights can lose in a few updates what they knew: its Q1 map goes flat
-(docs/experiments.md, "A main policy that collapsed"). The supporting stage is rewarded by V^M and handed over
-to by it, so it takes the newest checkpoint whose V^M on the main stage's last successful
-picks holds up: a median at least half the best median among the kept checkpoints. The
-picks are replayed from the main stage's journal, so the check costs no robot time; a run
-without one (or without successful picks) keeps its newest checkpoint.
+(docs/experiments.md, "A main policy that collapsed"). The supporting stage is rewarded by
+V^M and handed over to by it, so it takes the newest checkpoint whose V^M on the main
+stage's last successful picks holds up: a median at least half the best median among the
+kept checkpoints. The picks are replayed from the main stage's journal, so the check costs
+no robot time; a run without one (or without successful picks) keeps its newest checkpoint.
 """
 
 from __future__ import annotations
@@ -71,12 +71,16 @@ def choose_main(run: RunDir, config: AgentConfig, seed: int) -> Handover:
     best = max(medians.values())
     if not best > 0:  # none has learnt to value a pick yet: nothing has collapsed
         return Handover(states[0], medians, tuple(warnings))
-    chosen = next(state for state in states  # the best one holds, so one does
-                  if medians[int(state["step"])] >= HOLD_FRACTION * best)
+    chosen = next(
+        state
+        for state in states  # the best one holds, so one does
+        if medians[int(state["step"])] >= HOLD_FRACTION * best
+    )
     step, newest = int(chosen["step"]), int(states[0]["step"])
     if step != newest:
         warnings.append(
             f"the main policy's checkpoint at step {newest} values its last {len(wins)} "
             f"successful picks at {medians[newest]:.2f} (median), against {medians[step]:.2f} "
-            f"at step {step}: its weights collapsed; using the one at step {step}")
+            f"at step {step}: its weights collapsed; using the one at step {step}"
+        )
     return Handover(chosen, medians, tuple(warnings))

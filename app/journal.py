@@ -59,10 +59,20 @@ class ReplayJournal:
             os.fsync(self._file.fileno())
 
     def append(self, item: StoredTransition, counters: Counters) -> None:
-        head = _TRANSITION.pack(counters.step, counters.episode, item.flag, item.pixel[0],
-                                item.pixel[1], item.rotation_bin, item.reward, item.next_flag,
-                                int(item.done), item.primitive, len(item.heightmap),
-                                len(item.next_heightmap))
+        head = _TRANSITION.pack(
+            counters.step,
+            counters.episode,
+            item.flag,
+            item.pixel[0],
+            item.pixel[1],
+            item.rotation_bin,
+            item.reward,
+            item.next_flag,
+            int(item.done),
+            item.primitive,
+            len(item.heightmap),
+            len(item.next_heightmap),
+        )
         self._write(KIND_TRANSITION, head + item.heightmap + item.next_heightmap)
 
     def set_reward(self, index: int, reward: float) -> None:
@@ -84,7 +94,7 @@ class ReplayJournal:
             if offset + _HEADER.size > len(data):
                 break
             kind, length, crc = _HEADER.unpack_from(data, offset)
-            payload = data[offset + _HEADER.size: offset + _HEADER.size + length]
+            payload = data[offset + _HEADER.size : offset + _HEADER.size + length]
             if len(payload) < length or zlib.crc32(payload) != crc or kind not in (1, 2):
                 break
             if kind == KIND_TRANSITION:
@@ -93,8 +103,10 @@ class ReplayJournal:
             else:
                 index, reward = _REWARD.unpack(payload)
                 if not 0 <= index < count:
-                    raise JournalError(f"{self.path}: a reward change refers to transition "
-                                       f"{index} of {count}; the journal is inconsistent")
+                    raise JournalError(
+                        f"{self.path}: a reward change refers to transition "
+                        f"{index} of {count}; the journal is inconsistent"
+                    )
                 memory.set_reward(index, reward)
             offset += _HEADER.size + length
         warning = None
@@ -103,16 +115,29 @@ class ReplayJournal:
             aside.write_bytes(data[offset:])
             with open(self.path, "r+b") as f:
                 f.truncate(offset)
-            warning = (f"{self.path}: {len(data) - offset} bytes after transition {count} were "
-                       f"cut short or corrupt (a session killed mid-write); moved to {aside.name}")
+            warning = (
+                f"{self.path}: {len(data) - offset} bytes after transition {count} were "
+                f"cut short or corrupt (a session killed mid-write); moved to {aside.name}"
+            )
         return Loaded(counters, count, warning)
 
     @staticmethod
     def _apply_transition(memory: ReplayMemory, payload: bytes) -> Counters:
-        (step, episode, flag, row, col, rot, reward, next_flag, done, primitive, n1,
-         n2) = _TRANSITION.unpack_from(payload)
+        (step, episode, flag, row, col, rot, reward, next_flag, done, primitive, n1, n2) = (
+            _TRANSITION.unpack_from(payload)
+        )
         start = _TRANSITION.size
-        memory.add_stored(StoredTransition(
-            payload[start:start + n1], flag, (row, col), rot, reward,
-            payload[start + n1:start + n1 + n2], next_flag, bool(done), primitive))
+        memory.add_stored(
+            StoredTransition(
+                payload[start : start + n1],
+                flag,
+                (row, col),
+                rot,
+                reward,
+                payload[start + n1 : start + n1 + n2],
+                next_flag,
+                bool(done),
+                primitive,
+            )
+        )
         return Counters(step, episode)

@@ -2,13 +2,12 @@
 
 `updates_per_transition` gradient steps are owed per stored transition once `train_start`
 are stored (on a robot, updates are cheap beside seconds of motion: more of them per
-transition buys sample efficiency). With
-`background=True` the steps run on a worker thread while the arm moves: `wait` collects the
-steps in flight before a decision (acting must not read weights an update is writing) and
-`updating_during_motion` starts the owed ones around the primitive, so its motion hides them. Batches are sampled on the
-control thread when the steps start, and steps and decisions alternate in a fixed order, so
-a seeded run is as reproducible as with inline updates; only action selection stays on the
-critical path.
+transition buys sample efficiency). With `background=True` the steps run on a worker thread
+while the arm moves: `wait` collects the steps in flight before a decision (acting must not
+read weights an update is writing) and `updating_during_motion` starts the owed ones around
+the primitive, so its motion hides them. Batches are sampled on the control thread when the
+steps start, and steps and decisions alternate in a fixed order, so a seeded run is as
+reproducible as with inline updates; only action selection stays on the critical path.
 """
 
 from __future__ import annotations
@@ -25,10 +24,17 @@ from learning.replay import Batch, ReplayMemory, Transition
 
 
 class Learner:
-    def __init__(self, agent: ASRAgent, replay: ReplayMemory, batch_size: int,
-                 train_start: int, rng: np.random.Generator,
-                 journal: ReplayJournal | None = None, background: bool = True,
-                 updates_per_transition: int = 1) -> None:
+    def __init__(
+        self,
+        agent: ASRAgent,
+        replay: ReplayMemory,
+        batch_size: int,
+        train_start: int,
+        rng: np.random.Generator,
+        journal: ReplayJournal | None = None,
+        background: bool = True,
+        updates_per_transition: int = 1,
+    ) -> None:
         self.agent = agent
         self.replay = replay
         self.batch_size = batch_size

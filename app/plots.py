@@ -42,8 +42,11 @@ def write_stage_plot(run_path: Path, stage: str) -> Path | None:
     ax = axes[0][1]
     ax.plot(steps, _floats(rows, "main_value"), color="#1f77b4", label="V^M")
     ax.plot(steps, _floats(rows, "sigma"), color="#d62728", ls="--", label="sigma")
-    support = [(s, v) for s, v, r in zip(steps, _floats(rows, "main_value"), rows)
-               if r.get("policy") == "support"]
+    support = [
+        (s, v)
+        for s, v, r in zip(steps, _floats(rows, "main_value"), rows)
+        if r.get("policy") == "support"
+    ]
     if support:
         ax.scatter(*zip(*support), s=8, color="#ff7f0e", label="support acted", zorder=3)
     ax.set_title("V^M against sigma")
@@ -92,8 +95,13 @@ def session_summary(run_path: Path, stages: tuple[str, ...]) -> str:
         wins = sum(r.get("success") == "1" for r in picks)
         step_ms = sorted(float(r["compute_ms"]) + float(r["motion_ms"]) for r in mine)
         median = step_ms[len(step_ms) // 2] if step_ms else math.nan
-        lines.append(f"**{stage}**: {len(mine)} primitives, main picks {wins}/{len(picks)}"
-                     + (f", {support / max(len(picks), 1):.1f} supporting actions per pick"
-                        if stage == "support" else "")
-                     + f", {median:.0f} ms per step (median)")
+        lines.append(
+            f"**{stage}**: {len(mine)} primitives, main picks {wins}/{len(picks)}"
+            + (
+                f", {support / max(len(picks), 1):.1f} supporting actions per pick"
+                if stage == "support"
+                else ""
+            )
+            + f", {median:.0f} ms per step (median)"
+        )
     return "  \n".join(lines + [f"run directory: `{run_path}`"])

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -26,24 +26,58 @@ from robot.interfaces import Cell
 OnStep = Callable[[StepEvent], None]
 
 
-def step_event(stage: str, step_count: int, episode: int, policy: str, step: Step,
-               main_value: float, sigma: float, success: bool, rolling: float) -> StepEvent:
+def step_event(
+    stage: str,
+    step_count: int,
+    episode: int,
+    policy: str,
+    step: Step,
+    main_value: float,
+    sigma: float,
+    success: bool,
+    rolling: float,
+) -> StepEvent:
     d = step.decision
-    return StepEvent(step=step_count, episode=episode, stage=stage, policy=policy,
-                     primitive=step.primitive.value, pixel=d.pixel, rotation_bin=d.rotation_bin,
-                     reward=float(success), success=success, explored=d.explored, epsilon=0.0,
-                     value=d.value, main_value=main_value, sigma=sigma, losses={},
-                     compute_ms=step.compute_s * 1e3, motion_ms=step.result.motion_s * 1e3,
-                     rolling_success=rolling, fault=step.result.fault,
-                     heightmap=step.before.heightmap, q1_map=d.q1_map, q2=d.q2)
+    return StepEvent(
+        step=step_count,
+        episode=episode,
+        stage=stage,
+        policy=policy,
+        primitive=step.primitive.value,
+        pixel=d.pixel,
+        rotation_bin=d.rotation_bin,
+        reward=float(success),
+        success=success,
+        explored=d.explored,
+        epsilon=0.0,
+        value=d.value,
+        main_value=main_value,
+        sigma=sigma,
+        losses={},
+        compute_ms=step.compute_s * 1e3,
+        motion_ms=step.result.motion_s * 1e3,
+        rolling_success=rolling,
+        fault=step.result.fault,
+        heightmap=step.before.heightmap,
+        q1_map=d.q1_map,
+        q2=d.q2,
+    )
 
 
 class _FrozenStage:
     stage = "frozen"
 
-    def __init__(self, task: TaskSpec, cell: Cell, main: ASRAgent, support: ASRAgent | None,
-                 sigma: float, max_support_episodes: int, max_pre_attempts: int,
-                 seed: int) -> None:
+    def __init__(
+        self,
+        task: TaskSpec,
+        cell: Cell,
+        main: ASRAgent,
+        support: ASRAgent | None,
+        sigma: float,
+        max_support_episodes: int,
+        max_pre_attempts: int,
+        seed: int,
+    ) -> None:
         self.task, self.cell = task, cell
         self.main = main.frozen()
         self.support = support
@@ -81,8 +115,19 @@ class _FrozenStage:
         self.step_count += 1
         success = policy == "main" and bool(step.result.object_detected)
         if self._on_step is not None:
-            self._on_step(step_event(self.stage, self.step_count, self.episode, policy, step,
-                                     main_value, self.sigma, success, self._rolling()))
+            self._on_step(
+                step_event(
+                    self.stage,
+                    self.step_count,
+                    self.episode,
+                    policy,
+                    step,
+                    main_value,
+                    self.sigma,
+                    success,
+                    self._rolling(),
+                )
+            )
 
     def fresh_scene(self, i: int) -> None:
         """The cell's autonomous reset where the task has one that needs no person (a block
@@ -90,12 +135,14 @@ class _FrozenStage:
         a prompt from its seeded generator, as a plain `evaluate` asks it to: the same
         scenes, so sim figures stay comparable."""
         if self.task.reset == "block-centroid" and not self.cell.rebuilds_scenes:
-            RESETS[self.task.reset](self.task, self.cell, self.rng, None, i,
-                                    request_scene=self.request_scene)
+            RESETS[self.task.reset](
+                self.task, self.cell, self.rng, None, i, request_scene=self.request_scene
+            )
         else:
-            self.request_scene(f"episode {i + 1}: set up a {self.task.name} scene"
-                               + (f" ({targeted_scene(i + 1)})"
-                                  if self.task.scene_every else ""))
+            self.request_scene(
+                f"episode {i + 1}: set up a {self.task.name} scene"
+                + (f" ({targeted_scene(i + 1)})" if self.task.scene_every else "")
+            )
 
 
 class EvalStage(_FrozenStage):
@@ -118,11 +165,21 @@ class EvalStage(_FrozenStage):
             self.episode = i
             self._successes.append(ok)
 
-        self.result = evaluate(self.task, self.cell, self.main, self.support, self.episodes,
-                               self.max_actions, seed=int(self.rng.integers(1 << 30)),
-                               on_episode=episode_done, max_support_episodes=self.cap,
-                               sigma=self.sigma, fresh_scene=self._fresh, on_act=self._publish,
-                               max_pre_attempts=self.max_pre_attempts)
+        self.result = evaluate(
+            self.task,
+            self.cell,
+            self.main,
+            self.support,
+            self.episodes,
+            self.max_actions,
+            seed=int(self.rng.integers(1 << 30)),
+            on_episode=episode_done,
+            max_support_episodes=self.cap,
+            sigma=self.sigma,
+            fresh_scene=self._fresh,
+            on_act=self._publish,
+            max_pre_attempts=self.max_pre_attempts,
+        )
         self.done = True
 
     def _fresh(self, i: int) -> None:
@@ -137,8 +194,13 @@ class ProductionStage(_FrozenStage):
 
     stage = "run"
 
-    def __init__(self, max_failed_picks: int = 5, max_episodes: int | None = None,
-                 report: Callable[[str], None] | None = None, **kw) -> None:
+    def __init__(
+        self,
+        max_failed_picks: int = 5,
+        max_episodes: int | None = None,
+        report: Callable[[str], None] | None = None,
+        **kw,
+    ) -> None:
         super().__init__(**kw)
         self.max_failed_picks = max_failed_picks
         self.max_episodes = max_episodes  # tests and demos; None: until stopped
@@ -152,18 +214,22 @@ class ProductionStage(_FrozenStage):
         return self.picks / hours if hours > 0 else math.nan
 
     def summary(self) -> dict:
-        return {"picks": self.picks, "attempts": self.attempts,
-                "pick_success": self.picks / self.attempts if self.attempts else None,
-                "picks_per_hour": round(self.picks_per_hour, 1),
-                "support_actions_per_pick": (self.support_actions / self.picks
-                                             if self.picks else None),
-                "hours": round((time.monotonic() - self.started) / 3600, 4),
-                "primitives": self.step_count}
+        return {
+            "picks": self.picks,
+            "attempts": self.attempts,
+            "pick_success": self.picks / self.attempts if self.attempts else None,
+            "picks_per_hour": round(self.picks_per_hour, 1),
+            "support_actions_per_pick": (self.support_actions / self.picks if self.picks else None),
+            "hours": round((time.monotonic() - self.started) / 3600, 4),
+            "primitives": self.step_count,
+        }
 
     def describe(self) -> str:
-        per_pick = (f"{self.support_actions / self.picks:.1f}" if self.picks else "-")
-        return (f"picks {self.picks}/{self.attempts} attempts · {self.picks_per_hour:.0f} "
-                f"picks/h · {per_pick} supporting actions per pick")
+        per_pick = f"{self.support_actions / self.picks:.1f}" if self.picks else "-"
+        return (
+            f"picks {self.picks}/{self.attempts} attempts · {self.picks_per_hour:.0f} "
+            f"picks/h · {per_pick} supporting actions per pick"
+        )
 
     def train(self, on_step: OnStep | None = None) -> None:
         self._on_step = on_step
@@ -173,9 +239,18 @@ class ProductionStage(_FrozenStage):
         self.fresh_scene(0)
         while self.max_episodes is None or self.episode < self.max_episodes:
             self.episode += 1
-            outcome = run_episode(self.task, self.cell, self.main, self.support, selector,
-                                  max_actions, self.rng, self.max_pre_attempts,
-                                  on_act=self._publish, keep_held=True)
+            outcome = run_episode(
+                self.task,
+                self.cell,
+                self.main,
+                self.support,
+                selector,
+                max_actions,
+                self.rng,
+                self.max_pre_attempts,
+                on_act=self._publish,
+                keep_held=True,
+            )
             self.attempts += 1
             self.support_actions += outcome.support_actions
             self._successes.append(outcome.success)
@@ -190,10 +265,12 @@ class ProductionStage(_FrozenStage):
             if self.max_episodes is not None and self.episode >= self.max_episodes:
                 break
             if outcome.success:
-                self.request_scene(f"picked {self.picks}: refill the bin "
-                                   f"({self.task.summary.split(';')[0]})")
+                self.request_scene(
+                    f"picked {self.picks}: refill the bin ({self.task.summary.split(';')[0]})"
+                )
             elif failed >= self.max_failed_picks:
-                self.request_scene(f"{failed} picks in a row failed: rearrange the scene, "
-                                   "then confirm")
+                self.request_scene(
+                    f"{failed} picks in a row failed: rearrange the scene, then confirm"
+                )
                 failed = 0
         self.done = True

@@ -16,15 +16,26 @@ from pathlib import Path
 
 from app.runs import RunError
 
-PACKAGES = ("torch", "numpy", "pybullet", "viser", "rerun-sdk", "pydantic", "opencv-python-headless",
-            "typer", "rich", "ur-rtde")
+PACKAGES = (
+    "torch",
+    "numpy",
+    "pybullet",
+    "viser",
+    "rerun-sdk",
+    "pydantic",
+    "opencv-python-headless",
+    "typer",
+    "rich",
+    "ur-rtde",
+)
 
 
 def _git_commit() -> str | None:
     here = Path(__file__).resolve().parent
     try:
-        done = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True,
-                              text=True, timeout=5)
+        done = subprocess.run(
+            ["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5
+        )
     except (OSError, subprocess.TimeoutExpired):
         return None
     if done.returncode != 0:
@@ -43,8 +54,11 @@ def _packages() -> dict[str, str]:
 
 
 def _machine() -> dict:
-    info = {"platform": platform.platform(), "cpu": platform.processor() or platform.machine(),
-            "cores": os.cpu_count()}
+    info = {
+        "platform": platform.platform(),
+        "cpu": platform.processor() or platform.machine(),
+        "cores": os.cpu_count(),
+    }
     try:
         import torch
 
@@ -60,10 +74,16 @@ def start_session(run_path: Path, command: str) -> dict:
     record = json.loads(path.read_text()) if path.is_file() else {}
     record.setdefault("version", metadata.version("symrl-robot"))
     record.setdefault("sessions", [])
-    entry = {"command": command, "argv": sys.argv, "commit": _git_commit(),
-             "python": platform.python_version(), "packages": _packages(),
-             "machine": _machine(), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-             "stopped": None}
+    entry = {
+        "command": command,
+        "argv": sys.argv,
+        "commit": _git_commit(),
+        "python": platform.python_version(),
+        "packages": _packages(),
+        "machine": _machine(),
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "stopped": None,
+    }
     record["sessions"].append(entry)
     _write(path, record)
     return entry
@@ -99,8 +119,10 @@ class RunLock:
         except BlockingIOError:
             holder = os.pread(self._fd, 64, 0).decode(errors="replace").strip() or "unknown"
             os.close(self._fd)
-            raise RunError(f"{run_path} is in use by another symrl-robot process (pid "
-                           f"{holder}); stop it first, or choose another --run-dir") from None
+            raise RunError(
+                f"{run_path} is in use by another symrl-robot process (pid "
+                f"{holder}); stop it first, or choose another --run-dir"
+            ) from None
         os.ftruncate(self._fd, 0)
         os.pwrite(self._fd, str(os.getpid()).encode(), 0)
 

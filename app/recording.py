@@ -15,9 +15,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from console.colours import colour_map
-
 from app.events import Event, SessionEvent, StepEvent
+from console.colours import colour_map
 
 APP_ID = "symrl-robot"
 
@@ -52,16 +51,24 @@ class Recorder:
         self.path = Path(path)
         self.rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
         self.rec.save(str(self.path))
-        self.rec.send_blueprint(rrb.Blueprint(
-            rrb.Horizontal(
-                rrb.Vertical(rrb.Spatial2DView(origin="/scene", name=f"{task}: heightmap, Q1"),
-                             rrb.BarChartView(origin="/q2", name="Q2 over rotations")),
-                rrb.Vertical(rrb.TimeSeriesView(origin="/confidence", name="V^M vs sigma"),
-                             rrb.TimeSeriesView(origin="/training", name="reward, losses"),
-                             rrb.TimeSeriesView(origin="/timing", name="compute vs motion (ms)"),
-                             rrb.TextLogView(origin="/events", name="events")),
-                column_shares=[3, 2]),
-            collapse_panels=True))
+        self.rec.send_blueprint(
+            rrb.Blueprint(
+                rrb.Horizontal(
+                    rrb.Vertical(
+                        rrb.Spatial2DView(origin="/scene", name=f"{task}: heightmap, Q1"),
+                        rrb.BarChartView(origin="/q2", name="Q2 over rotations"),
+                    ),
+                    rrb.Vertical(
+                        rrb.TimeSeriesView(origin="/confidence", name="V^M vs sigma"),
+                        rrb.TimeSeriesView(origin="/training", name="reward, losses"),
+                        rrb.TimeSeriesView(origin="/timing", name="compute vs motion (ms)"),
+                        rrb.TextLogView(origin="/events", name="events"),
+                    ),
+                    column_shares=[3, 2],
+                ),
+                collapse_panels=True,
+            )
+        )
         self.steps = 0
         self._step = 0
 
@@ -76,14 +83,28 @@ class Recorder:
         self._step += 1  # one entry per published step, across both stages
         rec.set_time("step", sequence=self._step)
         if e.heightmap is not None:
-            rec.log("scene/heightmap", rr.EncodedDepthImage(
-                heightmap_png(e.heightmap), media_type="image/png", meter=1000.0))
+            rec.log(
+                "scene/heightmap",
+                rr.EncodedDepthImage(
+                    heightmap_png(e.heightmap), media_type="image/png", meter=1000.0
+                ),
+            )
         if e.q1_map is not None:
-            rec.log("scene/q1", rr.EncodedImage(contents=q_map_png(e.q1_map),
-                                                media_type="image/png", opacity=0.5,
-                                                draw_order=1.0))
-        rec.log("scene/action", rr.Points2D([[e.pixel[1], e.pixel[0]]], radii=2.0,
-                                            labels=[f"{e.policy}: {e.primitive}"]))
+            rec.log(
+                "scene/q1",
+                rr.EncodedImage(
+                    contents=q_map_png(e.q1_map),
+                    media_type="image/png",
+                    opacity=0.5,
+                    draw_order=1.0,
+                ),
+            )
+        rec.log(
+            "scene/action",
+            rr.Points2D(
+                [[e.pixel[1], e.pixel[0]]], radii=2.0, labels=[f"{e.policy}: {e.primitive}"]
+            ),
+        )
         if e.q2 is not None and e.q2.size > 1:
             rec.log("q2", rr.BarChart(np.asarray(e.q2, dtype=np.float32)))
         rec.log("confidence/V_main", rr.Scalars(e.main_value))
@@ -97,12 +118,26 @@ class Recorder:
                 rec.log(f"training/{name}", rr.Scalars(value))
         rec.log("timing/compute_ms", rr.Scalars(e.compute_ms))
         rec.log("timing/motion_ms", rr.Scalars(e.motion_ms))
-        rec.log("step", rr.AnyValues(
-            stage_step=e.step, episode=e.episode, stage=e.stage, policy=e.policy,
-            primitive=e.primitive, row=e.pixel[0], col=e.pixel[1],
-            rotation_bin=e.rotation_bin, reward=e.reward, success=e.success,
-            explored=e.explored, value=e.value, main_value=e.main_value, sigma=e.sigma,
-            fault=e.fault or ""))
+        rec.log(
+            "step",
+            rr.AnyValues(
+                stage_step=e.step,
+                episode=e.episode,
+                stage=e.stage,
+                policy=e.policy,
+                primitive=e.primitive,
+                row=e.pixel[0],
+                col=e.pixel[1],
+                rotation_bin=e.rotation_bin,
+                reward=e.reward,
+                success=e.success,
+                explored=e.explored,
+                value=e.value,
+                main_value=e.main_value,
+                sigma=e.sigma,
+                fault=e.fault or "",
+            ),
+        )
         self.steps += 1
 
     def _log_event(self, e: SessionEvent) -> None:

@@ -9,8 +9,8 @@ cell; the mock's automatic operator).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -44,8 +44,9 @@ def blob_grasp(heightmap: np.ndarray, cell: Cell) -> Pose | None:
     return Pose(x, y, grasp_z(top), yaw % math.pi)
 
 
-def random_place_pose(task: TaskSpec, cell: Cell, rng: np.random.Generator,
-                      release_z_m: float) -> Pose:
+def random_place_pose(
+    task: TaskSpec, cell: Cell, rng: np.random.Generator, release_z_m: float
+) -> Pose:
     x, y, yaw = task.region.sample(rng, cell.workspace)
     return Pose(x, y, release_z_m, yaw)
 
@@ -56,9 +57,15 @@ def place_held(task: TaskSpec, cell: Cell, rng: np.random.Generator, held_z_m: f
     cell.support_arm.place(random_place_pose(task, cell, rng, release_z_m))
 
 
-def reset_block(task: TaskSpec, cell: Cell, rng: np.random.Generator,
-                held_at_z_m: float | None, episode: int = 0, attempts: int = 3,
-                request_scene: Callable[[str], None] | None = None) -> ResetOutcome:
+def reset_block(
+    task: TaskSpec,
+    cell: Cell,
+    rng: np.random.Generator,
+    held_at_z_m: float | None,
+    episode: int = 0,
+    attempts: int = 3,
+    request_scene: Callable[[str], None] | None = None,
+) -> ResetOutcome:
     """`held_at_z_m`: the TCP height of the grasp that holds the block now, if any."""
     if cell.gripper.object_detected():  # held (also if the pick's own report said no)
         place_held(task, cell, rng, DEFAULT_HELD_Z_M if held_at_z_m is None else held_at_z_m)
@@ -76,9 +83,14 @@ def reset_block(task: TaskSpec, cell: Cell, rng: np.random.Generator,
     return ResetOutcome(placed=False, regrasps=tried, scene_requested=True)
 
 
-def reset_place_held(task: TaskSpec, cell: Cell, rng: np.random.Generator,
-                     held_at_z_m: float | None, episode: int = 0,
-                     request_scene: Callable[[str], None] | None = None) -> ResetOutcome:
+def reset_place_held(
+    task: TaskSpec,
+    cell: Cell,
+    rng: np.random.Generator,
+    held_at_z_m: float | None,
+    episode: int = 0,
+    request_scene: Callable[[str], None] | None = None,
+) -> ResetOutcome:
     """Targeted-Pick: any held object is placed randomly; every `scene_every` episodes the
     operator (in the mock, the automatic one) sets up a fresh, possibly buried, scene."""
     held = cell.gripper.object_detected()

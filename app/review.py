@@ -24,8 +24,9 @@ class SessionSummary:
 
 
 def recordings_of(run_path: Path) -> list[Path]:
-    files = sorted(Path(run_path).glob("session*.rrd"),
-                   key=lambda p: (len(p.name), p.name))  # session.rrd, session-2.rrd, ...
+    files = sorted(
+        Path(run_path).glob("session*.rrd"), key=lambda p: (len(p.name), p.name)
+    )  # session.rrd, session-2.rrd, ...
     return files
 
 

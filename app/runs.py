@@ -74,8 +74,7 @@ class RunConfig:
         if self.sigma is not None and not valid_sigma(self.sigma):
             raise ValueError(sigma_error(self.sigma))
         if self.max_support_episodes is not None and self.max_support_episodes < 0:
-            raise ValueError(f"max_support_episodes must be >= 0, "
-                             f"got {self.max_support_episodes}")
+            raise ValueError(f"max_support_episodes must be >= 0, got {self.max_support_episodes}")
 
     def selector_sigma(self, task_sigma: float) -> float:
         return task_sigma if self.sigma is None else self.sigma
@@ -87,27 +86,47 @@ class RunConfig:
         return _linear(step, self.epsilon_start, self.epsilon_end, self.epsilon_decay_steps)
 
     def support_epsilon(self, step: int) -> float:
-        return _linear(step, self.support_epsilon_start, self.support_epsilon_end,
-                       self.support_epsilon_decay_steps)
+        return _linear(
+            step,
+            self.support_epsilon_start,
+            self.support_epsilon_end,
+            self.support_epsilon_decay_steps,
+        )
 
     # `train --resume` options that must repeat what the run started with
-    RESUME_KEPT = ("backend", "seed", "steps", "support_steps", "support_reward", "stage",
-                   "main_from", "cell")
+    RESUME_KEPT = (
+        "backend",
+        "seed",
+        "steps",
+        "support_steps",
+        "support_reward",
+        "stage",
+        "main_from",
+        "cell",
+    )
 
     def check_resumed_with(self, given: dict[str, Any]) -> None:
         """A resumed run keeps what it started with (config.toml): an option given again
         must say the same, or the command would silently not do what it says."""
-        kept = {"backend": self.backend, "seed": self.seed, "steps": self.steps,
-                "support_steps": self.support_steps, "support_reward": self.support_reward,
-                "stage": self.stages, "main_from": self.main_from,
-                "cell": self.backend_options.get("cell_file")}
+        kept = {
+            "backend": self.backend,
+            "seed": self.seed,
+            "steps": self.steps,
+            "support_steps": self.support_steps,
+            "support_reward": self.support_reward,
+            "stage": self.stages,
+            "main_from": self.main_from,
+            "cell": self.backend_options.get("cell_file"),
+        }
         for name, value in given.items():
             if value != kept[name]:
                 shown = "+".join(value) if isinstance(value, tuple) else value
                 ours = "+".join(kept[name]) if name == "stage" else kept[name]
-                raise RunError(f"--{name.replace('_', '-')} {shown} differs from the run's "
-                               f"{ours}: a resumed run keeps what it started with "
-                               "(config.toml)")
+                raise RunError(
+                    f"--{name.replace('_', '-')} {shown} differs from the run's "
+                    f"{ours}: a resumed run keeps what it started with "
+                    "(config.toml)"
+                )
 
 
 def _linear(step: int, start: float, end: float, steps: int) -> float:
@@ -121,8 +140,11 @@ SUPPORT_REWARDS = ("value", "scene")
 
 def _plain(value: Any) -> Any:
     if dataclasses.is_dataclass(value):
-        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)
-                if getattr(value, f.name) is not None}
+        return {
+            f.name: _plain(getattr(value, f.name))
+            for f in dataclasses.fields(value)
+            if getattr(value, f.name) is not None
+        }
     if isinstance(value, tuple):
         return list(value)
     if isinstance(value, dict):
@@ -146,10 +168,30 @@ def config_from_toml(text: str, source: str = "config.toml") -> RunConfig:
 _RUN_FILE = strict_model(RunConfig)
 
 
-CSV_FIELDS = ("stage", "step", "episode", "wall_time_s", "policy", "primitive", "row", "col", "rotation_bin", "reward",
-              "success", "explored", "epsilon", "value", "main_value", "sigma", "loss_q1",
-              "loss_q2", "compute_ms",
-              "motion_ms", "rolling_success", "fault")
+CSV_FIELDS = (
+    "stage",
+    "step",
+    "episode",
+    "wall_time_s",
+    "policy",
+    "primitive",
+    "row",
+    "col",
+    "rotation_bin",
+    "reward",
+    "success",
+    "explored",
+    "epsilon",
+    "value",
+    "main_value",
+    "sigma",
+    "loss_q1",
+    "loss_q2",
+    "compute_ms",
+    "motion_ms",
+    "rolling_success",
+    "fault",
+)
 
 
 class RunDir:
@@ -164,11 +206,13 @@ class RunDir:
     def check_new(path: Path) -> None:
         path = Path(path)
         if path.exists() and (not path.is_dir() or any(path.iterdir())):
-            raise RunError(f"run directory {path} already exists; choose another --run-dir "
-                           "(an existing run is never overwritten)")
+            raise RunError(
+                f"run directory {path} already exists; choose another --run-dir "
+                "(an existing run is never overwritten)"
+            )
 
     @classmethod
-    def create(cls, path: Path, config: RunConfig) -> "RunDir":
+    def create(cls, path: Path, config: RunConfig) -> RunDir:
         path = Path(path)
         cls.check_new(path)
         run = cls(path)
@@ -179,7 +223,7 @@ class RunDir:
         return run
 
     @classmethod
-    def open(cls, path: Path) -> "RunDir":
+    def open(cls, path: Path) -> RunDir:
         run = cls(Path(path))
         if not run.config_path.is_file():
             raise RunError(f"{path} is not a run directory (no config.toml)")
@@ -188,7 +232,7 @@ class RunDir:
     def config(self) -> RunConfig:
         return config_from_toml(self.config_path.read_text(), str(self.config_path))
 
-    def main_policy_run(self, config: RunConfig | None = None) -> "RunDir":
+    def main_policy_run(self, config: RunConfig | None = None) -> RunDir:
         """Where this run's main policy lives: the `--main-from` run of a supporting-only
         stage, else this run."""
         config = config or self.config()
@@ -220,7 +264,7 @@ class RunDir:
         torch.save({"step": step, "stage": stage, **state}, buf)
         path = self.checkpoints / f"{stage}_{step:07d}.pt"
         _atomic_write(path, buf.getvalue())
-        for old in self.checkpoint_files(stage)[:-self._keep()]:
+        for old in self.checkpoint_files(stage)[: -self._keep()]:
             old.unlink()
         return path
 

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import queue
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 from app.events import Command, EventBus, SessionEvent, State, StepEvent
 from app.supervisor import MainPolicyTrainer, StopRequested, SupportTrainer
@@ -33,8 +33,13 @@ class SessionOptions:
 
 
 class Session:
-    def __init__(self, cell: Cell, trainers: list[Trainer], bus: EventBus,
-                 options: SessionOptions = SessionOptions()) -> None:
+    def __init__(
+        self,
+        cell: Cell,
+        trainers: list[Trainer],
+        bus: EventBus,
+        options: SessionOptions = SessionOptions(),
+    ) -> None:
         self.cell = cell
         self.trainers = trainers
         self.bus = bus
@@ -93,8 +98,7 @@ class Session:
         try:
             self.cell.support_arm.home()
         except RobotError as exc:
-            self._publish(SessionEvent("fault", f"homing at stop failed: {exc}",
-                                       self._step()))
+            self._publish(SessionEvent("fault", f"homing at stop failed: {exc}", self._step()))
         finished = all(t.done for t in self.trainers)
         self._set(State.STOPPED, "session finished" if finished else "session stopped")
 
@@ -171,8 +175,12 @@ class Session:
                 command = self.commands.get(timeout=timeout)
             except queue.Empty:
                 timed_out = True
-                self._set(State.PAUSED, f"no answer to the reset prompt within "
-                          f"{self.options.prompt_timeout_s:.0f} s: session paused", kind="prompt")
+                self._set(
+                    State.PAUSED,
+                    f"no answer to the reset prompt within "
+                    f"{self.options.prompt_timeout_s:.0f} s: session paused",
+                    kind="prompt",
+                )
                 continue
             if command.kind == "reset-done":
                 break
@@ -180,8 +188,12 @@ class Session:
                 continue  # the prompt stays open; it is the reset that unblocks
             self._handle(command)
         self.cell.request_scene(instruction)
-        self._set(State.RUNNING, f"scene confirmed ({command.source}) after "
-                  f"{time.monotonic() - asked:.1f} s: {instruction}", kind="prompt-answered")
+        self._set(
+            State.RUNNING,
+            f"scene confirmed ({command.source}) after "
+            f"{time.monotonic() - asked:.1f} s: {instruction}",
+            kind="prompt-answered",
+        )
 
     # -- publishing ------------------------------------------------------------------------------
     def _step(self) -> int:

@@ -28,14 +28,17 @@ class ColourFilter:
         rgb = np.asarray(image, dtype=np.float32)[..., :3]
         target = rgb[..., self.channel]
         others = np.delete(rgb, self.channel, axis=-1)
-        return (target >= self.min_value) & np.all(target[..., None] >= self.dominance * others + 1, -1)
+        return (target >= self.min_value) & np.all(
+            target[..., None] >= self.dominance * others + 1, -1
+        )
 
     def present(self, image: np.ndarray) -> bool:
         return float(self.mask(image).mean()) >= self.min_fraction
 
 
-def pick_succeeded(success: str, result: PrimitiveResult, cell: Cell,
-                   colour: ColourFilter | None = None) -> bool:
+def pick_succeeded(
+    success: str, result: PrimitiveResult, cell: Cell, colour: ColourFilter | None = None
+) -> bool:
     if not result.object_detected:
         return False
     if success == "gripper":
@@ -43,7 +46,10 @@ def pick_succeeded(success: str, result: PrimitiveResult, cell: Cell,
     if success == "target-colour":
         if colour is None:  # the cell's calibrated thresholds, where it has them
             own = cell.colour_thresholds
-            colour = ColourFilter() if own is None else ColourFilter(
-                own.channel, own.min_value, own.dominance, own.min_fraction)
+            colour = (
+                ColourFilter()
+                if own is None
+                else ColourFilter(own.channel, own.min_value, own.dominance, own.min_fraction)
+            )
         return colour.present(cell.side_camera.capture())
     raise ValueError(f"unknown success check {success!r}")

@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -70,26 +70,34 @@ class _Stage:
         main = self.name == "main"
         cfg = self.config.agent if main else self.config.support_agent
         journal = None if self.run is None else ReplayJournal(self.run.replay_path(self.name))
-        self.learner = Learner(self.agent, ReplayMemory(pixels=self.cell.workspace.pixels),
-                               cfg.batch_size, self.config.train_start, self.rng, journal,
-                               self.config.background_training,
-                               self.config.updates_per_step if main
-                               else self.config.support_updates_per_step)
+        self.learner = Learner(
+            self.agent,
+            ReplayMemory(pixels=self.cell.workspace.pixels),
+            cfg.batch_size,
+            self.config.train_start,
+            self.rng,
+            journal,
+            self.config.background_training,
+            self.config.updates_per_step if main else self.config.support_updates_per_step,
+        )
 
     def counters(self) -> Counters:
         return Counters(self.step_count, self.episode)
 
     def reset_scene(self, held_z_m: float | None) -> float:
         t0 = time.perf_counter()
-        RESETS[self.task.reset](self.task, self.cell, self.rng, held_z_m, self.episode,
-                                request_scene=self.request_scene)
+        RESETS[self.task.reset](
+            self.task, self.cell, self.rng, held_z_m, self.episode, request_scene=self.request_scene
+        )
         return time.perf_counter() - t0
 
     def publish(self, event: StepEvent, on_step: OnStep | None) -> None:
         """metrics.csv and the session state, a checkpoint when due, then the hook."""
         if self.run is not None:
             self.run.append_metrics(event.as_row())
-            due = self.step_count % self.config.checkpoint_every == 0 or self.step_count == self.total
+            due = (
+                self.step_count % self.config.checkpoint_every == 0 or self.step_count == self.total
+            )
             if event.policy == self.name and due:
                 self.checkpoint()
             self.run.save_session_state(self.name, self._session_state())
@@ -99,16 +107,19 @@ class _Stage:
     def checkpoint(self) -> None:
         if self.run is not None and self._saved_step != self.step_count:
             self.learner.drain()
-            self.run.save_checkpoint(self.step_count, {"agent": self.agent.state_dict()},
-                                     self.name)
+            self.run.save_checkpoint(self.step_count, {"agent": self.agent.state_dict()}, self.name)
             self._saved_step = self.step_count
             write_stage_plot(self.run.path, self.name)  # plots/<stage>.png follows the run
 
     def _session_state(self) -> dict:
-        return {"step": self.step_count, "episode": self.episode,
-                "rng": self.rng.bit_generator.state,
-                "agent_rng": self.agent.rng.bit_generator.state,
-                "recent": [int(r) for r in self.recent], "sigma": self.sigma}
+        return {
+            "step": self.step_count,
+            "episode": self.episode,
+            "rng": self.rng.bit_generator.state,
+            "agent_rng": self.agent.rng.bit_generator.state,
+            "recent": [int(r) for r in self.recent],
+            "sigma": self.sigma,
+        }
 
     def restore(self) -> list[str]:
         """Continue from the run directory: the latest good checkpoint, every journalled
@@ -131,13 +142,17 @@ class _Stage:
             self.recent.extend(bool(r) for r in saved["recent"])
             self.episode = max(self.episode, int(saved["episode"]))
         elif loaded.transitions:
-            warnings.append(f"the saved session state does not match step {self.step_count} "
-                            "of the replay journal; exploration continues from the seed's RNG")
+            warnings.append(
+                f"the saved session state does not match step {self.step_count} "
+                "of the replay journal; exploration continues from the seed's RNG"
+            )
         live = None if saved is None else saved.get("sigma")
         if self.sigma is not None and isinstance(live, (int, float)) and valid_sigma(live):
             self.sigma = float(live)  # the operator's last change, even between checkpoints
-        expected = max(0, loaded.transitions - self.config.train_start + 1) \
+        expected = (
+            max(0, loaded.transitions - self.config.train_start + 1)
             * self.learner.updates_per_transition
+        )
         self.learner.catch_up(expected - self.agent.updates)
         return warnings
 
@@ -151,18 +166,45 @@ class _Stage:
         """Success of the recent episodes' main picks."""
         return sum(self.recent) / max(len(self.recent), 1)
 
-    def event(self, policy: str, step: Step, *, reward: float, success: bool, epsilon: float,
-              main_value: float, losses: dict[str, float], compute_s: float, motion_s: float,
-              rolling: float) -> StepEvent:
+    def event(
+        self,
+        policy: str,
+        step: Step,
+        *,
+        reward: float,
+        success: bool,
+        epsilon: float,
+        main_value: float,
+        losses: dict[str, float],
+        compute_s: float,
+        motion_s: float,
+        rolling: float,
+    ) -> StepEvent:
         d = step.decision
         return StepEvent(
-            step=self.step_count, episode=self.episode, stage=self.name, policy=policy,
-            primitive=step.primitive.value, pixel=d.pixel, rotation_bin=d.rotation_bin,
-            reward=reward, success=success, explored=d.explored, epsilon=epsilon,
-            value=d.value, main_value=main_value, sigma=self.live_sigma(), losses=losses,
-            compute_ms=compute_s * 1e3, motion_ms=motion_s * 1e3, rolling_success=rolling,
-            fault=step.result.fault, heightmap=step.before.heightmap, q1_map=d.q1_map,
-            q2=d.q2)
+            step=self.step_count,
+            episode=self.episode,
+            stage=self.name,
+            policy=policy,
+            primitive=step.primitive.value,
+            pixel=d.pixel,
+            rotation_bin=d.rotation_bin,
+            reward=reward,
+            success=success,
+            explored=d.explored,
+            epsilon=epsilon,
+            value=d.value,
+            main_value=main_value,
+            sigma=self.live_sigma(),
+            losses=losses,
+            compute_ms=compute_s * 1e3,
+            motion_ms=motion_s * 1e3,
+            rolling_success=rolling,
+            fault=step.result.fault,
+            heightmap=step.before.heightmap,
+            q1_map=d.q1_map,
+            q2=d.q2,
+        )
 
     def live_sigma(self) -> float:
         """The selector's threshold: the operator's live one in stage 2, the run's in stage 1."""
@@ -216,8 +258,14 @@ class _Trainer:
 class MainPolicyTrainer(_Trainer):
     """Stage 1: the main picking policy, one pick per episode."""
 
-    def __init__(self, config: RunConfig, task: TaskSpec, cell: Cell, agent: ASRAgent,
-                 run: RunDir | None = None) -> None:
+    def __init__(
+        self,
+        config: RunConfig,
+        task: TaskSpec,
+        cell: Cell,
+        agent: ASRAgent,
+        run: RunDir | None = None,
+    ) -> None:
         rng = np.random.default_rng(np.random.SeedSequence(config.seed).spawn(2)[1])
         self.s = _Stage("main", config, task, cell, run, rng, agent, config.steps)
         self.agent = agent
@@ -234,26 +282,51 @@ class MainPolicyTrainer(_Trainer):
         obs = observe(s.cell)
         t0 = time.perf_counter()
         s.learner.wait()  # decide on weights no update is writing
-        primitive, decision = decide(self.agent, s.task.main, obs, s.cell, s.cell.main_arm,
-                                     epsilon)
+        primitive, decision = decide(self.agent, s.task.main, obs, s.cell, s.cell.main_arm, epsilon)
         with s.learner.updating_during_motion():
-            step = execute(primitive, decision, obs, s.cell, s.cell.main_arm, s.task.main,
-                           self.agent.config, time.perf_counter() - t0)
+            step = execute(
+                primitive,
+                decision,
+                obs,
+                s.cell,
+                s.cell.main_arm,
+                s.task.main,
+                self.agent.config,
+                time.perf_counter() - t0,
+            )
         success = pick_succeeded(s.task.success, step.result, s.cell)
         t0 = time.perf_counter()
         s.step_count += 1
         s.episode += 1
         # a bandit transition: the episode ends with the pick, so its next state is unused
-        s.learner.store(Transition(
-            heightmap=obs.heightmap, flag=0, pixel=decision.pixel,
-            rotation_bin=decision.rotation_bin, reward=float(success),
-            next_heightmap=obs.heightmap, next_flag=0, done=True,
-            primitive=primitive_code(primitive)), s.counters())
+        s.learner.store(
+            Transition(
+                heightmap=obs.heightmap,
+                flag=0,
+                pixel=decision.pixel,
+                rotation_bin=decision.rotation_bin,
+                reward=float(success),
+                next_heightmap=obs.heightmap,
+                next_flag=0,
+                done=True,
+                primitive=primitive_code(primitive),
+            ),
+            s.counters(),
+        )
         compute_s = step.compute_s + time.perf_counter() - t0
         motion_s = step.result.motion_s + s.reset_scene(step.after.held_z_m)
-        event = s.event("main", step, reward=float(success), success=success, epsilon=epsilon,
-                        main_value=decision.value, losses=s.learner.last_losses,
-                        compute_s=compute_s, motion_s=motion_s, rolling=s.rolling(success))
+        event = s.event(
+            "main",
+            step,
+            reward=float(success),
+            success=success,
+            epsilon=epsilon,
+            main_value=decision.value,
+            losses=s.learner.last_losses,
+            compute_s=compute_s,
+            motion_s=motion_s,
+            rolling=s.rolling(success),
+        )
         s.publish(event, on_step)
         return event
 
@@ -273,11 +346,27 @@ class MainPolicyTrainer(_Trainer):
 class SupportTrainer(_Trainer):
     """Stage 2: the supporting policy, with the main policy frozen (greedy)."""
 
-    def __init__(self, config: RunConfig, task: TaskSpec, cell: Cell, main: ASRAgent,
-                 support: ASRAgent, run: RunDir | None = None) -> None:
+    def __init__(
+        self,
+        config: RunConfig,
+        task: TaskSpec,
+        cell: Cell,
+        main: ASRAgent,
+        support: ASRAgent,
+        run: RunDir | None = None,
+    ) -> None:
         rng = np.random.default_rng(np.random.SeedSequence(config.seed).spawn(3)[2])
-        self.s = _Stage("support", config, task, cell, run, rng, support, config.support_steps,
-                        sigma=config.selector_sigma(task.sigma))
+        self.s = _Stage(
+            "support",
+            config,
+            task,
+            cell,
+            run,
+            rng,
+            support,
+            config.support_steps,
+            sigma=config.selector_sigma(task.sigma),
+        )
         self.main = main.frozen()
         self.support = support
         self._last: tuple[int, float] | None = None  # last supporting transition, its base reward
@@ -301,11 +390,13 @@ class SupportTrainer(_Trainer):
         if self.s.run is not None:
             self.s.run.save_session_state(self.s.name, self.s._session_state())
 
-    def _reward(self, before: Observation, after: Observation, v_before: float,
-                v_after: float, bonus: bool) -> float:
+    def _reward(
+        self, before: Observation, after: Observation, v_before: float, v_after: float, bonus: bool
+    ) -> float:
         if self.s.config.support_reward == "scene":
-            return scene_change_reward(before.scene, after.scene,
-                                       self.s.cell.workspace.resolution_m)
+            return scene_change_reward(
+                before.scene, after.scene, self.s.cell.workspace.resolution_m
+            )
         return value_reward(v_before, v_after, bonus, self.s.task.beta)
 
     def episode(self, on_step: OnStep | None = None) -> None:
@@ -321,16 +412,23 @@ class SupportTrainer(_Trainer):
                 break
             support_episodes += 1
             obs, v = support_episode(
-                self.support, task.support, self.main, s.cell, obs, v, cfg.max_pre_attempts,
+                self.support,
+                task.support,
+                self.main,
+                s.cell,
+                obs,
+                v,
+                cfg.max_pre_attempts,
                 lambda ss: self._store_support(ss, on_step),
-                epsilon=lambda: cfg.support_epsilon(s.step_count), learner=s.learner)
+                epsilon=lambda: cfg.support_epsilon(s.step_count),
+                learner=s.learner,
+            )
         else:
             s.reset_scene(obs.held_z_m)
             return
         step = act(self.main, task.main, obs, s.cell, s.cell.main_arm, 0.0)
         success = pick_succeeded(task.success, step.result, s.cell)
-        if self._last is not None and task.bonus == "main-pick" \
-                and cfg.support_reward == "value":
+        if self._last is not None and task.bonus == "main-pick" and cfg.support_reward == "value":
             if success:
                 index, base = self._last
                 s.learner.set_reward(index, base + (task.beta or 0.0))
@@ -339,16 +437,31 @@ class SupportTrainer(_Trainer):
         rolling = s.rolling(success)
         motion_s = step.result.motion_s + s.reset_scene(step.after.held_z_m)
         # the frozen main policy's pick: an event and a metrics row, not a supporting step
-        s.publish(s.event("main", step, reward=float(success), success=success, epsilon=0.0,
-                          main_value=v, losses={}, compute_s=step.compute_s,
-                          motion_s=motion_s, rolling=rolling), on_step)
+        s.publish(
+            s.event(
+                "main",
+                step,
+                reward=float(success),
+                success=success,
+                epsilon=0.0,
+                main_value=v,
+                losses={},
+                compute_s=step.compute_s,
+                motion_s=motion_s,
+                rolling=rolling,
+            ),
+            on_step,
+        )
 
     def _store_support(self, ss: SupportStep, on_step: OnStep | None) -> bool:
         """One supporting primitive: its reward, the transition, the event; False once the
         stage's budget is spent."""
         s, task, step = self.s, self.s.task, ss.step
-        bonus = (task.bonus == "support-pick" and step.primitive is Primitive.PICK
-                 and step.result.object_detected)
+        bonus = (
+            task.bonus == "support-pick"
+            and step.primitive is Primitive.PICK
+            and step.result.object_detected
+        )
         reward = self._reward(step.before, step.after, ss.v_before, ss.v_after, bonus)
         epsilon = s.config.support_epsilon(s.step_count)  # what the primitive explored at
         t0 = time.perf_counter()
@@ -356,22 +469,35 @@ class SupportTrainer(_Trainer):
         index = s.learner.store(transition(step, reward, ss.ends_episode), s.counters())
         # the last transition of the episode gets the main pick's bonus when it lands
         self._last = (index, reward) if ss.ends_episode else None
-        s.publish(s.event("support", step, reward=reward, success=bonus,
-                          epsilon=epsilon,
-                          main_value=ss.v_before, losses=s.learner.last_losses,
-                          compute_s=step.compute_s + time.perf_counter() - t0,
-                          motion_s=step.result.motion_s, rolling=s.rolling_rate()), on_step)
+        s.publish(
+            s.event(
+                "support",
+                step,
+                reward=reward,
+                success=bonus,
+                epsilon=epsilon,
+                main_value=ss.v_before,
+                losses=s.learner.last_losses,
+                compute_s=step.compute_s + time.perf_counter() - t0,
+                motion_s=step.result.motion_s,
+                rolling=s.rolling_rate(),
+            ),
+            on_step,
+        )
         return not self.done
 
     def relabel(self, step: int, episode: int, success: bool) -> str:
         """A main pick's label, as its bonus on the supporting episode before it."""
         if episode not in self._bonus_of:
-            raise IndexError(f"the main pick of episode {episode} gave no supporting "
-                             "transition a bonus")
+            raise IndexError(
+                f"the main pick of episode {episode} gave no supporting transition a bonus"
+            )
         index, base = self._bonus_of[episode]
         self.s.learner.set_reward(index, base + (self.s.task.beta or 0.0) * success)
-        return (f"episode {episode}: main pick relabelled as "
-                f"{'success' if success else 'failure'} (supporting transition {index})")
+        return (
+            f"episode {episode}: main pick relabelled as "
+            f"{'success' if success else 'failure'} (supporting transition {index})"
+        )
 
     def prepare(self) -> list[str]:
         """In a run that trained its main policy too, freeze the checkpoint app.handover

@@ -32,12 +32,19 @@ def ends_episode(step: Step, failed: int, max_pre_attempts: int) -> bool:
     return step.ends_sequence or (step.after.flag == 0 and failed >= max_pre_attempts)
 
 
-def support_episode(support: ASRAgent, spec: PolicySpec, main: ASRAgent, cell: Cell,
-                    obs: Observation, v: float, max_pre_attempts: int,
-                    on_step: Callable[[SupportStep], bool],
-                    epsilon: Callable[[], float] = lambda: 0.0,
-                    learner: Learner | None = None,
-                    guard: RepeatGuard | None = None) -> tuple[Observation, float]:
+def support_episode(
+    support: ASRAgent,
+    spec: PolicySpec,
+    main: ASRAgent,
+    cell: Cell,
+    obs: Observation,
+    v: float,
+    max_pre_attempts: int,
+    on_step: Callable[[SupportStep], bool],
+    epsilon: Callable[[], float] = lambda: 0.0,
+    learner: Learner | None = None,
+    guard: RepeatGuard | None = None,
+) -> tuple[Observation, float]:
     """Runs the episode from `obs` (V^M = `v`) until it ends or `on_step` returns False (the
     caller's budget is spent); returns the last observation and V^M on it. V^M is recomputed
     only when the camera saw a new scene (a pre-primitive keeps the last view)."""

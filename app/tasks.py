@@ -10,8 +10,9 @@ from robot.placement import PlacementRegion
 from robot.types import Primitive
 from robot.workspace import GRASP_TOP_RADIUS_PX, Workspace
 
-
-PRE_PRIMITIVE_Z_M = 0.01  # Pre-Push / Pre-Drag fingertips 1 cm above the table: the descent stops on contact
+PRE_PRIMITIVE_Z_M = (
+    0.01  # Pre-Push / Pre-Drag fingertips 1 cm above the table: the descent stops on contact
+)
 
 
 class TaskError(ValueError):
@@ -52,11 +53,15 @@ class PolicySpec:
         if self.push_through_centres:
             space += "; push through its centre"
         if self.sweep_height_m is not None:
-            space += (f"; pre-push at {PRE_PRIMITIVE_Z_M * 100:.0f} or "
-                      f"{self.sweep_height_m * 100:.1f} cm (sweep)")
+            space += (
+                f"; pre-push at {PRE_PRIMITIVE_Z_M * 100:.0f} or "
+                f"{self.sweep_height_m * 100:.1f} cm (sweep)"
+            )
         if self.jaw_clearance_m is not None:
-            space += (f"; once frozen, only where the jaws get {self.jaw_clearance_m * 100:.0f} cm "
-                      "down clear of neighbours")
+            space += (
+                f"; once frozen, only where the jaws get {self.jaw_clearance_m * 100:.0f} cm "
+                "down clear of neighbours"
+            )
         return f"{acts} ({space})"
 
 
@@ -108,32 +113,51 @@ TASKS: dict[str, TaskSpec] = {
         TaskSpec(
             name="block-pick",
             summary="pick one block; half the time it lies outside the main arm's reach and "
-                    "the supporting policy picks and re-places it",
-            sigma=0.5, beta=0.05, bonus="support-pick",
+            "the supporting policy picks and re-places it",
+            sigma=0.5,
+            beta=0.05,
+            bonus="support-pick",
             main=PICK_MAIN,
             support=PolicySpec((Primitive.PICK, Primitive.PLACE)),
-            scene="single-block", reset="block-centroid",
+            scene="single-block",
+            reset="block-centroid",
         ),
         TaskSpec(
             name="block-push",
             summary="pick one block; out of reach, the supporting policy pushes it back",
-            sigma=0.5, beta=0.05, bonus="main-pick",
+            sigma=0.5,
+            beta=0.05,
+            bonus="main-pick",
             main=PICK_MAIN,
-            support=PolicySpec((Primitive.PRE_PUSH, Primitive.PUSH), rotations=1,
-                               pre_push_near_px=BLOCK_PRE_PUSH_NEAR_PX,
-                               push_max_px=BLOCK_PUSH_MAX_PX, push_through_centres=True),
-            scene="single-block", reset="block-centroid",
+            support=PolicySpec(
+                (Primitive.PRE_PUSH, Primitive.PUSH),
+                rotations=1,
+                pre_push_near_px=BLOCK_PRE_PUSH_NEAR_PX,
+                push_max_px=BLOCK_PUSH_MAX_PX,
+                push_through_centres=True,
+            ),
+            scene="single-block",
+            reset="block-centroid",
         ),
         TaskSpec(
             name="targeted-pick",
             summary="pick the red target block among distractors; half the time it is "
-                    "buried among them and the supporting policy pushes it free",
-            sigma=0.7, beta=None,
+            "buried among them and the supporting policy pushes it free",
+            sigma=0.7,
+            beta=None,
             main=replace(PICK_MAIN, jaw_clearance_m=TARGET_JAW_CLEARANCE_M),
-            support=PolicySpec((Primitive.PRE_PUSH, Primitive.PUSH), rotations=1,
-                               sweep_height_m=TARGET_SWEEP_HEIGHT_M),
-            scene="target-clutter", reset="place-held", success="target-colour",
-            main_reach_limited=False, scene_every=6, eval_objects="test", main_steps=5000,
+            support=PolicySpec(
+                (Primitive.PRE_PUSH, Primitive.PUSH),
+                rotations=1,
+                sweep_height_m=TARGET_SWEEP_HEIGHT_M,
+            ),
+            scene="target-clutter",
+            reset="place-held",
+            success="target-colour",
+            main_reach_limited=False,
+            scene_every=6,
+            eval_objects="test",
+            main_steps=5000,
             max_support_episodes=TARGET_MAX_SUPPORT_EPISODES,
         ),
     )
@@ -142,9 +166,14 @@ TASKS: dict[str, TaskSpec] = {
 
 # Which pixels each primitive may target (learning.agent.AgentConfig.flag_masks). Where a Push
 # may end is narrowed in app.acting, which knows the fingers: on a line through an object.
-PRIMITIVE_MASKS = {Primitive.PICK: "objects", Primitive.PLACE: "all",
-                   Primitive.PRE_PUSH: "near-objects", Primitive.PUSH: "all",
-                   Primitive.PRE_DRAG: "objects", Primitive.DRAG: "all"}
+PRIMITIVE_MASKS = {
+    Primitive.PICK: "objects",
+    Primitive.PLACE: "all",
+    Primitive.PRE_PUSH: "near-objects",
+    Primitive.PUSH: "all",
+    Primitive.PRE_DRAG: "objects",
+    Primitive.DRAG: "all",
+}
 SUPPORT_GAMMA = 0.9  # two-step episodes: the pre-primitive's value is the act's, discounted
 # The supporting policy learns from 300 transitions: a target network every 20 updates, lr
 # 3e-4, 2 updates per transition; a finished episode's pre-primitive learns from what its act
@@ -160,35 +189,49 @@ PUSH_BORDER_PX = 8
 PUSH_INSIDE_PX = 3
 
 
-def agent_config(policy: PolicySpec, gamma: float = 0.0, base: AgentConfig = AgentConfig()
-                 ) -> AgentConfig:
+def agent_config(
+    policy: PolicySpec, gamma: float = 0.0, base: AgentConfig = AgentConfig()
+) -> AgentConfig:
     """The agent of one policy: its rotation bins, one action mask per state flag."""
-    config = replace(base, gamma=gamma,
-                     flag_masks=tuple(PRIMITIVE_MASKS[p] for p in policy.primitives),
-                     net=replace(base.net, rotations=policy.rotations))
+    config = replace(
+        base,
+        gamma=gamma,
+        flag_masks=tuple(PRIMITIVE_MASKS[p] for p in policy.primitives),
+        net=replace(base.net, rotations=policy.rotations),
+    )
     if policy.jaw_clearance_m is not None:
         px, pads = Workspace().resolution_m, FingerGeometry()
-        config = replace(config, jaw_clearance_m=policy.jaw_clearance_m,
-                         jaw_opening_px=PREGRASP_WIDTH_M / px,
-                         jaw_pad_length_px=pads.pad_length_m / px,
-                         jaw_pad_thickness_px=pads.pad_thickness_m / px,
-                         jaw_top_window_px=GRASP_TOP_RADIUS_PX)
+        config = replace(
+            config,
+            jaw_clearance_m=policy.jaw_clearance_m,
+            jaw_opening_px=PREGRASP_WIDTH_M / px,
+            jaw_pad_length_px=pads.pad_length_m / px,
+            jaw_pad_thickness_px=pads.pad_thickness_m / px,
+            jaw_top_window_px=GRASP_TOP_RADIUS_PX,
+        )
     return config
 
 
 def support_agent_config(policy: PolicySpec) -> AgentConfig:
     config = agent_config(policy, SUPPORT_GAMMA, SUPPORT_AGENT)
     if Primitive.PUSH in policy.primitives:
-        config = replace(config, push_through_objects=True, push_inside_px=PUSH_INSIDE_PX,
-                         net=replace(config.net, border_px=PUSH_BORDER_PX, radial_plane=True))
+        config = replace(
+            config,
+            push_through_objects=True,
+            push_inside_px=PUSH_INSIDE_PX,
+            net=replace(config.net, border_px=PUSH_BORDER_PX, radial_plane=True),
+        )
         if policy.pre_push_near_px is not None:
             config = replace(config, near_objects_px=policy.pre_push_near_px)
         if policy.push_max_px is not None:
             config = replace(config, push_max_px=policy.push_max_px)
         config = replace(config, push_through_centres=policy.push_through_centres)
         if policy.sweep_height_m is not None:
-            config = replace(config, level_heights_m=(PRE_PRIMITIVE_Z_M, policy.sweep_height_m),
-                             net=replace(config.net, levels=2))
+            config = replace(
+                config,
+                level_heights_m=(PRE_PRIMITIVE_Z_M, policy.sweep_height_m),
+                net=replace(config.net, levels=2),
+            )
     return config
 
 

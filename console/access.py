@@ -15,7 +15,7 @@ import hmac
 import secrets
 import socket
 import threading
-from typing import Callable
+from collections.abc import Callable
 from urllib.parse import parse_qsl, urlencode, urlsplit
 
 COOKIE = "symrl_console_token"
@@ -23,6 +23,8 @@ COOKIE = "symrl_console_token"
 
 class ConsoleError(Exception):
     """The console could not start; the message says what to change."""
+
+
 MAX_HEAD = 16384
 
 
@@ -47,8 +49,9 @@ def free_port(host: str, start: int) -> int:
 
 
 class TokenGate:
-    def __init__(self, host: str, port: int, upstream_port: int, token: str,
-                 log: Callable[[str], None]) -> None:
+    def __init__(
+        self, host: str, port: int, upstream_port: int, token: str, log: Callable[[str], None]
+    ) -> None:
         self.host, self.port, self.upstream_port = host, port, upstream_port
         self.token, self.log = token, log
         self.refused = 0
@@ -65,7 +68,8 @@ class TokenGate:
         asyncio.set_event_loop(self._loop)
         try:
             self._server = self._loop.run_until_complete(
-                asyncio.start_server(self._client, self.host, self.port))
+                asyncio.start_server(self._client, self.host, self.port)
+            )
         except BaseException as exc:  # the port is taken, the address is not ours
             self._error = exc
             self._ready.set()
@@ -77,6 +81,7 @@ class TokenGate:
         def stop() -> None:
             self._server.close()
             self._loop.stop()
+
         if self._error is None:
             self._loop.call_soon_threadsafe(stop)
             self._thread.join(5)
@@ -118,20 +123,27 @@ class TokenGate:
             return
         ok, redirect = self._authorised(head)
         if redirect is not None:
-            writer.write((f"HTTP/1.1 302 Found\r\nLocation: {redirect}\r\nSet-Cookie: "
-                          f"{COOKIE}={self.token}; Path=/; HttpOnly; SameSite=Strict\r\n"
-                          "Content-Length: 0\r\nConnection: close\r\n\r\n").encode())
+            writer.write(
+                (
+                    f"HTTP/1.1 302 Found\r\nLocation: {redirect}\r\nSet-Cookie: "
+                    f"{COOKIE}={self.token}; Path=/; HttpOnly; SameSite=Strict\r\n"
+                    "Content-Length: 0\r\nConnection: close\r\n\r\n"
+                ).encode()
+            )
             await writer.drain()
             writer.close()
             return
         if not ok:
             self.refused += 1
-            self.log(f"console: refused a connection from {peer[0] if peer else '?'} "
-                     "(no valid token)")
+            self.log(
+                f"console: refused a connection from {peer[0] if peer else '?'} (no valid token)"
+            )
             body = b"symrl-robot console: open the URL with its token, as printed at start\n"
-            writer.write(b"HTTP/1.1 403 Forbidden\r\nContent-Type: text/plain\r\n"
-                         b"Content-Length: " + str(len(body)).encode() + b"\r\n"
-                         b"Connection: close\r\n\r\n" + body)
+            writer.write(
+                b"HTTP/1.1 403 Forbidden\r\nContent-Type: text/plain\r\n"
+                b"Content-Length: " + str(len(body)).encode() + b"\r\n"
+                b"Connection: close\r\n\r\n" + body
+            )
             await writer.drain()
             writer.close()
             return

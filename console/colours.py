@@ -6,10 +6,16 @@ from __future__ import annotations
 import numpy as np
 
 # anchors of a blue -> cyan -> green -> yellow -> red ramp (low to high value)
-_ANCHORS = np.array([(48, 18, 59), (40, 150, 230), (60, 220, 120), (240, 220, 40),
-                     (200, 30, 20)], dtype=np.float64)
-_LUT = np.stack([np.interp(np.linspace(0, 1, 256), np.linspace(0, 1, len(_ANCHORS)),
-                           _ANCHORS[:, c]) for c in range(3)], 1).astype(np.uint8)
+_ANCHORS = np.array(
+    [(48, 18, 59), (40, 150, 230), (60, 220, 120), (240, 220, 40), (200, 30, 20)], dtype=np.float64
+)
+_LUT = np.stack(
+    [
+        np.interp(np.linspace(0, 1, 256), np.linspace(0, 1, len(_ANCHORS)), _ANCHORS[:, c])
+        for c in range(3)
+    ],
+    1,
+).astype(np.uint8)
 
 
 def colour_map(values: np.ndarray, lo: float = 0.0, hi: float = 1.0) -> np.ndarray:

@@ -17,7 +17,7 @@ import threading
 import time
 import wave
 from collections import deque
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import viser
@@ -30,9 +30,14 @@ from console.colours import colour_map
 HISTORY = 2000  # steps kept for the time-series plots
 
 
-
-def overlay(heightmap: np.ndarray, q1_map: np.ndarray | None, pixel: tuple[int, int] | None,
-            scale: int = 2, height_m: float = 0.2, yaw_rad: float | None = None) -> np.ndarray:
+def overlay(
+    heightmap: np.ndarray,
+    q1_map: np.ndarray | None,
+    pixel: tuple[int, int] | None,
+    scale: int = 2,
+    height_m: float = 0.2,
+    yaw_rad: float | None = None,
+) -> np.ndarray:
     """The heightmap in grey with the Q1 map blended over it and the chosen pixel marked (a
     cross; with `yaw_rad`, the jaws' closing line through it): an [H*scale, W*scale, 3]
     uint8 image (row = image row, as in the heightmap)."""
@@ -57,12 +62,20 @@ def overlay(heightmap: np.ndarray, q1_map: np.ndarray | None, pixel: tuple[int, 
     return img
 
 
-def _line(img: np.ndarray, r: int, c: int, dr: float, dc: float, half: int,
-          colour: tuple[int, int, int], width: int) -> None:
+def _line(
+    img: np.ndarray,
+    r: int,
+    c: int,
+    dr: float,
+    dc: float,
+    half: int,
+    colour: tuple[int, int, int],
+    width: int,
+) -> None:
     for k in range(-half, half + 1):
         rr, cc = int(round(r + dr * k)), int(round(c + dc * k))
         if 0 <= rr < img.shape[0] and 0 <= cc < img.shape[1]:
-            img[max(rr - width, 0):rr + width + 1, max(cc - width, 0):cc + width + 1] = colour
+            img[max(rr - width, 0) : rr + width + 1, max(cc - width, 0) : cc + width + 1] = colour
 
 
 def finite_range(*series: np.ndarray, pad: float = 0.05) -> tuple[float, float]:
@@ -93,11 +106,21 @@ _BEEP = base64.b64encode(beep_wav()).decode()
 
 
 class Console:
-    def __init__(self, send: Callable[[Command], None], task: str, sigma: float,
-                 host: str = "127.0.0.1", port: int = 8080, max_hz: float = 10.0,
-                 pixels: int = 128, height_m: float = 0.2, cell_m: float = 0.4 / 128,
-                 speed_scale: float = 1.0, token: str | None = None,
-                 log: Callable[[str], None] = print) -> None:
+    def __init__(
+        self,
+        send: Callable[[Command], None],
+        task: str,
+        sigma: float,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        max_hz: float = 10.0,
+        pixels: int = 128,
+        height_m: float = 0.2,
+        cell_m: float = 0.4 / 128,
+        speed_scale: float = 1.0,
+        token: str | None = None,
+        log: Callable[[str], None] = print,
+    ) -> None:
         """Beyond loopback (or with a `token`), browsers need the token (console.access)."""
         self.send = send
         self.task = task
@@ -108,8 +131,10 @@ class Console:
         try:
             self._serve(host, port, log)
         except OSError as exc:
-            raise ConsoleError(f"the console cannot listen on {host}:{port} ({exc}); choose "
-                               "another --host / --port, or --no-console") from None
+            raise ConsoleError(
+                f"the console cannot listen on {host}:{port} ({exc}); choose "
+                "another --host / --port, or --no-console"
+            ) from None
         self.max_hz = max_hz
         self.height_m = height_m
         self.cell_m = cell_m
@@ -132,16 +157,21 @@ class Console:
         self._modal = None
         self._ranges: dict[int, tuple[float, float]] = {}
         self._build(sigma, pixels)
-        self._thread = threading.Thread(target=self._render_loop, name="console-render",
-                                        daemon=True)
+        self._thread = threading.Thread(
+            target=self._render_loop, name="console-render", daemon=True
+        )
         self._thread.start()
 
     def _serve(self, host: str, port: int, log: Callable[[str], None]) -> None:
-        inner_host, inner_port = (host, port) if self.token is None else \
-            ("127.0.0.1", free_port("127.0.0.1", 20000 + port % 10000))
+        inner_host, inner_port = (
+            (host, port)
+            if self.token is None
+            else ("127.0.0.1", free_port("127.0.0.1", 20000 + port % 10000))
+        )
         with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own banner anyway
-            self.server = viser.ViserServer(host=inner_host, port=inner_port,
-                                            label="symrl-robot", verbose=False)
+            self.server = viser.ViserServer(
+                host=inner_host, port=inner_port, label="symrl-robot", verbose=False
+            )
         self.port = self.server.get_port()  # viser moves to the next port when this one is busy
         self.host = host
         if self.token is not None:
@@ -167,8 +197,12 @@ class Console:
         self.summary = gui.add_markdown("", visible=False)
         with gui.add_folder("Session"):
             self.buttons = {}
-            for kind, label, colour in (("start", "Start", "green"), ("pause", "Pause", "yellow"),
-                                        ("resume", "Resume", "green"), ("stop", "Stop", "red")):
+            for kind, label, colour in (
+                ("start", "Start", "green"),
+                ("pause", "Pause", "yellow"),
+                ("resume", "Resume", "green"),
+                ("stop", "Stop", "red"),
+            ):
                 button = gui.add_button(label, color=colour)
                 button.on_click(lambda _e, k=kind: self.send(Command(k)))
                 self.buttons[kind] = button
@@ -177,8 +211,9 @@ class Console:
             bad = gui.add_button("Last pick: failure", hint="relabel it in the replay memory")
             bad.on_click(lambda _e: self._relabel(0.0))
             self.buttons["relabel-ok"], self.buttons["relabel-bad"] = ok, bad
-            self.sigma = gui.add_slider("sigma", 0.0, 1.0, 0.05, sigma,
-                                        hint="the main policy acts while V^M >= sigma")
+            self.sigma = gui.add_slider(
+                "sigma", 0.0, 1.0, 0.05, sigma, hint="the main policy acts while V^M >= sigma"
+            )
             apply = gui.add_button("Apply sigma")
             apply.on_click(lambda _e: self.send(Command("sigma", float(self.sigma.value))))
         blank = np.zeros((pixels * 2, pixels * 2, 3), np.uint8)
@@ -186,52 +221,88 @@ class Console:
             self.qmap = gui.add_image(blank, label="heightmap + Q1 (acting policy)", format="png")
             self.q2 = gui.add_uplot(
                 (np.arange(16, dtype=np.float64), np.zeros(16)),
-                (uplot.Series(label="rotation bin"), uplot.Series(label="Q2", stroke="#1f77b4",
-                                                                  width=2)),
-                title="Q2 over the 16 rotations", scales={"x": uplot.Scale(time=False)},
-                aspect=2.0)
-            self.support_map = gui.add_image(blank, label="supporting policy Q1 (when it acts)",
-                                             format="png", visible=False)  # until it acts
+                (
+                    uplot.Series(label="rotation bin"),
+                    uplot.Series(label="Q2", stroke="#1f77b4", width=2),
+                ),
+                title="Q2 over the 16 rotations",
+                scales={"x": uplot.Scale(time=False)},
+                aspect=2.0,
+            )
+            self.support_map = gui.add_image(
+                blank, label="supporting policy Q1 (when it acts)", format="png", visible=False
+            )  # until it acts
         with gui.add_folder("Progress"):
             empty = (np.zeros(1), np.zeros(1), np.zeros(1), np.full(1, np.nan))
             self.values = gui.add_uplot(
-                empty, (uplot.Series(label="step"),
-                        uplot.Series(label="V^M", stroke="#1f77b4", width=2),
-                        uplot.Series(label="sigma", stroke="#d62728", dash=(6, 4)),
-                        uplot.Series(label="support acted", stroke="#ff7f0e", width=0,
-                                     points={"show": True, "size": 6})),
-                title="V^M against sigma", scales={"x": uplot.Scale(time=False)}, aspect=2.0)
+                empty,
+                (
+                    uplot.Series(label="step"),
+                    uplot.Series(label="V^M", stroke="#1f77b4", width=2),
+                    uplot.Series(label="sigma", stroke="#d62728", dash=(6, 4)),
+                    uplot.Series(
+                        label="support acted",
+                        stroke="#ff7f0e",
+                        width=0,
+                        points={"show": True, "size": 6},
+                    ),
+                ),
+                title="V^M against sigma",
+                scales={"x": uplot.Scale(time=False)},
+                aspect=2.0,
+            )
             self.rates = gui.add_uplot(
                 (np.zeros(1), np.zeros(1), np.zeros(1)),
-                (uplot.Series(label="step"),
-                 uplot.Series(label="rolling success", stroke="#2ca02c", width=2),
-                 uplot.Series(label="epsilon", stroke="#7f7f7f")),
-                title="success rate, epsilon", scales={"x": uplot.Scale(time=False)}, aspect=2.0)
+                (
+                    uplot.Series(label="step"),
+                    uplot.Series(label="rolling success", stroke="#2ca02c", width=2),
+                    uplot.Series(label="epsilon", stroke="#7f7f7f"),
+                ),
+                title="success rate, epsilon",
+                scales={"x": uplot.Scale(time=False)},
+                aspect=2.0,
+            )
             self.losses = gui.add_uplot(
                 (np.zeros(1), np.full(1, np.nan), np.full(1, np.nan)),
-                (uplot.Series(label="step"), uplot.Series(label="loss Q1", stroke="#9467bd"),
-                 uplot.Series(label="loss Q2", stroke="#8c564b")),
-                title="losses", scales={"x": uplot.Scale(time=False)}, aspect=2.0)
+                (
+                    uplot.Series(label="step"),
+                    uplot.Series(label="loss Q1", stroke="#9467bd"),
+                    uplot.Series(label="loss Q2", stroke="#8c564b"),
+                ),
+                title="losses",
+                scales={"x": uplot.Scale(time=False)},
+                aspect=2.0,
+            )
             self.timings = gui.add_markdown("")
         scene = self.server.scene
         scene.set_up_direction("+z")
         half = pixels * self.cell_m / 2
         # The main view: the heightmap with the acting policy's Q1 map as a plane under the
         # point cloud (image rows run along x, as the heightmap's), seen from above.
-        self.plane = scene.add_image("/qmap", blank, render_width=2 * half,
-                                     render_height=2 * half, format="png",
-                                     wxyz=(math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)),
-                                     position=(0.0, 0.0, -0.001))
+        self.plane = scene.add_image(
+            "/qmap",
+            blank,
+            render_width=2 * half,
+            render_height=2 * half,
+            format="png",
+            wxyz=(math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)),
+            position=(0.0, 0.0, -0.001),
+        )
         self.server.initial_camera.position = (-1.6 * half, 0.0, 4.2 * half)
         self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
         self.server.initial_camera.up = (0.0, 0.0, 1.0)
         self._enable_for(State.IDLE)
 
     # which command each state accepts (app/session.py acts on the others only later)
-    ENABLED = {State.IDLE: {"start", "stop"}, State.RUNNING: {"pause", "stop", "relabel"},
-               State.PAUSED: {"resume", "stop", "relabel"},
-               State.AWAITING_OPERATOR: {"stop", "relabel"},
-               State.FAULTED: {"resume", "stop"}, State.STOPPING: set(), State.STOPPED: set()}
+    ENABLED = {
+        State.IDLE: {"start", "stop"},
+        State.RUNNING: {"pause", "stop", "relabel"},
+        State.PAUSED: {"resume", "stop", "relabel"},
+        State.AWAITING_OPERATOR: {"stop", "relabel"},
+        State.FAULTED: {"resume", "stop"},
+        State.STOPPING: set(),
+        State.STOPPED: set(),
+    }
 
     def _enable_for(self, state: State) -> None:
         allowed = self.ENABLED.get(state, set())
@@ -273,8 +344,10 @@ class Console:
         elif e.kind == "prompt-answered":
             self._close_prompt()
         if e.kind == "fault":
-            self.banner.content = (f"**Fault:** {e.text}  \nClear the cause at the cell, then "
-                                   "press **Resume** to retry, or **Stop** to end the session.")
+            self.banner.content = (
+                f"**Fault:** {e.text}  \nClear the cause at the cell, then "
+                "press **Resume** to retry, or **Stop** to end the session."
+            )
             self.banner.visible = True
         elif e.state is not None and e.state is not State.FAULTED:
             self.banner.visible = False
@@ -286,13 +359,18 @@ class Console:
         self._close_prompt()
         modal = self.server.gui.add_modal("Reset the scene")
         with modal:
-            self.server.gui.add_markdown(f"**{instruction}**  \nThen press confirm. Unanswered, "
-                                         "the session pauses.")
+            self.server.gui.add_markdown(
+                f"**{instruction}**  \nThen press confirm. Unanswered, the session pauses."
+            )
             if image is not None:
-                self.server.gui.add_image(np.ascontiguousarray(image[..., :3], np.uint8),
-                                          label="side camera, last frame", format="jpeg")
-            self.server.gui.add_html(f'<audio autoplay src="data:audio/wav;base64,{_BEEP}">'
-                                     "</audio>")
+                self.server.gui.add_image(
+                    np.ascontiguousarray(image[..., :3], np.uint8),
+                    label="side camera, last frame",
+                    format="jpeg",
+                )
+            self.server.gui.add_html(
+                f'<audio autoplay src="data:audio/wav;base64,{_BEEP}"></audio>'
+            )
             confirm = self.server.gui.add_button("Scene is ready: confirm", color="green")
             confirm.on_click(lambda _e: self.send(Command("reset-done")))
         self._modal = modal
@@ -307,8 +385,10 @@ class Console:
         if self.speed_scale != 1.0:
             head += f" · arm at **{self.speed_scale:.0%} speed**"
         if e is not None:
-            head += (f" · stage {e.stage} · step {e.step} · episode {e.episode} · "
-                     f"{e.policy} acted ({e.primitive})")
+            head += (
+                f" · stage {e.stage} · step {e.step} · episode {e.episode} · "
+                f"{e.policy} acted ({e.primitive})"
+            )
         return head + (f"  \n{note}" if note else "")
 
     # -- rendering (own thread, <= max_hz) ------------------------------------------------------
@@ -333,8 +413,9 @@ class Console:
         if e is None:
             return
         if e.heightmap is not None:
-            image = overlay(e.heightmap, e.q1_map, e.pixel, height_m=self.height_m,
-                            yaw_rad=self._yaw(e))
+            image = overlay(
+                e.heightmap, e.q1_map, e.pixel, height_m=self.height_m, yaw_rad=self._yaw(e)
+            )
             self.qmap.image = image
             self.qmap.label = f"heightmap + Q1 ({e.policy} policy, {e.primitive})"
             if time.monotonic() - self._cloud_at >= self.cloud_period_s:
@@ -345,8 +426,9 @@ class Console:
         if e.q2 is not None and e.q2.size > 1:
             self.q2.data = (np.arange(e.q2.size, dtype=np.float64), e.q2.astype(np.float64))
         if sup is not None and sup.heightmap is not None:
-            self.support_map.image = overlay(sup.heightmap, sup.q1_map, sup.pixel,
-                                             height_m=self.height_m, yaw_rad=self._yaw(sup))
+            self.support_map.image = overlay(
+                sup.heightmap, sup.q1_map, sup.pixel, height_m=self.height_m, yaw_rad=self._yaw(sup)
+            )
             self.support_map.visible = True
         if time.monotonic() - self._plots_at >= self.plot_period_s:
             self._plots_at = time.monotonic()
@@ -366,11 +448,16 @@ class Console:
         old = self._ranges.get(id(plot))
         if old is None or lo < old[0] or hi > old[1]:
             span = hi - lo
-            new = (lo - 0.1 * span, hi + 0.3 * span) if old is None else \
-                (min(lo, old[0]) - 0.1 * span, max(hi, old[1]) + 0.3 * span)
+            new = (
+                (lo - 0.1 * span, hi + 0.3 * span)
+                if old is None
+                else (min(lo, old[0]) - 0.1 * span, max(hi, old[1]) + 0.3 * span)
+            )
             self._ranges[id(plot)] = new
-            plot.scales = {"x": uplot.Scale(time=False, auto=True),
-                           "y": uplot.Scale(auto=False, range=new)}
+            plot.scales = {
+                "x": uplot.Scale(time=False, auto=True),
+                "y": uplot.Scale(auto=False, range=new),
+            }
         plot.data = data
 
     def _plots(self, hist: list[tuple[int, StepEvent]]) -> None:
@@ -380,32 +467,46 @@ class Console:
         v = np.array([h.main_value for h in hist])
         acted = np.array([h.main_value if h.policy == "support" else np.nan for h in hist])
         self._set(self.values, (steps, v, np.array([h.sigma for h in hist]), acted))
-        self._set(self.rates, (steps, np.array([h.rolling_success for h in hist]),
-                               np.array([h.epsilon for h in hist])))
-        self._set(self.losses, (steps, np.array([h.losses.get("loss_q1", np.nan) for h in hist]),
-                                np.array([h.losses.get("loss_q2", np.nan) for h in hist])))
+        self._set(
+            self.rates,
+            (
+                steps,
+                np.array([h.rolling_success for h in hist]),
+                np.array([h.epsilon for h in hist]),
+            ),
+        )
+        self._set(
+            self.losses,
+            (
+                steps,
+                np.array([h.losses.get("loss_q1", np.nan) for h in hist]),
+                np.array([h.losses.get("loss_q2", np.nan) for h in hist]),
+            ),
+        )
         recent = hist[-50:]
         self.timings.content = (
             f"rolling success **{e.rolling_success:.2f}** · epsilon {e.epsilon:.2f} · "
             f"V^M {e.main_value:.2f} vs sigma {e.sigma:.2f}  \n"
             f"compute {np.median([h.compute_ms for h in recent]):.0f} ms · motion "
             f"{np.median([h.motion_ms for h in recent]):.0f} ms (medians of the last "
-            f"{len(recent)} steps)")
+            f"{len(recent)} steps)"
+        )
 
-    def _point_cloud(self, heightmap: np.ndarray, stride: int = 2,
-                     floor_m: float = 0.005) -> None:
+    def _point_cloud(self, heightmap: np.ndarray, stride: int = 2, floor_m: float = 0.005) -> None:
         """The objects (what stands above the table) as points over the Q-map plane."""
         hm = heightmap[::stride, ::stride]
         rows, cols = np.nonzero(hm > floor_m)
         half = heightmap.shape[0] * self.cell_m / 2
         step = stride * self.cell_m
-        pts = np.stack([rows * step - half + step / 2, cols * step - half + step / 2,
-                        hm[rows, cols]], 1)
+        pts = np.stack(
+            [rows * step - half + step / 2, cols * step - half + step / 2, hm[rows, cols]], 1
+        )
         if not len(pts):
             pts = np.zeros((1, 3))
         colours = colour_map(pts[:, 2][None, :], 0.0, 0.1)[0]
-        self.server.scene.add_point_cloud("/workspace", pts.astype(np.float32), colours,
-                                          point_size=step * 0.8)
+        self.server.scene.add_point_cloud(
+            "/workspace", pts.astype(np.float32), colours, point_size=step * 0.8
+        )
 
     def close(self) -> None:
         if self._gate is not None:

@@ -19,7 +19,6 @@ from learning.networks import NetConfig, QNetwork
 from learning.push_lines import object_centres, through_objects
 from learning.replay import Batch
 
-
 MASK_MODES = ("objects", "near-objects", "all")
 
 
@@ -71,8 +70,10 @@ class AgentConfig:
 
     def __post_init__(self) -> None:
         if self.net.levels != max(len(self.level_heights_m), 1):
-            raise ValueError(f"net.levels is {self.net.levels} but there are "
-                             f"{len(self.level_heights_m)} level heights")
+            raise ValueError(
+                f"net.levels is {self.net.levels} but there are "
+                f"{len(self.level_heights_m)} level heights"
+            )
 
 
 @dataclass(frozen=True)
@@ -87,8 +88,9 @@ class Decision:
     explored: bool
 
 
-def push_ends(config: AgentConfig, scene: np.ndarray, start: tuple[int, int],
-              fingers_z_m: float = 0.0) -> np.ndarray:
+def push_ends(
+    config: AgentConfig, scene: np.ndarray, start: tuple[int, int], fingers_z_m: float = 0.0
+) -> np.ndarray:
     """Where a Push from `start` (the fingers' pixel, `fingers_z_m` above the table) may end
     under a policy's settings (learning.push_lines), through what stands taller than the
     fingers: a sweep's line must meet what lies on the block, not the block."""
@@ -97,8 +99,9 @@ def push_ends(config: AgentConfig, scene: np.ndarray, start: tuple[int, int],
         floor = max(floor, fingers_z_m - config.level_margin_m)
     objects = scene > floor
     cores = object_centres(objects) if config.push_through_centres else None
-    return through_objects(objects, start, inside_px=config.push_inside_px,
-                           max_px=config.push_max_px, cores=cores)
+    return through_objects(
+        objects, start, inside_px=config.push_inside_px, max_px=config.push_max_px, cores=cores
+    )
 
 
 class ASRAgent:
@@ -115,7 +118,7 @@ class ASRAgent:
         self.checks_jaws = False  # see frozen()
         self._clear_cache: tuple[np.ndarray, np.ndarray] | None = None
 
-    def frozen(self) -> "ASRAgent":
+    def frozen(self) -> ASRAgent:
         """This policy as stage 2 and evaluation use it: the same network (its weights are
         shared, not copied), acting with the jaws' room checked where its config asks."""
         view = copy.copy(self)
@@ -141,8 +144,9 @@ class ASRAgent:
 
     def level_masks(self, heightmap: np.ndarray, flag: int) -> np.ndarray:
         """[L, H, W]: the action mask of each level open at `flag`."""
-        return np.stack([self.action_mask(heightmap, flag, level)
-                         for level in range(self.levels_at(flag))])
+        return np.stack(
+            [self.action_mask(heightmap, flag, level) for level in range(self.levels_at(flag))]
+        )
 
     def clear_grasps(self, heightmap: np.ndarray) -> np.ndarray | None:
         """[R, H, W]: the rotations at each pixel where the open jaws fit (None: not checked:
@@ -155,10 +159,15 @@ class ASRAgent:
         if self._clear_cache is not None and np.array_equal(self._clear_cache[0], hm):
             return self._clear_cache[1]
         rotations = cfg.net.rotations
-        jaws = JawGeometry(cfg.jaw_opening_px, cfg.jaw_pad_length_px, cfg.jaw_pad_thickness_px,
-                           cfg.jaw_top_window_px)
-        clear = clear_grasps(hm, tuple(k * np.pi / rotations for k in range(rotations)), jaws,
-                             cfg.jaw_clearance_m)
+        jaws = JawGeometry(
+            cfg.jaw_opening_px,
+            cfg.jaw_pad_length_px,
+            cfg.jaw_pad_thickness_px,
+            cfg.jaw_top_window_px,
+        )
+        clear = clear_grasps(
+            hm, tuple(k * np.pi / rotations for k in range(rotations)), jaws, cfg.jaw_clearance_m
+        )
         self._clear_cache = (hm.copy(), clear)
         return clear
 
@@ -171,7 +180,9 @@ class ASRAgent:
         cfg = self.config
         mode = self.mask_mode(flag)
         if mode not in MASK_MODES:
-            raise ValueError(f"unknown action mask {mode!r}; choose one of: {', '.join(MASK_MODES)}")
+            raise ValueError(
+                f"unknown action mask {mode!r}; choose one of: {', '.join(MASK_MODES)}"
+            )
         objects = heightmap > self.object_height_m(level)
         if level > 0 and not objects.any():  # nothing this high to push
             return np.zeros(heightmap.shape, dtype=bool)
@@ -199,7 +210,7 @@ class ASRAgent:
         """[L, H, W]: the Q1 map of each level open at `flag`."""
         hm = torch.from_numpy(np.ascontiguousarray(heightmap, dtype=np.float32)).unsqueeze(0)
         q = self.net.q1_levels(hm, torch.tensor([float(flag)]))[0].numpy()
-        return q[:self.levels_at(flag)]
+        return q[: self.levels_at(flag)]
 
     def q1_map(self, heightmap: np.ndarray, flag: int) -> np.ndarray:
         return self.q1_levels(heightmap, flag)[0]
@@ -207,14 +218,17 @@ class ASRAgent:
     def value(self, heightmap: np.ndarray, flag: int) -> float:
         """V(s) = max over allowed pixels (and levels) of the Q1 map; 0 for a grasping policy
         facing a scene with nothing to grasp (its confidence that a pick succeeds)."""
-        if self.mask_mode(flag) == "objects" and \
-                not (heightmap > self.config.mask_min_height_m).any():
+        if (
+            self.mask_mode(flag) == "objects"
+            and not (heightmap > self.config.mask_min_height_m).any()
+        ):
             return 0.0
         return float(self.q1_levels(heightmap, flag)[self.level_masks(heightmap, flag)].max())
 
     @torch.no_grad()
-    def act(self, heightmap: np.ndarray, flag: int, epsilon: float,
-            avoid: np.ndarray | None = None) -> Decision:
+    def act(
+        self, heightmap: np.ndarray, flag: int, epsilon: float, avoid: np.ndarray | None = None
+    ) -> Decision:
         """`avoid`: pixels ruled out besides the mask (learning.selector.RepeatGuard),
         ignored where it would leave nothing to choose."""
         q1 = self.q1_levels(heightmap, flag)
@@ -228,8 +242,11 @@ class ASRAgent:
             # a level first, uniformly among those with an allowed pixel, then a pixel of it:
             # uniform over (level, pixel) pairs starved the sweep, whose mask is the smaller
             open_levels = [k for k in range(len(mask)) if mask[k].any()]
-            level = open_levels[int(self.rng.integers(len(open_levels)))] \
-                if len(open_levels) > 1 else open_levels[0]
+            level = (
+                open_levels[int(self.rng.integers(len(open_levels)))]
+                if len(open_levels) > 1
+                else open_levels[0]
+            )
             rows, cols = np.nonzero(mask[level])
             k = int(self.rng.integers(len(rows)))
             pixel = (int(rows[k]), int(cols[k]))
@@ -240,8 +257,7 @@ class ASRAgent:
             return Decision(pixel, level, q1[level], np.zeros(1, np.float32), value, explored)  # type: ignore[arg-type]
         q1 = q1[0]
         hm = torch.from_numpy(np.ascontiguousarray(heightmap, dtype=np.float32)).unsqueeze(0)
-        q2 = self.net.q2_values(hm, torch.tensor([float(flag)]),
-                                torch.tensor([pixel]))[0].numpy()
+        q2 = self.net.q2_values(hm, torch.tensor([float(flag)]), torch.tensor([pixel]))[0].numpy()
         fits = self._rotations_at(heightmap, flag, pixel, len(q2))
         if explored:
             options = np.nonzero(fits)[0]
@@ -250,8 +266,9 @@ class ASRAgent:
             rotation = int(np.argmax(np.where(fits, q2, -np.inf)))
         return Decision(pixel, rotation, q1, q2, value, explored)  # type: ignore[arg-type]
 
-    def _rotations_at(self, heightmap: np.ndarray, flag: int, pixel: tuple[int, int],
-                      rotations: int) -> np.ndarray:
+    def _rotations_at(
+        self, heightmap: np.ndarray, flag: int, pixel: tuple[int, int], rotations: int
+    ) -> np.ndarray:
         """[R] bool: the rotations open at a pixel (all, unless the jaws' room is checked
         there and some rotation has it)."""
         clear = self.clear_grasps(heightmap) if self.mask_mode(flag) == "objects" else None
@@ -272,10 +289,13 @@ class ASRAgent:
         if cfg.return_target and batch.returns is not None:
             known = ~np.isnan(batch.returns)
         if self.target is not None and not known.all():
-            target = rewards + cfg.gamma * (1 - torch.from_numpy(batch.dones)) * self._next_value(batch)
+            target = rewards + cfg.gamma * (1 - torch.from_numpy(batch.dones)) * self._next_value(
+                batch
+            )
         if known.any():
-            target = torch.where(torch.from_numpy(known), torch.from_numpy(
-                np.nan_to_num(batch.returns)), target)
+            target = torch.where(
+                torch.from_numpy(known), torch.from_numpy(np.nan_to_num(batch.returns)), target
+            )
         b = torch.arange(len(rewards))
         levels = torch.from_numpy(batch.rotation_bins) if self.levels > 1 else torch.zeros_like(b)
         q1 = self.net.q1_levels(hm, flags)[b, levels, pixels[:, 0], pixels[:, 1]]
@@ -303,20 +323,27 @@ class ASRAgent:
             masks = np.zeros(q.shape, bool)
             for i, (h, f) in enumerate(zip(batch.next_heightmaps, batch.next_flags)):
                 m = self.level_masks(h, f)
-                masks[i, :len(m)] = m
+                masks[i, : len(m)] = m
             return torch.where(torch.from_numpy(masks), q, -torch.inf).flatten(1).amax(1)
         q1 = self.target.q1_map(hm, flags)
-        masks = torch.from_numpy(np.stack([self.action_mask(h, f) for h, f in
-                                           zip(batch.next_heightmaps, batch.next_flags)]))
+        masks = torch.from_numpy(
+            np.stack(
+                [self.action_mask(h, f) for h, f in zip(batch.next_heightmaps, batch.next_flags)]
+            )
+        )
         flat = torch.where(masks, q1, torch.full_like(q1, -torch.inf)).flatten(1).argmax(1)
         pixels = torch.stack([flat // q1.shape[-1], flat % q1.shape[-1]], 1)
         return self.target.q2_values(hm, flags, pixels).amax(1)
 
     # -- persistence ---------------------------------------------------------------------------
     def state_dict(self) -> dict:
-        return {"net": self.net.state_dict(), "optimizer": self.optimizer.state_dict(),
-                "target": None if self.target is None else self.target.state_dict(),
-                "updates": self.updates, "rng": self.rng.bit_generator.state}
+        return {
+            "net": self.net.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "target": None if self.target is None else self.target.state_dict(),
+            "updates": self.updates,
+            "rng": self.rng.bit_generator.state,
+        }
 
     def load_state_dict(self, state: dict) -> None:
         self.net.load_state_dict(state["net"])

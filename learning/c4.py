@@ -43,8 +43,9 @@ class LiftConv(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         o, i, k, _ = self.weight.shape
         w = torch.stack([torch.rot90(self.weight, g, dims=(-2, -1)) for g in range(GROUP)], 1)
-        return F.conv2d(x, w.reshape(o * GROUP, i, k, k), self.bias.repeat_interleave(GROUP),
-                        padding=k // 2)
+        return F.conv2d(
+            x, w.reshape(o * GROUP, i, k, k), self.bias.repeat_interleave(GROUP), padding=k // 2
+        )
 
 
 class GroupConv(nn.Module):
@@ -60,13 +61,15 @@ class GroupConv(nn.Module):
 
     def full_weight(self) -> torch.Tensor:
         o, i, _, k, _ = self.weight.shape
-        turned = [torch.rot90(torch.roll(self.weight, g, dims=2), g, dims=(-2, -1))
-                  for g in range(GROUP)]
+        turned = [
+            torch.rot90(torch.roll(self.weight, g, dims=2), g, dims=(-2, -1)) for g in range(GROUP)
+        ]
         return torch.stack(turned, 1).reshape(o * GROUP, i * GROUP, k, k)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.conv2d(x, self.full_weight(), self.bias.repeat_interleave(GROUP),
-                        padding=self.kernel // 2)
+        return F.conv2d(
+            x, self.full_weight(), self.bias.repeat_interleave(GROUP), padding=self.kernel // 2
+        )
 
 
 def group_pool(x: torch.Tensor, mode: str = "mean") -> torch.Tensor:

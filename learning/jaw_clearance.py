@@ -64,14 +64,13 @@ def _runs_per_yaw(yaws_rad: tuple[float, ...], jaws: JawGeometry) -> tuple[list,
 
 def _run_max(padded: np.ndarray, length: int) -> np.ndarray:
     """out[r, c] = max(padded[r, c:c + length])."""
-    out = padded[:, :padded.shape[1] - length + 1].copy()
+    out = padded[:, : padded.shape[1] - length + 1].copy()
     for k in range(1, length):
-        np.maximum(out, padded[:, k:k + padded.shape[1] - length + 1], out=out)
+        np.maximum(out, padded[:, k : k + padded.shape[1] - length + 1], out=out)
     return out
 
 
-def pads_max(heightmap: np.ndarray, yaws_rad: tuple[float, ...], jaws: JawGeometry
-             ) -> np.ndarray:
+def pads_max(heightmap: np.ndarray, yaws_rad: tuple[float, ...], jaws: JawGeometry) -> np.ndarray:
     """[R, H, W]: the highest point under either pad of a grasp at each pixel and yaw."""
     hm = np.asarray(heightmap, dtype=np.float32)
     h, w = hm.shape
@@ -87,7 +86,7 @@ def pads_max(heightmap: np.ndarray, yaws_rad: tuple[float, ...], jaws: JawGeomet
             if n not in cache:
                 cache[n] = _run_max(padded, n)
             rm = cache[n]
-            np.maximum(out[k], rm[p + dr:p + dr + h, p + c0:p + c0 + w], out=out[k])
+            np.maximum(out[k], rm[p + dr : p + dr + h, p + c0 : p + c0 + w], out=out[k])
     return out
 
 
@@ -95,12 +94,17 @@ def grasp_tops(heightmap: np.ndarray, window_px: int) -> np.ndarray:
     """[H, W]: the highest point within `window_px` of each pixel (robot.Workspace.grasp_height);
     outside the image counts as the table (0)."""
     kernel = np.ones((2 * window_px + 1, 2 * window_px + 1), np.uint8)
-    return cv2.dilate(np.asarray(heightmap, dtype=np.float32), kernel,
-                      borderType=cv2.BORDER_CONSTANT, borderValue=0.0)
+    return cv2.dilate(
+        np.asarray(heightmap, dtype=np.float32),
+        kernel,
+        borderType=cv2.BORDER_CONSTANT,
+        borderValue=0.0,
+    )
 
 
-def clear_grasps(heightmap: np.ndarray, yaws_rad: tuple[float, ...], jaws: JawGeometry,
-                 reach_m: float) -> np.ndarray:
+def clear_grasps(
+    heightmap: np.ndarray, yaws_rad: tuple[float, ...], jaws: JawGeometry, reach_m: float
+) -> np.ndarray:
     """[R, H, W] bool: where both pads get `reach_m` below the grasp's top at each yaw."""
     tops = grasp_tops(heightmap, jaws.top_window_px)
     return pads_max(heightmap, yaws_rad, jaws) <= (tops - reach_m)[None]

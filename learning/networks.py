@@ -63,15 +63,15 @@ class EquiUNet(nn.Module):
     Additive skips instead of concatenation halve the decoder's cost on two CPU cores.
     """
 
-    def __init__(self, widths: tuple[int, ...] = NetConfig.widths, in_channels: int = 2,
-                 levels: int = 1):
+    def __init__(
+        self, widths: tuple[int, ...] = NetConfig.widths, in_channels: int = 2, levels: int = 1
+    ):
         super().__init__()
         w = widths
         self.lift = LiftConv(in_channels, w[0])
         self.down = nn.ModuleList(GroupConv(w[i], w[i + 1]) for i in range(len(w) - 1))
         self.mid = GroupConv(w[-1], w[-1])
-        self.lateral = nn.ModuleList(GroupConv(w[i + 1], w[i], kernel=1)
-                                     for i in range(len(w) - 1))
+        self.lateral = nn.ModuleList(GroupConv(w[i + 1], w[i], kernel=1) for i in range(len(w) - 1))
         self.refine = nn.ModuleList(GroupConv(w[i], w[i]) for i in range(len(w) - 1))
         self.head = GroupConv(w[0], levels, kernel=1)
 
@@ -92,8 +92,9 @@ class EquiRotationNet(nn.Module):
     def __init__(self, widths: tuple[int, ...] = NetConfig.crop_widths, in_channels: int = 2):
         super().__init__()
         self.lift = LiftConv(in_channels, widths[0])
-        self.convs = nn.ModuleList(GroupConv(widths[i], widths[i + 1])
-                                   for i in range(len(widths) - 1))
+        self.convs = nn.ModuleList(
+            GroupConv(widths[i], widths[i + 1]) for i in range(len(widths) - 1)
+        )
         self.head = GroupConv(widths[-1], 1, kernel=1)
 
     def forward(self, crops: torch.Tensor) -> torch.Tensor:
@@ -125,22 +126,27 @@ class QNetwork(nn.Module):
     def __init__(self, config: NetConfig = NetConfig()):
         super().__init__()
         if config.rotations != 1 and config.rotations % 2:
-            raise ValueError("rotation bins must be 1 (planar actions) or even: half come "
-                             "from each crop's two axes")
+            raise ValueError(
+                "rotation bins must be 1 (planar actions) or even: half come "
+                "from each crop's two axes"
+            )
         if config.levels < 1 or (config.levels > 1 and config.rotations != 1):
             raise ValueError("levels must be >= 1, and above 1 only for a planar policy")
         self.config = config
-        self.q1 = EquiUNet(config.widths, in_channels=3 if config.radial_plane else 2,
-                           levels=config.levels)
+        self.q1 = EquiUNet(
+            config.widths, in_channels=3 if config.radial_plane else 2, levels=config.levels
+        )
         # Planar primitives (push, pre-push, drag) have no rotation: Q1 is the whole Q.
         self.planar = config.rotations == 1
         self.sub_rotations = max(config.rotations // 2, 1)
         self.q2 = None if self.planar else EquiRotationNet(config.crop_widths)
-        self.register_buffer("offsets", crop_offsets(config.crop_px, self.sub_rotations),
-                             persistent=False)
+        self.register_buffer(
+            "offsets", crop_offsets(config.crop_px, self.sub_rotations), persistent=False
+        )
 
-    def _input(self, heightmaps: torch.Tensor, flags: torch.Tensor, unpadded: int = 0
-               ) -> torch.Tensor:
+    def _input(
+        self, heightmaps: torch.Tensor, flags: torch.Tensor, unpadded: int = 0
+    ) -> torch.Tensor:
         """Heights, the flag plane and (optionally) the radial plane; `unpadded`: the side
         of the heightmap inside a drawn-in border, which the radius is measured in."""
         b, h, w = heightmaps.shape
@@ -175,12 +181,18 @@ class QNetwork(nn.Module):
         pts = centre + self.offsets.unsqueeze(0)  # [B, R, S, S, (row, col)]
         # grid_sample wants (x = col, y = row) normalised to [-1, 1] over the pixel edges.
         grid = torch.stack([pts[..., 1] / w, pts[..., 0] / h], -1) * 2 - 1
-        out = F.grid_sample(heightmaps.unsqueeze(1), grid.view(b, r * s, s, 2),
-                            mode="bilinear", padding_mode="zeros", align_corners=False)
+        out = F.grid_sample(
+            heightmaps.unsqueeze(1),
+            grid.view(b, r * s, s, 2),
+            mode="bilinear",
+            padding_mode="zeros",
+            align_corners=False,
+        )
         return out.view(b, 1, r, s, s).transpose(1, 2).reshape(b * r, 1, s, s)
 
-    def q2_values(self, heightmaps: torch.Tensor, flags: torch.Tensor,
-                  pixels: torch.Tensor) -> torch.Tensor:
+    def q2_values(
+        self, heightmaps: torch.Tensor, flags: torch.Tensor, pixels: torch.Tensor
+    ) -> torch.Tensor:
         """[B, H, W], [B], [B, 2] -> [B, rotations] Q-values over psi in [0, pi)."""
         if self.q2 is None:
             raise ValueError("a planar policy has no rotation Q-function")

@@ -22,14 +22,16 @@ def erode(mask: np.ndarray, px: int) -> np.ndarray:
     if px <= 0:
         return mask
     kernel = np.ones((2 * px + 1, 2 * px + 1), np.uint8)
-    return cv2.erode(np.asarray(mask, np.uint8), kernel, borderType=cv2.BORDER_CONSTANT,
-                     borderValue=0).astype(bool)
+    return cv2.erode(
+        np.asarray(mask, np.uint8), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0
+    ).astype(bool)
 
 
 def object_centres(objects: np.ndarray) -> np.ndarray:
     """A mask holding the centre pixel (the centroid, rounded) of each object blob."""
     count, _, stats, centroids = cv2.connectedComponentsWithStats(
-        objects.astype(np.uint8), connectivity=8)
+        objects.astype(np.uint8), connectivity=8
+    )
     out = np.zeros(objects.shape, dtype=bool)
     for k in range(1, count):
         if stats[k, cv2.CC_STAT_AREA] >= MIN_OBJECT_PX:
@@ -38,9 +40,15 @@ def object_centres(objects: np.ndarray) -> np.ndarray:
     return out
 
 
-def through_objects(objects: np.ndarray, start: tuple[float, float], contact_px: int = 3,
-                    beyond_px: int = 4, inside_px: int = 0, max_px: int = 0,
-                    cores: np.ndarray | None = None) -> np.ndarray:
+def through_objects(
+    objects: np.ndarray,
+    start: tuple[float, float],
+    contact_px: int = 3,
+    beyond_px: int = 4,
+    inside_px: int = 0,
+    max_px: int = 0,
+    cores: np.ndarray | None = None,
+) -> np.ndarray:
     """Pixels e such that the segment start -> e passes within `contact_px` (half the closed
     fingers' width) of an object pixel and ends at least `beyond_px` past the nearest one on
     that line. With `inside_px`, the lines must pass through the objects eroded by that

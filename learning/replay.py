@@ -85,10 +85,17 @@ class ReplayMemory:
 
     @staticmethod
     def encode(t: Transition) -> StoredTransition:
-        return StoredTransition(encode_heightmap(t.heightmap), int(t.flag),
-                                (int(t.pixel[0]), int(t.pixel[1])), int(t.rotation_bin),
-                                float(t.reward), encode_heightmap(t.next_heightmap),
-                                int(t.next_flag), bool(t.done), int(t.primitive))
+        return StoredTransition(
+            encode_heightmap(t.heightmap),
+            int(t.flag),
+            (int(t.pixel[0]), int(t.pixel[1])),
+            int(t.rotation_bin),
+            float(t.reward),
+            encode_heightmap(t.next_heightmap),
+            int(t.next_flag),
+            bool(t.done),
+            int(t.primitive),
+        )
 
     def add(self, t: Transition) -> StoredTransition:
         item = self.encode(t)
@@ -150,8 +157,9 @@ class ReplayMemory:
                 return float("nan")
             discount *= gamma
 
-    def sample(self, batch_size: int, rng: np.random.Generator,
-               return_gamma: float | None = None) -> Batch:
+    def sample(
+        self, batch_size: int, rng: np.random.Generator, return_gamma: float | None = None
+    ) -> Batch:
         idx = rng.integers(0, len(self._items), size=batch_size)
         items = [self._items[i] for i in idx]
         px = self.pixels
@@ -159,8 +167,9 @@ class ReplayMemory:
         if return_gamma is not None:  # idx are positions; as indices they count from here
             first = max(0, self.added - self.capacity)
             index = [first + (int(i) - first) % self.capacity for i in idx]
-            returns = np.array([self.episode_return(i, return_gamma) for i in index],
-                               dtype=np.float32)
+            returns = np.array(
+                [self.episode_return(i, return_gamma) for i in index], dtype=np.float32
+            )
         return Batch(
             heightmaps=np.stack([decode_heightmap(i.heightmap, px) for i in items]),
             flags=np.array([i.flag for i in items], dtype=np.float32),

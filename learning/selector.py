@@ -48,8 +48,8 @@ class RepeatGuard:
         spots = [p for h, p in self._tried if not scene_changed(h, heightmap, self.cell_m)]
         if not spots:
             return None
-        rows, cols = np.ogrid[:heightmap.shape[0], :heightmap.shape[1]]
+        rows, cols = np.ogrid[: heightmap.shape[0], : heightmap.shape[1]]
         out = np.zeros(heightmap.shape, dtype=bool)
         for r, c in spots:
-            out |= (rows - r) ** 2 + (cols - c) ** 2 <= self.radius_px ** 2
+            out |= (rows - r) ** 2 + (cols - c) ** 2 <= self.radius_px**2
         return out

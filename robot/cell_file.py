@@ -109,8 +109,10 @@ class DepthCameraSettings:
     def require_hand_eye(self) -> np.ndarray:
         if self.hand_eye is None:
             where = f" ({self.hand_eye_file} does not exist yet)" if self.hand_eye_file else ""
-            raise CellFileError(f"[depth_camera] hand_eye is missing{where}: run `symrl-robot "
-                                "calibrate hand-eye` first")
+            raise CellFileError(
+                f"[depth_camera] hand_eye is missing{where}: run `symrl-robot "
+                "calibrate hand-eye` first"
+            )
         return self.hand_eye
 
 
@@ -141,9 +143,12 @@ def load_cell_file(path: Path) -> CellFile:
     hand_eye, hand_eye_file = _hand_eye(m.depth_camera.hand_eye, path, errors)
     if errors:
         raise CellFileError(f"{path}: " + "; ".join(errors))
-    camera = DepthCameraSettings(m.depth_camera.serial,
-                                 (path.parent / m.depth_camera.settings_file).resolve(),
-                                 hand_eye, hand_eye_file)
+    camera = DepthCameraSettings(
+        m.depth_camera.serial,
+        (path.parent / m.depth_camera.settings_file).resolve(),
+        hand_eye,
+        hand_eye_file,
+    )
     gripper = m.gripper.model_copy(update={"host": m.gripper.host or m.robot.ip})
     return CellFile(path, m.robot, gripper, camera, m.side_camera, m.colour, m.workspace)
 
@@ -170,8 +175,11 @@ def _hand_eye(value, path: Path, errors: list[str]) -> tuple[np.ndarray | None, 
         errors.append(f"{where} must be a finite 4 x 4 matrix (got shape {m.shape})")
         return None, file
     rot = m[:3, :3]
-    if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-3) or np.linalg.det(rot) < 0 \
-            or not np.allclose(m[3], (0, 0, 0, 1)):
+    if (
+        not np.allclose(rot @ rot.T, np.eye(3), atol=1e-3)
+        or np.linalg.det(rot) < 0
+        or not np.allclose(m[3], (0, 0, 0, 1))
+    ):
         errors.append(f"{where} is not a rigid transform (rotation not orthonormal)")
         return None, file
     return m, file

@@ -15,7 +15,6 @@ import numpy as np
 from robot.types import Pose
 from robot.workspace import Workspace
 
-
 PREGRASP_WIDTH_M = 0.085  # the jaws' opening on the way down to a grasp (sim and real cell)
 GRASP_DEPTH_M = 0.02  # a grasp closes with the fingertips this far below the object's top
 MIN_TCP_Z_M = 0.005  # never drive the fingertips into the table
@@ -37,8 +36,13 @@ class FingerGeometry:
     length_m: float = 0.06  # how far the drawn fingers rise above the TCP
 
 
-def draw_fingers(heightmap: np.ndarray, workspace: Workspace, tcp: Pose, opening_m: float,
-                 fingers: FingerGeometry = FingerGeometry()) -> np.ndarray:
+def draw_fingers(
+    heightmap: np.ndarray,
+    workspace: Workspace,
+    tcp: Pose,
+    opening_m: float,
+    fingers: FingerGeometry = FingerGeometry(),
+) -> np.ndarray:
     """A copy of `heightmap` with both finger pads raised to the fingers' top height."""
     out = np.array(heightmap, dtype=np.float32, copy=True)
     top = min(tcp.z_m - workspace.table_z_m + fingers.length_m, workspace.height_m)
@@ -52,6 +56,7 @@ def draw_fingers(heightmap: np.ndarray, workspace: Workspace, tcp: Pose, opening
     half = opening_m / 2
     on_pad = (np.abs(u) <= fingers.pad_length_m / 2) & (
         (np.abs(v - (half + fingers.pad_thickness_m / 2)) <= fingers.pad_thickness_m / 2)
-        | (np.abs(v + (half + fingers.pad_thickness_m / 2)) <= fingers.pad_thickness_m / 2))
+        | (np.abs(v + (half + fingers.pad_thickness_m / 2)) <= fingers.pad_thickness_m / 2)
+    )
     out[on_pad] = np.maximum(out[on_pad], top)
     return out

@@ -113,12 +113,14 @@ class Arm(ABC):
         self.pre_primitive = primitive
         return self._result(primitive, t0, contact=contact)
 
-    def _lateral(self, primitive: Primitive, needs: Primitive, pose: Pose,
-                 press_m: float) -> PrimitiveResult:
+    def _lateral(
+        self, primitive: Primitive, needs: Primitive, pose: Pose, press_m: float
+    ) -> PrimitiveResult:
         pose, t0 = self.workspace.check_pose(pose), time.perf_counter()
         if self.pre_primitive is not needs:
-            return PrimitiveResult(primitive, completed=False,
-                                   fault=f"{primitive.value} needs a {needs.value} first")
+            return PrimitiveResult(
+                primitive, completed=False, fault=f"{primitive.value} needs a {needs.value} first"
+            )
         if refused := self._refusal(primitive, pose):
             return refused
         self._slide(pose, press_m)
@@ -126,8 +128,13 @@ class Arm(ABC):
         return self._result(primitive, t0)
 
     def _result(self, primitive: Primitive, t0: float, **kw) -> PrimitiveResult:
-        return PrimitiveResult(primitive, completed=True, gripper_width_m=self.gripper_width_m(),
-                               motion_s=time.perf_counter() - t0, **kw)
+        return PrimitiveResult(
+            primitive,
+            completed=True,
+            gripper_width_m=self.gripper_width_m(),
+            motion_s=time.perf_counter() - t0,
+            **kw,
+        )
 
     def _refusal(self, primitive: Primitive, pose: Pose) -> PrimitiveResult | None:
         """A primitive this arm declines before moving (the mock's main arm: out of reach)."""
@@ -194,5 +201,5 @@ class Cell(ABC):
         """Ask for a fresh scene when the autonomous reset cannot make one (an operator on the
         real cell; the mock's automatic operator rebuilds one from its seeded generator)."""
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 (a cell without devices to release keeps it)
         """Release the devices."""

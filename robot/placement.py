@@ -28,10 +28,13 @@ class PlacementRegion:
     band_max_m: float = 0.15
     hard_fraction: float = 0.5
 
-    def sample(self, rng: np.random.Generator, workspace: Workspace,
-               placement: Placement = "any") -> tuple[float, float, float]:
+    def sample(
+        self, rng: np.random.Generator, workspace: Workspace, placement: Placement = "any"
+    ) -> tuple[float, float, float]:
         """(x, y, yaw) of a placement; 'any' is hard with probability `hard_fraction`."""
-        hard = rng.random() < self.hard_fraction if placement == "any" else placement == "unreachable"
+        hard = (
+            rng.random() < self.hard_fraction if placement == "any" else placement == "unreachable"
+        )
         if hard:
             while True:
                 dx, dy = rng.uniform(-self.band_max_m, self.band_max_m, size=2)
@@ -43,5 +46,7 @@ class PlacementRegion:
         return workspace.center_x_m + float(dx), workspace.center_y_m + float(dy), yaw
 
     def in_inner(self, workspace: Workspace, x_m: float, y_m: float) -> bool:
-        return max(abs(x_m - workspace.center_x_m), abs(y_m - workspace.center_y_m)) \
+        return (
+            max(abs(x_m - workspace.center_x_m), abs(y_m - workspace.center_y_m))
             <= self.inner_half_m
+        )

@@ -56,8 +56,9 @@ def build(cls: type, model: BaseModel) -> Any:
         if not f.init:
             continue
         value = getattr(model, f.name)
-        kw[f.name] = build(hints[f.name], value) if dataclasses.is_dataclass(hints[f.name]) \
-            else value
+        kw[f.name] = (
+            build(hints[f.name], value) if dataclasses.is_dataclass(hints[f.name]) else value
+        )
     return cls(**kw)
 
 
@@ -100,8 +101,15 @@ def _expect(kind: Any, metadata: list = ()) -> str:
         bounds.update({type(c).__name__: c for c in getattr(m, "metadata", [])})
     lo = getattr(bounds.get("Ge"), "ge", None)
     hi = getattr(bounds.get("Le"), "le", None)
-    rng = (f" within [{lo}, {hi}]" if lo is not None and hi is not None else
-           f" >= {lo}" if lo is not None else f" <= {hi}" if hi is not None else "")
+    rng = (
+        f" within [{lo}, {hi}]"
+        if lo is not None and hi is not None
+        else f" >= {lo}"
+        if lo is not None
+        else f" <= {hi}"
+        if hi is not None
+        else ""
+    )
     if kind is bool:
         return "true or false"
     if kind is int:
@@ -113,10 +121,14 @@ def _expect(kind: Any, metadata: list = ()) -> str:
     if origin is tuple:
         if len(args) == 2 and args[1] is Ellipsis:
             inner = _expect(args[0])
-            return "a list of " + ("rows of numbers" if inner.startswith("a list") else
-                                   inner.removeprefix("a ").removeprefix("an ") + "s")
-        return f"a list of {len(args)} " + ("numbers" if all(a is float for a in args)
-                                            else "values")
+            return "a list of " + (
+                "rows of numbers"
+                if inner.startswith("a list")
+                else inner.removeprefix("a ").removeprefix("an ") + "s"
+            )
+        return f"a list of {len(args)} " + (
+            "numbers" if all(a is float for a in args) else "values"
+        )
     if origin is dict or _sub_model(kind) is not None:
         return "a table"
     return getattr(kind, "__name__", str(kind))
@@ -148,17 +160,26 @@ def _describe(model: type[BaseModel], raw: dict, error: dict, tables: set[str]) 
         table = isinstance(error.get("input"), dict)
         if table:
             where = f"[{'.'.join(keys)}]"
-        shown = (lambda k: f"[{'.'.join((*keys[:-1], k))}]") if table else \
-            (lambda k: _where((*keys[:-1], k), tables))
-        hint = (f" (did you mean {shown(near[0])}?)" if near else
-                f" (valid: {', '.join(valid)})" if valid else "")
+        shown = (
+            (lambda k: f"[{'.'.join((*keys[:-1], k))}]")
+            if table
+            else (lambda k: _where((*keys[:-1], k), tables))
+        )
+        hint = (
+            f" (did you mean {shown(near[0])}?)"
+            if near
+            else f" (valid: {', '.join(valid)})"
+            if valid
+            else ""
+        )
         return f"{where}: unknown {'table' if table else 'key'}{hint}"
     if error["type"] == "missing" and len(keys) == len(error["loc"]):
         return f"{where} is missing"
     if field is None:
         return f"{where}: {error['msg']}"
-    return (f"{where} must be {_expect(field.annotation, field.metadata)} "
-            f"(got {_raw_at(raw, keys)!r})")
+    return (
+        f"{where} must be {_expect(field.annotation, field.metadata)} (got {_raw_at(raw, keys)!r})"
+    )
 
 
 def validate(model: type[BaseModel], raw: dict, source: str) -> BaseModel:

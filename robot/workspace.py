@@ -100,8 +100,12 @@ class Workspace:
         cols = np.floor((pts[:, 1] - self.y_min_m) / res).astype(np.int64)
         heights = pts[:, 2] - self.table_z_m
         keep = (
-            (rows >= 0) & (rows < self.pixels) & (cols >= 0) & (cols < self.pixels)
-            & (heights >= -1e-6) & (heights <= self.height_m)
+            (rows >= 0)
+            & (rows < self.pixels)
+            & (cols >= 0)
+            & (cols < self.pixels)
+            & (heights >= -1e-6)
+            & (heights <= self.height_m)
         )
         flat = rows[keep] * self.pixels + cols[keep]
         heights = np.clip(heights[keep], 0.0, None)
@@ -112,8 +116,9 @@ class Workspace:
         heightmap[flat[order]] = heights[order]
         return heightmap.reshape(self.pixels, self.pixels).astype(np.float32)
 
-    def grasp_height(self, heightmap: np.ndarray, row: int, col: int,
-                     radius_px: int = GRASP_TOP_RADIUS_PX) -> float:
+    def grasp_height(
+        self, heightmap: np.ndarray, row: int, col: int, radius_px: int = GRASP_TOP_RADIUS_PX
+    ) -> float:
         """Maximum height in the (2r+1)^2 window around (row, col): where the jaws must clear."""
         r0, r1 = max(row - radius_px, 0), min(row + radius_px + 1, self.pixels)
         c0, c1 = max(col - radius_px, 0), min(col + radius_px + 1, self.pixels)

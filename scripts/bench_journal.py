@@ -28,7 +28,7 @@ def main() -> None:
         for i in range(args.transitions):
             hm[:] = 0
             r, c = rng.integers(10, 110, 2)
-            hm[r:r + 12, c:c + 30] = 0.035
+            hm[r : r + 12, c : c + 30] = 0.035
             item = ReplayMemory.encode(Transition(hm, 0, (int(r), int(c)), 3, 1.0, hm, 0, True))
             t0 = time.perf_counter()
             journal.append(item, Counters(i + 1, i + 1))
@@ -38,11 +38,17 @@ def main() -> None:
         t0 = time.perf_counter()
         loaded = ReplayJournal(Path(tmp) / "main.bin").load_into(ReplayMemory())
         load_s = time.perf_counter() - t0
-    print(json.dumps({"transitions": loaded.transitions,
-                      "append_ms_p50": round(statistics.median(times) * 1e3, 3),
-                      "append_ms_p95": round(float(np.percentile(times, 95)) * 1e3, 3),
-                      "bytes_per_transition": round(size / args.transitions, 1),
-                      "load_ms_per_1000": round(load_s / args.transitions * 1e6, 1)}))
+    print(
+        json.dumps(
+            {
+                "transitions": loaded.transitions,
+                "append_ms_p50": round(statistics.median(times) * 1e3, 3),
+                "append_ms_p95": round(float(np.percentile(times, 95)) * 1e3, 3),
+                "bytes_per_transition": round(size / args.transitions, 1),
+                "load_ms_per_1000": round(load_s / args.transitions * 1e6, 1),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

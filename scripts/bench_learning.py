@@ -21,7 +21,7 @@ from learning.replay import ReplayMemory, Transition
 def _scene(rng: np.random.Generator) -> np.ndarray:
     hm = np.zeros((128, 128), np.float32)
     r, c = rng.integers(10, 90, size=2)
-    hm[r:r + 32, c:c + 11] = 0.035
+    hm[r : r + 32, c : c + 11] = 0.035
     return hm
 
 
@@ -32,7 +32,9 @@ def bench(threads: int, repeats: int, batch_size: int) -> dict:
     memory = ReplayMemory()
     for i in range(64):
         hm = _scene(rng)
-        memory.add(Transition(hm, 0, (int(rng.integers(128)), 5), i % 16, float(i % 2), hm, 0, True))
+        memory.add(
+            Transition(hm, 0, (int(rng.integers(128)), 5), i % 16, float(i % 2), hm, 0, True)
+        )
     scenes = [_scene(rng) for _ in range(repeats)]
     agent.act(scenes[0], 0, 0.0)  # warm-up
     select = []
@@ -106,7 +108,7 @@ def bench_jaws(repeats: int) -> dict:
         hm = np.zeros((128, 128), np.float32)
         for _ in range(8):
             r, c = rng.integers(10, 100, size=2)
-            hm[r:r + rng.integers(12, 32), c:c + rng.integers(12, 24)] = rng.uniform(0.02, 0.07)
+            hm[r : r + rng.integers(12, 32), c : c + rng.integers(12, 24)] = rng.uniform(0.02, 0.07)
         scenes.append(hm)
     agent.act(scenes[0], 0, 0.0)  # warm-up
     masks, select = [], []
@@ -118,8 +120,10 @@ def bench_jaws(repeats: int) -> dict:
         t0 = time.perf_counter()
         agent.clear_grasps(hm + np.float32(0.001))
         masks.append(time.perf_counter() - t0)
-    return {"jaw_mask_ms_p50": 1e3 * statistics.median(masks),
-            "select_and_value_ms_p50": 1e3 * statistics.median(select)}
+    return {
+        "jaw_mask_ms_p50": 1e3 * statistics.median(masks),
+        "select_and_value_ms_p50": 1e3 * statistics.median(select),
+    }
 
 
 def main() -> None:
@@ -127,8 +131,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=40)
     args = parser.parse_args()
     agent = ASRAgent()
-    out = {"params": sum(p.numel() for p in agent.net.parameters()),
-           "torch": torch.__version__}
+    out = {"params": sum(p.numel() for p in agent.net.parameters()), "torch": torch.__version__}
     for threads in (1, 2):
         for batch in (8, 16):
             out[f"threads{threads}_batch{batch}"] = bench(threads, args.repeats, batch)

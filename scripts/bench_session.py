@@ -39,8 +39,9 @@ def one_session(steps: int, seed: int, on: bool, root: Path, port: int, browser:
     bus = EventBus()
     session = Session(cell, [trainer], bus)
     stamps: list[float] = []
-    bus.subscribe(lambda e: stamps.append(e.wall_time) if isinstance(e, StepEvent) else None,
-                  "stamps")
+    bus.subscribe(
+        lambda e: stamps.append(e.wall_time) if isinstance(e, StepEvent) else None, "stamps"
+    )
     recorder = console = page = None
     if on:
         from console.server import Console
@@ -78,8 +79,10 @@ def _open_page(url: str) -> dict:
 
     def run():
         with sync_playwright() as p:
-            b = p.chromium.launch(executable_path="/usr/bin/chromium",
-                                  args=["--headless=new", "--no-sandbox", "--disable-gpu"])
+            b = p.chromium.launch(
+                executable_path="/usr/bin/chromium",
+                args=["--headless=new", "--no-sandbox", "--disable-gpu"],
+            )
             page = b.new_page()
             page.goto(url)
             page.get_by_text("state:").first.wait_for(timeout=30_000)
@@ -107,20 +110,35 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(args.repeats):
             for mode in ("off", "on"):
-                results[mode].append(one_session(args.steps, args.seed, mode == "on",
-                                                 Path(tmp), args.port, args.browser))
-    med = {m: statistics.median(statistics.median(r["intervals"][args.warmup:])
-                                for r in runs) for m, runs in results.items()}
+                results[mode].append(
+                    one_session(
+                        args.steps, args.seed, mode == "on", Path(tmp), args.port, args.browser
+                    )
+                )
+    med = {
+        m: statistics.median(statistics.median(r["intervals"][args.warmup :]) for r in runs)
+        for m, runs in results.items()
+    }
     on = results["on"]
-    print(json.dumps({
-        "steps_per_session": args.steps, "repeats": args.repeats, "browser": args.browser,
-        "step_ms_off": round(med["off"] * 1e3, 2), "step_ms_on": round(med["on"] * 1e3, 2),
-        "ratio_on_off": round(med["on"] / med["off"], 3),
-        "recording_mb_per_1000_steps": round(statistics.median(
-            r["recording_bytes"] / r["steps"] for r in on) * 1000 / 1e6, 2),
-        "console_hz_max": round(max(r["console_hz"] for r in on), 2),
-        "session_wall_s": {m: [round(r["wall_s"], 2) for r in runs] for m, runs in results.items()},
-    }))
+    print(
+        json.dumps(
+            {
+                "steps_per_session": args.steps,
+                "repeats": args.repeats,
+                "browser": args.browser,
+                "step_ms_off": round(med["off"] * 1e3, 2),
+                "step_ms_on": round(med["on"] * 1e3, 2),
+                "ratio_on_off": round(med["on"] / med["off"], 3),
+                "recording_mb_per_1000_steps": round(
+                    statistics.median(r["recording_bytes"] / r["steps"] for r in on) * 1000 / 1e6, 2
+                ),
+                "console_hz_max": round(max(r["console_hz"] for r in on), 2),
+                "session_wall_s": {
+                    m: [round(r["wall_s"], 2) for r in runs] for m, runs in results.items()
+                },
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -65,7 +65,9 @@ def bench_block_push(steps: int, seed: int) -> dict:
         end = (grasp.x_m + 0.05 * math.cos(angle), grasp.y_m + 0.05 * math.sin(angle))
         clip = lambda v, lo: min(max(v, lo + 0.005), lo + ws.size_m - 0.005)  # noqa: E731
         t0 = time.perf_counter()
-        cell.support_arm.pre_push(Pose(clip(start[0], ws.x_min_m), clip(start[1], ws.y_min_m), 0.01))
+        cell.support_arm.pre_push(
+            Pose(clip(start[0], ws.x_min_m), clip(start[1], ws.y_min_m), 0.01)
+        )
         cell.heightmap()
         t1 = time.perf_counter()
         cell.support_arm.push(Pose(clip(end[0], ws.x_min_m), clip(end[1], ws.y_min_m), 0.01))
@@ -96,27 +98,35 @@ def bench_targeted_pick(steps: int, seed: int) -> dict:
         t0 = time.perf_counter()
         if i % 2 == 0:
             z = max(ws.grasp_height(hm, rows[k], cols[k]) - 0.015, 0.005)
-            result = cell.main_arm.pick(Pose(x, y, z, float(rng.uniform(0, math.pi))))
+            cell.main_arm.pick(Pose(x, y, z, float(rng.uniform(0, math.pi))))
             cell.heightmap()
             times.append(time.perf_counter() - t0)
             if cell.gripper.object_detected():
                 cell.support_arm.place(Pose(ws.center_x_m, ws.center_y_m, z + 0.003))
         else:
             angle = rng.uniform(0, 2 * math.pi)
-            start = Pose(min(max(x - 0.05 * math.cos(angle), 0.305), 0.695),
-                         min(max(y - 0.05 * math.sin(angle), -0.195), 0.195), 0.01)
+            start = Pose(
+                min(max(x - 0.05 * math.cos(angle), 0.305), 0.695),
+                min(max(y - 0.05 * math.sin(angle), -0.195), 0.195),
+                0.01,
+            )
             cell.support_arm.pre_push(start)
             cell.heightmap()
             t1 = time.perf_counter()
-            end = Pose(min(max(x + 0.05 * math.cos(angle), 0.305), 0.695),
-                       min(max(y + 0.05 * math.sin(angle), -0.195), 0.195), 0.01)
+            end = Pose(
+                min(max(x + 0.05 * math.cos(angle), 0.305), 0.695),
+                min(max(y + 0.05 * math.sin(angle), -0.195), 0.195),
+                0.01,
+            )
             cell.support_arm.push(end)
             cell.heightmap()
             times += [t1 - t0, time.perf_counter() - t1]
     cell.close()
-    return {"primitive_steps_per_s": _median_rate(times),
-            "mean_primitive_steps_per_s": len(times) / sum(times),
-            "scene_rebuild_ms_median": 1e3 * statistics.median(rebuild)}
+    return {
+        "primitive_steps_per_s": _median_rate(times),
+        "mean_primitive_steps_per_s": len(times) / sum(times),
+        "scene_rebuild_ms_median": 1e3 * statistics.median(rebuild),
+    }
 
 
 def bench_heightmap(repeats: int, seed: int) -> dict:
@@ -135,10 +145,12 @@ def bench_heightmap(repeats: int, seed: int) -> dict:
             memory.add(Transition(hm, 0, (0, 0), 0, 0.0, hm, 0, True))
             sizes.append(memory.bytes_per_transition())
         cell.close()
-        out[name] = {"median_ms": 1e3 * statistics.median(times),
-                     "p95_ms": 1e3 * float(np.percentile(times, 95)),
-                     "replay_bytes_per_transition_median": statistics.median(sizes),
-                     "replay_bytes_per_transition_max": max(sizes)}
+        out[name] = {
+            "median_ms": 1e3 * statistics.median(times),
+            "p95_ms": 1e3 * float(np.percentile(times, 95)),
+            "replay_bytes_per_transition_median": statistics.median(sizes),
+            "replay_bytes_per_transition_max": max(sizes),
+        }
     return out
 
 
@@ -147,13 +159,18 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    print(json.dumps({
-        "block-pick": bench_block_pick(args.steps, args.seed),
-        "block-push": bench_block_push(args.steps // 2, args.seed),
-        "targeted-pick": bench_targeted_pick(args.steps // 2, args.seed),
-        "heightmap_render": bench_heightmap(args.steps, args.seed),
-        "steps": args.steps,
-    }, indent=2))
+    print(
+        json.dumps(
+            {
+                "block-pick": bench_block_pick(args.steps, args.seed),
+                "block-push": bench_block_push(args.steps // 2, args.seed),
+                "targeted-pick": bench_targeted_pick(args.steps // 2, args.seed),
+                "heightmap_render": bench_heightmap(args.steps, args.seed),
+                "steps": args.steps,
+            },
+            indent=2,
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -39,10 +39,24 @@ def main() -> None:
     args = ap.parse_args()
     run = Path(tempfile.mkdtemp()) / "run"
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    train = subprocess.Popen([sys.executable, "-m", "app.cli", "train", args.task, "--port",
-                              str(args.port), "--no-record", "--exit-when-done", "--run-dir",
-                              str(run)], stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
-                             env=env)
+    train = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "app.cli",
+            "train",
+            args.task,
+            "--port",
+            str(args.port),
+            "--no-record",
+            "--exit-when-done",
+            "--run-dir",
+            str(run),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.STDOUT,
+        env=env,
+    )
     t0 = time.monotonic()
     try:
         while rows(run) < args.at:
@@ -50,8 +64,10 @@ def main() -> None:
                 raise SystemExit(f"train ended early ({train.returncode})")
             time.sleep(1.0)
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=[
-                "--headless=new", "--no-sandbox", "--disable-gpu", "--no-first-run"])
+            browser = p.chromium.launch(
+                executable_path="/usr/bin/chromium",
+                args=["--headless=new", "--no-sandbox", "--disable-gpu", "--no-first-run"],
+            )
             page = browser.new_page(viewport={"width": 1600, "height": 1900})
             page.goto(f"http://127.0.0.1:{args.port}")
             page.get_by_text("state:").first.wait_for(timeout=60_000)
@@ -59,8 +75,16 @@ def main() -> None:
             args.out.parent.mkdir(parents=True, exist_ok=True)
             page.screenshot(path=str(args.out))
             browser.close()
-        print(json.dumps({"task": args.task, "rows_at_screenshot": rows(run),
-                          "wall_s": round(time.monotonic() - t0, 1), "screenshot": str(args.out)}))
+        print(
+            json.dumps(
+                {
+                    "task": args.task,
+                    "rows_at_screenshot": rows(run),
+                    "wall_s": round(time.monotonic() - t0, 1),
+                    "screenshot": str(args.out),
+                }
+            )
+        )
     finally:
         train.send_signal(signal.SIGINT)
         try:

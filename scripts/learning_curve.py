@@ -25,25 +25,24 @@ import time
 from pathlib import Path
 
 
-def run_seed(task_name: str, seed: int, steps: int, eval_every: int, episodes: int,
-             out: Path) -> list[dict]:
+def run_seed(
+    task_name: str, seed: int, steps: int, eval_every: int, episodes: int, out: Path
+) -> list[dict]:
     import torch
 
     torch.set_num_threads(1)
     from app.backends import make_cell
     from app.evaluate import evaluate_main
-    from app.runs import RunConfig
+    from app.runs import RunConfig, RunDir
     from app.supervisor import MainPolicyTrainer
-    from app.tasks import get_task
+    from app.tasks import agent_config, get_task
     from learning.agent import ASRAgent
     from robot.workspace import Workspace
 
-    from app.runs import RunDir
-    from app.tasks import agent_config
-
     task, ws = get_task(task_name), Workspace()
-    config = RunConfig(task=task.name, seed=seed, steps=steps, stages=("main",),
-                       agent=agent_config(task.main))
+    config = RunConfig(
+        task=task.name, seed=seed, steps=steps, stages=("main",), agent=agent_config(task.main)
+    )
     # kept as a run directory: `--stage support --main-steps N` reuses it as its main policy
     run = RunDir.create(_main_run_dir(out, task_name, steps, seed), config)
     cell = make_cell("sim", ws, task, seed)
@@ -57,10 +56,18 @@ def run_seed(task_name: str, seed: int, steps: int, eval_every: int, episodes: i
         trainer.learner.drain()  # the policy of this step: its owed updates done, none in flight
         result = evaluate_main(trainer.agent, eval_cell, task, episodes)
         lo, hi = result.wilson()
-        rows.append({"seed": seed, "step": step, "success_rate": result.rate, "ci_lo": lo,
-                     "ci_hi": hi, "rolling_train_success": rolling,
-                     "train_wall_s": round(train_s, 1),
-                     "wall_s": round(time.perf_counter() - t0, 1)})
+        rows.append(
+            {
+                "seed": seed,
+                "step": step,
+                "success_rate": result.rate,
+                "ci_lo": lo,
+                "ci_hi": hi,
+                "rolling_train_success": rolling,
+                "train_wall_s": round(train_s, 1),
+                "wall_s": round(time.perf_counter() - t0, 1),
+            }
+        )
 
     evaluate(0, float("nan"))
     while trainer.step_count < steps:
@@ -106,8 +113,9 @@ def pretrain_main(task_name: str, seed: int, steps: int, out: Path) -> str:
             return str(path)
         raise SystemExit(f"{path} exists from another setting; remove it")
     task = get_task(task_name)
-    config = RunConfig(task=task.name, seed=seed, steps=steps, stages=("main",),
-                       agent=agent_config(task.main))
+    config = RunConfig(
+        task=task.name, seed=seed, steps=steps, stages=("main",), agent=agent_config(task.main)
+    )
     run = RunDir.create(path, config)
     cell = make_cell("sim", Workspace(), task, seed)
     MainPolicyTrainer(config, task, cell, ASRAgent(config.agent, seed=seed), run).train()
@@ -153,9 +161,17 @@ def calibrated_sigma(task_name: str, seed: int, main_dir: str, episodes: int = 6
     return propose_sigma(values, successes).sigma
 
 
-def run_support(task_name: str, seed: int, reward: str, steps: int, eval_every: int,
-                episodes: int, main_dir: str, sigma: float | None = None,
-                placement: str = "any") -> list[dict]:
+def run_support(
+    task_name: str,
+    seed: int,
+    reward: str,
+    steps: int,
+    eval_every: int,
+    episodes: int,
+    main_dir: str,
+    sigma: float | None = None,
+    placement: str = "any",
+) -> list[dict]:
     import torch
 
     torch.set_num_threads(1)
@@ -169,8 +185,14 @@ def run_support(task_name: str, seed: int, reward: str, steps: int, eval_every: 
 
     task, ws = get_task(task_name), Workspace()
     main = _load_main(task, main_dir, seed)
-    config = RunConfig(task=task.name, seed=seed, support_steps=steps, support_reward=reward,
-                       sigma=sigma, support_agent=support_agent_config(task.support))
+    config = RunConfig(
+        task=task.name,
+        seed=seed,
+        support_steps=steps,
+        support_reward=reward,
+        sigma=sigma,
+        support_agent=support_agent_config(task.support),
+    )
     cell = make_cell("sim", ws, task, seed)
     support = ASRAgent(config.support_agent, seed=seed + 1)
     trainer = SupportTrainer(config, task, cell, main, support)
@@ -190,9 +212,16 @@ def run_support(task_name: str, seed: int, reward: str, steps: int, eval_every: 
         cap = config.support_episode_cap(task.max_support_episodes)
         settings = dict(seed=seed, sigma=sigma, max_support_episodes=cap)
         if placement == "split":  # half hard, half easy scenes, each kind from the same seed
-            result = evaluate_split(task, lambda kind: make_cell(
-                "sim", ws, task, 10_000 + seed, eval_options | {"placement": kind}),
-                main, agent, episodes, **settings)
+            result = evaluate_split(
+                task,
+                lambda kind: make_cell(
+                    "sim", ws, task, 10_000 + seed, eval_options | {"placement": kind}
+                ),
+                main,
+                agent,
+                episodes,
+                **settings,
+            )
             by_kind = {f"rate_{kind}": r.rate for kind, r in result.parts.items()}
         else:
             eval_cell = make_cell("sim", ws, task, 10_000 + seed, eval_options)  # same scenes
@@ -202,11 +231,22 @@ def run_support(task_name: str, seed: int, reward: str, steps: int, eval_every: 
         if agent is not None:
             agent.rng.bit_generator.state = saved
         lo, hi = result.wilson()
-        rows.append({"task": task.name, "seed": seed, "method": name, "support_step": step,
-                     "declutter_rate": result.rate, "ci_lo": lo, "ci_hi": hi,
-                     "support_actions_per_episode": result.support_actions / episodes,
-                     "sigma": config.selector_sigma(task.sigma), "placement": placement,
-                     **by_kind, "wall_s": round(time.perf_counter() - t0, 1)})
+        rows.append(
+            {
+                "task": task.name,
+                "seed": seed,
+                "method": name,
+                "support_step": step,
+                "declutter_rate": result.rate,
+                "ci_lo": lo,
+                "ci_hi": hi,
+                "support_actions_per_episode": result.support_actions / episodes,
+                "sigma": config.selector_sigma(task.sigma),
+                "placement": placement,
+                **by_kind,
+                "wall_s": round(time.perf_counter() - t0, 1),
+            }
+        )
 
     if reward == "value":  # the main policy alone, once per seed (it does not change)
         measure(None, "M-Equi", 0)
@@ -236,16 +276,24 @@ def plot_support(rows: list[dict], path: Path, title: str) -> None:
         if not sel:
             continue
         seeds = sorted({r["seed"] for r in sel})
-        curves = [sorted((r["support_step"], r["declutter_rate"]) for r in sel if r["seed"] == s)
-                  for s in seeds]
+        curves = [
+            sorted((r["support_step"], r["declutter_rate"]) for r in sel if r["seed"] == s)
+            for s in seeds
+        ]
         n = min(len(c) for c in curves)
         steps = [c[0] for c in curves[0][:n]]
         table = np.array([[v for _, v in c[:n]] for c in curves])
         ax.plot(steps, table.mean(0), color=colour, label=f"{method} ({len(seeds)} seeds)")
-        ax.fill_between(steps, table.mean(0) - table.std(0), table.mean(0) + table.std(0),
-                        color=colour, alpha=0.2)
-    ax.set(xlabel="supporting-policy steps", ylabel="declutter rate", ylim=(-0.02, 1.02),
-           title=title)
+        ax.fill_between(
+            steps,
+            table.mean(0) - table.std(0),
+            table.mean(0) + table.std(0),
+            color=colour,
+            alpha=0.2,
+        )
+    ax.set(
+        xlabel="supporting-policy steps", ylabel="declutter rate", ylim=(-0.02, 1.02), title=title
+    )
     ax.legend(loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -255,20 +303,45 @@ def support_main(args) -> None:
     t0 = time.perf_counter()
     ctx = mp.get_context("spawn")
     with ctx.Pool(args.processes) as pool:
-        mains = dict(zip(args.seeds, pool.starmap(
-            pretrain_main, [(args.task, s, args.main_steps, args.out) for s in args.seeds])))
+        mains = dict(
+            zip(
+                args.seeds,
+                pool.starmap(
+                    pretrain_main, [(args.task, s, args.main_steps, args.out) for s in args.seeds]
+                ),
+            )
+        )
         if args.sigma == "calibrated":
-            sigmas = dict(zip(args.seeds, pool.starmap(
-                calibrated_sigma, [(args.task, s, mains[s]) for s in args.seeds])))
+            sigmas = dict(
+                zip(
+                    args.seeds,
+                    pool.starmap(calibrated_sigma, [(args.task, s, mains[s]) for s in args.seeds]),
+                )
+            )
         else:
             sigmas = {s: None if args.sigma == "task" else float(args.sigma) for s in args.seeds}
-        jobs = [(args.task, s, reward, args.support_steps, args.eval_every, args.episodes,
-                 mains[s], sigmas[s], args.placement)
-                for s in args.seeds for reward in ("value", "scene")]
+        jobs = [
+            (
+                args.task,
+                s,
+                reward,
+                args.support_steps,
+                args.eval_every,
+                args.episodes,
+                mains[s],
+                sigmas[s],
+                args.placement,
+            )
+            for s in args.seeds
+            for reward in ("value", "scene")
+        ]
         per_job = pool.starmap(run_support, jobs)
     rows = [r for job in per_job for r in job]
-    name = args.task + ("" if args.sigma == "task" else f"-sigma-{args.sigma}") \
+    name = (
+        args.task
+        + ("" if args.sigma == "task" else f"-sigma-{args.sigma}")
         + ("" if args.placement == "any" else f"-{args.placement}")
+    )
     csv_path, png_path = args.out / f"{name}-support.csv", args.out / f"{name}-support.png"
     write_csv(rows, csv_path)
     plot_support(rows, png_path, f"{args.task}: supporting policy (main frozen)")
@@ -278,15 +351,29 @@ def support_main(args) -> None:
         last = max(r["support_step"] for r in sel)
         final[method] = [r["declutter_rate"] for r in sel if r["support_step"] == last]
     mean = {k: sum(v) / len(v) for k, v in final.items()}
-    print(json.dumps({"task": args.task, "stage": "support", "seeds": args.seeds,
-                      "main_steps": args.main_steps, "support_steps": args.support_steps,
-                      "sigma": {str(s): v for s, v in sigmas.items()},
-                      "eval_episodes": args.episodes, "placement": args.placement,
-                      "wall_s": round(time.perf_counter() - t0, 1), "final_declutter": final,
-                      "mean_final_declutter": mean,
-                      "ratio_M-S-Equi_over_M-Equi": mean["M-S-Equi"] / mean["M-Equi"]
-                      if mean["M-Equi"] else None,
-                      "csv": str(csv_path), "png": str(png_path)}, indent=2))
+    print(
+        json.dumps(
+            {
+                "task": args.task,
+                "stage": "support",
+                "seeds": args.seeds,
+                "main_steps": args.main_steps,
+                "support_steps": args.support_steps,
+                "sigma": {str(s): v for s, v in sigmas.items()},
+                "eval_episodes": args.episodes,
+                "placement": args.placement,
+                "wall_s": round(time.perf_counter() - t0, 1),
+                "final_declutter": final,
+                "mean_final_declutter": mean,
+                "ratio_M-S-Equi_over_M-Equi": mean["M-S-Equi"] / mean["M-Equi"]
+                if mean["M-Equi"]
+                else None,
+                "csv": str(csv_path),
+                "png": str(png_path),
+            },
+            indent=2,
+        )
+    )
 
 
 def plot(rows: list[dict], path: Path, title: str) -> None:
@@ -298,15 +385,26 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
 
     steps = sorted({r["step"] for r in rows})
     seeds = sorted({r["seed"] for r in rows})
-    table = np.array([[next(r["success_rate"] for r in rows if r["seed"] == s and r["step"] == st)
-                       for st in steps] for s in seeds])
+    table = np.array(
+        [
+            [
+                next(r["success_rate"] for r in rows if r["seed"] == s and r["step"] == st)
+                for st in steps
+            ]
+            for s in seeds
+        ]
+    )
     mean, std = table.mean(0), table.std(0)
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(steps, mean, label=f"M-Equi (mean of {len(seeds)} seeds)")
     ax.fill_between(steps, mean - std, mean + std, alpha=0.25)
     ax.axhline(0.9, color="grey", ls="--", lw=0.8, label="0.9 target")
-    ax.set(xlabel="training steps (picks)", ylabel="greedy success, reachable placements",
-           ylim=(-0.02, 1.02), title=title)
+    ax.set(
+        xlabel="training steps (picks)",
+        ylabel="greedy success, reachable placements",
+        ylim=(-0.02, 1.02),
+        title=title,
+    )
     ax.legend(loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -317,21 +415,38 @@ def main() -> None:
     parser.add_argument("--task", default="block-pick")
     parser.add_argument("--stage", choices=("main", "support"), default="main")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--steps", type=int, default=None,
-                        help="main stage: training steps (default: the task's stage-1 length)")
-    parser.add_argument("--main-steps", type=int, default=None,
-                        help="support stage: the main policy's pre-training (default: the "
-                        "task's, see `symrl-robot tasks`)")
+    parser.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="main stage: training steps (default: the task's stage-1 length)",
+    )
+    parser.add_argument(
+        "--main-steps",
+        type=int,
+        default=None,
+        help="support stage: the main policy's pre-training (default: the "
+        "task's, see `symrl-robot tasks`)",
+    )
     parser.add_argument("--support-steps", type=int, default=300)
-    parser.add_argument("--eval-every", type=int, default=None,
-                        help="default: 250 main steps, 100 supporting steps")
+    parser.add_argument(
+        "--eval-every", type=int, default=None, help="default: 250 main steps, 100 supporting steps"
+    )
     parser.add_argument("--episodes", type=int, default=None, help="default: 50 main, 30 support")
     parser.add_argument("--processes", type=int, default=2)
-    parser.add_argument("--placement", choices=("any", "split"), default="any",
-                        help="support stage: evaluation scenes drawn as the task draws them "
-                        "(any) or half hard, half easy (split; app.evaluate.SplitResult)")
-    parser.add_argument("--sigma", default="task", help="support stage: task (Table III) | "
-                        "calibrated (calibrate-sigma's proposal per seed's main policy) | a value")
+    parser.add_argument(
+        "--placement",
+        choices=("any", "split"),
+        default="any",
+        help="support stage: evaluation scenes drawn as the task draws them "
+        "(any) or half hard, half easy (split; app.evaluate.SplitResult)",
+    )
+    parser.add_argument(
+        "--sigma",
+        default="task",
+        help="support stage: task (Table III) | "
+        "calibrated (calibrate-sigma's proposal per seed's main policy) | a value",
+    )
     parser.add_argument("--out", type=Path, default=Path("runs/learning_curve"))
     args = parser.parse_args()
     from app.tasks import TaskError, get_task
@@ -361,8 +476,13 @@ def main() -> None:
     args.episodes = args.episodes or 50
     t0 = time.perf_counter()
     with mp.get_context("spawn").Pool(len(args.seeds)) as pool:  # equal progress per seed
-        per_seed = pool.starmap(run_seed, [(args.task, s, args.steps, args.eval_every,
-                                            args.episodes, args.out) for s in args.seeds])
+        per_seed = pool.starmap(
+            run_seed,
+            [
+                (args.task, s, args.steps, args.eval_every, args.episodes, args.out)
+                for s in args.seeds
+            ],
+        )
     wall = time.perf_counter() - t0
     rows = [r for seed_rows in per_seed for r in seed_rows]
     csv_path, png_path = args.out / f"{args.task}-main.csv", args.out / f"{args.task}-main.png"
@@ -373,10 +493,22 @@ def main() -> None:
         hit = [r["step"] for r in seed_rows if r["step"] > 0 and r["success_rate"] >= 0.9]
         first[str(seed_rows[0]["seed"])] = hit[0] if hit else None
     final = [seed_rows[-1]["success_rate"] for seed_rows in per_seed]
-    print(json.dumps({"task": args.task, "steps": args.steps, "seeds": args.seeds,
-                      "eval_episodes": args.episodes, "wall_s": round(wall, 1),
-                      "first_step_at_or_above_0.9": first, "final_success": final,
-                      "csv": str(csv_path), "png": str(png_path)}, indent=2))
+    print(
+        json.dumps(
+            {
+                "task": args.task,
+                "steps": args.steps,
+                "seeds": args.seeds,
+                "eval_episodes": args.episodes,
+                "wall_s": round(wall, 1),
+                "first_step_at_or_above_0.9": first,
+                "final_success": final,
+                "csv": str(csv_path),
+                "png": str(png_path),
+            },
+            indent=2,
+        )
+    )
 
 
 if __name__ == "__main__":

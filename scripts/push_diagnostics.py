@@ -48,8 +48,10 @@ def main() -> None:
         raise SystemExit(f"{config.task} has no Pre-Push -> Push supporting policy")
     main_run = run.main_policy_run(config)
     agents = {}
-    for stage, source, cfg in (("main", main_run, config.agent),
-                               ("support", run, config.support_agent)):
+    for stage, source, cfg in (
+        ("main", main_run, config.agent),
+        ("support", run, config.support_agent),
+    ):
         state, _ = source.load_latest_checkpoint(stage)
         agents[stage] = ASRAgent(cfg, seed=config.seed)
         agents[stage].load_state_dict(state["agent"])
@@ -67,26 +69,44 @@ def main() -> None:
             (ax, ay, _), _ = cell.object_poses()[0]
             stroke = np.array([push.pose.x_m - pre.pose.x_m, push.pose.y_m - pre.pose.y_m])
             length = float(np.linalg.norm(stroke))
-            rows.append({
-                "pre_outward_m": round(float(np.array([pre.pose.x_m - bx, pre.pose.y_m - by])
-                                             @ outward), 4),
-                "pre_contact": bool(pre.result.contact),
-                "push_length_m": round(length, 4),
-                "push_inward_cos": round(float(-(stroke @ outward) / max(length, 1e-9)), 3),
-                "block_moved_in_m": round(float(-(np.array([ax - bx, ay - by]) @ outward)), 4),
-                "main_value_after": round(agents["main"].value(observe(cell).scene, 0), 3),
-                "push_map_spread": round(push.decision.value
-                                         - float(np.median(push.decision.q1_map)), 4),
-                "push_end_from_centre_m": round(float(np.hypot(push.pose.x_m - ws.center_x_m,
-                                                               push.pose.y_m - ws.center_y_m)), 4),
-            })
+            rows.append(
+                {
+                    "pre_outward_m": round(
+                        float(np.array([pre.pose.x_m - bx, pre.pose.y_m - by]) @ outward), 4
+                    ),
+                    "pre_contact": bool(pre.result.contact),
+                    "push_length_m": round(length, 4),
+                    "push_inward_cos": round(float(-(stroke @ outward) / max(length, 1e-9)), 3),
+                    "block_moved_in_m": round(float(-(np.array([ax - bx, ay - by]) @ outward)), 4),
+                    "main_value_after": round(agents["main"].value(observe(cell).scene, 0), 3),
+                    "push_map_spread": round(
+                        push.decision.value - float(np.median(push.decision.q1_map)), 4
+                    ),
+                    "push_end_from_centre_m": round(
+                        float(
+                            np.hypot(push.pose.x_m - ws.center_x_m, push.pose.y_m - ws.center_y_m)
+                        ),
+                        4,
+                    ),
+                }
+            )
     finally:
         cell.close()
     means = {k: round(float(np.mean([r[k] for r in rows])), 4) for k in rows[0]}
-    means["main_value_after_above_sigma"] = float(np.mean(
-        [r["main_value_after"] >= config.selector_sigma(task.sigma) for r in rows]))
-    print(json.dumps({"run_dir": str(args.run_dir), "episodes": args.episodes, "mean": means,
-                      "per_episode": rows}, indent=2))
+    means["main_value_after_above_sigma"] = float(
+        np.mean([r["main_value_after"] >= config.selector_sigma(task.sigma) for r in rows])
+    )
+    print(
+        json.dumps(
+            {
+                "run_dir": str(args.run_dir),
+                "episodes": args.episodes,
+                "mean": means,
+                "per_episode": rows,
+            },
+            indent=2,
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ from robot.workspace import Workspace
 def push_state(ws: Workspace) -> np.ndarray:
     hm = np.zeros((ws.pixels, ws.pixels), np.float32)
     r, c = ws.world_to_pixel(ws.center_x_m + 0.13, ws.center_y_m)
-    hm[r - 5:r + 6, c - 16:c + 16] = 0.035  # the 10 x 3.5 cm block, 13 cm out
+    hm[r - 5 : r + 6, c - 16 : c + 16] = 0.035  # the 10 x 3.5 cm block, 13 cm out
     return draw_fingers(hm, ws, Pose(ws.center_x_m + 0.165, ws.center_y_m, 0.01), 0.0)
 
 
@@ -49,10 +49,17 @@ def measure(init: str, seed: int, hm: np.ndarray, pixel: tuple[int, int]) -> dic
         he_init(net)
     stds: dict[str, float] = {}
     unet = net.q1
-    layers = {"lift": unet.lift, **{f"stride{2 ** (i + 1)}": m for i, m in enumerate(unet.down)},
-              "mid": unet.mid}
-    hooks = [m.register_forward_hook(lambda _m, _i, out, name=name: stds.__setitem__(
-        name, float(out.detach().std()))) for name, m in layers.items()]
+    layers = {
+        "lift": unet.lift,
+        **{f"stride{2 ** (i + 1)}": m for i, m in enumerate(unet.down)},
+        "mid": unet.mid,
+    }
+    hooks = [
+        m.register_forward_hook(
+            lambda _m, _i, out, name=name: stds.__setitem__(name, float(out.detach().std()))
+        )
+        for name, m in layers.items()
+    ]
     x = torch.from_numpy(hm)[None].requires_grad_(True)
     q = net.q1_map(x, torch.ones(1))
     for h in hooks:
@@ -60,10 +67,13 @@ def measure(init: str, seed: int, hm: np.ndarray, pixel: tuple[int, int]) -> dic
     q[0, pixel[0], pixel[1]].backward()
     g = x.grad[0].abs().numpy()
     g /= g.sum()
-    rows, cols = np.mgrid[:hm.shape[0], :hm.shape[1]]
+    rows, cols = np.mgrid[: hm.shape[0], : hm.shape[1]]
     dist = np.hypot(rows - pixel[0], cols - pixel[1])
-    return {"feature_std": stds, "q_map_spatial_std": float(q[0].std()),
-            **{f"grad_beyond_{d}px": float(g[dist > d].sum()) for d in (20, 40, 55)}}
+    return {
+        "feature_std": stds,
+        "q_map_spatial_std": float(q[0].std()),
+        **{f"grad_beyond_{d}px": float(g[dist > d].sum()) for d in (20, 40, 55)},
+    }
 
 
 def main() -> None:
@@ -78,10 +88,16 @@ def main() -> None:
     for init in ("torch", "he"):
         runs = [measure(init, s, hm, pixel) for s in range(args.seeds)]
         out[init] = {
-            "feature_std": {k: round(float(np.median([r["feature_std"][k] for r in runs])), 5)
-                            for k in runs[0]["feature_std"]},
-            **{k: round(float(np.median([r[k] for r in runs])), 5)
-               for k in runs[0] if k != "feature_std"}}
+            "feature_std": {
+                k: round(float(np.median([r["feature_std"][k] for r in runs])), 5)
+                for k in runs[0]["feature_std"]
+            },
+            **{
+                k: round(float(np.median([r[k] for r in runs])), 5)
+                for k in runs[0]
+                if k != "feature_std"
+            },
+        }
     print(json.dumps(out, indent=1))
 
 

@@ -37,8 +37,9 @@ class OrthoDepthCamera(DepthCamera):
         # linear decode is off by up to 17 mm; this one is exact on known boxes).
         self._far = p[14] / (p[10] + 1.0)
         self._near = p[14] / (p[10] - 1.0)
-        if not (self._near < height_above_table_m - ws.height_m
-                and height_above_table_m < self._far):
+        if not (
+            self._near < height_above_table_m - ws.height_m and height_above_table_m < self._far
+        ):
             raise ValueError("depth camera planes do not cover the workspace box")
         res = ws.resolution_m
         # The tiny renderer samples pixel corners, not centres: offset the eye by half a
@@ -52,8 +53,14 @@ class OrthoDepthCamera(DepthCamera):
 
     def capture_points(self) -> np.ndarray:
         _, _, _, depth, _ = pb.getCameraImage(
-            self.pixels, self.pixels, self.view, self.proj, renderer=pb.ER_TINY_RENDERER,
-            flags=pb.ER_NO_SEGMENTATION_MASK, physicsClientId=self.client)
+            self.pixels,
+            self.pixels,
+            self.view,
+            self.proj,
+            renderer=pb.ER_TINY_RENDERER,
+            flags=pb.ER_NO_SEGMENTATION_MASK,
+            physicsClientId=self.client,
+        )
         d = np.asarray(depth, dtype=np.float64).reshape(self.pixels, self.pixels)
         dist = self._far * self._near / (self._far - (self._far - self._near) * d)
         z = self.eye_z - dist
@@ -64,8 +71,13 @@ class OrthoDepthCamera(DepthCamera):
 class SimSideCamera(SideCamera):
     """A small perspective RGB camera looking at the gripper's home pose from the side."""
 
-    def __init__(self, client: int, target_xyz: tuple[float, float, float],
-                 width_px: int = 96, height_px: int = 72):
+    def __init__(
+        self,
+        client: int,
+        target_xyz: tuple[float, float, float],
+        width_px: int = 96,
+        height_px: int = 72,
+    ):
         self.client = client
         self.size = (width_px, height_px)
         eye = (target_xyz[0], target_xyz[1] - 0.30, target_xyz[2] + 0.04)
@@ -74,8 +86,13 @@ class SimSideCamera(SideCamera):
 
     def capture(self) -> np.ndarray:
         w, h = self.size
-        _, _, rgba, _, _ = pb.getCameraImage(w, h, self.view, self.proj,
-                                             renderer=pb.ER_TINY_RENDERER,
-                                             flags=pb.ER_NO_SEGMENTATION_MASK,
-                                             physicsClientId=self.client)
+        _, _, rgba, _, _ = pb.getCameraImage(
+            w,
+            h,
+            self.view,
+            self.proj,
+            renderer=pb.ER_TINY_RENDERER,
+            flags=pb.ER_NO_SEGMENTATION_MASK,
+            physicsClientId=self.client,
+        )
         return np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)[:, :, :3].copy()

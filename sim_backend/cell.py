@@ -39,7 +39,7 @@ class SimConfig:
 
 
 class SimGripper(Gripper):
-    def __init__(self, cell: "SimCell") -> None:
+    def __init__(self, cell: SimCell) -> None:
         self._cell = cell
 
     def width_m(self) -> float:
@@ -52,7 +52,7 @@ class SimGripper(Gripper):
 
 
 class SimArm(Arm):
-    def __init__(self, cell: "SimCell", limited_reach: bool) -> None:
+    def __init__(self, cell: SimCell, limited_reach: bool) -> None:
         super().__init__(cell.workspace)
         self.cell = cell
         self.limited_reach = limited_reach
@@ -60,16 +60,18 @@ class SimArm(Arm):
     def _refusal(self, primitive: Primitive, pose: Pose) -> PrimitiveResult | None:
         region = self.cell.config.region
         if self.limited_reach and not region.in_inner(self.workspace, pose.x_m, pose.y_m):
-            return PrimitiveResult(primitive, completed=False,
-                                   fault="target outside the main arm's reach")
+            return PrimitiveResult(
+                primitive, completed=False, fault="target outside the main arm's reach"
+            )
         return None
 
     def _descend(self, pose: Pose) -> bool:
         """From above the pose straight down; True when it stopped on something."""
         jaws = self.cell.jaws
         if self.cell.holding:
-            jaws.move_linear((pose.x_m, pose.y_m, APPROACH_Z_M), TRANSPORT_MPS,
-                             yaw_rad=pose.yaw_rad)
+            jaws.move_linear(
+                (pose.x_m, pose.y_m, APPROACH_Z_M), TRANSPORT_MPS, yaw_rad=pose.yaw_rad
+            )
         else:
             jaws.teleport((pose.x_m, pose.y_m, APPROACH_Z_M), pose.yaw_rad)
         jaws.move_linear((pose.x_m, pose.y_m, pose.z_m), DESCEND_MPS)
@@ -137,19 +139,24 @@ class SimCell(Cell):
 
     def __init__(self, workspace: Workspace, config: SimConfig = SimConfig()) -> None:
         if config.scene not in scenes.SCENES:
-            raise RobotError(f"unknown sim scene {config.scene!r}; "
-                             f"choose one of: {', '.join(scenes.SCENES)}")
+            raise RobotError(
+                f"unknown sim scene {config.scene!r}; choose one of: {', '.join(scenes.SCENES)}"
+            )
         if config.objects not in ("train", "test"):
             raise RobotError(f"unknown object set {config.objects!r}; choose one of: train, test")
         if config.placement not in PLACEMENTS:
-            raise RobotError(f"unknown placement {config.placement!r}; "
-                             f"choose one of: {', '.join(PLACEMENTS)}")
+            raise RobotError(
+                f"unknown placement {config.placement!r}; choose one of: {', '.join(PLACEMENTS)}"
+            )
         self.workspace = workspace
         self.config = config
         self.rng = np.random.default_rng(config.seed)
         self.client = pb.connect(pb.DIRECT)
-        self.home_xyz = (workspace.center_x_m - 0.32, workspace.center_y_m,
-                         workspace.table_z_m + 0.30)
+        self.home_xyz = (
+            workspace.center_x_m - 0.32,
+            workspace.center_y_m,
+            workspace.table_z_m + 0.30,
+        )
         self.gripper = SimGripper(self)
         self.main_arm = SimArm(self, limited_reach=config.main_reach_limited)
         self.support_arm = SimArm(self, limited_reach=False)
@@ -165,8 +172,9 @@ class SimCell(Cell):
             scene += "-test"
         pb.setGravity(0, 0, -9.81, physicsClientId=c)
         pb.setTimeStep(1.0 / SIM_HZ, physicsClientId=c)
-        pb.setPhysicsEngineParameter(numSolverIterations=scenes.SOLVER_ITERATIONS.get(scene, 50),
-                                     physicsClientId=c)
+        pb.setPhysicsEngineParameter(
+            numSolverIterations=scenes.SOLVER_ITERATIONS.get(scene, 50), physicsClientId=c
+        )
         scenes.build_static(c, self.workspace)
         self.jaws = JawGripper(c, self.home_xyz)
         self.grasping = False  # a grasp (close) command is what the jaws last did
@@ -174,17 +182,23 @@ class SimCell(Cell):
             arm.pre_primitive = None
         self.depth_camera = OrthoDepthCamera(c, self.workspace)
         self.side_camera = SimSideCamera(c, self.home_xyz)
-        self.objects = scenes.SCENES[scene](c, self.workspace, self.rng, self.config.region,
-                                            placement)
+        self.objects = scenes.SCENES[scene](
+            c, self.workspace, self.rng, self.config.region, placement
+        )
         self._settle()
 
     def _settle(self, max_steps: int = 480) -> None:
         """Step until every object rests (or two simulated seconds have passed)."""
         for i in range(max_steps):
             pb.stepSimulation(physicsClientId=self.client)
-            if i >= 10 and i % 10 == 0 and all(
+            if (
+                i >= 10
+                and i % 10 == 0
+                and all(
                     np.linalg.norm(pb.getBaseVelocity(b, physicsClientId=self.client)[0]) < 2e-3
-                    for b in self.objects):
+                    for b in self.objects
+                )
+            ):
                 break
 
     @property
@@ -218,8 +232,11 @@ class SimCell(Cell):
         body = self.objects[index]
         aabb = pb.getAABB(body, physicsClientId=self.client)
         z = self.workspace.table_z_m + (aabb[1][2] - aabb[0][2]) / 2 + 1e-4
-        pb.resetBasePositionAndOrientation(body, (pose.x_m, pose.y_m, z),
-                                           pb.getQuaternionFromEuler((0, 0, pose.yaw_rad)),
-                                           physicsClientId=self.client)
+        pb.resetBasePositionAndOrientation(
+            body,
+            (pose.x_m, pose.y_m, z),
+            pb.getQuaternionFromEuler((0, 0, pose.yaw_rad)),
+            physicsClientId=self.client,
+        )
         for _ in range(10):
             pb.stepSimulation(physicsClientId=self.client)

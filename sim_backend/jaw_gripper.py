@@ -25,16 +25,35 @@ class JawGripper:
         orn = pb.getQuaternionFromEuler((0.0, 0.0, yaw_rad))
         self.body = pb.loadURDF(str(urdf), palm, orn, physicsClientId=client)
         for link in (-1, 0, 1):
-            pb.changeDynamics(self.body, link, lateralFriction=1.2, spinningFriction=0.002,
-                              physicsClientId=client)
+            pb.changeDynamics(
+                self.body, link, lateralFriction=1.2, spinningFriction=0.002, physicsClientId=client
+            )
         # Couple the fingers: the joint axes point away from each other, so equal positions
         # are a symmetric opening; the gear constraint keeps them equal.
-        gear = pb.createConstraint(self.body, 0, self.body, 1, pb.JOINT_GEAR, (0, 1, 0),
-                                   (0, 0, 0), (0, 0, 0), physicsClientId=client)
+        gear = pb.createConstraint(
+            self.body,
+            0,
+            self.body,
+            1,
+            pb.JOINT_GEAR,
+            (0, 1, 0),
+            (0, 0, 0),
+            (0, 0, 0),
+            physicsClientId=client,
+        )
         pb.changeConstraint(gear, gearRatio=-1, erp=0.2, maxForce=200, physicsClientId=client)
-        self.anchor = pb.createConstraint(self.body, -1, -1, -1, pb.JOINT_FIXED, (0, 0, 0),
-                                          (0, 0, 0), palm, childFrameOrientation=orn,
-                                          physicsClientId=client)
+        self.anchor = pb.createConstraint(
+            self.body,
+            -1,
+            -1,
+            -1,
+            pb.JOINT_FIXED,
+            (0, 0, 0),
+            (0, 0, 0),
+            palm,
+            childFrameOrientation=orn,
+            physicsClientId=client,
+        )
         self.max_force_n = 120.0
         self._target_palm = palm
         self._target_yaw = yaw_rad
@@ -62,8 +81,13 @@ class JawGripper:
         pb.resetBaseVelocity(self.body, (0, 0, 0), (0, 0, 0), physicsClientId=self.client)
         self._hold(palm, yaw_rad)
 
-    def move_linear(self, tcp_xyz: tuple[float, float, float], speed_mps: float,
-                    settle_steps: int = 6, yaw_rad: float | None = None) -> None:
+    def move_linear(
+        self,
+        tcp_xyz: tuple[float, float, float],
+        speed_mps: float,
+        settle_steps: int = 6,
+        yaw_rad: float | None = None,
+    ) -> None:
         """Move the TCP target along a straight line (turning to `yaw_rad` on the way, else
         at constant yaw), stepping physics."""
         start, yaw0 = self._target_palm, self._target_yaw
@@ -104,13 +128,31 @@ class JawGripper:
         self._target_palm = palm
         self._target_yaw = yaw_rad
         orn = pb.getQuaternionFromEuler((0.0, 0.0, yaw_rad))
-        pb.changeConstraint(self.anchor, palm, jointChildFrameOrientation=orn,
-                            maxForce=self.max_force_n, physicsClientId=self.client)
+        pb.changeConstraint(
+            self.anchor,
+            palm,
+            jointChildFrameOrientation=orn,
+            maxForce=self.max_force_n,
+            physicsClientId=self.client,
+        )
 
     def _drive_fingers(self) -> None:
         # Only one finger is driven: the gear constraint carries the other, so the grasp
         # centres itself on the object instead of fighting two position servos.
-        pb.setJointMotorControl2(self.body, 0, pb.POSITION_CONTROL, self._finger_target,
-                                 force=40.0, maxVelocity=0.25, physicsClientId=self.client)
-        pb.setJointMotorControl2(self.body, 1, pb.VELOCITY_CONTROL, targetVelocity=0.0,
-                                 force=0.0, physicsClientId=self.client)
+        pb.setJointMotorControl2(
+            self.body,
+            0,
+            pb.POSITION_CONTROL,
+            self._finger_target,
+            force=40.0,
+            maxVelocity=0.25,
+            physicsClientId=self.client,
+        )
+        pb.setJointMotorControl2(
+            self.body,
+            1,
+            pb.VELOCITY_CONTROL,
+            targetVelocity=0.0,
+            force=0.0,
+            physicsClientId=self.client,
+        )

@@ -29,43 +29,72 @@ class PlanarPose:
 def build_static(client: int, workspace: Workspace) -> None:
     """Table and bin walls (the walls stand just outside the heightmap box)."""
     ws = workspace
-    table = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=(0.6, 0.6, 0.01),
-                                    physicsClientId=client)
-    table_vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=(0.6, 0.6, 0.01),
-                                     rgbaColor=(0.75, 0.75, 0.72, 1), physicsClientId=client)
-    body = pb.createMultiBody(0, table, table_vis,
-                              (ws.center_x_m, ws.center_y_m, ws.table_z_m - 0.01),
-                              physicsClientId=client)
+    table = pb.createCollisionShape(
+        pb.GEOM_BOX, halfExtents=(0.6, 0.6, 0.01), physicsClientId=client
+    )
+    table_vis = pb.createVisualShape(
+        pb.GEOM_BOX,
+        halfExtents=(0.6, 0.6, 0.01),
+        rgbaColor=(0.75, 0.75, 0.72, 1),
+        physicsClientId=client,
+    )
+    body = pb.createMultiBody(
+        0,
+        table,
+        table_vis,
+        (ws.center_x_m, ws.center_y_m, ws.table_z_m - 0.01),
+        physicsClientId=client,
+    )
     pb.changeDynamics(body, -1, lateralFriction=0.6, physicsClientId=client)
     half, t = ws.size_m / 2, 0.01
-    for sx, sy, hx, hy in ((1, 0, t, half + 2 * t), (-1, 0, t, half + 2 * t),
-                           (0, 1, half, t), (0, -1, half, t)):
+    for sx, sy, hx, hy in (
+        (1, 0, t, half + 2 * t),
+        (-1, 0, t, half + 2 * t),
+        (0, 1, half, t),
+        (0, -1, half, t),
+    ):
         he = (hx, hy, WALL_HEIGHT_M / 2)
         shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=he, physicsClientId=client)
-        vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=he, rgbaColor=(0.4, 0.45, 0.5, 1),
-                                   physicsClientId=client)
-        pos = (ws.center_x_m + sx * (half + t), ws.center_y_m + sy * (half + t),
-               ws.table_z_m + WALL_HEIGHT_M / 2)
+        vis = pb.createVisualShape(
+            pb.GEOM_BOX, halfExtents=he, rgbaColor=(0.4, 0.45, 0.5, 1), physicsClientId=client
+        )
+        pos = (
+            ws.center_x_m + sx * (half + t),
+            ws.center_y_m + sy * (half + t),
+            ws.table_z_m + WALL_HEIGHT_M / 2,
+        )
         pb.createMultiBody(0, shape, vis, pos, physicsClientId=client)
 
 
-def spawn_block(client: int, workspace: Workspace, pose: PlanarPose,
-                rgba: tuple[float, float, float, float] = (0.9, 0.65, 0.2, 1.0)) -> int:
+def spawn_block(
+    client: int,
+    workspace: Workspace,
+    pose: PlanarPose,
+    rgba: tuple[float, float, float, float] = (0.9, 0.65, 0.2, 1.0),
+) -> int:
     he = tuple(s / 2 for s in BLOCK_SIZE_M)
     shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=he, physicsClientId=client)
-    vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=he, rgbaColor=rgba,
-                               physicsClientId=client)
+    vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=he, rgbaColor=rgba, physicsClientId=client)
     orn = pb.getQuaternionFromEuler((0, 0, pose.yaw_rad))
-    body = pb.createMultiBody(BLOCK_MASS_KG, shape, vis,
-                              (pose.x_m, pose.y_m, workspace.table_z_m + he[2] + 1e-4), orn,
-                              physicsClientId=client)
-    pb.changeDynamics(body, -1, lateralFriction=0.8, spinningFriction=0.001,
-                      physicsClientId=client)
+    body = pb.createMultiBody(
+        BLOCK_MASS_KG,
+        shape,
+        vis,
+        (pose.x_m, pose.y_m, workspace.table_z_m + he[2] + 1e-4),
+        orn,
+        physicsClientId=client,
+    )
+    pb.changeDynamics(body, -1, lateralFriction=0.8, spinningFriction=0.001, physicsClientId=client)
     return body
 
 
-def single_block(client: int, workspace: Workspace, rng: np.random.Generator,
-                 region: PlacementRegion, placement: Placement) -> list[int]:
+def single_block(
+    client: int,
+    workspace: Workspace,
+    rng: np.random.Generator,
+    region: PlacementRegion,
+    placement: Placement,
+) -> list[int]:
     return [spawn_block(client, workspace, PlanarPose(*region.sample(rng, workspace, placement)))]
 
 
@@ -76,8 +105,14 @@ SCENES = {"single-block": single_block}
 TARGET_RGBA = (0.85, 0.08, 0.06, 1.0)
 # Distractor colours: none of them red, so the side camera's colour filter can only be
 # fooled by the target (the paper's real set has one green target among other colours).
-DISTRACTOR_RGBA = ((0.15, 0.35, 0.85, 1), (0.2, 0.65, 0.3, 1), (0.85, 0.75, 0.2, 1),
-                   (0.55, 0.55, 0.6, 1), (0.45, 0.3, 0.7, 1), (0.2, 0.7, 0.75, 1))
+DISTRACTOR_RGBA = (
+    (0.15, 0.35, 0.85, 1),
+    (0.2, 0.65, 0.3, 1),
+    (0.85, 0.75, 0.2, 1),
+    (0.55, 0.55, 0.6, 1),
+    (0.45, 0.3, 0.7, 1),
+    (0.2, 0.7, 0.75, 1),
+)
 # Fixed object sets from pybullet_data/random_urdfs, as the paper's Fig. 9 splits its own.
 TRAIN_OBJECTS = (0, 3, 4, 8, 9, 12, 14, 16, 21, 23, 24, 29)
 TEST_OBJECTS = (1, 5, 7, 10, 13, 15, 17, 18, 19, 20, 26, 28)
@@ -111,38 +146,59 @@ def _farthest_points(points: np.ndarray, k: int) -> np.ndarray:
 _SHAPES: dict[tuple[int, int], tuple[int, int, float]] = {}
 
 
-def spawn_distractor(client: int, index: int, xy: tuple[float, float], yaw: float,
-                     rgba: tuple[float, ...], drop_z_m: float) -> int:
+def spawn_distractor(
+    client: int,
+    index: int,
+    xy: tuple[float, float],
+    yaw: float,
+    rgba: tuple[float, ...],
+    drop_z_m: float,
+) -> int:
     key = (client, index)
     if key not in _SHAPES:
         obj, v = _mesh_vertices(index)
         scale = 0.015 * DISTRACTOR_SCALE  # the URDFs' own mesh scale, then ours
         v = (v - (v.max(0) + v.min(0)) / 2) * scale
         hull = _farthest_points(v, HULL_VERTICES)
-        col = pb.createCollisionShape(pb.GEOM_MESH, vertices=hull.tolist(),
-                                      physicsClientId=client)
-        vis = pb.createVisualShape(pb.GEOM_MESH, fileName=obj, meshScale=[scale] * 3,
-                                   visualFramePosition=(-(v.max(0) + v.min(0)) / 2).tolist(),
-                                   physicsClientId=client)
+        col = pb.createCollisionShape(pb.GEOM_MESH, vertices=hull.tolist(), physicsClientId=client)
+        vis = pb.createVisualShape(
+            pb.GEOM_MESH,
+            fileName=obj,
+            meshScale=[scale] * 3,
+            visualFramePosition=(-(v.max(0) + v.min(0)) / 2).tolist(),
+            physicsClientId=client,
+        )
         _SHAPES[key] = (col, vis, float(v[:, 2].max() - v[:, 2].min()))
     col, vis, height = _SHAPES[key]
-    body = pb.createMultiBody(0.05, col, vis, (xy[0], xy[1], drop_z_m + height / 2),
-                              pb.getQuaternionFromEuler((0, 0, yaw)), physicsClientId=client)
+    body = pb.createMultiBody(
+        0.05,
+        col,
+        vis,
+        (xy[0], xy[1], drop_z_m + height / 2),
+        pb.getQuaternionFromEuler((0, 0, yaw)),
+        physicsClientId=client,
+    )
     pb.changeVisualShape(body, -1, rgbaColor=rgba, physicsClientId=client)
     pb.changeDynamics(body, -1, lateralFriction=0.7, physicsClientId=client)
     return body
 
 
-def target_clutter(client: int, workspace: Workspace, rng: np.random.Generator,
-                   region: PlacementRegion, placement: Placement,
-                   objects: tuple[int, ...] = TRAIN_OBJECTS) -> list[int]:
+def target_clutter(
+    client: int,
+    workspace: Workspace,
+    rng: np.random.Generator,
+    region: PlacementRegion,
+    placement: Placement,
+    objects: tuple[int, ...] = TRAIN_OBJECTS,
+) -> list[int]:
     """The target first (index 0), then distractors: around and on it half of the time
     ("buried"; placement 'unreachable' forces it, 'reachable' forbids it), else apart."""
     buried = rng.random() < 0.5 if placement == "any" else placement == "unreachable"
     cx, cy = workspace.center_x_m, workspace.center_y_m
     tx, ty = (float(v) for v in rng.uniform(-0.08, 0.08, size=2) + (cx, cy))
-    target = spawn_block(client, workspace, PlanarPose(tx, ty, float(rng.uniform(0, np.pi))),
-                         TARGET_RGBA)
+    target = spawn_block(
+        client, workspace, PlanarPose(tx, ty, float(rng.uniform(0, np.pi))), TARGET_RGBA
+    )
     bodies = [target]
     for i in range(N_DISTRACTORS):
         index = objects[int(rng.integers(len(objects)))]

@@ -15,8 +15,11 @@ from app.runs import RunError
 
 def check(
     cell: Path = typer.Option(..., help="the real cell's file (cell.toml)"),
-    motion: bool = typer.Option(False, "--motion", help="then move the empty arm to the box's "
-                                "four corners, slowly, and home"),
+    motion: bool = typer.Option(
+        False,
+        "--motion",
+        help="then move the empty arm to the box's four corners, slowly, and home",
+    ),
     speed_scale: float = typer.Option(0.3, help="--motion: fraction of the cell file's speeds"),
     yes: bool = typer.Option(False, "--yes", help="--motion: do not ask before moving"),
 ) -> None:
@@ -30,8 +33,9 @@ def check(
     table = Table("device", "answered", "detail", "s")
     colours = {"yes": "green", "no": "red", "missing": "yellow"}
     for r in results:
-        table.add_row(r.device, f"[{colours[r.state]}]{r.state}[/]", escape(r.detail),
-                      f"{r.seconds:.1f}")
+        table.add_row(
+            r.device, f"[{colours[r.state]}]{r.state}[/]", escape(r.detail), f"{r.seconds:.1f}"
+        )
     out.print(table)
     if not all(r.ok for r in results):
         raise typer.Exit(1)
@@ -45,10 +49,12 @@ def check_motion(cell_file, speed_scale: float, yes: bool) -> None:
     from robot.ur5e.tools import connect_arm, visit_corners
 
     above = cell_file.arm.approach_m
-    if not yes and not typer.confirm(f"The arm will move to the box's four corners, "
-                                     f"{above * 100:.0f} cm above the table, at "
-                                     f"{speed_scale:.0%} speed. Is the box empty and the "
-                                     "emergency stop at hand?"):
+    if not yes and not typer.confirm(
+        f"The arm will move to the box's four corners, "
+        f"{above * 100:.0f} cm above the table, at "
+        f"{speed_scale:.0%} speed. Is the box empty and the "
+        "emergency stop at hand?"
+    ):
         raise RunError("check --motion: not confirmed; nothing moved")
     arm, rtde = connect_arm(cell_file, ur_cell.CONNECT_RTDE, speed_scale)
     try:
@@ -57,23 +63,35 @@ def check_motion(cell_file, speed_scale: float, yes: bool) -> None:
         disconnect_rtde(rtde)
     table = Table("corner", "commanded (m)", "reached (m)", "error (mm)")
     for v in visits:
-        table.add_row(v.corner, "(%.3f, %.3f, %.3f)" % v.commanded_m,
-                      "(%.3f, %.3f, %.3f)" % v.reached_m, f"{v.error_mm:.1f}")
+        table.add_row(
+            v.corner,
+            "({:.3f}, {:.3f}, {:.3f})".format(*v.commanded_m),
+            "({:.3f}, {:.3f}, {:.3f})".format(*v.reached_m),
+            f"{v.error_mm:.1f}",
+        )
     out.print(table)
-    out.print("the arm is home; if the corners were not where the box is, fix [workspace] in "
-              "the cell file", highlight=False)
+    out.print(
+        "the arm is home; if the corners were not where the box is, fix [workspace] in "
+        "the cell file",
+        highlight=False,
+    )
 
 
-calibrate = typer.Typer(help="Calibrate the real cell: hand-eye, target colour.",
-                        rich_markup_mode=None,
-                        no_args_is_help=True)
+calibrate = typer.Typer(
+    help="Calibrate the real cell: hand-eye, target colour.",
+    rich_markup_mode=None,
+    no_args_is_help=True,
+)
 
 
 @calibrate.command("hand-eye")
 def calibrate_hand_eye_cmd(
     cell: Path = typer.Option(..., help="the real cell's file (cell.toml)"),
-    poses: Path = typer.Option(..., help="TOML with `poses = [[x, y, z, rx, ry, rz], ...]`: "
-                               "UR poses (m, rotation vector) with the board in view"),
+    poses: Path = typer.Option(
+        ...,
+        help="TOML with `poses = [[x, y, z, rx, ry, rz], ...]`: "
+        "UR poses (m, rotation vector) with the board in view",
+    ),
     speed_scale: float = typer.Option(0.5, help="fraction of the cell file's speeds"),
 ) -> None:
     """Eye-to-hand calibration with Zivid's API over robot poses; prints the residuals and
@@ -91,8 +109,7 @@ def calibrate_hand_eye_cmd(
         raise RunError(f"{poses}: needs `poses = [[x, y, z, rx, ry, rz], ...]` ({exc})") from None
     arm, rtde = connect_arm(cell_file, ur_cell.CONNECT_RTDE, speed_scale)
     try:
-        result = calibrate_hand_eye(cell_file, arm.move_ur, rtde.receive.getActualTCPPose,
-                                    ur_poses)
+        result = calibrate_hand_eye(cell_file, arm.move_ur, rtde.receive.getActualTCPPose, ur_poses)
         arm.home()
     finally:
         disconnect_rtde(rtde)
@@ -101,9 +118,15 @@ def calibrate_hand_eye_cmd(
         table.add_row(str(i), f"{rot:.3f}", f"{trans:.2f}")
     out.print(table)
     target, edited = write_hand_eye(cell_file, result)
-    out.print(f"wrote {target}" + (f"; added hand_eye = \"{target.name}\" to {cell}"
-                                   if edited else "") + "; next: symrl-robot check --cell "
-              f"{cell} (the hand-eye row now reads yes)", highlight=False, soft_wrap=True, markup=False)
+    out.print(
+        f"wrote {target}"
+        + (f'; added hand_eye = "{target.name}" to {cell}' if edited else "")
+        + "; next: symrl-robot check --cell "
+        f"{cell} (the hand-eye row now reads yes)",
+        highlight=False,
+        soft_wrap=True,
+        markup=False,
+    )
 
 
 @calibrate.command("colour")
@@ -121,7 +144,12 @@ def calibrate_colour_cmd(
     finally:
         cam.close()
     names = ("red", "green", "blue")
-    out.print(f"median colour {sample.median_rgb} (RGB): {names[sample.channel]}; put this in "
-              f"{cell}:", highlight=False, markup=False)
-    print(f"[colour]\nchannel = {sample.channel}\nmin_value = {sample.min_value}\n"
-          f"dominance = {sample.dominance}\nmin_fraction = 0.01")
+    out.print(
+        f"median colour {sample.median_rgb} (RGB): {names[sample.channel]}; put this in {cell}:",
+        highlight=False,
+        markup=False,
+    )
+    print(
+        f"[colour]\nchannel = {sample.channel}\nmin_value = {sample.min_value}\n"
+        f"dominance = {sample.dominance}\nmin_fraction = 0.01"
+    )

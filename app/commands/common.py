@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Optional
 
 from rich.console import Console
 from rich.markup import escape
@@ -40,14 +39,16 @@ def warn(text: str) -> None:
     out.print(f"[yellow]warning:[/] {escape(text)}", highlight=False)
 
 
-def check_sigma(sigma: Optional[float]) -> None:
+def check_sigma(sigma: float | None) -> None:
     if sigma is not None and not valid_sigma(sigma):
-        raise RunError(f"--{sigma_error(sigma)} "
-                       "(`symrl-robot calibrate-sigma RUN_DIR` proposes one)")
+        raise RunError(
+            f"--{sigma_error(sigma)} (`symrl-robot calibrate-sigma RUN_DIR` proposes one)"
+        )
 
 
-def cell_options(config: RunConfig, backend: Optional[str], cell: Optional[Path],
-                  production: bool = False) -> tuple[str, dict]:
+def cell_options(
+    config: RunConfig, backend: str | None, cell: Path | None, production: bool = False
+) -> tuple[str, dict]:
     """The backend a trained policy runs on now (default: the one it was trained on) and
     its options: a real cell's file may be given anew (a policy trained in the sim)."""
     name = backend or config.backend
@@ -56,7 +57,6 @@ def cell_options(config: RunConfig, backend: Optional[str], cell: Optional[Path]
         if cell is None:
             return name, dict(config.backend_options)
     return name, backend_options(name, None if cell is None else Path(cell), production)
-
 
 
 def load_agent(run: RunDir, stage: str, config: AgentConfig, seed: int):
@@ -76,10 +76,11 @@ def load_agent(run: RunDir, stage: str, config: AgentConfig, seed: int):
             warn(w)
         agent.load_state_dict(state["agent"])
     except (KeyError, RuntimeError, ValueError) as exc:
-        raise RunError(f"the {stage} checkpoint in {run.path} does not fit this task's "
-                       f"network ({type(exc).__name__})") from None
+        raise RunError(
+            f"the {stage} checkpoint in {run.path} does not fit this task's "
+            f"network ({type(exc).__name__})"
+        ) from None
     return agent, state["step"]
-
 
 
 def write_json(run_path: Path, stem: str, summary: dict) -> Path:
@@ -94,27 +95,40 @@ def write_json(run_path: Path, stem: str, summary: dict) -> Path:
 class TerminalView:
     """Progress bars and session messages in the terminal: one more bus subscriber."""
 
-    def __init__(self, totals: dict[str, int | None], task: str,
-                 start: dict[str, tuple[int, float]] | None = None) -> None:
+    def __init__(
+        self,
+        totals: dict[str, int | None],
+        task: str,
+        start: dict[str, tuple[int, float]] | None = None,
+    ) -> None:
         """`start`: a resumed stage's (step, epsilon), where its bar begins."""
         narrow = out.width < 110  # an 80-column terminal: shorter names, no elapsed time
-        columns = [TextColumn("[bold]{task.description}"), BarColumn(bar_width=10 if narrow
-                                                                     else 30),
-                   TextColumn("{task.completed}/{task.fields[shown_total]} {task.fields[unit]}"),
-                   TextColumn("success {task.fields[success]:.2f}"),
-                   TextColumn("eps {task.fields[eps]:.2f}"),
-                   TextColumn("V {task.fields[value]:.2f}"), TimeRemainingColumn()]
+        columns = [
+            TextColumn("[bold]{task.description}"),
+            BarColumn(bar_width=10 if narrow else 30),
+            TextColumn("{task.completed}/{task.fields[shown_total]} {task.fields[unit]}"),
+            TextColumn("success {task.fields[success]:.2f}"),
+            TextColumn("eps {task.fields[eps]:.2f}"),
+            TextColumn("V {task.fields[value]:.2f}"),
+            TimeRemainingColumn(),
+        ]
         if not narrow:
             columns.insert(-1, TimeElapsedColumn())
         self.progress = Progress(*columns, console=out, transient=False)
         start = start or {}
-        self.bars = {stage: self.progress.add_task(
-            stage if narrow else f"{task} {stage}", total=total,
-            completed=start.get(stage, (0, 1.0))[0], success=0.0,
-            eps=start.get(stage, (0, 1.0))[1], value=0.0,
-            shown_total="-" if total is None else total,
-            unit="steps" if stage in ("main", "support") else "episodes")
-            for stage, total in totals.items()}
+        self.bars = {
+            stage: self.progress.add_task(
+                stage if narrow else f"{task} {stage}",
+                total=total,
+                completed=start.get(stage, (0, 1.0))[0],
+                success=0.0,
+                eps=start.get(stage, (0, 1.0))[1],
+                value=0.0,
+                shown_total="-" if total is None else total,
+                unit="steps" if stage in ("main", "support") else "episodes",
+            )
+            for stage, total in totals.items()
+        }
         self.progress.start()
 
     def __call__(self, event) -> None:
@@ -122,49 +136,74 @@ class TerminalView:
 
         if isinstance(event, StepEvent):
             by_episode = event.stage not in ("main", "support")  # eval, run: episodes
-            self.progress.update(self.bars[event.stage],
-                                 completed=event.episode if by_episode else event.step,
-                                 success=event.rolling_success, eps=event.epsilon,
-                                 value=event.main_value)
+            self.progress.update(
+                self.bars[event.stage],
+                completed=event.episode if by_episode else event.step,
+                success=event.rolling_success,
+                eps=event.epsilon,
+                value=event.main_value,
+            )
         elif event.kind in ("prompt", "fault", "operator", "info") or event.state is not None:
             style = {"fault": "red", "prompt": "yellow", "info": "yellow"}.get(event.kind, "dim")
             state = f"[{event.state.value}] " if event.state is not None else ""
-            self.progress.console.print(f"[{style}]{escape(state + event.text)}[/]",
-                                        highlight=False)
+            self.progress.console.print(
+                f"[{style}]{escape(state + event.text)}[/]", highlight=False
+            )
 
     def close(self) -> None:
         self.progress.stop()
 
 
-def open_console(send, task: str, sigma: float, host: str, port: int, token: Optional[str],
-             speed_scale: float):
+def open_console(
+    send, task: str, sigma: float, host: str, port: int, token: str | None, speed_scale: float
+):
     from console.server import Console
 
-    return Console(send, task, sigma, host=host, port=port, speed_scale=speed_scale,
-                   token=token, log=lambda m: out.print(f"[yellow]{escape(m)}[/]"))
+    return Console(
+        send,
+        task,
+        sigma,
+        host=host,
+        port=port,
+        speed_scale=speed_scale,
+        token=token,
+        log=lambda m: out.print(f"[yellow]{escape(m)}[/]"),
+    )
 
 
 def announce(view, asked_port: int, extra: str = "") -> None:
-    out.print(f"console: {view.url}" + ("" if view.port == asked_port else
-                                        f" (port {asked_port} was busy)") + extra,
-              highlight=False, soft_wrap=True, markup=False)
+    out.print(
+        f"console: {view.url}"
+        + ("" if view.port == asked_port else f" (port {asked_port} was busy)")
+        + extra,
+        highlight=False,
+        soft_wrap=True,
+        markup=False,
+    )
     if view.public:
-        out.print("[yellow]the console is reachable from the network: anyone with this URL "
-                  "(its token included) can drive the cell[/]")
+        out.print(
+            "[yellow]the console is reachable from the network: anyone with this URL "
+            "(its token included) can drive the cell[/]"
+        )
 
 
 def stay_up(url: str) -> None:
     """The console stays up with the session's summary until Ctrl-C."""
     import threading
 
-    out.print(f"the console stays up at {url} with the summary; Ctrl-C to exit",
-              highlight=False, soft_wrap=True, markup=False)
+    out.print(
+        f"the console stays up at {url} with the summary; Ctrl-C to exit",
+        highlight=False,
+        soft_wrap=True,
+        markup=False,
+    )
     try:
         threading.Event().wait()
     except KeyboardInterrupt:
         pass
 
-def resolve_operator(operator: Optional[str], backend: str, console: bool) -> str:
+
+def resolve_operator(operator: str | None, backend: str, console: bool) -> str:
     """Who answers the session's prompts: the one asked for, else the backend's own."""
     if operator not in (None, "auto", "console"):
         raise RunError(f"unknown operator {operator!r}; choose auto or console")
@@ -172,8 +211,10 @@ def resolve_operator(operator: Optional[str], backend: str, console: bool) -> st
         raise RunError("--operator console needs the console (drop --no-console)")
     operator = operator or get_backend(backend).operator
     if operator == "console" and not console:
-        raise RunError(f"--backend {backend} needs the console to answer reset prompts (drop "
-                       "--no-console, or pass --operator auto)")
+        raise RunError(
+            f"--backend {backend} needs the console to answer reset prompts (drop "
+            "--no-console, or pass --operator auto)"
+        )
     return operator
 
 
@@ -190,10 +231,18 @@ class Wiring:
         self._closers: list = []
         self._send = None  # the session's, once there is one
 
-    def open_console(self, task: str, sigma: float, host: str, port: int,
-                     token: Optional[str], speed_scale: float):
-        self.view = open_console(lambda command: self._send(command) if self._send else None,
-                                 task, sigma, host, port, token, speed_scale)
+    def open_console(
+        self, task: str, sigma: float, host: str, port: int, token: str | None, speed_scale: float
+    ):
+        self.view = open_console(
+            lambda command: self._send(command) if self._send else None,
+            task,
+            sigma,
+            host,
+            port,
+            token,
+            speed_scale,
+        )
         self._asked_port = port
         self._closers.append(self.view.close)
         return self.view
@@ -206,8 +255,12 @@ class Wiring:
         self._closers.append(recorder.close)
         say(f"recording: {recorder.path}")
 
-    def show_in_terminal(self, totals: dict[str, Optional[int]], task: str,
-                         start: dict[str, tuple[int, float]] | None = None) -> None:
+    def show_in_terminal(
+        self,
+        totals: dict[str, int | None],
+        task: str,
+        start: dict[str, tuple[int, float]] | None = None,
+    ) -> None:
         terminal = TerminalView(totals, task, start)
         self.bus.subscribe(terminal, "terminal", maxsize=256)
         self._closers.insert(0, terminal.close)

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 import typer
@@ -14,18 +13,39 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
 from app.backends import BACKENDS, get_backend, make_cell
-from app.commands.common import (Wiring, cell_options, check_sigma, load_agent,
-                                 one_torch_thread, out, resolve_operator, say, write_json)
+from app.commands.common import (
+    Wiring,
+    cell_options,
+    check_sigma,
+    load_agent,
+    one_torch_thread,
+    out,
+    resolve_operator,
+    say,
+    write_json,
+)
 from app.runs import RunDir, RunError
 from app.tasks import TASKS, get_task
 from robot.placement import PLACEMENTS
 from robot.workspace import Workspace
 
 
-def run_session(cell, stages: list, task: str, sigma: float, console: bool,
-                operator: Optional[str], backend: str, host: str, port: int,
-                token: Optional[str], record_to: Optional[Path], run_name: str,
-                totals: dict[str, Optional[int]], report=None) -> None:
+def run_session(
+    cell,
+    stages: list,
+    task: str,
+    sigma: float,
+    console: bool,
+    operator: str | None,
+    backend: str,
+    host: str,
+    port: int,
+    token: str | None,
+    record_to: Path | None,
+    run_name: str,
+    totals: dict[str, int | None],
+    report=None,
+) -> None:
     """`stages` as one session (no learning) with the console, the recording and the
     terminal; `report`: a stage whose reports become the session's info events."""
     from app.events import SessionEvent
@@ -34,8 +54,9 @@ def run_session(cell, stages: list, task: str, sigma: float, console: bool,
     operator = resolve_operator(operator, backend, console)
     wiring = Wiring()
     try:
-        session = Session(cell, stages, wiring.bus,
-                          SessionOptions(operator=operator, interactive=console))
+        session = Session(
+            cell, stages, wiring.bus, SessionOptions(operator=operator, interactive=console)
+        )
         if record_to is not None:
             wiring.record(record_to, run_name, task)
         if console:
@@ -43,7 +64,8 @@ def run_session(cell, stages: list, task: str, sigma: float, console: bool,
         wiring.show_in_terminal(totals, task)
         if report is not None:
             report.report = lambda text: wiring.bus.publish(
-                SessionEvent("info", text, report.step_count))
+                SessionEvent("info", text, report.step_count)
+            )
         wiring.run(session)
     finally:
         wiring.close()
@@ -52,27 +74,36 @@ def run_session(cell, stages: list, task: str, sigma: float, console: bool,
 def evaluate_cmd(
     run_dir: Path = typer.Argument(..., help="a run directory made by `train`"),
     episodes: int = typer.Option(50, min=1),
-    max_actions: Optional[int] = typer.Option(
-        None, min=1, help="cap on an episode's primitives: the supporting ones and the main "
+    max_actions: int | None = typer.Option(
+        None,
+        min=1,
+        help="cap on an episode's primitives: the supporting ones and the main "
         "policy's one pick (default: room for the run's supporting episodes, each of up to 3 "
-        "pre-primitive tries and an action, then the pick: 13 for 3)"),
-    seed: Optional[int] = typer.Option(None, help="scene seed (default: the run's seed + 10000)"),
-    placement: Optional[str] = typer.Option(
-        None, help="sim only: any | reachable | unreachable placements, or split: half the "
+        "pre-primitive tries and an action, then the pick: 13 for 3)",
+    ),
+    seed: int | None = typer.Option(None, help="scene seed (default: the run's seed + 10000)"),
+    placement: str | None = typer.Option(
+        None,
+        help="sim only: any | reachable | unreachable placements, or split: half the "
         "episodes unreachable (Targeted-Pick: buried), half reachable, reported each and as "
-        "their even mix"),
-    sigma: Optional[float] = typer.Option(None, help="the selector's threshold (default: "
-                                          "the run's, else the task's)"),
-    backend: Optional[str] = typer.Option(None, help="where to evaluate (default: where the "
-                                          f"run trained): {', '.join(BACKENDS)}"),
-    cell: Optional[Path] = typer.Option(None, help="the real cell's file (--backend ur5e)"),
-    console: Optional[bool] = typer.Option(None, "--console/--no-console", help="the viser "
-                                           "console (default: on a real cell)"),
-    operator: Optional[str] = typer.Option(None, help="who sets up scenes: auto | console"),
+        "their even mix",
+    ),
+    sigma: float | None = typer.Option(
+        None, help="the selector's threshold (default: the run's, else the task's)"
+    ),
+    backend: str | None = typer.Option(
+        None, help=f"where to evaluate (default: where the run trained): {', '.join(BACKENDS)}"
+    ),
+    cell: Path | None = typer.Option(None, help="the real cell's file (--backend ur5e)"),
+    console: bool | None = typer.Option(
+        None, "--console/--no-console", help="the viser console (default: on a real cell)"
+    ),
+    operator: str | None = typer.Option(None, help="who sets up scenes: auto | console"),
     host: str = typer.Option("127.0.0.1", help="console address"),
     port: int = typer.Option(8080, min=1, max=65535, help="console port"),
-    token: Optional[str] = typer.Option(None, help="the console's access token (default: a "
-                                        "random one when --host is not loopback)"),
+    token: str | None = typer.Option(
+        None, help="the console's access token (default: a random one when --host is not loopback)"
+    ),
     speed_scale: float = typer.Option(1.0, help="real cell: fraction of the move speeds"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
@@ -83,19 +114,20 @@ def evaluate_cmd(
 
     check_sigma(sigma)
     if placement is not None and placement not in (*PLACEMENTS, "split"):
-        raise RunError(f"unknown placement {placement!r}; choose one of: "
-                       f"{', '.join((*PLACEMENTS, 'split'))}")
+        raise RunError(
+            f"unknown placement {placement!r}; choose one of: {', '.join((*PLACEMENTS, 'split'))}"
+        )
     run = RunDir.open(run_dir)
     config = run.config()
     spec = get_task(config.task)
     name, options = cell_options(config, backend, cell)
     real = get_backend(name).needs_cell_file
     if real and placement is not None:
-        raise RunError("--placement is for the sim: on a real cell the operator sets the "
-                       "scenes up")
+        raise RunError("--placement is for the sim: on a real cell the operator sets the scenes up")
     sigma = config.selector_sigma(spec.sigma) if sigma is None else sigma
-    main_agent, main_step = load_agent(run.main_policy_run(config), "main", config.agent,
-                                        config.seed)
+    main_agent, main_step = load_agent(
+        run.main_policy_run(config), "main", config.agent, config.seed
+    )
     support = None
     if run.checkpoint_files("support"):
         support, support_step = load_agent(run, "support", config.support_agent, config.seed)
@@ -107,10 +139,18 @@ def evaluate_cmd(
     scene_seed = config.seed + 10_000 if seed is None else seed
     cap = config.support_episode_cap(spec.max_support_episodes)
     max_actions = action_cap(cap, config.max_pre_attempts) if max_actions is None else max_actions
-    summary = {"run_dir": str(run.path), "task": spec.name, "backend": name,
-               "episodes": episodes, "placement": placement or "any",
-               "max_actions": max_actions, "sigma": sigma, "max_support_episodes": cap,
-               "seed": scene_seed, "main_checkpoint_step": main_step}
+    summary = {
+        "run_dir": str(run.path),
+        "task": spec.name,
+        "backend": name,
+        "episodes": episodes,
+        "placement": placement or "any",
+        "max_actions": max_actions,
+        "sigma": sigma,
+        "max_support_episodes": cap,
+        "seed": scene_seed,
+        "main_checkpoint_step": main_step,
+    }
     agents = {"M-Equi": None} | ({"M-S-Equi": support} if support is not None else {})
 
     def cell_for(kind: str | None):
@@ -119,29 +159,60 @@ def evaluate_cmd(
 
     def described(result) -> dict:
         lo, hi = result.wilson()
-        return {"declutter_rate": result.rate, "ci95": [lo, hi], "successes": result.successes,
-                "episodes": result.episodes,
-                "support_actions_per_episode": result.support_actions / result.episodes}
+        return {
+            "declutter_rate": result.rate,
+            "ci95": [lo, hi],
+            "successes": result.successes,
+            "episodes": result.episodes,
+            "support_actions_per_episode": result.support_actions / result.episodes,
+        }
 
-    settings = dict(max_actions=max_actions, seed=scene_seed, max_support_episodes=cap,
-                    sigma=sigma, max_pre_attempts=config.max_pre_attempts)
+    settings = dict(
+        max_actions=max_actions,
+        seed=scene_seed,
+        max_support_episodes=cap,
+        sigma=sigma,
+        max_pre_attempts=config.max_pre_attempts,
+    )
     if real or console:  # a session: the operator's prompts, the console, stop and faults
         the_cell = cell_for(None)
         try:
-            stages = [EvalStage(method, episodes, max_actions, task=spec, cell=the_cell,
-                                main=main_agent, support=sup, sigma=sigma,
-                                max_support_episodes=cap,
-                                max_pre_attempts=config.max_pre_attempts, seed=scene_seed)
-                      for method, sup in agents.items()]
-            run_session(the_cell, stages, spec.name, sigma, console is not False, operator,
-                        name, host, port, token, None, run.path.name,
-                        {stage.stage: episodes for stage in stages})
+            stages = [
+                EvalStage(
+                    method,
+                    episodes,
+                    max_actions,
+                    task=spec,
+                    cell=the_cell,
+                    main=main_agent,
+                    support=sup,
+                    sigma=sigma,
+                    max_support_episodes=cap,
+                    max_pre_attempts=config.max_pre_attempts,
+                    seed=scene_seed,
+                )
+                for method, sup in agents.items()
+            ]
+            run_session(
+                the_cell,
+                stages,
+                spec.name,
+                sigma,
+                console is not False,
+                operator,
+                name,
+                host,
+                port,
+                token,
+                None,
+                run.path.name,
+                {stage.stage: episodes for stage in stages},
+            )
         finally:
             the_cell.close()
         for stage in stages:
             if stage.result is None:
-                raise RunError(f"evaluation stopped before {stage.name} finished; nothing "
-                               "written")
+                raise RunError(f"evaluation stopped before {stage.name} finished; nothing written")
             summary[stage.name] = described(stage.result)
     else:
         for method, sup in agents.items():
@@ -150,12 +221,14 @@ def evaluate_cmd(
                 if placement == "split":
                     split = evaluate_split(spec, cell_for, main_agent, sup, episodes, **settings)
                     summary[method] = described(split) | {
-                        "by_placement": {p: described(r) for p, r in split.parts.items()}}
+                        "by_placement": {p: described(r) for p, r in split.parts.items()}
+                    }
                     continue
                 the_cell = cell_for(None)
                 try:
-                    result: EvalResult = evaluate(spec, the_cell, main_agent, sup, episodes,
-                                                  **settings)
+                    result: EvalResult = evaluate(
+                        spec, the_cell, main_agent, sup, episodes, **settings
+                    )
                 finally:
                     the_cell.close()
             summary[method] = described(result)
@@ -172,35 +245,43 @@ def evaluate_cmd(
         r = summary[method]
         parts = r.get("by_placement", {})
         count = "an even mix" if parts else f"{r['successes']}/{episodes}"
-        out.print(f"{spec.name} {method:8s}: declutter {count} = {r['declutter_rate']:.2f} "
-                  f"(95 % CI {r['ci95'][0]:.2f}-{r['ci95'][1]:.2f}), "
-                  f"{r['support_actions_per_episode']:.1f} supporting actions per episode"
-                  + "".join(f"; {p} {q['successes']}/{q['episodes']} = "
-                            f"{q['declutter_rate']:.2f}" for p, q in parts.items()),
-                  highlight=False, markup=False)
+        out.print(
+            f"{spec.name} {method:8s}: declutter {count} = {r['declutter_rate']:.2f} "
+            f"(95 % CI {r['ci95'][0]:.2f}-{r['ci95'][1]:.2f}), "
+            f"{r['support_actions_per_episode']:.1f} supporting actions per episode"
+            + "".join(
+                f"; {p} {q['successes']}/{q['episodes']} = {q['declutter_rate']:.2f}"
+                for p, q in parts.items()
+            ),
+            highlight=False,
+            markup=False,
+        )
     out.print(f"results: {written}", highlight=False, soft_wrap=True, markup=False)
 
 
 def run_cmd(
     task: str = typer.Argument(..., help=f"one of: {', '.join(TASKS)}"),
     policies: Path = typer.Option(..., help="the run directory whose trained policies pick"),
-    backend: Optional[str] = typer.Option(None, help="default: where the policies trained"),
-    cell: Optional[Path] = typer.Option(None, help="the real cell's file (--backend ur5e)"),
-    episodes: Optional[int] = typer.Option(None, min=1, help="stop after this many picks "
-                                           "attempted (default: until stopped)"),
-    sigma: Optional[float] = typer.Option(None, help="the selector's threshold (default: "
-                                          "the run's, else the task's)"),
+    backend: str | None = typer.Option(None, help="default: where the policies trained"),
+    cell: Path | None = typer.Option(None, help="the real cell's file (--backend ur5e)"),
+    episodes: int | None = typer.Option(
+        None, min=1, help="stop after this many picks attempted (default: until stopped)"
+    ),
+    sigma: float | None = typer.Option(
+        None, help="the selector's threshold (default: the run's, else the task's)"
+    ),
     seed: int = typer.Option(0, help="seeds the sim's scenes and the put-backs"),
     console: bool = typer.Option(True, "--console/--no-console", help="the viser console"),
-    operator: Optional[str] = typer.Option(None, help="who refills the bin: auto (the sim's "
-                                           "automatic operator) | console (a person)"),
+    operator: str | None = typer.Option(
+        None, help="who refills the bin: auto (the sim's automatic operator) | console (a person)"
+    ),
     host: str = typer.Option("127.0.0.1", help="console address"),
     port: int = typer.Option(8080, min=1, max=65535, help="console port"),
-    token: Optional[str] = typer.Option(None, help="the console's access token (default: a "
-                                        "random one when --host is not loopback)"),
+    token: str | None = typer.Option(
+        None, help="the console's access token (default: a random one when --host is not loopback)"
+    ),
     record: bool = typer.Option(True, "--record/--no-record", help="OUT/session.rrd"),
-    out_dir: Optional[Path] = typer.Option(None, "--out", help="default: "
-                                           "POLICIES/production-DATE"),
+    out_dir: Path | None = typer.Option(None, "--out", help="default: POLICIES/production-DATE"),
     speed_scale: float = typer.Option(1.0, help="real cell: fraction of the move speeds"),
 ) -> None:
     """Production picking: the trained main and supporting policies act greedily with the
@@ -216,8 +297,10 @@ def run_cmd(
     if (source.main, source.support) != (spec.main, spec.support):
         raise RunError(f"{policies} holds {source.name} policies, not {spec.name}'s")
     if not run.checkpoint_files("support"):
-        raise RunError(f"{policies} has no supporting policy yet; train it first (or `eval` "
-                       "the main policy alone)")
+        raise RunError(
+            f"{policies} has no supporting policy yet; train it first (or `eval` "
+            "the main policy alone)"
+        )
     name, options = cell_options(config, backend, cell, production=True)
     target = out_dir or run.path / f"production-{time.strftime('%Y%m%d-%H%M%S')}"
     RunDir.check_new(target)
@@ -229,30 +312,59 @@ def run_cmd(
     try:
         target.mkdir(parents=True, exist_ok=True)
         reports: list = []
-        stage = ProductionStage(max_episodes=episodes, report=lambda t: reports.append(t),
-                                task=spec, cell=the_cell, main=main_agent, support=support,
-                                sigma=sigma,
-                                max_support_episodes=config.support_episode_cap(
-                                    spec.max_support_episodes),
-                                max_pre_attempts=config.max_pre_attempts, seed=seed)
-        say(f"picking with {policies}" + (f" at {speed_scale:.0%} speed"
-                                          if speed_scale != 1.0 else ""))
-        run_session(the_cell, [stage], spec.name, sigma, console, operator, name, host, port,
-                    token, target if record else None, target.name, {"run": episodes},
-                    report=stage)
+        stage = ProductionStage(
+            max_episodes=episodes,
+            report=lambda t: reports.append(t),
+            task=spec,
+            cell=the_cell,
+            main=main_agent,
+            support=support,
+            sigma=sigma,
+            max_support_episodes=config.support_episode_cap(spec.max_support_episodes),
+            max_pre_attempts=config.max_pre_attempts,
+            seed=seed,
+        )
+        say(
+            f"picking with {policies}"
+            + (f" at {speed_scale:.0%} speed" if speed_scale != 1.0 else "")
+        )
+        run_session(
+            the_cell,
+            [stage],
+            spec.name,
+            sigma,
+            console,
+            operator,
+            name,
+            host,
+            port,
+            token,
+            target if record else None,
+            target.name,
+            {"run": episodes},
+            report=stage,
+        )
     finally:
         the_cell.close()
-    summary = {"task": spec.name, "policies": str(run.path), "backend": name,
-               "sigma": sigma} | stage.summary()
+    summary = {
+        "task": spec.name,
+        "policies": str(run.path),
+        "backend": name,
+        "sigma": sigma,
+    } | stage.summary()
     (target / "production.json").write_text(json.dumps(summary, indent=1) + "\n")
-    out.print(f"{stage.describe()}; summary: {target / 'production.json'}", highlight=False,
-              soft_wrap=True, markup=False)
+    out.print(
+        f"{stage.describe()}; summary: {target / 'production.json'}",
+        highlight=False,
+        soft_wrap=True,
+        markup=False,
+    )
 
 
 def calibrate_sigma(
     run_dir: Path = typer.Argument(..., help="a run directory with a trained main policy"),
     episodes: int = typer.Option(100, min=2),
-    seed: Optional[int] = typer.Option(None, help="scene seed (default: the run's seed + 20000)"),
+    seed: int | None = typer.Option(None, help="scene seed (default: the run's seed + 20000)"),
 ) -> None:
     """Roll out the main policy and propose sigma from V^M on successful vs failed picks."""
     from app.calibration import plot_values, propose_sigma, rollout_values
@@ -265,13 +377,23 @@ def calibrate_sigma(
     scene_seed = config.seed + 20_000 if seed is None else seed
     cell = make_cell(config.backend, Workspace(), spec, scene_seed, dict(config.backend_options))
     try:
-        with Progress(TextColumn("rolling out the main policy"), BarColumn(),
-                      TextColumn("{task.completed}/{task.total} picks"), TimeRemainingColumn(),
-                      console=out, transient=True) as bar:
+        with Progress(
+            TextColumn("rolling out the main policy"),
+            BarColumn(),
+            TextColumn("{task.completed}/{task.total} picks"),
+            TimeRemainingColumn(),
+            console=out,
+            transient=True,
+        ) as bar:
             picks = bar.add_task("picks", total=episodes)
             values, successes = rollout_values(
-                spec, cell, main_agent, episodes, scene_seed,
-                on_episode=lambda n: bar.update(picks, completed=n))
+                spec,
+                cell,
+                main_agent,
+                episodes,
+                scene_seed,
+                on_episode=lambda n: bar.update(picks, completed=n),
+            )
     finally:
         cell.close()
     try:
@@ -283,12 +405,24 @@ def calibrate_sigma(
     table = Table("picks", "count", "V^M median", "V^M 10-90 %")
     for label, sel in (("successful", successes), ("failed", ~successes)):
         v = values[sel]
-        table.add_row(label, str(sel.sum()), f"{np.median(v):.3f}",
-                      f"{np.percentile(v, 10):.3f} - {np.percentile(v, 90):.3f}")
+        table.add_row(
+            label,
+            str(sel.sum()),
+            f"{np.median(v):.3f}",
+            f"{np.percentile(v, 10):.3f} - {np.percentile(v, 90):.3f}",
+        )
     out.print(table)
-    out.print(f"proposed sigma {proposal.sigma:.3f} (Table III grid: {proposal.grid_sigma:.1f}; "
-              f"task default {spec.sigma:.1f}): {proposal.true_positive_rate:.0%} of successful "
-              f"and {proposal.false_positive_rate:.0%} of failed picks at or above it; "
-              f"plot: {plot}", highlight=False, markup=False)
-    out.print(f"use it: symrl-robot train {spec.name} --stage support --main-from {run.path} "
-              f"--sigma {proposal.sigma:.2f}", highlight=False, markup=False)
+    out.print(
+        f"proposed sigma {proposal.sigma:.3f} (Table III grid: {proposal.grid_sigma:.1f}; "
+        f"task default {spec.sigma:.1f}): {proposal.true_positive_rate:.0%} of successful "
+        f"and {proposal.false_positive_rate:.0%} of failed picks at or above it; "
+        f"plot: {plot}",
+        highlight=False,
+        markup=False,
+    )
+    out.print(
+        f"use it: symrl-robot train {spec.name} --stage support --main-from {run.path} "
+        f"--sigma {proposal.sigma:.2f}",
+        highlight=False,
+        markup=False,
+    )

@@ -36,8 +36,10 @@ def review(
     table.add_row("steps", str(summary.steps))
     for policy, n in sorted(summary.by_policy.items()):
         table.add_row(f"{policy}-policy primitives", str(n))
-    table.add_row("main picks: success", f"{summary.main_successes}/{summary.main_picks} = "
-                  f"{summary.pick_success_rate:.2f}")
+    table.add_row(
+        "main picks: success",
+        f"{summary.main_successes}/{summary.main_picks} = {summary.pick_success_rate:.2f}",
+    )
     for stage, step in summary.last_step.items():
         table.add_row(f"last {stage}-stage step", str(step))
     for kind, n in sorted(summary.events.items()):
@@ -53,14 +55,27 @@ def review(
         from urllib.parse import quote
 
         proxy = quote(f"rerun+http://{bind}:{grpc_port}/proxy", safe="")
-        out.print(f"serving the Rerun web viewer: open http://{bind}:{port}?url={proxy} "
-                  "(Ctrl-C to end)", highlight=False, markup=False)
-        cmd = rerun + ["--serve-web", "--bind", bind, "--web-viewer-port", str(port),
-                       "--port", str(grpc_port), *files]
+        out.print(
+            f"serving the Rerun web viewer: open http://{bind}:{port}?url={proxy} (Ctrl-C to end)",
+            highlight=False,
+            markup=False,
+        )
+        cmd = rerun + [
+            "--serve-web",
+            "--bind",
+            bind,
+            "--web-viewer-port",
+            str(port),
+            "--port",
+            str(grpc_port),
+            *files,
+        ]
     else:
         if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-            raise RunError("no display here to open the Rerun viewer; use --web (and open "
-                           "the printed address) or --no-open")
+            raise RunError(
+                "no display here to open the Rerun viewer; use --web (and open "
+                "the printed address) or --no-open"
+            )
         cmd = rerun + files
     import signal
 

@@ -5,13 +5,20 @@ from __future__ import annotations
 import sys
 import time
 from pathlib import Path
-from typing import Optional
 
 import typer
 
 from app.backends import BACKENDS, backend_options, make_cell
-from app.commands.common import (Wiring, check_sigma, load_agent, one_torch_thread,
-                                 resolve_operator, say, stay_up, warn)
+from app.commands.common import (
+    Wiring,
+    check_sigma,
+    load_agent,
+    one_torch_thread,
+    resolve_operator,
+    say,
+    stay_up,
+    warn,
+)
 from app.provenance import RunLock, start_session, stop_session
 from app.runs import STAGE_CHOICES, SUPPORT_REWARDS, RunConfig, RunDir, RunError
 from app.session import Session, SessionOptions
@@ -20,8 +27,19 @@ from app.tasks import TASKS, TaskSpec, agent_config, get_task, support_agent_con
 from robot.workspace import Workspace
 
 
-def new_run(spec, backend, stage, steps, support_steps, main_from, support_reward, seed,
-             run_dir, cell=None, sigma=None) -> tuple[Path, RunConfig]:
+def new_run(
+    spec,
+    backend,
+    stage,
+    steps,
+    support_steps,
+    main_from,
+    support_reward,
+    seed,
+    run_dir,
+    cell=None,
+    sigma=None,
+) -> tuple[Path, RunConfig]:
     """A new run's directory and config, validated; nothing is written yet (that waits until
     the cell answered, so a refused start leaves nothing behind)."""
     check_sigma(sigma)
@@ -30,8 +48,10 @@ def new_run(spec, backend, stage, steps, support_steps, main_from, support_rewar
     if stages is None:
         raise RunError(f"unknown stage {stage!r}; choose one of: all, main, support")
     if support_reward not in SUPPORT_REWARDS:
-        raise RunError(f"unknown support reward {support_reward!r}; "
-                       f"choose one of: {', '.join(SUPPORT_REWARDS)}")
+        raise RunError(
+            f"unknown support reward {support_reward!r}; "
+            f"choose one of: {', '.join(SUPPORT_REWARDS)}"
+        )
     if stages == ("support",) and main_from is None:
         raise RunError("--stage support needs --main-from RUN_DIR (a run with a main policy)")
     if main_from is not None:
@@ -40,22 +60,32 @@ def new_run(spec, backend, stage, steps, support_steps, main_from, support_rewar
         main_run = RunDir.open(main_from)
         source = get_task(main_run.config().task)
         if (source.main, source.scene) != (spec.main, spec.scene):  # block-pick/-push share
-            raise RunError(f"{main_from} trained the main policy of {source.name}, which "
-                           f"{spec.name} cannot use")
+            raise RunError(
+                f"{main_from} trained the main policy of {source.name}, which "
+                f"{spec.name} cannot use"
+            )
         main_run.load_latest_checkpoint("main")  # fail now, before anything moves
     steps = spec.main_steps if steps is None else steps
-    config = RunConfig(task=spec.name, backend=backend, seed=seed, stages=stages, steps=steps,
-                       support_steps=support_steps, support_reward=support_reward,
-                       sigma=sigma, backend_options=options,
-                       main_from=None if main_from is None else str(main_from.resolve()),
-                       agent=agent_config(spec.main),
-                       support_agent=support_agent_config(spec.support))
+    config = RunConfig(
+        task=spec.name,
+        backend=backend,
+        seed=seed,
+        stages=stages,
+        steps=steps,
+        support_steps=support_steps,
+        support_reward=support_reward,
+        sigma=sigma,
+        backend_options=options,
+        main_from=None if main_from is None else str(main_from.resolve()),
+        agent=agent_config(spec.main),
+        support_agent=support_agent_config(spec.support),
+    )
     path = run_dir or Path("runs") / spec.name / f"{time.strftime('%Y%m%d-%H%M%S')}-s{seed}"
     RunDir.check_new(path)
     return path, config
 
 
-def open_for_resume(spec, run_dir: Optional[Path]) -> RunDir:
+def open_for_resume(spec, run_dir: Path | None) -> RunDir:
     if run_dir is None:
         raise RunError("--resume needs --run-dir DIR (the run to continue)")
     if not run_dir.exists():
@@ -85,95 +115,146 @@ def train(
     ctx: typer.Context,
     task: str = typer.Argument(..., help=f"one of: {', '.join(TASKS)}"),
     backend: str = typer.Option("sim", help=f"one of: {', '.join(BACKENDS)}"),
-    cell: Optional[Path] = typer.Option(None, help="the real cell's file (--backend ur5e)"),
+    cell: Path | None = typer.Option(None, help="the real cell's file (--backend ur5e)"),
     stage: str = typer.Option("all", help="all (main, then support) | main | support"),
-    steps: Optional[int] = typer.Option(None, min=1, help="stage 1: main-policy picks "
-                                        "(default: the task's, see `tasks`)"),
+    steps: int | None = typer.Option(
+        None, min=1, help="stage 1: main-policy picks (default: the task's, see `tasks`)"
+    ),
     support_steps: int = typer.Option(300, min=1, help="stage 2: supporting primitives"),
-    main_from: Optional[Path] = typer.Option(None, help="stage 2: the frozen main policy's run"),
+    main_from: Path | None = typer.Option(None, help="stage 2: the frozen main policy's run"),
     support_reward: str = typer.Option("value", help="value (paper eq. 1-3) | scene"),
-    sigma: Optional[float] = typer.Option(None, help="the selector's threshold: the main "
-                                          "policy acts while V^M >= sigma (default: the "
-                                          "task's; see calibrate-sigma)"),
+    sigma: float | None = typer.Option(
+        None,
+        help="the selector's threshold: the main "
+        "policy acts while V^M >= sigma (default: the "
+        "task's; see calibrate-sigma)",
+    ),
     seed: int = typer.Option(0, help="seeds the scenes, the networks and exploration"),
-    run_dir: Optional[Path] = typer.Option(None, help="default: runs/TASK/DATE-sSEED"),
-    resume: bool = typer.Option(False, "--resume", help="continue the session in --run-dir "
-                                "(same step counter, every stored transition)"),
+    run_dir: Path | None = typer.Option(None, help="default: runs/TASK/DATE-sSEED"),
+    resume: bool = typer.Option(
+        False,
+        "--resume",
+        help="continue the session in --run-dir (same step counter, every stored transition)",
+    ),
     console: bool = typer.Option(True, "--console/--no-console", help="the viser console"),
     host: str = typer.Option("127.0.0.1", help="console address (127.0.0.1: this machine)"),
-    port: int = typer.Option(8080, min=1, max=65535,
-                            help="console port (the next free one if taken)"),
-    token: Optional[str] = typer.Option(None, help="the console's access token (default: a "
-                                        "random one when --host is not loopback)"),
+    port: int = typer.Option(
+        8080, min=1, max=65535, help="console port (the next free one if taken)"
+    ),
+    token: str | None = typer.Option(
+        None, help="the console's access token (default: a random one when --host is not loopback)"
+    ),
     record: bool = typer.Option(True, "--record/--no-record", help="RUN_DIR/session.rrd"),
-    operator: Optional[str] = typer.Option(
-        None, help="who answers reset prompts: auto (the sim's automatic operator) | console "
-        "(a person; default off the sim)"),
-    prompt_timeout: float = typer.Option(300.0, min=1.0, help="seconds before an unanswered "
-                                         "reset prompt pauses the session"),
-    wait_for_start: bool = typer.Option(False, "--wait-for-start",
-                                        help="stay idle until Start in the console"),
-    speed_scale: float = typer.Option(1.0, help="real cell: every move at this fraction of "
-                                      "the cell file's speeds (0.3 for a first session)"),
-    exit_when_done: bool = typer.Option(False, "--exit-when-done", help="end with the "
-                                        "session (default, from a terminal: the console "
-                                        "stays up with its summary until Ctrl-C)"),
+    operator: str | None = typer.Option(
+        None,
+        help="who answers reset prompts: auto (the sim's automatic operator) | console "
+        "(a person; default off the sim)",
+    ),
+    prompt_timeout: float = typer.Option(
+        300.0, min=1.0, help="seconds before an unanswered reset prompt pauses the session"
+    ),
+    wait_for_start: bool = typer.Option(
+        False, "--wait-for-start", help="stay idle until Start in the console"
+    ),
+    speed_scale: float = typer.Option(
+        1.0,
+        help="real cell: every move at this fraction of "
+        "the cell file's speeds (0.3 for a first session)",
+    ),
+    exit_when_done: bool = typer.Option(
+        False,
+        "--exit-when-done",
+        help="end with the "
+        "session (default, from a terminal: the console "
+        "stays up with its summary until Ctrl-C)",
+    ),
 ) -> None:
     """Train the main picking policy, then the supporting policy (console, recording; Ctrl-C
     stops cleanly)."""
     spec = get_task(task)
     if resume:
         if sigma is not None:
-            raise RunError("--sigma is fixed when a run starts; a resumed run keeps its own "
-                           "(the console's slider changes it live, and a resume keeps that)")
+            raise RunError(
+                "--sigma is fixed when a run starts; a resumed run keeps its own "
+                "(the console's slider changes it live, and a resume keeps that)"
+            )
         run = open_for_resume(spec, run_dir)
         check_resume_matches(ctx, run.config())
         config = run.config()
         lock: RunLock | None = RunLock(run.path)  # before anything reads the journal
     else:
-        new_path, config = new_run(spec, backend, stage, steps, support_steps, main_from,
-                                   support_reward, seed, run_dir, cell, sigma)
+        new_path, config = new_run(
+            spec,
+            backend,
+            stage,
+            steps,
+            support_steps,
+            main_from,
+            support_reward,
+            seed,
+            run_dir,
+            cell,
+            sigma,
+        )
         lock = None  # taken once the run directory exists
     operator = resolve_operator(operator, config.backend, console)  # the run's, when resumed
     one_torch_thread()
-    cell = make_cell(config.backend, Workspace(), spec, config.seed, config.backend_options,
-                     speed_scale)
+    cell = make_cell(
+        config.backend, Workspace(), spec, config.seed, config.backend_options, speed_scale
+    )
     wiring, final = Wiring(), None
     try:
         if console:  # before the run directory: a console that cannot start leaves none
-            wiring.open_console(spec.name, config.selector_sigma(spec.sigma), host, port, token,
-                                cell.speed_scale)
+            wiring.open_console(
+                spec.name, config.selector_sigma(spec.sigma), host, port, token, cell.speed_scale
+            )
         if not resume:
             run = RunDir.create(new_path, config)
             lock = RunLock(run.path)
         start_session(run.path, "train")
         say(f"run directory: {run.path}" + (" (resumed)" if resume else ""))
         trainers = build_trainers(config, spec, cell, run, resume)
-        session = Session(cell, trainers, wiring.bus, SessionOptions(
-            operator=operator, prompt_timeout_s=prompt_timeout, wait_for_start=wait_for_start,
-            interactive=console))
+        session = Session(
+            cell,
+            trainers,
+            wiring.bus,
+            SessionOptions(
+                operator=operator,
+                prompt_timeout_s=prompt_timeout,
+                wait_for_start=wait_for_start,
+                interactive=console,
+            ),
+        )
         if record:
             wiring.record(run.path, run.path.name, spec.name)
         if wiring.view is not None:  # a resumed supporting stage shows its own live sigma
-            wiring.view.sigma.value = next((t.selector.sigma for t in trainers
-                                            if isinstance(t, SupportTrainer)),
-                                           wiring.view.sigma.value)
+            wiring.view.sigma.value = next(
+                (t.selector.sigma for t in trainers if isinstance(t, SupportTrainer)),
+                wiring.view.sigma.value,
+            )
         totals = {"main": config.steps, "support": config.support_steps}
         epsilon = {"main": config.epsilon, "support": config.support_epsilon}
-        wiring.show_in_terminal({s: totals[s] for s in config.stages}, spec.name,
-                                {t.stage: (t.step_count, epsilon[t.stage](t.step_count))
-                                 for t in trainers})
+        wiring.show_in_terminal(
+            {s: totals[s] for s in config.stages},
+            spec.name,
+            {t.stage: (t.step_count, epsilon[t.stage](t.step_count)) for t in trainers},
+        )
         final = wiring.run(session, " - press Start there" if wait_for_start else "")
-        say(f"session {final.value} at step(s) "
+        say(
+            f"session {final.value} at step(s) "
             + ", ".join(f"{t.stage} {t.step_count}" for t in trainers)
-            + (f"; evaluate with: symrl-robot eval {run.path}" if all(t.done for t in trainers)
-               else f"; continue with: symrl-robot train {spec.name} --run-dir {run.path} "
-               "--resume"))
+            + (
+                f"; evaluate with: symrl-robot eval {run.path}"
+                if all(t.done for t in trainers)
+                else f"; continue with: symrl-robot train {spec.name} --run-dir {run.path} --resume"
+            )
+        )
         if console and not exit_when_done and sys.stdin.isatty():  # a person is there
             from app.plots import session_summary
 
-            wiring.view.show_summary(f"**Session {final.value}.**  \n"
-                                     + session_summary(run.path, config.stages))
+            wiring.view.show_summary(
+                f"**Session {final.value}.**  \n" + session_summary(run.path, config.stages)
+            )
             stay_up(wiring.view.url)
     finally:
         wiring.close()
@@ -197,8 +278,7 @@ def build_trainers(config: RunConfig, spec: TaskSpec, cell, run: RunDir, resume:
         main_agent = ASRAgent(config.agent, seed=config.seed)
         trainers.append(MainPolicyTrainer(config, spec, cell, main_agent, run))
     else:
-        main_agent, _ = load_agent(run.main_policy_run(config), "main", config.agent,
-                                   config.seed)
+        main_agent, _ = load_agent(run.main_policy_run(config), "main", config.agent, config.seed)
     if "support" in config.stages:
         support = ASRAgent(config.support_agent, seed=config.seed + 1)
         trainers.append(SupportTrainer(config, spec, cell, main_agent, support, run))
@@ -206,6 +286,8 @@ def build_trainers(config: RunConfig, spec: TaskSpec, cell, run: RunDir, resume:
         for trainer in trainers:
             for w in trainer.restore():
                 warn(w)
-            say(f"{trainer.stage} stage: continuing at step {trainer.step_count} "
-                f"with {len(trainer.replay)} stored transitions")
+            say(
+                f"{trainer.stage} stage: continuing at step {trainer.step_count} "
+                f"with {len(trainer.replay)} stored transitions"
+            )
     return trainers

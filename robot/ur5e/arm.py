@@ -20,7 +20,8 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -48,10 +49,19 @@ class MotionAborted(RobotError):
 
 
 class UR5eArm(Arm):
-    def __init__(self, workspace: Workspace, settings: ArmSettings, table_z_m: float,
-                 control: Any, receive: Any, dashboard: Any, gripper: RobotiqGripper | None,
-                 speed_scale: float = 1.0, clock: Callable[[], float] = time.monotonic,
-                 sleep: Callable[[float], None] = time.sleep) -> None:
+    def __init__(
+        self,
+        workspace: Workspace,
+        settings: ArmSettings,
+        table_z_m: float,
+        control: Any,
+        receive: Any,
+        dashboard: Any,
+        gripper: RobotiqGripper | None,
+        speed_scale: float = 1.0,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
         super().__init__(workspace)
         if not 0.0 < speed_scale <= 1.0:
             raise RobotError(f"the speed scale must lie in (0, 1], got {speed_scale}")
@@ -81,8 +91,9 @@ class UR5eArm(Arm):
             raise WorkspaceError(f"refused pose outside the robot's safety limits: {pose}")
         return target
 
-    def _move(self, target: list[float], guard_force_n: float | None = None,
-              joints: bool = False) -> bool:
+    def _move(
+        self, target: list[float], guard_force_n: float | None = None, joints: bool = False
+    ) -> bool:
         """A watched moveL to a UR pose (moveJ to joint angles with `joints`); True when a
         force guard ended it early (contact)."""
         while True:
@@ -92,11 +103,19 @@ class UR5eArm(Arm):
                 self.control.zeroFtSensor()  # the arm is still: the bias is what it reads now
             before = self.control.getAsyncOperationProgress()
             if joints:
-                started = self.control.moveJ(target, self.s.joint_speed_rps * self.speed_scale,
-                                             self.s.joint_accel_rps2 * self.speed_scale, True)
+                started = self.control.moveJ(
+                    target,
+                    self.s.joint_speed_rps * self.speed_scale,
+                    self.s.joint_accel_rps2 * self.speed_scale,
+                    True,
+                )
             else:
-                started = self.control.moveL(target, self.s.speed_mps * self.speed_scale,
-                                             self.s.accel_mps2 * self.speed_scale, True)
+                started = self.control.moveL(
+                    target,
+                    self.s.speed_mps * self.speed_scale,
+                    self.s.accel_mps2 * self.speed_scale,
+                    True,
+                )
             outcome = self._watch(target, guard_force_n, before, joints) if started else "refused"
             if outcome in ("arrived", "contact"):
                 return outcome == "contact"
@@ -104,11 +123,13 @@ class UR5eArm(Arm):
                 self._recover()
                 continue  # retry the move
             mode = self.receive.getSafetyMode()
-            raise RobotError(f"the controller did not run the move (safety mode {mode}); "
-                             "check the teach pendant")
+            raise RobotError(
+                f"the controller did not run the move (safety mode {mode}); check the teach pendant"
+            )
 
-    def _watch(self, target: list[float], guard_force_n: float | None, before: int,
-               joints: bool) -> str:
+    def _watch(
+        self, target: list[float], guard_force_n: float | None, before: int, joints: bool
+    ) -> str:
         deadline = self.clock() + self.s.move_timeout_s
         while True:
             if self._abort.is_set():
@@ -116,8 +137,10 @@ class UR5eArm(Arm):
                 raise MotionAborted("stop requested: motion aborted")
             if self._protective_stopped():
                 return "stopped"
-            if guard_force_n is not None and \
-                    abs(self.receive.getActualTCPForce()[2]) > guard_force_n:
+            if (
+                guard_force_n is not None
+                and abs(self.receive.getActualTCPForce()[2]) > guard_force_n
+            ):
                 self._stop(joints)
                 return "contact"
             progress = self.control.getAsyncOperationProgress()
@@ -125,16 +148,22 @@ class UR5eArm(Arm):
                 return "arrived" if self._reached(target, joints) else "stopped"
             if self.clock() > deadline:
                 self._stop(joints)
-                raise RobotError(f"a move did not finish within {self.s.move_timeout_s:.0f} s; "
-                                 "the arm was stopped")
+                raise RobotError(
+                    f"a move did not finish within {self.s.move_timeout_s:.0f} s; "
+                    "the arm was stopped"
+                )
             self.sleep(0.008)
 
     def _reached(self, target: list[float], joints: bool) -> bool:
         if joints:
-            return float(np.max(np.abs(np.subtract(self.receive.getActualQ(), target)))) \
+            return (
+                float(np.max(np.abs(np.subtract(self.receive.getActualQ(), target))))
                 < AT_JOINTS_RAD
-        return float(np.linalg.norm(np.subtract(self.receive.getActualTCPPose()[:3],
-                                                target[:3]))) < AT_TARGET_M
+            )
+        return (
+            float(np.linalg.norm(np.subtract(self.receive.getActualTCPPose()[:3], target[:3])))
+            < AT_TARGET_M
+        )
 
     def _stop(self, joints: bool) -> None:
         if joints:
@@ -143,8 +172,10 @@ class UR5eArm(Arm):
             self.control.stopL(2.0)
 
     def _protective_stopped(self) -> bool:
-        return bool(self.receive.isProtectiveStopped()) or \
-            self.receive.getSafetyMode() == SAFETY_PROTECTIVE_STOP
+        return (
+            bool(self.receive.isProtectiveStopped())
+            or self.receive.getSafetyMode() == SAFETY_PROTECTIVE_STOP
+        )
 
     def _recover(self) -> None:
         now = self.clock()
@@ -152,18 +183,24 @@ class UR5eArm(Arm):
         while self.stops and now - self.stops[0] > self.s.protective_stop_window_s:
             self.stops.popleft()
         if len(self.stops) > self.s.max_protective_stops:
-            raise ProtectiveStop(f"{len(self.stops)} protective stops in "
-                                 f"{self.s.protective_stop_window_s:.0f} s: check the cell for "
-                                 "collisions and the payload setting, then resume")
+            raise ProtectiveStop(
+                f"{len(self.stops)} protective stops in "
+                f"{self.s.protective_stop_window_s:.0f} s: check the cell for "
+                "collisions and the payload setting, then resume"
+            )
         self.sleep(self.s.protective_stop_wait_s)  # the dashboard refuses an unlock < 5 s
         self.dashboard.closeSafetyPopup()
         self.dashboard.unlockProtectiveStop()
         if self._protective_stopped():
-            raise ProtectiveStop("the protective stop could not be unlocked from the "
-                                 "dashboard; clear it on the teach pendant, then resume")
+            raise ProtectiveStop(
+                "the protective stop could not be unlocked from the "
+                "dashboard; clear it on the teach pendant, then resume"
+            )
         if not self.control.reuploadScript():
-            raise RobotError("could not re-upload the RTDE control script after a protective "
-                             "stop; is the robot in remote control?")
+            raise RobotError(
+                "could not re-upload the RTDE control script after a protective "
+                "stop; is the robot in remote control?"
+            )
 
     def move_ur(self, ur_pose: list[float]) -> None:
         """A watched moveL to a UR pose (calibration poses), inside the safety limits."""
@@ -205,8 +242,10 @@ class UR5eArm(Arm):
 
     def _jaws(self) -> RobotiqGripper:
         if self.gripper is None:
-            raise RobotError("this arm was connected without its gripper (commissioning); "
-                             "it moves but runs no primitive")
+            raise RobotError(
+                "this arm was connected without its gripper (commissioning); "
+                "it moves but runs no primitive"
+            )
         return self.gripper
 
     def _grasp(self, pose: Pose) -> tuple[bool, bool]:
@@ -234,5 +273,4 @@ class UR5eArm(Arm):
 
     def _slide(self, pose: Pose, press_m: float) -> None:
         tcp = self.tcp_pose()
-        self._move(self._target(Pose(pose.x_m, pose.y_m, max(tcp.z_m - press_m, 0.0),
-                                     tcp.yaw_rad)))
+        self._move(self._target(Pose(pose.x_m, pose.y_m, max(tcp.z_m - press_m, 0.0), tcp.yaw_rad)))

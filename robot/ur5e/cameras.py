@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import importlib
 import threading
-import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -30,9 +30,10 @@ def import_zivid():
     try:
         return importlib.import_module("zivid")
     except ImportError:
-        raise CameraError("the Zivid camera needs Zivid's native SDK and its Python package: "
-                          "install the SDK from zivid.com/downloads, then `pip install zivid`"
-                          ) from None
+        raise CameraError(
+            "the Zivid camera needs Zivid's native SDK and its Python package: "
+            "install the SDK from zivid.com/downloads, then `pip install zivid`"
+        ) from None
 
 
 def cloud_to_base(xyz_mm: np.ndarray, hand_eye: np.ndarray, table_z_m: float) -> np.ndarray:
@@ -55,24 +56,29 @@ class ZividCamera(DepthCamera):
         try:
             self.camera = self.app.connect_camera(serial_number=settings.serial)
         except RuntimeError as exc:
-            raise CameraError(f"no Zivid camera {settings.serial} answered ({exc}); check its "
-                              "power, network and serial number") from None
+            raise CameraError(
+                f"no Zivid camera {settings.serial} answered ({exc}); check its "
+                "power, network and serial number"
+            ) from None
         self.capture_settings = zivid.Settings.load(str(settings.settings_file))
 
     def capture_xyz_mm(self) -> np.ndarray:
         try:
             frame = self.camera.capture_2d_3d(self.capture_settings)
         except RuntimeError as exc:
-            raise CameraError(f"the Zivid capture failed ({exc}); camera timeout or "
-                              "disconnected") from None
+            raise CameraError(
+                f"the Zivid capture failed ({exc}); camera timeout or disconnected"
+            ) from None
         return frame.point_cloud().copy_data("xyz")
 
     def capture_points(self) -> np.ndarray:
         hand_eye = self.settings.require_hand_eye()
         points = cloud_to_base(self.capture_xyz_mm(), hand_eye, self.table_z_m)
         if len(points) == 0:
-            raise CameraError("the Zivid capture holds no valid point; check the lens and "
-                              "the settings file's exposure")
+            raise CameraError(
+                "the Zivid capture holds no valid point; check the lens and "
+                "the settings file's exposure"
+            )
         return points
 
     def close(self) -> None:
@@ -83,16 +89,19 @@ class ZividCamera(DepthCamera):
 class OpenCVSideCamera(SideCamera):
     """cv2.VideoCapture on a device index or a URL / file; RGB out."""
 
-    def __init__(self, settings: SideCameraSettings,
-                 open_capture: Callable[[Any], Any] | None = None) -> None:
+    def __init__(
+        self, settings: SideCameraSettings, open_capture: Callable[[Any], Any] | None = None
+    ) -> None:
         import cv2
 
         self.cv2 = cv2
         self.settings = settings
         self.capture_device = (open_capture or cv2.VideoCapture)(settings.device)
         if not self.capture_device.isOpened():
-            raise CameraError(f"the side camera {settings.device!r} did not open; check the "
-                              "device index or URL in the cell file")
+            raise CameraError(
+                f"the side camera {settings.device!r} did not open; check the "
+                "device index or URL in the cell file"
+            )
         self.capture_device.set(cv2.CAP_PROP_FRAME_WIDTH, settings.width)
         self.capture_device.set(cv2.CAP_PROP_FRAME_HEIGHT, settings.height)
 
@@ -101,13 +110,16 @@ class OpenCVSideCamera(SideCamera):
 
         def read() -> None:
             result["frame"] = self.capture_device.read()
+
         reader = threading.Thread(target=read, daemon=True)  # a hung device must not hang us
         reader.start()
         reader.join(self.settings.timeout_s)
         ok, frame = result.get("frame", (False, None))
         if not ok or frame is None:
-            raise CameraError(f"the side camera {self.settings.device!r} gave no frame within "
-                              f"{self.settings.timeout_s:.1f} s")
+            raise CameraError(
+                f"the side camera {self.settings.device!r} gave no frame within "
+                f"{self.settings.timeout_s:.1f} s"
+            )
         return self.cv2.cvtColor(frame, self.cv2.COLOR_BGR2RGB)
 
     def close(self) -> None:

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 from robot.cell_file import CellFile
 from robot.interfaces import Cell
@@ -28,16 +29,19 @@ def connect_rtde(ip: str) -> RTDE:
         import rtde_control
         import rtde_receive
     except ImportError:
-        raise RobotError("the UR5e backend needs ur_rtde: pip install 'symrl-robot[hardware]'"
-                         ) from None
+        raise RobotError(
+            "the UR5e backend needs ur_rtde: pip install 'symrl-robot[hardware]'"
+        ) from None
     try:
         receive = rtde_receive.RTDEReceiveInterface(ip)
         control = rtde_control.RTDEControlInterface(ip)
         dashboard = dashboard_client.DashboardClient(ip)
         dashboard.connect()
     except RuntimeError as exc:
-        raise RobotError(f"no UR controller answered at {ip} ({exc}); check the cable, the IP "
-                         "in the cell file and that the robot is in remote control") from None
+        raise RobotError(
+            f"no UR controller answered at {ip} ({exc}); check the cable, the IP "
+            "in the cell file and that the robot is in remote control"
+        ) from None
     return RTDE(control, receive, dashboard)
 
 
@@ -55,9 +59,13 @@ CONNECT_RTDE: Callable[[str], RTDE] = connect_rtde
 
 
 class UR5eCell(Cell):
-    def __init__(self, cell_file: CellFile, connect: Callable[[str], RTDE] | None = None,
-                 open_side_capture: Callable[[Any], Any] | None = None,
-                 speed_scale: float = 1.0) -> None:
+    def __init__(
+        self,
+        cell_file: CellFile,
+        connect: Callable[[str], RTDE] | None = None,
+        open_side_capture: Callable[[Any], Any] | None = None,
+        speed_scale: float = 1.0,
+    ) -> None:
         self.file = cell_file
         self.speed_scale = speed_scale
         cell_file.depth_camera.require_hand_eye()  # before anything connects
@@ -76,9 +84,16 @@ class UR5eCell(Cell):
             self.gripper.activate()
             self.rtde = (connect or CONNECT_RTDE)(cell_file.arm.ip)
             self._closers.append(lambda: disconnect_rtde(self.rtde))
-            arm = UR5eArm(self.workspace, cell_file.arm, ws.table_z_m, self.rtde.control,
-                          self.rtde.receive, self.rtde.dashboard, self.gripper,
-                          speed_scale=speed_scale)
+            arm = UR5eArm(
+                self.workspace,
+                cell_file.arm,
+                ws.table_z_m,
+                self.rtde.control,
+                self.rtde.receive,
+                self.rtde.dashboard,
+                self.gripper,
+                speed_scale=speed_scale,
+            )
             self.main_arm = self.support_arm = arm
             self.depth_camera = ZividCamera(cell_file.depth_camera, ws.table_z_m)
             self._closers.append(self.depth_camera.close)
@@ -93,8 +108,10 @@ class UR5eCell(Cell):
         """A picked object to the output tray: the cell file's drop_pose, open, home."""
         drop = self.file.arm.drop_pose
         if drop is None:
-            raise RobotError("[robot] drop_pose is missing in the cell file: `run` needs a "
-                             "UR pose above the output tray for the picked objects")
+            raise RobotError(
+                "[robot] drop_pose is missing in the cell file: `run` needs a "
+                "UR pose above the output tray for the picked objects"
+            )
         arm = self.main_arm
         arm.move_ur(list(drop))
         self.gripper.open()

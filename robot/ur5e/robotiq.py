@@ -20,7 +20,7 @@ import re
 import select
 import socket
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from robot.interfaces import Gripper
 from robot.types import RobotError
@@ -30,16 +30,18 @@ SETTLE_S = 0.01  # a reply that may still grow (`POS 1` of `POS 128`) is waited 
 _ANSWER = re.compile(rb"^(ack|[A-Z]{3} -?\d+|\?)\s*$")
 
 # gFLT, from the 2F-140 instruction manual's fault-status table
-FAULTS = {5: "action delayed: the activation must complete first",
-          7: "the activation bit must be set before an action",
-          8: "maximum operating temperature exceeded (let it cool)",
-          9: "no communication for at least 1 s",
-          10: "under the minimum operating voltage",
-          11: "automatic release in progress",
-          12: "internal fault (contact Robotiq support)",
-          13: "activation fault: check that nothing blocks the fingers",
-          14: "overcurrent triggered",
-          15: "automatic release completed"}
+FAULTS = {
+    5: "action delayed: the activation must complete first",
+    7: "the activation bit must be set before an action",
+    8: "maximum operating temperature exceeded (let it cool)",
+    9: "no communication for at least 1 s",
+    10: "under the minimum operating voltage",
+    11: "automatic release in progress",
+    12: "internal fault (contact Robotiq support)",
+    13: "activation fault: check that nothing blocks the fingers",
+    14: "overcurrent triggered",
+    15: "automatic release completed",
+}
 
 
 class GripperError(RobotError):
@@ -61,22 +63,31 @@ def describe_fault(code: int) -> str:
 class RobotiqGripper(Gripper):
     max_width_m = STROKE_M
 
-    def __init__(self, host: str, port: int = 63352, speed: int = 255, force: int = 100,
-                 timeout_s: float = 5.0, sleep: Callable[[float], None] = time.sleep) -> None:
+    def __init__(
+        self,
+        host: str,
+        port: int = 63352,
+        speed: int = 255,
+        force: int = 100,
+        timeout_s: float = 5.0,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
         self.host, self.port = host, port
         self.speed, self.force = speed, force
         self.timeout_s = timeout_s
         self.sleep = sleep
         self._sock: socket.socket | None = None
 
-    # -- the request / reply protocol -----------------------------------------------------------
+    # -- the request / reply protocol -------------------------------------------------------------
     def connect(self) -> None:
         self.close()
         try:
             self._sock = socket.create_connection((self.host, self.port), timeout=self.timeout_s)
         except OSError as exc:
-            raise GripperError(f"no Robotiq gripper at {self.host}:{self.port} ({exc}); is the "
-                               "Robotiq URCap installed and the gripper powered?") from None
+            raise GripperError(
+                f"no Robotiq gripper at {self.host}:{self.port} ({exc}); is the "
+                "Robotiq URCap installed and the gripper powered?"
+            ) from None
         self._sock.settimeout(self.timeout_s)
 
     def close(self) -> None:
@@ -94,16 +105,18 @@ class RobotiqGripper(Gripper):
         reply = self._recv()  # blocks up to the timeout for the first bytes
         while True:
             complete = _ANSWER.match(reply) is not None
-            if complete and (reply.startswith(b"ack") or reply[-1:].isspace()
-                             or len(reply.split()[-1]) >= 3):
+            if complete and (
+                reply.startswith(b"ack") or reply[-1:].isspace() or len(reply.split()[-1]) >= 3
+            ):
                 break  # nothing can follow: "ack", a terminated line, three digits
             # a number that may still grow, or a reply cut by the network: wait a moment
-            ready, _, _ = select.select([self._sock], [], [], SETTLE_S if complete
-                                        else self.timeout_s)
+            ready, _, _ = select.select(
+                [self._sock], [], [], SETTLE_S if complete else self.timeout_s
+            )
             if not ready:
                 if complete:
                     break
-                raise socket.timeout()
+                raise TimeoutError()
             reply += self._recv()
         return reply.decode(errors="replace").strip()
 
@@ -119,15 +132,18 @@ class RobotiqGripper(Gripper):
         for attempt in (1, 2):
             try:
                 return self._exchange(line)
-            except socket.timeout:
+            except TimeoutError:
                 self.close()
-                raise GripperError(f"the gripper did not answer {line!r} within "
-                                   f"{self.timeout_s:.1f} s") from None
+                raise GripperError(
+                    f"the gripper did not answer {line!r} within {self.timeout_s:.1f} s"
+                ) from None
             except OSError:
                 self.close()
                 if attempt == 2:
-                    raise GripperError(f"lost the gripper connection at {self.host}:{self.port} "
-                                       f"during {line!r} (re-connected once)") from None
+                    raise GripperError(
+                        f"lost the gripper connection at {self.host}:{self.port} "
+                        f"during {line!r} (re-connected once)"
+                    ) from None
         raise AssertionError("unreachable")
 
     def _set(self, line: str) -> None:
@@ -169,6 +185,7 @@ class RobotiqGripper(Gripper):
         def stopped() -> bool:
             status["obj"] = self.get("OBJ")
             return status["obj"] != 0
+
         self._wait(stopped, what)
         return status["obj"]
 
@@ -183,12 +200,13 @@ class RobotiqGripper(Gripper):
         while not done():
             if time.monotonic() > deadline:
                 fault = self.get("FLT")
-                raise GripperError(f"the gripper did not finish {what} within "
-                                   f"{self.timeout_s:.1f} s"
-                                   + (f" ({describe_fault(fault)})" if fault else ""))
+                raise GripperError(
+                    f"the gripper did not finish {what} within "
+                    f"{self.timeout_s:.1f} s" + (f" ({describe_fault(fault)})" if fault else "")
+                )
             self.sleep(poll_s)
 
-    # -- the HAL ------------------------------------------------------------------------------------
+    # -- the HAL ----------------------------------------------------------------------------------
     def width_m(self) -> float:
         return position_to_width(self.get("POS"))
 

@@ -54,16 +54,16 @@ def test_calibrate_sigma_cli_prints_and_plots(tmp_path, capsys, monkeypatch):
     import app.calibration
 
     run = tmp_path / "r"
-    assert main(["train", "block-pick", "--stage", "main", "--steps", "2", "--run-dir", str(run)]) == 0
+    assert (
+        main(["train", "block-pick", "--stage", "main", "--steps", "2", "--run-dir", str(run)]) == 0
+    )
     capsys.readouterr()
     values = np.r_[np.linspace(0.6, 0.9, 8), np.linspace(0.05, 0.4, 6)]
-    monkeypatch.setattr(app.calibration, "rollout_values",
-                        lambda *a, **k: (values, values > 0.5))
+    monkeypatch.setattr(app.calibration, "rollout_values", lambda *a, **k: (values, values > 0.5))
     assert main(["calibrate-sigma", str(run), "--episodes", "14"]) == 0
     text = capsys.readouterr().out
     assert "proposed sigma 0.500" in text and (run / "plots" / "sigma.png").is_file()
     assert f"--main-from {run} --sigma 0.50" in text.replace("\n", "")
-    monkeypatch.setattr(app.calibration, "rollout_values",
-                        lambda *a, **k: (values, values > -1))
+    monkeypatch.setattr(app.calibration, "rollout_values", lambda *a, **k: (values, values > -1))
     assert main(["calibrate-sigma", str(run)]) == 1
     assert "cannot calibrate sigma" in capsys.readouterr().err

@@ -19,8 +19,9 @@ def run_cli(*args, cwd=None):
     exe = Path(sys.executable).with_name("symrl-robot")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "app.cli"]
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    return subprocess.run(cmd + list(args), capture_output=True, text=True, cwd=cwd, env=env,
-                          timeout=300)
+    return subprocess.run(
+        cmd + list(args), capture_output=True, text=True, cwd=cwd, env=env, timeout=300
+    )
 
 
 def test_tasks_lists_both_block_tasks(capsys):
@@ -36,8 +37,9 @@ def test_stage_1_runs_the_task_s_number_of_picks_unless_told(tmp_path):
     from app.tasks import get_task
 
     def steps(task, given):
-        return _new_run(get_task(task), "sim", "all", given, 300, None, "value", 0,
-                        tmp_path / f"{task}-{given}")[1].steps
+        return _new_run(
+            get_task(task), "sim", "all", given, 300, None, "value", 0, tmp_path / f"{task}-{given}"
+        )[1].steps
 
     assert steps("block-pick", None) == 1500 and steps("targeted-pick", None) == 5000
     assert steps("targeted-pick", 20) == 20
@@ -45,16 +47,27 @@ def test_stage_1_runs_the_task_s_number_of_picks_unless_told(tmp_path):
 
 def test_train_then_eval_end_to_end(tmp_path):
     run_dir = tmp_path / "run"
-    done = run_cli("train", "block-pick", "--steps", "8", "--support-steps", "6", "--seed", "3",
-                   "--exit-when-done",
-                   "--run-dir", str(run_dir))
+    done = run_cli(
+        "train",
+        "block-pick",
+        "--steps",
+        "8",
+        "--support-steps",
+        "6",
+        "--seed",
+        "3",
+        "--exit-when-done",
+        "--run-dir",
+        str(run_dir),
+    )
     assert done.returncode == 0, done.stderr
     assert "8/8" in done.stdout and "6/6" in done.stdout and "run directory" in done.stdout
     assert (run_dir / "config.toml").is_file() and (run_dir / "metrics.csv").is_file()
     assert list((run_dir / "checkpoints").glob("main_0000008.pt"))
     assert list((run_dir / "checkpoints").glob("support_0000006.pt"))
-    evaluated = run_cli("eval", str(run_dir), "--episodes", "3", "--json",
-                        "--placement", "reachable")
+    evaluated = run_cli(
+        "eval", str(run_dir), "--episodes", "3", "--json", "--placement", "reachable"
+    )
     assert evaluated.returncode == 0, evaluated.stderr
     result = json.loads(evaluated.stdout)
     assert result["episodes"] == 3 and result["main_checkpoint_step"] == 8
@@ -65,49 +78,87 @@ def test_train_then_eval_end_to_end(tmp_path):
     # an existing run directory is never overwritten
     again = run_cli("train", "block-pick", "--steps", "2", "--run-dir", str(run_dir))
     # stage 2 alone from that main policy, for the task that shares it, with the ablation
-    push = run_cli("train", "block-push", "--stage", "support", "--main-from", str(run_dir),
-                   "--support-steps", "4", "--support-reward", "scene",
-                   "--run-dir", str(tmp_path / "push"))
+    push = run_cli(
+        "train",
+        "block-push",
+        "--stage",
+        "support",
+        "--main-from",
+        str(run_dir),
+        "--support-steps",
+        "4",
+        "--support-reward",
+        "scene",
+        "--run-dir",
+        str(tmp_path / "push"),
+    )
     assert push.returncode == 0, push.stderr
     assert list((tmp_path / "push" / "checkpoints").glob("support_0000004.pt"))
     assert not list((tmp_path / "push" / "checkpoints").glob("main_*.pt"))
     # what that pushing policy does with out-of-reach blocks (a script that prints JSON)
-    diag = subprocess.run([sys.executable, str(REPO / "scripts" / "push_diagnostics.py"),
-                           str(tmp_path / "push"), "--episodes", "2"], capture_output=True,
-                          text=True, env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=300)
+    diag = subprocess.run(
+        [
+            sys.executable,
+            str(REPO / "scripts" / "push_diagnostics.py"),
+            str(tmp_path / "push"),
+            "--episodes",
+            "2",
+        ],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+        timeout=300,
+    )
     assert diag.returncode == 0, diag.stderr
     report = json.loads(diag.stdout)
     assert report["episodes"] == 2 and len(report["per_episode"]) == 2
     for row in report["per_episode"]:
         assert row["push_map_spread"] >= 0.0  # the chosen endpoint is the map's max
-        assert 0.0 <= row["push_end_from_centre_m"] <= 0.2 * 2 ** 0.5  # inside the workspace
+        assert 0.0 <= row["push_end_from_centre_m"] <= 0.2 * 2**0.5  # inside the workspace
     assert again.returncode == 1 and "already exists" in again.stderr
     assert len(again.stderr.strip().splitlines()) == 1
 
 
-@pytest.mark.parametrize("argv,code,needle", [
-    (["train", "block-stack"], 1, "unknown task 'block-stack'; choose one of: block-pick, block-push"),
-    (["train", "block-pick", "--backend", "ur3"], 1, "unknown backend 'ur3'; choose one of: sim, ur5e"),
-    (["train", "block-pick", "--steps", "0"], 2, "--steps"),
-    (["train", "block-pick", "--steps", "many"], 2, "--steps"),
-    (["train", "block-pick", "--frobnicate"], 2, "No such option"),
-    (["eval", "/nonexistent/run"], 1, "not a run directory"),
-    (["train", "block-pick", "--stage", "both"], 1, "unknown stage 'both'"),
-    (["train", "block-pick", "--stage", "support"], 1, "--stage support needs --main-from"),
-    (["train", "block-pick", "--support-reward", "joy"], 1, "unknown support reward 'joy'"),
-    (["calibrate-sigma", "/nonexistent/run"], 1, "not a run directory"),
-    (["train", "block-pick", "--resume"], 1, "--resume needs --run-dir DIR"),
-    (["train", "block-pick", "--resume", "--run-dir", "/nonexistent/run"], 1,
-     "/nonexistent/run does not exist; nothing to resume"),
-    (["train", "block-pick", "--operator", "robot"], 1, "unknown operator 'robot'"),
-    (["train", "block-pick", "--operator", "console", "--no-console"], 1,
-     "--operator console needs the console"),
-    (["review", "/nonexistent/run"], 1, "not a run directory"),
-    (["train", "block-pick", "--sigma", "1.5"], 1, "--sigma must lie in (0, 1), got 1.5"),
-    (["train", "block-pick", "--sigma", "nan"], 1, "--sigma must lie in (0, 1), got nan"),
-    (["eval", "/nonexistent/run", "--sigma", "0"], 1, "--sigma must lie in (0, 1), got 0.0"),
-    (["train", "block-pick", "--resume", "--sigma", "0.6"], 1, "--sigma is fixed when a run"),
-])
+@pytest.mark.parametrize(
+    "argv,code,needle",
+    [
+        (
+            ["train", "block-stack"],
+            1,
+            "unknown task 'block-stack'; choose one of: block-pick, block-push",
+        ),
+        (
+            ["train", "block-pick", "--backend", "ur3"],
+            1,
+            "unknown backend 'ur3'; choose one of: sim, ur5e",
+        ),
+        (["train", "block-pick", "--steps", "0"], 2, "--steps"),
+        (["train", "block-pick", "--steps", "many"], 2, "--steps"),
+        (["train", "block-pick", "--frobnicate"], 2, "No such option"),
+        (["eval", "/nonexistent/run"], 1, "not a run directory"),
+        (["train", "block-pick", "--stage", "both"], 1, "unknown stage 'both'"),
+        (["train", "block-pick", "--stage", "support"], 1, "--stage support needs --main-from"),
+        (["train", "block-pick", "--support-reward", "joy"], 1, "unknown support reward 'joy'"),
+        (["calibrate-sigma", "/nonexistent/run"], 1, "not a run directory"),
+        (["train", "block-pick", "--resume"], 1, "--resume needs --run-dir DIR"),
+        (
+            ["train", "block-pick", "--resume", "--run-dir", "/nonexistent/run"],
+            1,
+            "/nonexistent/run does not exist; nothing to resume",
+        ),
+        (["train", "block-pick", "--operator", "robot"], 1, "unknown operator 'robot'"),
+        (
+            ["train", "block-pick", "--operator", "console", "--no-console"],
+            1,
+            "--operator console needs the console",
+        ),
+        (["review", "/nonexistent/run"], 1, "not a run directory"),
+        (["train", "block-pick", "--sigma", "1.5"], 1, "--sigma must lie in (0, 1), got 1.5"),
+        (["train", "block-pick", "--sigma", "nan"], 1, "--sigma must lie in (0, 1), got nan"),
+        (["eval", "/nonexistent/run", "--sigma", "0"], 1, "--sigma must lie in (0, 1), got 0.0"),
+        (["train", "block-pick", "--resume", "--sigma", "0.6"], 1, "--sigma is fixed when a run"),
+    ],
+)
 def test_bad_input_is_one_line_and_non_zero(capsys, argv, code, needle):
     assert main(argv) == code
     err = capsys.readouterr().err.strip()
@@ -129,21 +180,53 @@ def test_eval_names_a_corrupt_checkpoint_and_a_malformed_config(tmp_path, capsys
 
 
 def test_eval_on_a_placement_the_sim_does_not_know(tmp_path, capsys):
-    assert main(["train", "block-pick", "--stage", "main", "--steps", "1",
-                 "--run-dir", str(tmp_path / "r"), "--no-console"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "block-pick",
+                "--stage",
+                "main",
+                "--steps",
+                "1",
+                "--run-dir",
+                str(tmp_path / "r"),
+                "--no-console",
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     assert main(["eval", str(tmp_path / "r"), "--placement", "on-the-moon"]) == 1
     err = capsys.readouterr().err
-    assert "unknown placement 'on-the-moon'; choose one of: any, reachable, unreachable, split" \
+    assert (
+        "unknown placement 'on-the-moon'; choose one of: any, reachable, unreachable, split"
         in " ".join(err.split())
+    )
 
 
 def test_eval_split_reports_the_hard_and_the_easy_half_and_their_even_mix(tmp_path, capsys):
-    assert main(["train", "block-pick", "--stage", "main", "--steps", "1",
-                 "--run-dir", str(tmp_path / "r"), "--no-console"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "block-pick",
+                "--stage",
+                "main",
+                "--steps",
+                "1",
+                "--run-dir",
+                str(tmp_path / "r"),
+                "--no-console",
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
-    assert main(["eval", str(tmp_path / "r"), "--placement", "split", "--episodes", "3",
-                 "--json"]) == 0
+    assert (
+        main(["eval", str(tmp_path / "r"), "--placement", "split", "--episodes", "3", "--json"])
+        == 0
+    )
     result = json.loads(capsys.readouterr().out)
     assert result["placement"] == "split"
     parts = result["M-Equi"]["by_placement"]
@@ -157,8 +240,24 @@ def test_eval_split_reports_the_hard_and_the_easy_half_and_their_even_mix(tmp_pa
 
 def test_targeted_pick_two_stages_end_to_end(tmp_path, capsys):
     run = tmp_path / "tp"
-    assert main(["train", "targeted-pick", "--steps", "4", "--support-steps", "4",
-                 "--seed", "2", "--run-dir", str(run), "--no-console"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "targeted-pick",
+                "--steps",
+                "4",
+                "--support-steps",
+                "4",
+                "--seed",
+                "2",
+                "--run-dir",
+                str(run),
+                "--no-console",
+            ]
+        )
+        == 0
+    )
     assert list((run / "checkpoints").glob("support_0000004.pt"))
     capsys.readouterr()
     assert main(["eval", str(run), "--episodes", "2", "--json"]) == 0
@@ -167,10 +266,28 @@ def test_targeted_pick_two_stages_end_to_end(tmp_path, capsys):
     assert result["sigma"] == 0.7  # Table III's
     # a calibrated sigma, chosen for stage 2, is the run's and evaluation's default
     support = tmp_path / "tp-sigma"
-    assert main(["train", "targeted-pick", "--stage", "support", "--main-from", str(run),
-                 "--support-steps", "2", "--sigma", "0.86", "--run-dir", str(support),
-                 "--no-console", "--no-record"]) == 0
-    assert 'sigma = 0.86' in (support / "config.toml").read_text()
+    assert (
+        main(
+            [
+                "train",
+                "targeted-pick",
+                "--stage",
+                "support",
+                "--main-from",
+                str(run),
+                "--support-steps",
+                "2",
+                "--sigma",
+                "0.86",
+                "--run-dir",
+                str(support),
+                "--no-console",
+                "--no-record",
+            ]
+        )
+        == 0
+    )
+    assert "sigma = 0.86" in (support / "config.toml").read_text()
     with (support / "metrics.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert rows and all(row["sigma"] == "0.86" and row["stage"] == "support" for row in rows)
@@ -196,8 +313,24 @@ def test_review_summarises_the_recording_and_serves_the_web_viewer(tmp_path, cap
     import urllib.request
 
     run = tmp_path / "r"
-    assert main(["train", "block-pick", "--stage", "main", "--steps", "3", "--seed", "1",
-                 "--run-dir", str(run), "--no-console"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "block-pick",
+                "--stage",
+                "main",
+                "--steps",
+                "3",
+                "--seed",
+                "1",
+                "--run-dir",
+                str(run),
+                "--no-console",
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     assert main(["review", str(run), "--no-open"]) == 0
     text = capsys.readouterr().out
@@ -206,16 +339,66 @@ def test_review_summarises_the_recording_and_serves_the_web_viewer(tmp_path, cap
     assert main(["review", str(run), "--no-open"]) == 1
     assert "has no session.rrd" in capsys.readouterr().err
     # a resumed run keeps what it started with: an option that says otherwise is refused
-    assert main(["train", "block-pick", "--stage", "main", "--steps", "4", "--run-dir", str(run),
-                 "--no-console", "--resume"]) == 1
+    assert (
+        main(
+            [
+                "train",
+                "block-pick",
+                "--stage",
+                "main",
+                "--steps",
+                "4",
+                "--run-dir",
+                str(run),
+                "--no-console",
+                "--resume",
+            ]
+        )
+        == 1
+    )
     err = capsys.readouterr().err.strip()
-    assert err.endswith("--steps 4 differs from the run's 3: a resumed run keeps what it "
-                        "started with (config.toml)") and len(err.splitlines()) == 1
-    assert main(["train", "block-pick", "--stage", "support", "--run-dir", str(run),
-                 "--no-console", "--resume"]) == 1
+    assert (
+        err.endswith(
+            "--steps 4 differs from the run's 3: a resumed run keeps what it "
+            "started with (config.toml)"
+        )
+        and len(err.splitlines()) == 1
+    )
+    assert (
+        main(
+            [
+                "train",
+                "block-pick",
+                "--stage",
+                "support",
+                "--run-dir",
+                str(run),
+                "--no-console",
+                "--resume",
+            ]
+        )
+        == 1
+    )
     assert "--stage support differs from the run's main" in capsys.readouterr().err
-    assert main(["train", "block-pick", "--stage", "main", "--steps", "3", "--seed", "1",
-                 "--run-dir", str(run), "--no-console", "--resume"]) == 0  # the same: fine
+    assert (
+        main(
+            [
+                "train",
+                "block-pick",
+                "--stage",
+                "main",
+                "--steps",
+                "3",
+                "--seed",
+                "1",
+                "--run-dir",
+                str(run),
+                "--no-console",
+                "--resume",
+            ]
+        )
+        == 0
+    )  # the same: fine
     assert "continuing at step 3 with 3 stored transitions" in capsys.readouterr().out
     ports = []
     for _ in range(2):  # free ports for the web viewer and its data stream
@@ -224,9 +407,12 @@ def test_review_summarises_the_recording_and_serves_the_web_viewer(tmp_path, cap
             ports.append(s.getsockname()[1])
     port = ports[0]
     exe = Path(sys.executable).with_name("symrl-robot")
-    proc = subprocess.Popen([str(exe), "review", str(run), "--web", "--port", str(port),
-                             "--grpc-port", str(ports[1])],
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    proc = subprocess.Popen(
+        [str(exe), "review", str(run), "--web", "--port", str(port), "--grpc-port", str(ports[1])],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
     try:
         for _ in range(300):
             try:
@@ -241,6 +427,10 @@ def test_review_summarises_the_recording_and_serves_the_web_viewer(tmp_path, cap
         proc.terminate()
         proc.wait(20)
     import psutil  # the viewer went with it: no orphan left serving
-    assert not [p for p in psutil.process_iter(["cmdline"])
-                if str(port) in " ".join(p.info["cmdline"] or []) and "rerun" in
-                " ".join(p.info["cmdline"] or [])]
+
+    assert not [
+        p
+        for p in psutil.process_iter(["cmdline"])
+        if str(port) in " ".join(p.info["cmdline"] or [])
+        and "rerun" in " ".join(p.info["cmdline"] or [])
+    ]

@@ -10,8 +10,9 @@ def test_the_primitive_cap_leaves_room_for_every_supporting_episode():
 
 
 def test_a_split_evaluation_weighs_its_halves_evenly():
-    split = SplitResult({"unreachable": EvalResult(40, 10, support_actions=80),
-                         "reachable": EvalResult(60, 60)})
+    split = SplitResult(
+        {"unreachable": EvalResult(40, 10, support_actions=80), "reachable": EvalResult(60, 60)}
+    )
     assert (split.episodes, split.successes, split.support_actions) == (100, 70, 80)
     assert split.rate == (0.25 + 1.0) / 2  # not 70 / 100: each half weighs a half
     lo, hi = split.wilson()

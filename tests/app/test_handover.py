@@ -23,7 +23,7 @@ TASK = get_task("block-pick")
 def _scene(rng):
     hm = np.zeros((128, 128), np.float32)
     r, c = rng.integers(40, 80, size=2)
-    hm[r:r + 32, c:c + 11] = 0.035
+    hm[r : r + 32, c : c + 11] = 0.035
     return hm
 
 
@@ -38,15 +38,19 @@ def _agent(value_shift: float) -> ASRAgent:
 def _run(tmp_path, shifts, journal=True):
     """A main-stage run: picks in its journal (every other one a success), then one
     checkpoint per value shift, oldest first."""
-    run = RunDir.create(tmp_path / "run", RunConfig(task=TASK.name, steps=40, stages=("main",),
-                                                    agent=agent_config(TASK.main)))
+    run = RunDir.create(
+        tmp_path / "run",
+        RunConfig(task=TASK.name, steps=40, stages=("main",), agent=agent_config(TASK.main)),
+    )
     if journal:
         rng = np.random.default_rng(0)
         log = ReplayJournal(run.replay_path("main"), fsync=False)
         for i in range(40):
             hm = _scene(rng)
-            log.append(ReplayMemory.encode(Transition(hm, 0, (60, 60), 0, float(i % 2), hm, 0,
-                                                      True)), Counters(i + 1, i + 1))
+            log.append(
+                ReplayMemory.encode(Transition(hm, 0, (60, 60), 0, float(i % 2), hm, 0, True)),
+                Counters(i + 1, i + 1),
+            )
         log.close()
     for k, shift in enumerate(shifts):
         run.save_checkpoint(10 * (k + 1), {"agent": _agent(shift).state_dict()}, "main")
@@ -87,13 +91,18 @@ def test_the_check_reads_the_journal_and_leaves_it_as_it_was(tmp_path):
 
 def test_stage_2_of_a_two_stage_run_freezes_the_chosen_checkpoint(tmp_path, workspace):
     run = _run(tmp_path, [1.0, 0.05])
-    config = RunConfig(task=TASK.name, support_steps=2, agent=agent_config(TASK.main),
-                       support_agent=support_agent_config(TASK.support))
+    config = RunConfig(
+        task=TASK.name,
+        support_steps=2,
+        agent=agent_config(TASK.main),
+        support_agent=support_agent_config(TASK.support),
+    )
     main = _agent(0.05)  # the weights stage 1 ended with
     cell = make_cell("sim", workspace, TASK, 0)
     try:
-        trainer = SupportTrainer(config, TASK, cell, main,
-                                 ASRAgent(config.support_agent, seed=1), run)
+        trainer = SupportTrainer(
+            config, TASK, cell, main, ASRAgent(config.support_agent, seed=1), run
+        )
         warnings = trainer.prepare()
         hm = _scene(np.random.default_rng(5))
         assert len(warnings) == 1 and "collapsed" in warnings[0]
@@ -112,12 +121,17 @@ def test_eval_says_which_main_checkpoint_it_uses_and_why(tmp_path, capsys):
 
 def test_the_session_says_so_before_stage_2_as_information_not_a_fault(tmp_path, workspace):
     run = _run(tmp_path, [1.0, 0.05])
-    config = RunConfig(task=TASK.name, support_steps=0, stages=("support",),
-                       agent=agent_config(TASK.main),
-                       support_agent=support_agent_config(TASK.support))
+    config = RunConfig(
+        task=TASK.name,
+        support_steps=0,
+        stages=("support",),
+        agent=agent_config(TASK.main),
+        support_agent=support_agent_config(TASK.support),
+    )
     cell = make_cell("sim", workspace, TASK, 0)
-    trainer = SupportTrainer(config, TASK, cell, _agent(0.05),
-                             ASRAgent(config.support_agent, seed=1), run)
+    trainer = SupportTrainer(
+        config, TASK, cell, _agent(0.05), ASRAgent(config.support_agent, seed=1), run
+    )
     bus, seen = EventBus(), []
     bus.subscribe(seen.append, "test")
     try:

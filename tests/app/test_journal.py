@@ -9,7 +9,7 @@ from learning.replay import ReplayMemory, Transition
 
 def _transition(i: int) -> Transition:
     hm = np.zeros((128, 128), np.float32)
-    hm[i % 100: i % 100 + 10, 20:30] = 0.035
+    hm[i % 100 : i % 100 + 10, 20:30] = 0.035
     return Transition(hm, i % 2, (i, 127 - i), i % 16, float(i % 2), hm * 2, 0, i % 3 == 0)
 
 
@@ -30,10 +30,15 @@ def test_journal_round_trip_with_reward_changes(tmp_path):
     loaded = ReplayJournal(tmp_path / "main.bin").load_into(loaded_memory)
     assert loaded.transitions == 7 and loaded.warning is None
     assert loaded.counters == Counters(step=7, episode=4)
-    assert loaded_memory._items[:3] == memory._items[:3] and loaded_memory._items[4:] == memory._items[4:]
+    assert (
+        loaded_memory._items[:3] == memory._items[:3]
+        and loaded_memory._items[4:] == memory._items[4:]
+    )
     assert loaded_memory.reward_of(3) == 0.25 and memory.reward_of(3) == 1.0
     batch = loaded_memory.sample(16, np.random.default_rng(0))
-    assert batch.heightmaps.shape == (16, 128, 128) and batch.heightmaps.max() == pytest.approx(0.035)
+    assert batch.heightmaps.shape == (16, 128, 128) and batch.heightmaps.max() == pytest.approx(
+        0.035
+    )
 
 
 @pytest.mark.parametrize("damage", ["truncate", "flip"])
@@ -59,7 +64,9 @@ def test_a_damaged_tail_is_set_aside_and_the_rest_kept(tmp_path, damage):
     assert "cut short or corrupt" in loaded.warning and str(path) in loaded.warning
     assert path.stat().st_size == size_4  # appending continues after the good records
     aside = list(tmp_path.glob("main.bin.damaged-*"))
-    assert len(aside) == 1 and aside[0].stat().st_size == len(data) - size_4 - (7 if damage == "truncate" else 0)
+    assert len(aside) == 1 and aside[0].stat().st_size == len(data) - size_4 - (
+        7 if damage == "truncate" else 0
+    )
 
 
 def test_a_reward_change_for_a_missing_transition_is_an_error(tmp_path):

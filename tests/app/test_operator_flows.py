@@ -15,18 +15,44 @@ import pytest
 import torch
 
 from app.cli import main
-from tests.app.test_cli import REPO, run_cli
+from tests.app.test_cli import REPO
 
-COMMANDS = ["train", "eval", "run", "calibrate-sigma", "review", "check", "tasks",
-            "calibrate hand-eye", "calibrate colour"]
+COMMANDS = [
+    "train",
+    "eval",
+    "run",
+    "calibrate-sigma",
+    "review",
+    "check",
+    "tasks",
+    "calibrate hand-eye",
+    "calibrate colour",
+]
 
 
 def test_80_columns_show_a_training_run_whole(tmp_path):
     env = {**os.environ, "COLUMNS": "80", "PYTHONPATH": str(REPO)}
-    done = subprocess.run([sys.executable, "-m", "app.cli", "train", "block-push", "--steps",
-                           "3", "--support-steps", "2", "--no-console", "--no-record",
-                           "--run-dir", str(tmp_path / "run")], capture_output=True, text=True,
-                          env=env, timeout=300)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "app.cli",
+            "train",
+            "block-push",
+            "--steps",
+            "3",
+            "--support-steps",
+            "2",
+            "--no-console",
+            "--no-record",
+            "--run-dir",
+            str(tmp_path / "run"),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
     assert done.returncode == 0, done.stderr
     out = done.stdout
     bars = [line for line in out.splitlines() if "steps" in line and "━" in line]
@@ -39,8 +65,13 @@ def test_80_columns_show_a_training_run_whole(tmp_path):
 @pytest.mark.parametrize("command", COMMANDS)
 def test_80_column_help_keeps_every_word(command):
     env = {**os.environ, "COLUMNS": "80", "PYTHONPATH": str(REPO)}
-    done = subprocess.run([sys.executable, "-m", "app.cli", *command.split(), "--help"],
-                          capture_output=True, text=True, env=env, timeout=60)
+    done = subprocess.run(
+        [sys.executable, "-m", "app.cli", *command.split(), "--help"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=60,
+    )
     assert done.returncode == 0 and "…" not in done.stdout
     if command == "calibrate hand-eye":
         assert "[[x, y, z, rx, ry, rz], ...]" in done.stdout
@@ -58,8 +89,23 @@ def test_version_and_a_bad_port_are_one_line(capsys):
 
 def test_the_run_directory_holds_what_made_it(tmp_path):
     run = tmp_path / "run"
-    assert main(["train", "block-push", "--steps", "3", "--support-steps", "2", "--no-console",
-                 "--no-record", "--run-dir", str(run)]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "block-push",
+                "--steps",
+                "3",
+                "--support-steps",
+                "2",
+                "--no-console",
+                "--no-record",
+                "--run-dir",
+                str(run),
+            ]
+        )
+        == 0
+    )
     with (run / "metrics.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert [r["stage"] for r in rows].count("main") == 3 and rows[-1]["stage"] == "support"
@@ -78,17 +124,39 @@ def test_a_second_process_on_a_run_directory_is_refused(tmp_path, capsys):
     from app.provenance import RunLock
 
     run = tmp_path / "run"
-    assert main(["train", "block-pick", "--stage", "main", "--steps", "4", "--no-console",
-                 "--no-record", "--run-dir", str(run)]) == 0
-    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; sys.path.insert(0, "
-                               f"{str(REPO)!r}); from app.provenance import RunLock; "
-                               f"RunLock({str(run)!r}); print('held', flush=True); "
-                               "time.sleep(60)"], stdout=subprocess.PIPE, text=True)
+    assert (
+        main(
+            [
+                "train",
+                "block-pick",
+                "--stage",
+                "main",
+                "--steps",
+                "4",
+                "--no-console",
+                "--no-record",
+                "--run-dir",
+                str(run),
+            ]
+        )
+        == 0
+    )
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys, time; sys.path.insert(0, "
+            f"{str(REPO)!r}); from app.provenance import RunLock; "
+            f"RunLock({str(run)!r}); print('held', flush=True); "
+            "time.sleep(60)",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert holder.stdout.readline().strip() == "held"
         capsys.readouterr()
-        assert main(["train", "block-pick", "--resume", "--run-dir", str(run),
-                     "--no-console"]) == 1
+        assert main(["train", "block-pick", "--resume", "--run-dir", str(run), "--no-console"]) == 1
         err = capsys.readouterr().err.strip()
         assert f"in use by another symrl-robot process (pid {holder.pid})" in err
         assert len(err.splitlines()) == 1
@@ -118,10 +186,29 @@ def test_a_checkpoint_that_would_run_code_is_not_loaded(tmp_path):
 def test_the_console_stays_up_with_the_summary_until_ctrl_c(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     terminal, _ = os.openpty()  # from a terminal: a person is there to read the summary
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "train", "block-pick", "--steps",
-                             "2", "--support-steps", "1", "--no-record", "--port", "8792",
-                             "--run-dir", str(tmp_path / "run")], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, stdin=terminal, text=True, env=env)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "app.cli",
+            "train",
+            "block-pick",
+            "--steps",
+            "2",
+            "--support-steps",
+            "1",
+            "--no-record",
+            "--port",
+            "8792",
+            "--run-dir",
+            str(tmp_path / "run"),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        stdin=terminal,
+        text=True,
+        env=env,
+    )
     try:
         lines = []
         for line in proc.stdout:
@@ -155,8 +242,22 @@ def test_a_resumed_stage_s_bar_starts_where_it_stopped():
 
 def test_a_console_that_cannot_start_ends_the_command_in_one_line(tmp_path, capsys):
     # 203.0.113.5 (TEST-NET-3) is no address of this machine: nothing can bind there
-    assert main(["train", "block-pick", "--host", "203.0.113.5", "--steps", "1", "--no-record",
-                 "--run-dir", str(tmp_path / "run")]) == 1
+    assert (
+        main(
+            [
+                "train",
+                "block-pick",
+                "--host",
+                "203.0.113.5",
+                "--steps",
+                "1",
+                "--no-record",
+                "--run-dir",
+                str(tmp_path / "run"),
+            ]
+        )
+        == 1
+    )
     err = capsys.readouterr().err.strip()
     assert "the console cannot listen on 203.0.113.5:8080" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "run").exists()
@@ -164,7 +265,22 @@ def test_a_console_that_cannot_start_ends_the_command_in_one_line(tmp_path, caps
 
 def test_text_from_the_program_is_not_eaten_as_markup(tmp_path, capsys):
     run = tmp_path / "[lab] runs" / "r1"
-    assert main(["train", "block-pick", "--stage", "main", "--steps", "1", "--no-console",
-                 "--no-record", "--run-dir", str(run)]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "block-pick",
+                "--stage",
+                "main",
+                "--steps",
+                "1",
+                "--no-console",
+                "--no-record",
+                "--run-dir",
+                str(run),
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert f"run directory: {run}" in out and "[idle] session ready" in out

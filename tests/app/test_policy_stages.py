@@ -40,14 +40,24 @@ def test_production_delivers_each_pick_and_asks_for_a_refill(workspace):
     cell = make_cell("sim", workspace, task, 3, {"placement": "reachable"})
     prompts = []
     try:
-        stage = ProductionStage(max_episodes=4, task=task, cell=cell,
-                                main=OnTheBlock([], lambda hm: 0.9), support=OnTheBlock([]),
-                                sigma=0.5, max_support_episodes=3, max_pre_attempts=3, seed=0)
+        stage = ProductionStage(
+            max_episodes=4,
+            task=task,
+            cell=cell,
+            main=OnTheBlock([], lambda hm: 0.9),
+            support=OnTheBlock([]),
+            sigma=0.5,
+            max_support_episodes=3,
+            max_pre_attempts=3,
+            seed=0,
+        )
         session, bus, seen = _session(cell, [stage])
         stage.report = lambda text: bus.publish(SessionEvent("info", text, stage.step_count))
         original = cell.request_scene
-        cell.request_scene = lambda instruction: (prompts.append(instruction),
-                                                  original(instruction))
+        cell.request_scene = lambda instruction: (
+            prompts.append(instruction),
+            original(instruction),
+        )
         session.run()
         bus.close()
         summary = stage.summary()
@@ -67,9 +77,17 @@ def test_a_delivered_object_leaves_the_camera_box(workspace):
     task = get_task("block-pick")
     cell = make_cell("sim", workspace, task, 3, {"placement": "reachable"})
     try:
-        stage = ProductionStage(max_episodes=1, task=task, cell=cell,
-                                main=OnTheBlock([], lambda hm: 0.9), support=None,
-                                sigma=0.5, max_support_episodes=3, max_pre_attempts=3, seed=0)
+        stage = ProductionStage(
+            max_episodes=1,
+            task=task,
+            cell=cell,
+            main=OnTheBlock([], lambda hm: 0.9),
+            support=None,
+            sigma=0.5,
+            max_support_episodes=3,
+            max_pre_attempts=3,
+            seed=0,
+        )
         session, bus, _ = _session(cell, [stage])
         session.run()
         bus.close()
@@ -90,9 +108,18 @@ def test_evaluation_in_a_session_is_the_plain_evaluation(workspace):
         plain_cell.close()
     cell = make_cell("sim", workspace, task, 7)
     try:
-        stage = EvalStage("M-Equi", 6, task=task, cell=cell, main=OnTheBlock([], values),
-                          support=None, sigma=task.sigma, max_support_episodes=3,
-                          max_pre_attempts=3, seed=7)
+        stage = EvalStage(
+            "M-Equi",
+            6,
+            task=task,
+            cell=cell,
+            main=OnTheBlock([], values),
+            support=None,
+            sigma=task.sigma,
+            max_support_episodes=3,
+            max_pre_attempts=3,
+            seed=7,
+        )
         session, bus, seen = _session(cell, [stage])
         session.run()
         bus.close()

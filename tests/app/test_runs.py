@@ -6,8 +6,12 @@ from learning.agent import AgentConfig
 
 
 def test_config_round_trips_through_toml():
-    config = RunConfig(task="block-push", seed=7, steps=99,
-                       agent=AgentConfig(flag_masks=("near-objects", "all"), gamma=0.9))
+    config = RunConfig(
+        task="block-push",
+        seed=7,
+        steps=99,
+        agent=AgentConfig(flag_masks=("near-objects", "all"), gamma=0.9),
+    )
     assert config_from_toml(config_to_toml(config)) == config
 
 
@@ -24,7 +28,10 @@ def test_the_cap_on_supporting_episodes_is_the_tasks_unless_the_run_sets_one():
     from app.tasks import TASKS
 
     assert {t.name: t.max_support_episodes for t in TASKS.values()} == {
-        "block-pick": 3, "block-push": 3, "targeted-pick": 12}
+        "block-pick": 3,
+        "block-push": 3,
+        "targeted-pick": 12,
+    }
     assert RunConfig(task="targeted-pick").support_episode_cap(12) == 12
     config = RunConfig(task="targeted-pick", max_support_episodes=2)
     assert config.support_episode_cap(12) == 2
@@ -36,8 +43,9 @@ def test_the_cap_on_supporting_episodes_is_the_tasks_unless_the_run_sets_one():
 def test_a_support_agent_with_levels_round_trips_and_mismatched_levels_are_refused():
     from app.tasks import get_task, support_agent_config
 
-    config = RunConfig(task="targeted-pick",
-                       support_agent=support_agent_config(get_task("targeted-pick").support))
+    config = RunConfig(
+        task="targeted-pick", support_agent=support_agent_config(get_task("targeted-pick").support)
+    )
     assert config_from_toml(config_to_toml(config)) == config
     text = config_to_toml(config).replace("levels = 2", "levels = 3")
     with pytest.raises(RunError, match="malformed.*net.levels is 3 but there are 2 level heights"):
@@ -67,13 +75,15 @@ def test_existing_run_dir_refused(tmp_path):
         RunDir.create(tmp_path / "r", RunConfig(task="block-pick"))
 
 
-
-@pytest.mark.parametrize("edit,needle", [
-    (("seed = 0", 'seed = "zero"'), "seed must be an integer (got 'zero')"),
-    (("seed = 0", "sede = 0"), "sede: unknown key (did you mean seed?)"),
-    (("lr = ", "lrr = "), "[agent] lrr: unknown key (did you mean [agent] lr?)"),
-    (("steps = ", "steps = 1.5\nx_steps = "), "steps must be an integer (got 1.5)"),
-])
+@pytest.mark.parametrize(
+    "edit,needle",
+    [
+        (("seed = 0", 'seed = "zero"'), "seed must be an integer (got 'zero')"),
+        (("seed = 0", "sede = 0"), "sede: unknown key (did you mean seed?)"),
+        (("lr = ", "lrr = "), "[agent] lrr: unknown key (did you mean [agent] lr?)"),
+        (("steps = ", "steps = 1.5\nx_steps = "), "steps must be an integer (got 1.5)"),
+    ],
+)
 def test_a_typo_or_wrong_type_in_config_toml_is_one_line(tmp_path, edit, needle):
     from app.runs import config_to_toml
 

@@ -52,10 +52,13 @@ class Collector:
         return [e.state for e in self.events if isinstance(e, SessionEvent) and e.state]
 
 
-def _session(workspace, tmp_path, task="block-pick", steps=6, options=SessionOptions(), **task_changes):
+def _session(
+    workspace, tmp_path, task="block-pick", steps=6, options=SessionOptions(), **task_changes
+):
     spec = dataclasses.replace(get_task(task), **task_changes)
-    config = RunConfig(task=spec.name, seed=4, steps=steps, stages=("main",), train_start=2,
-                       checkpoint_every=3)
+    config = RunConfig(
+        task=spec.name, seed=4, steps=steps, stages=("main",), train_start=2, checkpoint_every=3
+    )
     run = RunDir.create(tmp_path / "run", config)
     cell = make_cell("sim", workspace, spec, 4)
     trainer = MainPolicyTrainer(config, spec, cell, ASRAgent(config.agent, seed=4), run)
@@ -65,9 +68,11 @@ def _session(workspace, tmp_path, task="block-pick", steps=6, options=SessionOpt
 
 def test_pause_stops_steps_until_resume_and_stop_checkpoints(workspace, tmp_path):
     session, bus, run, trainer = _session(workspace, tmp_path, steps=50)
+
     def react(e):
         if isinstance(e, StepEvent) and e.step == 2:
             session.send(Command("pause"))
+
     seen = Collector(react)
     bus.subscribe(seen, "test")
     thread = threading.Thread(target=session.run)
@@ -88,16 +93,22 @@ def test_pause_stops_steps_until_resume_and_stop_checkpoints(workspace, tmp_path
     last = trainer.step_count
     assert 4 <= last < 50
     assert run.checkpoint_files()[-1].name == f"main_{last:07d}.pt"  # checkpointed at the stop
-    assert any(e.kind == "operator" and "stop (terminal)" in e.text for e in seen.events
-               if isinstance(e, SessionEvent))
+    assert any(
+        e.kind == "operator" and "stop (terminal)" in e.text
+        for e in seen.events
+        if isinstance(e, SessionEvent)
+    )
 
 
 def test_wait_for_start_then_relabel_changes_replay(workspace, tmp_path):
-    session, bus, run, trainer = _session(workspace, tmp_path, steps=3,
-                                          options=SessionOptions(wait_for_start=True))
+    session, bus, run, trainer = _session(
+        workspace, tmp_path, steps=3, options=SessionOptions(wait_for_start=True)
+    )
+
     def react(e):
         if isinstance(e, StepEvent) and e.step == 1:
             session.send(Command("relabel", 0.0 if e.success else 1.0, step=1, episode=1))
+
     seen = Collector(react)
     bus.subscribe(seen, "test")
     thread = threading.Thread(target=session.run)
@@ -124,11 +135,14 @@ def test_a_finished_main_stage_restores_without_warnings(workspace, tmp_path):
     session.cell.close()
     config = run.config()
     cell = make_cell("sim", workspace, get_task(config.task), 4)
-    again = MainPolicyTrainer(config, get_task(config.task), cell,
-                              ASRAgent(config.agent, seed=4), run)
+    again = MainPolicyTrainer(
+        config, get_task(config.task), cell, ASRAgent(config.agent, seed=4), run
+    )
     assert again.restore() == []  # the session state matches the journal: RNGs restored
-    assert again.step_count == 4 and again.agent.rng.bit_generator.state == \
-        trainer.agent.rng.bit_generator.state
+    assert (
+        again.step_count == 4
+        and again.agent.rng.bit_generator.state == trainer.agent.rng.bit_generator.state
+    )
     cell.close()
 
 
@@ -137,12 +151,24 @@ def test_the_sigma_slider_changes_the_selector_and_refuses_a_bad_value(workspace
     from app.tasks import agent_config, support_agent_config
 
     spec = get_task("block-push")
-    config = RunConfig(task=spec.name, seed=4, stages=("support",), support_steps=3,
-                       train_start=2, support_agent=support_agent_config(spec.support))
+    config = RunConfig(
+        task=spec.name,
+        seed=4,
+        stages=("support",),
+        support_steps=3,
+        train_start=2,
+        support_agent=support_agent_config(spec.support),
+    )
     run = RunDir.create(tmp_path / "run", config)
     cell = make_cell("sim", workspace, spec, 4)
-    trainer = SupportTrainer(config, spec, cell, ASRAgent(agent_config(spec.main), seed=4),
-                             ASRAgent(config.support_agent, seed=5), run)
+    trainer = SupportTrainer(
+        config,
+        spec,
+        cell,
+        ASRAgent(agent_config(spec.main), seed=4),
+        ASRAgent(config.support_agent, seed=5),
+        run,
+    )
     bus = EventBus()
     session = Session(cell, [trainer], bus)
     seen = Collector()
@@ -163,14 +189,25 @@ def test_the_sigma_slider_changes_the_selector_and_refuses_a_bad_value(workspace
 def test_reset_prompts_block_until_answered(workspace, tmp_path, operator):
     # Targeted-Pick asks for a fresh (possibly buried) scene; here every second episode
     session, bus, run, trainer = _session(
-        workspace, tmp_path, task="targeted-pick", steps=3, scene_every=2,
-        options=SessionOptions(operator=operator))
+        workspace,
+        tmp_path,
+        task="targeted-pick",
+        steps=3,
+        scene_every=2,
+        options=SessionOptions(operator=operator),
+    )
     answered = []
+
     def react(e):
-        if operator == "console" and isinstance(e, SessionEvent) and e.kind == "prompt" \
-                and e.state is State.AWAITING_OPERATOR:
+        if (
+            operator == "console"
+            and isinstance(e, SessionEvent)
+            and e.kind == "prompt"
+            and e.state is State.AWAITING_OPERATOR
+        ):
             answered.append(session.state)
             session.send(Command("reset-done", source="test"))
+
     seen = Collector(react)
     bus.subscribe(seen, "test")
     assert session.run() is State.STOPPED
@@ -199,11 +236,18 @@ def test_targeted_pick_prompts_draw_buried_and_free_scenes_evenly():
 
 def test_an_unanswered_prompt_pauses_the_session(workspace, tmp_path):
     session, bus, run, trainer = _session(
-        workspace, tmp_path, task="targeted-pick", steps=2, scene_every=1,
-        options=SessionOptions(operator="console", prompt_timeout_s=0.2))
+        workspace,
+        tmp_path,
+        task="targeted-pick",
+        steps=2,
+        scene_every=1,
+        options=SessionOptions(operator="console", prompt_timeout_s=0.2),
+    )
+
     def react(e):
         if isinstance(e, SessionEvent) and e.state is State.PAUSED:
             session.send(Command("reset-done"))
+
     seen = Collector(react)
     bus.subscribe(seen, "test")
     session.run()
@@ -228,13 +272,16 @@ class _StopsMidPick:
 
 @pytest.mark.parametrize("interactive", [False, True])
 def test_a_fault_checkpoints_and_waits_or_ends(workspace, tmp_path, interactive):
-    session, bus, run, trainer = _session(workspace, tmp_path, steps=5,
-                                          options=SessionOptions(interactive=interactive))
+    session, bus, run, trainer = _session(
+        workspace, tmp_path, steps=5, options=SessionOptions(interactive=interactive)
+    )
     arm = trainer.cell.main_arm
     arm.pick = _StopsMidPick(arm.pick, 3)
+
     def react(e):
         if isinstance(e, SessionEvent) and e.state is State.FAULTED:
             session.send(Command("resume"))
+
     seen = Collector(react)
     bus.subscribe(seen, "test")
     if interactive:
@@ -268,7 +315,9 @@ def test_recording_holds_one_entry_per_step_and_the_events(workspace, tmp_path):
     assert rows["/step"] == 5 and rows["/scene/heightmap"] == 5 and rows["/scene/q1"] == 5
     assert rows["/confidence/V_main"] == 5
     texts = [t[0] if isinstance(t, list) else t for t in events]
-    assert any("session finished" in t for t in texts) and any("session running" in t for t in texts)
+    assert any("session finished" in t for t in texts) and any(
+        "session running" in t for t in texts
+    )
 
 
 def test_the_recorded_q_map_is_blue_where_low_and_red_where_high_as_in_the_console():
@@ -298,10 +347,21 @@ def test_kill_9_then_resume_loses_no_transition(tmp_path):
     exe = Path(sys.executable).with_name("symrl-robot")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "app.cli"]
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    args = ["train", "block-pick", "--stage", "main", "--steps", "24", "--seed", "6",
-            "--run-dir", str(run_dir), "--no-console", "--no-record"]
-    proc = subprocess.Popen(cmd + args, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE)
+    args = [
+        "train",
+        "block-pick",
+        "--stage",
+        "main",
+        "--steps",
+        "24",
+        "--seed",
+        "6",
+        "--run-dir",
+        str(run_dir),
+        "--no-console",
+        "--no-record",
+    ]
+    proc = subprocess.Popen(cmd + args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     journal = run_dir / "replay" / "main.bin"
     try:  # wait (polling the file the session writes) until it is mid-way, then kill -9
         for _ in range(6000):
@@ -318,17 +378,19 @@ def test_kill_9_then_resume_loses_no_transition(tmp_path):
     assert 9 <= killed_at < 24, "the session ended before it could be killed"
     refused = subprocess.run(cmd + args, env=env, capture_output=True, text=True, timeout=120)
     assert refused.returncode == 1 and "already exists" in refused.stderr
-    resumed = subprocess.run(cmd + args + ["--resume"], env=env, capture_output=True, text=True,
-                             timeout=300)
+    resumed = subprocess.run(
+        cmd + args + ["--resume"], env=env, capture_output=True, text=True, timeout=300
+    )
     assert resumed.returncode == 0, resumed.stderr
     assert f"continuing at step {killed_at} with {killed_at} stored transitions" in resumed.stdout
-    assert journal.read_bytes()[:len(good)] == good  # every transition stored before the kill
+    assert journal.read_bytes()[: len(good)] == good  # every transition stored before the kill
     memory = ReplayMemory()
     loaded = ReplayJournal(journal).load_into(memory)
     assert loaded.transitions == 24 and loaded.counters.step == 24
     import csv
+
     with (run_dir / "metrics.csv").open() as f:
         steps = [int(r["step"]) for r in csv.DictReader(f)]
-    resumed_steps = steps[steps.index(killed_at + 1, killed_at - 1 if killed_at > 1 else 0):]
+    resumed_steps = steps[steps.index(killed_at + 1, killed_at - 1 if killed_at > 1 else 0) :]
     assert resumed_steps == list(range(killed_at + 1, 25))  # counters continue
     assert RunDir.open(run_dir).checkpoint_files()[-1].name == "main_0000024.pt"

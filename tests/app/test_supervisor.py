@@ -38,8 +38,11 @@ def test_short_training_session_end_to_end(workspace, tmp_path):
     with run.metrics_path.open() as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 12 and rows[-1]["step"] == "12"
-    assert [p.name for p in run.checkpoint_files()] == ["main_0000005.pt", "main_0000010.pt",
-                                                        "main_0000012.pt"]
+    assert [p.name for p in run.checkpoint_files()] == [
+        "main_0000005.pt",
+        "main_0000010.pt",
+        "main_0000012.pt",
+    ]
     state, warnings = run.load_latest_checkpoint()
     assert state["step"] == 12 and not warnings
 
@@ -50,8 +53,15 @@ def test_same_seed_same_episodes(workspace):
         trainer, _ = _trainer(workspace, 11, 6)
         records = []
         trainer.train(records.append)
-        runs.append(([(r.pixel, r.rotation_bin, r.reward, r.value, r.losses.get("loss_q1"))
-                      for r in records], trainer.cell.heightmap()))
+        runs.append(
+            (
+                [
+                    (r.pixel, r.rotation_bin, r.reward, r.value, r.losses.get("loss_q1"))
+                    for r in records
+                ],
+                trainer.cell.heightmap(),
+            )
+        )
         trainer.cell.close()
     assert runs[0][0] == runs[1][0]
     assert np.array_equal(runs[0][1], runs[1][1])
@@ -74,7 +84,7 @@ def test_half_of_the_scenes_are_out_of_the_main_arms_reach(workspace):
     hard = 0
     for _ in range(200):
         cell.request_scene("next")
-        (pos, _), = cell.object_poses()
+        ((pos, _),) = cell.object_poses()
         hard += not region.in_inner(workspace, pos[0], pos[1])
     cell.close()
     assert 0.4 < hard / 200 < 0.6
@@ -91,7 +101,7 @@ def test_reset_grasps_the_block_at_its_centroid_and_places_it_randomly(workspace
         assert (pose.yaw_rad - yaw + np.pi / 2) % np.pi - np.pi / 2 == pytest.approx(0, abs=0.05)
         outcome = reset_block(TASK, cell, rng, held_at_z_m=None)
         assert outcome.placed and outcome.regrasps == 1 and not outcome.scene_requested
-        (pos, _), = cell.object_poses()
+        ((pos, _),) = cell.object_poses()
         assert pos[2] < 0.03 and not cell.gripper.object_detected()
         seen.append(pos[:2])
     assert len({(round(x, 3), round(y, 3)) for x, y in seen}) == 3

@@ -40,13 +40,15 @@ def _pushes(workspace, n):
 
 @pytest.mark.parametrize("max_pre_attempts", [1, 2])
 def test_training_and_evaluation_stop_a_supporting_episode_after_max_pre_attempts(
-        failing_pre_pushes, workspace, max_pre_attempts):
+    failing_pre_pushes, workspace, max_pre_attempts
+):
     cell, tries = failing_pre_pushes
     task = get_task("block-push")  # 3 supporting episodes at most, then the main pick
     episodes = task.max_support_episodes
 
-    config = RunConfig(task=task.name, support_steps=100, train_start=1000,
-                       max_pre_attempts=max_pre_attempts)
+    config = RunConfig(
+        task=task.name, support_steps=100, train_start=1000, max_pre_attempts=max_pre_attempts
+    )
     support = _pushes(workspace, 50)
     trainer = SupportTrainer(config, task, cell, _unsure_main(workspace), support)
     events = []
@@ -61,7 +63,8 @@ def test_training_and_evaluation_stop_a_supporting_episode_after_max_pre_attempt
 
     tries.clear()
     support = _pushes(workspace, 50)
-    result = evaluate(task, cell, _unsure_main(workspace), support, episodes=1,
-                      max_pre_attempts=max_pre_attempts)
+    result = evaluate(
+        task, cell, _unsure_main(workspace), support, episodes=1, max_pre_attempts=max_pre_attempts
+    )
     assert result.support_actions == len(tries) == episodes * max_pre_attempts
     assert support.seen_flags == [0] * len(tries)  # never a push: no pre-push held

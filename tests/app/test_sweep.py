@@ -6,10 +6,9 @@ import pybullet as pb
 import pytest
 
 from app.acting import Observation, pose_for
-from learning.agent import push_ends
 from app.backends import make_cell
 from app.tasks import PRE_PRIMITIVE_Z_M, TARGET_SWEEP_HEIGHT_M, get_task, support_agent_config
-from learning.agent import ASRAgent, Decision
+from learning.agent import ASRAgent, Decision, push_ends
 from learning.push_lines import through_objects
 from robot.types import Pose, Primitive
 from sim_backend.scenes import BLOCK_SIZE_M, PlanarPose
@@ -59,7 +58,7 @@ def test_the_policy_chooses_among_both_levels_only_where_each_is_allowed():
     # exploring, a level is drawn first: a sweep's smaller mask is not starved
     spread = _covered_block()
     for r, c in ((15, 15), (15, 100), (100, 20), (105, 105), (100, 64)):
-        spread[r:r + 8, c:c + 8] = 0.02  # low objects all over: pushes along the table
+        spread[r : r + 8, c : c + 8] = 0.02  # low objects all over: pushes along the table
     masks = agent.level_masks(spread, 0)
     assert masks[1].sum() < 0.3 * masks[0].sum()
     levels = [agent.act(spread, 0, 1.0).rotation_bin for _ in range(80)]
@@ -92,8 +91,14 @@ def test_a_sweep_s_push_must_meet_what_lies_on_the_block_not_the_block():
     high = push_ends(config, hm, start, TARGET_SWEEP_HEIGHT_M)
     assert low[60, 100] and not high[60, 100]  # along the block's lower half: misses the box
     assert high[50, 100] and low[50, 100]  # through the box
-    assert np.array_equal(high, through_objects(hm > TARGET_SWEEP_HEIGHT_M - config.level_margin_m,
-                                                start, inside_px=config.push_inside_px))
+    assert np.array_equal(
+        high,
+        through_objects(
+            hm > TARGET_SWEEP_HEIGHT_M - config.level_margin_m,
+            start,
+            inside_px=config.push_inside_px,
+        ),
+    )
 
 
 @pytest.fixture
@@ -102,7 +107,9 @@ def covered_cell(workspace):
     cell = make_cell("sim", workspace, get_task("block-push"), 0)
     cell.set_object_pose(0, PlanarPose(0.5, 0.0, 0.0))
     c = cell.client
-    shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=(0.025, 0.025, 0.015), physicsClientId=c)
+    shape = pb.createCollisionShape(
+        pb.GEOM_BOX, halfExtents=(0.025, 0.025, 0.015), physicsClientId=c
+    )
     box = pb.createMultiBody(0.05, shape, -1, (0.5, 0.0, BLOCK_TOP_M + 0.016), physicsClientId=c)
     pb.changeDynamics(box, -1, lateralFriction=0.7, physicsClientId=c)
     for _ in range(240):
@@ -116,12 +123,16 @@ def _position(cell, body):
     return np.array(pb.getBasePositionAndOrientation(body, physicsClientId=cell.client)[0])
 
 
-@pytest.mark.parametrize("z, box_stays_on, block_moves", [
-    (TARGET_SWEEP_HEIGHT_M, False, False),  # the sweep clears the block's top
-    (PRE_PRIMITIVE_Z_M, True, True),  # a push along the table carries the box with the block
-])
-def test_a_sweep_pushes_the_box_off_the_block_a_low_push_moves_both(covered_cell, z,
-                                                                    box_stays_on, block_moves):
+@pytest.mark.parametrize(
+    "z, box_stays_on, block_moves",
+    [
+        (TARGET_SWEEP_HEIGHT_M, False, False),  # the sweep clears the block's top
+        (PRE_PRIMITIVE_Z_M, True, True),  # a push along the table carries the box with the block
+    ],
+)
+def test_a_sweep_pushes_the_box_off_the_block_a_low_push_moves_both(
+    covered_cell, z, box_stays_on, block_moves
+):
     cell, arm = covered_cell, covered_cell.support_arm
     block0, box0 = _position(cell, cell.objects[0]), _position(cell, cell.box)
     assert box0[2] > BLOCK_TOP_M  # on the block

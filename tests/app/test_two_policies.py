@@ -31,8 +31,9 @@ class Scripted:
     def act(self, heightmap, flag, epsilon, avoid=None):
         self.seen_flags.append(flag)
         pixel, rot = self.actions.pop(0)
-        return Decision(pixel, rot, np.zeros((128, 128), np.float32), np.zeros(16, np.float32),
-                        0.0, False)
+        return Decision(
+            pixel, rot, np.zeros((128, 128), np.float32), np.zeros(16, np.float32), 0.0, False
+        )
 
     def value(self, heightmap, flag):
         return self.values(heightmap)
@@ -59,8 +60,13 @@ def block_cell(workspace):
 
 def test_pick_sets_the_flag_only_when_holding_and_place_clears_it(block_cell, workspace):
     spec = get_task("block-pick").support
-    agent = Scripted([(_pixel(workspace, 0.58, 0.12), 0), (_pixel(workspace, 0.5, 0.0), 0),
-                      (_pixel(workspace, 0.45, -0.05), 0)])
+    agent = Scripted(
+        [
+            (_pixel(workspace, 0.58, 0.12), 0),
+            (_pixel(workspace, 0.5, 0.0), 0),
+            (_pixel(workspace, 0.45, -0.05), 0),
+        ]
+    )
     arm = block_cell.support_arm
     miss = act(agent, spec, observe(block_cell), block_cell, arm, 0.0)
     assert miss.primitive is Primitive.PICK and miss.after.flag == 0
@@ -85,7 +91,7 @@ def test_pre_push_sets_the_flag_and_draws_the_fingers_in(block_cell, workspace):
     assert abs(xs.mean() - 0.5) < 0.005 and abs(ys.mean() + 0.06) < 0.005  # at the fingers
     push = act(agent, spec, pre.after, block_cell, block_cell.support_arm, 0.0)
     assert push.primitive is Primitive.PUSH and push.after.flag == 0 and push.ends_sequence
-    (pos, _), = block_cell.object_poses()
+    ((pos, _),) = block_cell.object_poses()
     assert pos[1] > 0.05  # pushed along +y
 
 
@@ -96,6 +102,7 @@ def _support_trainer(cell, task, main, support, steps, **kw):
 
 def test_value_reward_and_bonus_on_the_stored_transitions(block_cell, workspace):
     task = get_task("block-pick")
+
     # V^M: 0.9 when the block lies at x < 0.45 (where the policy will place it), else 0.1
     def v(hm):
         rows, cols = np.nonzero(hm > 0.01)
@@ -129,7 +136,9 @@ def test_failed_pre_primitive_is_retried_within_the_episode(block_cell, workspac
         return original(pose)
 
     monkeypatch.setattr(arm, "pre_push", flaky)
-    support = Scripted([(_pixel(workspace, 0.5, -0.06), 0)] * 2 + [(_pixel(workspace, 0.5, 0.05), 0)])
+    support = Scripted(
+        [(_pixel(workspace, 0.5, -0.06), 0)] * 2 + [(_pixel(workspace, 0.5, 0.05), 0)]
+    )
     trainer = _support_trainer(block_cell, task, Scripted(values=lambda hm: 0.0), support, 3)
     records = []
     trainer.episode(records.append)  # three supporting steps are the whole budget
@@ -154,11 +163,15 @@ def test_hand_over_main_when_confident_support_when_not(block_cell, workspace):
     assert support.seen_flags == [0, 1, 0, 1]  # two supporting episodes (the cap)...
     assert unsure.seen_flags == [0]  # ...then the main policy acts regardless
     # without a cap of its own the run takes the task's
-    assert _support_trainer(block_cell, task, unsure, support, 5).selector.max_support_episodes \
-        == task.max_support_episodes == 3
+    assert (
+        _support_trainer(block_cell, task, unsure, support, 5).selector.max_support_episodes
+        == task.max_support_episodes
+        == 3
+    )
     capped = replace(task, max_support_episodes=1)
-    assert _support_trainer(block_cell, capped, unsure, support, 5).selector.max_support_episodes \
-        == 1
+    assert (
+        _support_trainer(block_cell, capped, unsure, support, 5).selector.max_support_episodes == 1
+    )
 
 
 def test_a_supporting_stage_restores_from_its_run_directory(workspace, tmp_path):
@@ -168,15 +181,20 @@ def test_a_supporting_stage_restores_from_its_run_directory(workspace, tmp_path)
     from learning.agent import ASRAgent
 
     task = get_task("block-push")
-    config = RunConfig(task=task.name, stages=("support",), support_steps=6, train_start=3,
-                       support_agent=support_agent_config(task.support), seed=3)
+    config = RunConfig(
+        task=task.name,
+        stages=("support",),
+        support_steps=6,
+        train_start=3,
+        support_agent=support_agent_config(task.support),
+        seed=3,
+    )
     run = RunDir.create(tmp_path / "run", config)
     main = ASRAgent(agent_config(task.main), seed=3)
 
     def trainer():
         cell = make_cell("sim", workspace, task, 3)
-        return SupportTrainer(config, task, cell, main, ASRAgent(config.support_agent, seed=4),
-                              run)
+        return SupportTrainer(config, task, cell, main, ASRAgent(config.support_agent, seed=4), run)
 
     first = trainer()
     assert first.selector.sigma == task.sigma
@@ -300,7 +318,9 @@ def test_a_push_that_moved_nothing_is_not_repeated_from_the_same_spot(block_cell
     far = [_pixel(workspace, x, 0.15) for x in (0.40, 0.45, 0.50)]  # 5 cm apart, 15 cm off
     support = Preferring(far, _pixel(workspace, 0.45, 0.18))  # pushes away from the block
     main = Scripted([(_pixel(workspace, 0.5, 0.0), 0)], lambda hm: 0.0)
-    run_episode(task, block_cell, main, support, ThresholdSelector(0.5), 13, np.random.default_rng(0))
+    run_episode(
+        task, block_cell, main, support, ThresholdSelector(0.5), 13, np.random.default_rng(0)
+    )
     assert support.tried == far  # each missed push rules its spot out for the next episode
 
 
@@ -309,7 +329,9 @@ def test_a_push_that_moved_the_block_may_start_from_the_same_spot_again(block_ce
     beside, other = _pixel(workspace, 0.5, -0.06), _pixel(workspace, 0.40, 0.15)
     support = Preferring([beside, other], _pixel(workspace, 0.5, 0.02))
     main = Scripted([(_pixel(workspace, 0.5, 0.0), 0)], lambda hm: 0.0)
-    run_episode(task, block_cell, main, support, ThresholdSelector(0.5), 13, np.random.default_rng(0))
+    run_episode(
+        task, block_cell, main, support, ThresholdSelector(0.5), 13, np.random.default_rng(0)
+    )
     # the first push moves the block past the push's end (another scene: the spot is allowed
     # again); the second, from there, no longer reaches it (the same scene: ruled out)
     assert support.tried == [beside, beside, other]
@@ -344,11 +366,16 @@ def test_a_push_may_only_end_on_a_line_from_the_fingers_through_an_object(block_
 
 @pytest.mark.parametrize("epsilon", [0.0, 1.0])
 def test_the_supporting_policy_s_pushes_end_past_the_block_greedy_or_exploring(
-        block_cell, workspace, epsilon):
-    from learning.push_lines import object_centres
-    from app.tasks import (BLOCK_PRE_PUSH_NEAR_PX, BLOCK_PUSH_MAX_PX, PUSH_INSIDE_PX,
-                           support_agent_config)
+    block_cell, workspace, epsilon
+):
+    from app.tasks import (
+        BLOCK_PRE_PUSH_NEAR_PX,
+        BLOCK_PUSH_MAX_PX,
+        PUSH_INSIDE_PX,
+        support_agent_config,
+    )
     from learning.agent import ASRAgent
+    from learning.push_lines import object_centres
 
     task = get_task("block-push")
     agent = ASRAgent(support_agent_config(task.support), seed=1)
@@ -364,8 +391,9 @@ def test_the_supporting_policy_s_pushes_end_past_the_block_greedy_or_exploring(
     assert np.abs(np.argwhere(centre) - workspace.world_to_pixel(x, y)).max() <= 1  # the sim's
     push = act(agent, task.support, pre.after, block_cell, arm, epsilon)
     assert push.primitive is Primitive.PUSH and push.decision.explored == bool(epsilon)
-    ends = through_objects(objects, fingers, inside_px=PUSH_INSIDE_PX, max_px=BLOCK_PUSH_MAX_PX,
-                           cores=centre)
+    ends = through_objects(
+        objects, fingers, inside_px=PUSH_INSIDE_PX, max_px=BLOCK_PUSH_MAX_PX, cores=centre
+    )
     assert ends[push.decision.pixel]  # through the block's centre, not by one of its ends
 
 
@@ -389,4 +417,3 @@ def test_object_centres_are_one_pixel_per_blob_and_ignore_specks():
     objects[120:122, 5:7] = True  # 4 px: a speck on the heightmap
     assert sorted(map(tuple, np.argwhere(object_centres(objects)))) == [(15, 105), (65, 56)]
     assert not object_centres(np.zeros((128, 128), bool)).any()
-

@@ -3,8 +3,8 @@ no downloaded browser): it loads offline, the Q-map follows the steps, confirm a
 prompt, pause stops the steps, stop ends the session."""
 
 import dataclasses
-import re
 import os
+import re
 import shutil
 import threading
 
@@ -27,10 +27,17 @@ except ImportError:  # pragma: no cover
 
 pytestmark = pytest.mark.skipif(
     not REQUIRED and (sync_playwright is None or not os.path.exists(CHROMIUM)),
-    reason="needs playwright and Debian's chromium (apt install chromium)")
+    reason="needs playwright and Debian's chromium (apt install chromium)",
+)
 
-ARGS = ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-        "--disable-component-update", "--no-first-run"]
+ARGS = [
+    "--headless=new",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--no-first-run",
+]
 
 
 def _wait(predicate, timeout_s=60.0):
@@ -46,6 +53,7 @@ def end_session(thread, session, bus, console, cell) -> None:
     """Stop a session that a failed test left running, then release what it held."""
     if thread.is_alive():
         from app.events import Command
+
         session.send(Command("stop"))
         thread.join(60)
     bus.close()
@@ -73,16 +81,22 @@ def test_console_drives_a_session(workspace, tmp_path):
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             page = browser.new_page()
-            page.on("request", lambda r: hosts.add(r.url.split("/")[2] if "://" in r.url
-                                                    and not r.url.startswith(("data:", "blob:"))
-                                                    else "local"))
+            page.on(
+                "request",
+                lambda r: hosts.add(
+                    r.url.split("/")[2]
+                    if "://" in r.url and not r.url.startswith(("data:", "blob:"))
+                    else "local"
+                ),
+            )
             page.goto(console.url)
             page.get_by_text("state:").first.wait_for(timeout=30_000)
             thread.start()
 
             def qmap_src():
                 return page.eval_on_selector_all(
-                    "img", "els => els.filter(e => e.src.startsWith('blob:')).map(e => e.src)")
+                    "img", "els => els.filter(e => e.src.startsWith('blob:')).map(e => e.src)"
+                )
 
             # episode 3 asks the operator for a fresh scene: the modal blocks the supervisor
             confirm = page.get_by_role("button", name="Scene is ready: confirm")
@@ -121,8 +135,9 @@ def test_a_console_with_a_token_refuses_a_browser_without_it():
     from console.server import Console
 
     logged = []
-    console = Console(lambda command: None, "block-push", 0.5, port=8767, token="s3cret",
-                      log=logged.append)
+    console = Console(
+        lambda command: None, "block-push", 0.5, port=8767, token="s3cret", log=logged.append
+    )
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)

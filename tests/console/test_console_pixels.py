@@ -6,7 +6,6 @@ import threading
 
 import cv2
 import numpy as np
-import pytest
 
 from app.backends import make_cell
 from app.events import EventBus, State, StepEvent
@@ -15,20 +14,23 @@ from app.session import Session, SessionOptions
 from app.supervisor import MainPolicyTrainer
 from app.tasks import get_task
 from learning.agent import ASRAgent
-from tests.console.test_console_browser import (  # noqa: F401
-    ARGS, CHROMIUM, _wait, end_session, pytestmark)
+from tests.console.test_console_browser import ARGS, CHROMIUM, _wait, end_session, pytestmark  # noqa: F401
 
 try:
     from playwright.sync_api import sync_playwright
 except ImportError:  # pragma: no cover
     sync_playwright = None
 
-SERIES = {"V^M against sigma": ["#1f77b4", "#d62728"], "success rate, epsilon": ["#2ca02c"],
-          "losses": ["#9467bd"], "Q2 over the 16 rotations": ["#1f77b4"]}
+SERIES = {
+    "V^M against sigma": ["#1f77b4", "#d62728"],
+    "success rate, epsilon": ["#2ca02c"],
+    "losses": ["#9467bd"],
+    "Q2 over the 16 rotations": ["#1f77b4"],
+}
 
 
 def _rgb(hex_colour: str) -> np.ndarray:
-    return np.array([int(hex_colour[i:i + 2], 16) for i in (1, 3, 5)])
+    return np.array([int(hex_colour[i : i + 2], 16) for i in (1, 3, 5)])
 
 
 def _pixels_of(png: bytes, hex_colour: str, tol: int = 40) -> int:
@@ -61,8 +63,9 @@ def test_every_chart_and_image_draws(workspace, tmp_path):
     cell = make_cell("sim", workspace, spec, 4)
     trainer = MainPolicyTrainer(config, spec, cell, ASRAgent(config.agent, seed=4), run)
     bus = EventBus()
-    session = Session(cell, [trainer], bus, SessionOptions(operator="auto", interactive=True,
-                                                           wait_for_start=True))
+    session = Session(
+        cell, [trainer], bus, SessionOptions(operator="auto", interactive=True, wait_for_start=True)
+    )
     console = Console(session.send, spec.name, spec.sigma, port=8766)
     console.plot_period_s = 0.2
     bus.subscribe(console, "console", maxsize=256)
@@ -89,15 +92,21 @@ def test_every_chart_and_image_draws(workspace, tmp_path):
                 for colour in colours:
                     assert _pixels_of(png, colour) > 30, (title, colour, tmp_path)
             images = page.locator("img").filter(visible=True)  # the heightmap + Q1 panel; the
-            panels = [images.nth(i) for i in range(images.count())  # support's once it acted
-                      if (images.nth(i).bounding_box() or {"width": 0})["width"] > 150]
+            panels = [
+                images.nth(i)
+                for i in range(images.count())  # support's once it acted
+                if (images.nth(i).bounding_box() or {"width": 0})["width"] > 150
+            ]
             assert panels  # (the title bar's small logo is an image too)
             for panel in panels:
                 assert _std(_shot(page, panel)) > 3  # a blank one is a flat colour (std 0)
             # the 3D view (the page's largest canvas): the Q-map plane under the objects
             canvases = page.locator("canvas").filter(visible=True)
-            sizes = [(b["width"] * b["height"], i) for i in range(canvases.count())
-                     if (b := canvases.nth(i).bounding_box())]
+            sizes = [
+                (b["width"] * b["height"], i)
+                for i in range(canvases.count())
+                if (b := canvases.nth(i).bounding_box())
+            ]
             assert _std(_shot(page, canvases.nth(max(sizes)[1]))) > 10
             page.get_by_role("button", name="Stop").click()
             thread.join(60)

@@ -32,7 +32,6 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from robot.types import Pose
 from robot.ur5e.poses import from_ur, matrix_from_ur
 
 DESCEND_MPS, TRANSPORT_MPS = 0.25, 0.8
@@ -63,8 +62,14 @@ def forward_kinematics(q, tcp=DEFAULT_TCP) -> list[float]:
     t = np.eye(4)
     for theta, d, a, alpha in zip(q, _DH_D, _DH_A, _DH_ALPHA):
         ct, st, ca, sa = math.cos(theta), math.sin(theta), math.cos(alpha), math.sin(alpha)
-        t = t @ np.array([[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st],
-                          [0, sa, ca, d], [0, 0, 0, 1]])
+        t = t @ np.array(
+            [
+                [ct, -st * ca, st * sa, a * ct],
+                [st, ct * ca, -ct * sa, a * st],
+                [0, sa, ca, d],
+                [0, 0, 0, 1],
+            ]
+        )
     t = t @ matrix_from_ur(list(tcp))
     return [*map(float, t[:3, 3]), *map(float, cv2.Rodrigues(t[:3, :3])[0].ravel())]
 
@@ -86,7 +91,9 @@ class Robot:
     plant: object | None  # a SimCell, or None for a plant-less arm that just arrives
     table_z_m: float = 0.0
     clock: FakeClock | WallClock = field(default_factory=FakeClock)
-    time_scale: float = 1.0  # motions take duration / time_scale (a fast controller on a wall clock)
+    time_scale: float = (
+        1.0  # motions take duration / time_scale (a fast controller on a wall clock)
+    )
     stop_on_moves: set[int] = field(default_factory=set)  # protective stop on these moves
     start_delay_s: float = 0.0  # an accepted async move starts this much later
     ft_bias_n: float = 0.0  # the F/T sensor's reading at rest until zeroFtSensor
@@ -100,8 +107,9 @@ class Robot:
     zeroings: int = 0
     contact_force_n: float = 0.0
     ft_offset_n: float = 0.0
-    q: list[float] = field(default_factory=lambda: [2.3077, -2.3639, 1.7656, -0.9725,
-                                                     -1.5708, -2.4047])
+    q: list[float] = field(
+        default_factory=lambda: [2.3077, -2.3639, 1.7656, -0.9725, -1.5708, -2.4047]
+    )
     tcp_offset: tuple = DEFAULT_TCP
     tcp: list[float] = field(default_factory=list)
     safety_checks: int = 0
@@ -115,9 +123,15 @@ class Robot:
         if not self.tcp:
             self.tcp = forward_kinematics(self.q, self.tcp_offset)
 
-    # -- the controller's timeline --------------------------------------------------------------
-    def _begin(self, before: list[float], after: list[float], q_after: list[float] | None,
-               speed: float, linear: bool) -> None:
+    # -- the controller's timeline ----------------------------------------------------------------
+    def _begin(
+        self,
+        before: list[float],
+        after: list[float],
+        q_after: list[float] | None,
+        speed: float,
+        linear: bool,
+    ) -> None:
         start = self.clock() + self.start_delay_s
         if linear:
             duration = float(np.linalg.norm(np.subtract(after[:3], before[:3]))) / max(speed, 1e-6)
@@ -160,7 +174,7 @@ class Robot:
             self._op = None
             self._end_value = -2 if self._end_value == -1 else -1
 
-    # -- motions --------------------------------------------------------------------------------
+    # -- motions ----------------------------------------------------------------------------------
     def _accepts(self, speed: float) -> bool:
         """Every move is counted; none runs while protectively stopped (it returns False)."""
         self.moves += 1
@@ -195,8 +209,11 @@ class Robot:
         if not holding and pose.z_m > 0.12 and z > 0.12:
             jaws.teleport((pose.x_m, pose.y_m, pose.z_m), pose.yaw_rad)
         else:
-            jaws.move_linear((pose.x_m, pose.y_m, pose.z_m), DESCEND_MPS if abs(pose.z_m - z) >
-                             abs(pose.x_m - x) else TRANSPORT_MPS, yaw_rad=pose.yaw_rad)
+            jaws.move_linear(
+                (pose.x_m, pose.y_m, pose.z_m),
+                DESCEND_MPS if abs(pose.z_m - z) > abs(pose.x_m - x) else TRANSPORT_MPS,
+                yaw_rad=pose.yaw_rad,
+            )
         x, y, z, yaw = jaws.tcp()
         if z > pose.z_m + 0.004:  # the jaws stopped on something: the force sensor sees it
             self.contact_force_n = -30.0
@@ -327,7 +344,7 @@ def rtde_fakes(robot: Robot):
     return RTDE(FakeControl(robot), FakeReceive(robot), FakeDashboard(robot))
 
 
-# -- zivid ---------------------------------------------------------------------------------------------
+# -- zivid ---------------------------------------------------------------------------------------
 def fake_zivid_module(capture_mm, fail_connect: bool = False) -> types.ModuleType:
     """A stand-in for the `zivid` package; `capture_mm()` returns the H x W x 3 mm cloud."""
     zivid = types.ModuleType("zivid")
@@ -411,7 +428,10 @@ def _fake_calibration(transform_mm: np.ndarray | None = None) -> types.SimpleNam
     return types.SimpleNamespace(
         detect_calibration_board=lambda frame: Detection(),
         HandEyeInput=lambda pose, detection: (pose, detection),
-        Pose=lambda m: np.array(m), calibrate_eye_to_hand=calibrate_eye_to_hand, inputs=inputs)
+        Pose=lambda m: np.array(m),
+        calibrate_eye_to_hand=calibrate_eye_to_hand,
+        inputs=inputs,
+    )
 
 
 def plant_cloud_mm(plant, hand_eye: np.ndarray, table_z_m: float, shape=(120, 160)):

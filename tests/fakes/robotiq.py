@@ -30,9 +30,17 @@ from robot.ur5e.robotiq import position_to_width, width_to_position
 
 
 class FakeRobotiqServer:
-    def __init__(self, plant=None, object_width_m: float | None = None, latency_s: float = 0.0,
-                 stroke_s: float = 0.05, activation_s: float = 0.02, terminator: bytes = b"",
-                 sta: int = 0, flt: int = 0) -> None:
+    def __init__(
+        self,
+        plant=None,
+        object_width_m: float | None = None,
+        latency_s: float = 0.0,
+        stroke_s: float = 0.05,
+        activation_s: float = 0.02,
+        terminator: bytes = b"",
+        sta: int = 0,
+        flt: int = 0,
+    ) -> None:
         self.plant = plant
         self.object_width_m = object_width_m
         self.latency_s, self.stroke_s, self.activation_s = latency_s, stroke_s, activation_s
@@ -67,7 +75,7 @@ class FakeRobotiqServer:
             pass
         self.sock.close()
 
-    # -- the socket ---------------------------------------------------------------------------------
+    # -- the socket -------------------------------------------------------------------------------
     def _serve(self) -> None:
         while not self._stop.is_set():
             try:
@@ -103,7 +111,7 @@ class FakeRobotiqServer:
                     except OSError:
                         return
 
-    # -- the device -----------------------------------------------------------------------------------
+    # -- the device -------------------------------------------------------------------------------
     def _answer(self, line: str, now: float) -> str:
         self._advance(now)
         parts = line.split()
@@ -111,8 +119,15 @@ class FakeRobotiqServer:
             var = parts[1]
             if var == "OBJ":
                 self._maybe_slip(now)
-            value = {"STA": self.sta, "POS": self._pos(now), "OBJ": self.obj, "PRE": self.pre,
-                     "FLT": self.flt, "ACT": self.act, "GTO": self.gto}.get(var)
+            value = {
+                "STA": self.sta,
+                "POS": self._pos(now),
+                "OBJ": self.obj,
+                "PRE": self.pre,
+                "FLT": self.flt,
+                "ACT": self.act,
+                "GTO": self.gto,
+            }.get(var)
             return "?" if value is None else f"{var} {value}"
         if parts[:1] == ["SET"] and len(parts) >= 3 and len(parts) % 2 == 1:
             kv = dict(zip(parts[1::2], parts[2::2]))
@@ -163,8 +178,11 @@ class FakeRobotiqServer:
             stopped = width_to_position(self.plant.jaws.opening_m())
             if abs(position_to_width(stopped) - position_to_width(position)) > 0.004:
                 target, final_obj = stopped, 2 if closing else 1
-        elif closing and self.object_width_m is not None \
-                and position_to_width(position) < self.object_width_m:
+        elif (
+            closing
+            and self.object_width_m is not None
+            and position_to_width(position) < self.object_width_m
+        ):
             target, final_obj = width_to_position(self.object_width_m), 2
         self._from_pos, self._to_pos = start, target
         self._start, self._end = now, now + self.stroke_s * abs(target - start) / 255

@@ -16,15 +16,26 @@ def _batch(returns):
     rng = np.random.default_rng(0)
     hm = np.zeros((4, 128, 128), np.float32)
     hm[:, 50:60, 40:72] = 0.035
-    return Batch(hm, np.zeros(4, np.float32), rng.integers(0, 128, (4, 2)),
-                 np.zeros(4, np.int64), np.zeros(4, np.float32), hm, np.ones(4, np.float32),
-                 np.zeros(4, np.float32), None if returns is None else
-                 np.asarray(returns, np.float32))
+    return Batch(
+        hm,
+        np.zeros(4, np.float32),
+        rng.integers(0, 128, (4, 2)),
+        np.zeros(4, np.int64),
+        np.zeros(4, np.float32),
+        hm,
+        np.ones(4, np.float32),
+        np.zeros(4, np.float32),
+        None if returns is None else np.asarray(returns, np.float32),
+    )
 
 
 def _agent(return_target):
-    config = AgentConfig(gamma=0.9, return_target=return_target,
-                         flag_masks=("near-objects", "all"), net=NetConfig(rotations=1))
+    config = AgentConfig(
+        gamma=0.9,
+        return_target=return_target,
+        flag_masks=("near-objects", "all"),
+        net=NetConfig(rotations=1),
+    )
     return ASRAgent(config, seed=0)
 
 
@@ -40,19 +51,28 @@ def test_a_finished_episode_s_return_is_the_target_without_the_target_network(mo
 
 
 def test_unfinished_episodes_and_plain_dqn_bootstrap(monkeypatch):
-    for agent, batch in ((_agent(True), _batch([0.45, np.nan, 0.5, 0.1])),
-                         (_agent(False), _batch([0.45, 0.0, 0.5, 0.1])),
-                         (_agent(True), _batch(None))):
+    for agent, batch in (
+        (_agent(True), _batch([0.45, np.nan, 0.5, 0.1])),
+        (_agent(False), _batch([0.45, 0.0, 0.5, 0.1])),
+        (_agent(True), _batch(None)),
+    ):
         calls = []
         real = agent._next_value
-        monkeypatch.setattr(agent, "_next_value", lambda b, real=real: calls.append(1) or real(b))
+        monkeypatch.setattr(
+            agent, "_next_value", lambda b, real=real, calls=calls: calls.append(1) or real(b)
+        )
         agent.update(batch)
         assert calls == [1]
 
 
 def _level_agent():
-    config = AgentConfig(gamma=0.9, return_target=True, flag_masks=("near-objects", "all"),
-                         level_heights_m=(0.01, 0.043), net=NetConfig(rotations=1, levels=2))
+    config = AgentConfig(
+        gamma=0.9,
+        return_target=True,
+        flag_masks=("near-objects", "all"),
+        level_heights_m=(0.01, 0.043),
+        net=NetConfig(rotations=1, levels=2),
+    )
     return ASRAgent(config, seed=0)
 
 
@@ -84,5 +104,5 @@ def test_bootstrapping_takes_the_best_allowed_level_and_pixel():
     for i, f in enumerate(flags):
         masks = agent.level_masks(nxt_hm[i], f)
         assert len(masks) == (2 if f == 0 else 1)
-        best = np.where(masks, q[i, :len(masks)], -np.inf).max()
+        best = np.where(masks, q[i, : len(masks)], -np.inf).max()
         assert nxt[i].item() == pytest.approx(float(best), rel=1e-5)

@@ -26,7 +26,7 @@ def _random_scene(seed, b=3):
     for i in range(b):  # a few boxes of random heights
         for _ in range(3):
             r, c = torch.randint(5, 110, (2,), generator=g)
-            hm[i, r:r + 12, c:c + 30] = torch.rand(1, generator=g) * 0.08
+            hm[i, r : r + 12, c : c + 30] = torch.rand(1, generator=g) * 0.08
     return hm
 
 
@@ -71,15 +71,28 @@ def test_q_networks_equivariant_after_training():
     hm = _random_scene(1, b=8).numpy()
     for _ in range(15):
         pixels = rng.integers(0, 128, size=(8, 2))
-        batch = Batch(hm, np.zeros(8, np.float32), pixels, rng.integers(0, 16, size=8),
-                      rng.random(8).astype(np.float32), hm, np.zeros(8, np.float32),
-                      np.ones(8, np.float32))
+        batch = Batch(
+            hm,
+            np.zeros(8, np.float32),
+            pixels,
+            rng.integers(0, 16, size=8),
+            rng.random(8).astype(np.float32),
+            hm,
+            np.zeros(8, np.float32),
+            np.ones(8, np.float32),
+        )
         agent.update(batch)
     before = QNetwork()
-    assert any(not torch.equal(a, b) for a, b in
-               zip(agent.net.state_dict().values(), before.state_dict().values()))
-    _check_network(agent.net, torch.from_numpy(hm[:3]), torch.zeros(3),
-                   torch.tensor([[10, 120], [64, 64], [90, 33]]))
+    assert any(
+        not torch.equal(a, b)
+        for a, b in zip(agent.net.state_dict().values(), before.state_dict().values())
+    )
+    _check_network(
+        agent.net,
+        torch.from_numpy(hm[:3]),
+        torch.zeros(3),
+        torch.tensor([[10, 120], [64, 64], [90, 33]]),
+    )
 
 
 def _bar(angle, centre=(64.0, 64.0), length=30.0, width=9.0):
@@ -114,16 +127,25 @@ def test_supporting_networks_stay_equivariant_after_dqn_training():
     rng = np.random.default_rng(3)
     hm = _random_scene(4, b=8).numpy()
     for rotations, border, radial in ((1, 8, False), (1, 8, True), (16, 0, False), (16, 8, True)):
-        config = AgentConfig(lr=1e-3, gamma=0.9, target_update_steps=3,
-                             flag_masks=("near-objects", "all"),
-                             net=replace(NetConfig(), rotations=rotations, border_px=border,
-                                         radial_plane=radial))
+        config = AgentConfig(
+            lr=1e-3,
+            gamma=0.9,
+            target_update_steps=3,
+            flag_masks=("near-objects", "all"),
+            net=replace(NetConfig(), rotations=rotations, border_px=border, radial_plane=radial),
+        )
         agent = ASRAgent(config, seed=5)
         for _ in range(8):
-            batch = Batch(hm, rng.integers(0, 2, 8).astype(np.float32), rng.integers(0, 128, (8, 2)),
-                          rng.integers(0, rotations, 8), rng.normal(0, 0.3, 8).astype(np.float32),
-                          hm[::-1].copy(), rng.integers(0, 2, 8).astype(np.float32),
-                          rng.integers(0, 2, 8).astype(np.float32))
+            batch = Batch(
+                hm,
+                rng.integers(0, 2, 8).astype(np.float32),
+                rng.integers(0, 128, (8, 2)),
+                rng.integers(0, rotations, 8),
+                rng.normal(0, 0.3, 8).astype(np.float32),
+                hm[::-1].copy(),
+                rng.integers(0, 2, 8).astype(np.float32),
+                rng.integers(0, 2, 8).astype(np.float32),
+            )
             agent.update(batch)
         x, flags = torch.from_numpy(hm[:2]), torch.tensor([0.0, 1.0])
         with torch.no_grad():
@@ -157,19 +179,29 @@ def test_a_planar_network_with_levels_keeps_each_level_equivariant_after_trainin
 
     from learning.networks import NetConfig
 
-    config = AgentConfig(lr=1e-3, gamma=0.9, target_update_steps=3,
-                         flag_masks=("near-objects", "all"), level_heights_m=(0.01, 0.043),
-                         net=replace(NetConfig(), rotations=1, border_px=8, radial_plane=True,
-                                     levels=2))
+    config = AgentConfig(
+        lr=1e-3,
+        gamma=0.9,
+        target_update_steps=3,
+        flag_masks=("near-objects", "all"),
+        level_heights_m=(0.01, 0.043),
+        net=replace(NetConfig(), rotations=1, border_px=8, radial_plane=True, levels=2),
+    )
     agent = ASRAgent(config, seed=6)
     rng = np.random.default_rng(7)
     hm = _random_scene(5, b=8).numpy()
     before = [p.clone() for p in agent.net.parameters()]
     for _ in range(8):
-        batch = Batch(hm, rng.integers(0, 2, 8).astype(np.float32), rng.integers(0, 128, (8, 2)),
-                      rng.integers(0, 2, 8), rng.normal(0, 0.3, 8).astype(np.float32),
-                      hm[::-1].copy(), rng.integers(0, 2, 8).astype(np.float32),
-                      np.zeros(8, np.float32))
+        batch = Batch(
+            hm,
+            rng.integers(0, 2, 8).astype(np.float32),
+            rng.integers(0, 128, (8, 2)),
+            rng.integers(0, 2, 8),
+            rng.normal(0, 0.3, 8).astype(np.float32),
+            hm[::-1].copy(),
+            rng.integers(0, 2, 8).astype(np.float32),
+            np.zeros(8, np.float32),
+        )
         agent.update(batch)
     assert any(not torch.equal(a, b) for a, b in zip(agent.net.parameters(), before))
     x, flags = torch.from_numpy(hm[:2]), torch.tensor([0.0, 1.0])

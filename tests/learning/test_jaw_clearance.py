@@ -10,19 +10,21 @@ import pybullet as pb
 import pytest
 
 from app.backends import make_cell
-from robot.fingers import grasp_z
 from app.tasks import PICK_MAIN, TARGET_JAW_CLEARANCE_M, agent_config, get_task
 from learning.agent import ASRAgent
 from learning.jaw_clearance import JawGeometry, clear_grasps, pad_runs
-from robot.fingers import PREGRASP_WIDTH_M, FingerGeometry, draw_fingers
+from robot.fingers import PREGRASP_WIDTH_M, FingerGeometry, draw_fingers, grasp_z
 from robot.types import Pose
 from sim_backend.scenes import BLOCK_SIZE_M, PlanarPose
 
 BINS = 16
 YAWS = tuple(k * math.pi / BINS for k in range(BINS))
 RES_M = 0.4 / 128
-JAWS = JawGeometry(PREGRASP_WIDTH_M / RES_M, FingerGeometry().pad_length_m / RES_M,
-                   FingerGeometry().pad_thickness_m / RES_M)
+JAWS = JawGeometry(
+    PREGRASP_WIDTH_M / RES_M,
+    FingerGeometry().pad_length_m / RES_M,
+    FingerGeometry().pad_thickness_m / RES_M,
+)
 TOP_M = BLOCK_SIZE_M[2]
 
 
@@ -36,11 +38,18 @@ def _block(rows=slice(48, 80), cols=slice(58, 70)) -> np.ndarray:
 @pytest.mark.parametrize("k", range(BINS))
 def test_the_pads_are_where_the_observation_draws_the_fingers(workspace, k):
     x, y = workspace.pixel_to_world(64, 64)
-    drawn = draw_fingers(np.zeros((128, 128), np.float32), workspace,
-                         Pose(x, y, workspace.table_z_m, YAWS[k]), PREGRASP_WIDTH_M) > 0
+    drawn = (
+        draw_fingers(
+            np.zeros((128, 128), np.float32),
+            workspace,
+            Pose(x, y, workspace.table_z_m, YAWS[k]),
+            PREGRASP_WIDTH_M,
+        )
+        > 0
+    )
     pads = np.zeros((128, 128), bool)
     for dr, c0, c1 in pad_runs(YAWS[k], JAWS):
-        pads[64 + dr, 64 + c0:64 + c1 + 1] = True
+        pads[64 + dr, 64 + c0 : 64 + c1 + 1] = True
     assert (pads == drawn).all()
 
 
@@ -53,7 +62,8 @@ def test_a_grasp_across_the_block_fits_one_along_it_lands_on_its_ends():
 
 @pytest.mark.parametrize("neighbour_m, fits", [(0.05, False), (0.026, False), (0.024, True)])
 def test_a_neighbour_under_a_pad_blocks_the_grasp_when_it_stands_within_1_cm_of_the_top(
-        neighbour_m, fits):
+    neighbour_m, fits
+):
     hm = _block()
     hm[58:71, 78:90] = neighbour_m  # beside the block, 4.4 cm from its axis
     clear = clear_grasps(hm, YAWS, JAWS, TARGET_JAW_CLEARANCE_M)
@@ -72,7 +82,7 @@ def test_turning_the_scene_by_90_degrees_turns_the_mask_and_shifts_the_bins_by_8
     hm = np.zeros((128, 128), np.float32)
     for _ in range(12):
         r, c, h, w = rng.integers(0, 118, 2).tolist() + rng.integers(4, 20, 2).tolist()
-        hm[r:r + h, c:c + w] = rng.uniform(0.01, 0.07)
+        hm[r : r + h, c : c + w] = rng.uniform(0.01, 0.07)
     clear = clear_grasps(hm, YAWS, JAWS, TARGET_JAW_CLEARANCE_M)
     turned = clear_grasps(np.rot90(hm).copy(), YAWS, JAWS, TARGET_JAW_CLEARANCE_M)
     for k in range(BINS):
@@ -118,8 +128,11 @@ def test_stage_2_and_evaluation_use_the_frozen_main(workspace):
     from app.tasks import support_agent_config
 
     task = get_task("targeted-pick")
-    config = RunConfig(task=task.name, agent=agent_config(task.main),
-                       support_agent=support_agent_config(task.support))
+    config = RunConfig(
+        task=task.name,
+        agent=agent_config(task.main),
+        support_agent=support_agent_config(task.support),
+    )
     cell = make_cell("sim", workspace, task, 0)
     try:
         main = ASRAgent(config.agent, seed=0)
@@ -156,19 +169,22 @@ def test_targeted_pick_s_main_policy_checks_the_jaws_and_the_block_tasks_do_not(
 
 @pytest.mark.parametrize("neighbour_m, held", [(0.05, False), (0.015, True)])
 def test_in_the_simulator_a_pad_on_a_tall_neighbour_comes_up_empty_and_is_ruled_out(
-        workspace, neighbour_m, held):
+    workspace, neighbour_m, held
+):
     cell = make_cell("sim", workspace, get_task("block-push"), 0)
     try:
         cell.set_object_pose(0, PlanarPose(0.5, 0.0, 0.0))  # along x
         c = cell.client
-        shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=(0.025, 0.025, neighbour_m / 2),
-                                        physicsClientId=c)
+        shape = pb.createCollisionShape(
+            pb.GEOM_BOX, halfExtents=(0.025, 0.025, neighbour_m / 2), physicsClientId=c
+        )
         pb.createMultiBody(0.0, shape, -1, (0.5, 0.07, neighbour_m / 2), physicsClientId=c)
         hm = cell.heightmap()
         row, col = workspace.world_to_pixel(0.5, 0.0)
         fits = clear_grasps(hm, YAWS, JAWS, TARGET_JAW_CLEARANCE_M)[0, row, col]
-        result = cell.main_arm.pick(Pose(0.5, 0.0, grasp_z(workspace.grasp_height(hm, row, col)),
-                                         0.0))  # closing across the block, along y
+        result = cell.main_arm.pick(
+            Pose(0.5, 0.0, grasp_z(workspace.grasp_height(hm, row, col)), 0.0)
+        )  # closing across the block, along y
         assert result.object_detected is held
         assert bool(fits) is held
     finally:

@@ -79,5 +79,7 @@ def test_centre_lines_pass_within_contact_of_an_object_s_centre_not_by_its_end()
     rows, cols = np.nonzero(ends)
     off = np.abs((cols - 56) * (65 - 50) / (rows - 50))  # where each line crosses row 65
     assert off.max() <= 3 + 1  # contact_px, and one 2-degree bin
-    assert np.array_equal(through_objects(objects, start, cores=np.zeros_like(objects)),
-                          through_objects(objects, start))  # no centre: the objects as they are
+    assert np.array_equal(
+        through_objects(objects, start, cores=np.zeros_like(objects)),
+        through_objects(objects, start),
+    )  # no centre: the objects as they are

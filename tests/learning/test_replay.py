@@ -7,7 +7,7 @@ from learning.replay import ReplayMemory, Transition, decode_heightmap, encode_h
 def _scene(rng):
     hm = np.zeros((128, 128), np.float32)
     r, c = rng.integers(0, 96, size=2)
-    hm[r:r + 32, c:c + 11] = 0.035 + rng.normal(0, 2e-4, size=(32, 11))  # sensor noise
+    hm[r : r + 32, c : c + 11] = 0.035 + rng.normal(0, 2e-4, size=(32, 11))  # sensor noise
     return hm
 
 
@@ -34,7 +34,7 @@ def test_replay_is_compact_and_samples(tmp_path):
 def test_relabel_last_changes_the_stored_reward():
     memory = ReplayMemory(capacity=4)
     hm = np.zeros((128, 128), np.float32)
-    for i in range(6):
+    for _ in range(6):
         memory.add(Transition(hm, 0, (0, 0), 0, 0.0, hm, 0, True))
     memory.relabel_last(1.0)
     rewards = memory.sample(64, np.random.default_rng(0)).rewards

@@ -56,7 +56,6 @@ def test_value_is_zero_with_nothing_to_grasp_and_masks_follow_the_flag():
     assert grasping.action_mask(hm, 0).sum() == 100
 
 
-
 def test_repeat_guard_rules_out_spots_tried_on_the_same_scene_only():
     scene = np.zeros((128, 128), np.float32)
     scene[60:70, 40:80] = 0.035
@@ -67,7 +66,8 @@ def test_repeat_guard_rules_out_spots_tried_on_the_same_scene_only():
     assert avoid[20, 30] and avoid[28, 30] and avoid[20, 22] and not avoid[29, 30]
     assert not avoid[26, 36]  # outside the disc (distance 8.5)
     assert avoid.sum() == np.count_nonzero(
-        (np.arange(128)[:, None] - 20) ** 2 + (np.arange(128)[None] - 30) ** 2 <= 64)
+        (np.arange(128)[:, None] - 20) ** 2 + (np.arange(128)[None] - 30) ** 2 <= 64
+    )
     moved = np.roll(scene, 8, axis=1)  # the block moved 2.5 cm: another scene
     assert guard.avoid(moved) is None
 

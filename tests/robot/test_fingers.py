@@ -31,6 +31,11 @@ def test_fingers_turn_with_yaw_and_keep_existing_heights(workspace):
 
 
 def test_fingers_capped_at_box_height(workspace):
-    out = draw_fingers(np.zeros((128, 128), np.float32), workspace,
-                       Pose(0.5, 0.0, 0.18, 0.0), 0.02, FingerGeometry(length_m=0.1))
+    out = draw_fingers(
+        np.zeros((128, 128), np.float32),
+        workspace,
+        Pose(0.5, 0.0, 0.18, 0.0),
+        0.02,
+        FingerGeometry(length_m=0.1),
+    )
     assert out.max() == pytest.approx(workspace.height_m)

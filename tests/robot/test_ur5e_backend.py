@@ -17,20 +17,22 @@ from robot.ur5e.cameras import CameraError, OpenCVSideCamera, ZividCamera, cloud
 from robot.ur5e.poses import from_ur, to_ur
 from robot.ur5e.robotiq import GripperError, RobotiqGripper
 from robot.workspace import Workspace
-from tests.fakes.plant import FakeClock, Robot, fake_zivid_module, forward_kinematics, rtde_fakes
+from tests.fakes.plant import Robot, fake_zivid_module, forward_kinematics, rtde_fakes
 from tests.fakes.robotiq import FakeRobotiqServer
 
 REPO = Path(__file__).resolve().parents[2]
-HAND_EYE = np.array([[0.0, -1.0, 0.0, 0.50], [-1.0, 0.0, 0.0, 0.00], [0.0, 0.0, -1.0, 1.10],
-                     [0.0, 0.0, 0.0, 1.0]])  # camera 1.1 m above the base, looking down
+HAND_EYE = np.array(
+    [[0.0, -1.0, 0.0, 0.50], [-1.0, 0.0, 0.0, 0.00], [0.0, 0.0, -1.0, 1.10], [0.0, 0.0, 0.0, 1.0]]
+)  # camera 1.1 m above the base, looking down
 
 
 def write_cell(tmp_path, **changes) -> Path:
     """cell.example.toml with an inline hand-eye, the fake gripper's port and `changes`
     ("section.key": value, or None to delete the line)."""
     text = (REPO / "cell.example.toml").read_text()
-    text = text.replace('hand_eye = "hand_eye.npy"',
-                        "hand_eye = " + str([list(map(float, r)) for r in HAND_EYE]))
+    text = text.replace(
+        'hand_eye = "hand_eye.npy"', "hand_eye = " + str([list(map(float, r)) for r in HAND_EYE])
+    )
     (tmp_path / "zivid_settings.yml").write_text("__version__: 1\n")
     lines, section = [], None
     for line in text.splitlines():  # replace or delete the keys that are there
@@ -46,7 +48,7 @@ def write_cell(tmp_path, **changes) -> Path:
         lines.append(line)
     for full, value in changes.items():  # add the others after their section's header
         section, key = full.split(".", 1)
-        at = lines.index(next(l for l in lines if l.startswith(f"[{section}]")))
+        at = lines.index(next(line for line in lines if line.startswith(f"[{section}]")))
         lines.insert(at + 1, f"{key} = {value}")
     path = tmp_path / "cell.toml"
     path.write_text("\n".join(lines) + "\n")
@@ -62,26 +64,50 @@ def test_the_example_cell_file_loads(tmp_path):
     assert cell.depth_camera.settings_file == (tmp_path / "zivid_settings.yml").resolve()
 
 
-@pytest.mark.parametrize("changes,needles", [
-    ({"robot.ip": None}, ["[robot] ip is missing"]),
-    ({"robot.speed_mps": 2.0, "gripper.force": 300},
-     ["[robot] speed_mps must be a number within [0.005, 0.5] (got 2.0)",
-      "[gripper] force must be an integer within [0, 255] (got 300)"]),
-    ({"robot.home_joints": "[0.1, 0.2]"},
-     ["[robot] home_joints must be a list of 6 numbers (got [0.1, 0.2])"]),
-    ({"robot.sped_mps": 0.05}, ["[robot] sped_mps: unknown key (did you mean [robot] speed_mps?)"]),
-    ({"robot.speed_mps": '"fast"'}, ["[robot] speed_mps must be a number within"]),
-    ({"gripper.port": '"63352"'}, ["[gripper] port must be an integer within [1, 65535]"]),
-    ({"robot.speed_mps": "nan"}, ["[robot] speed_mps must be a number within"]),
-    ({"depth_camera.hand_eye": "[[1, 0], [0, 1]]"},
-     ["[depth_camera] hand_eye must be a finite 4 x 4 matrix"]),
-    ({"depth_camera.hand_eye": str([[2.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])},
-     ["[depth_camera] hand_eye is not a rigid transform"]),
-    ({"side_camera.device": "true"},
-     ["[side_camera] device must be an integer >= 0 or a non-empty string (got True)"]),
-    ({"workspace.table_z_m": None, "robot.max_protective_stops": 0.5},
-     ["[workspace] table_z_m is missing", "[robot] max_protective_stops must be an integer"]),
-])
+@pytest.mark.parametrize(
+    "changes,needles",
+    [
+        ({"robot.ip": None}, ["[robot] ip is missing"]),
+        (
+            {"robot.speed_mps": 2.0, "gripper.force": 300},
+            [
+                "[robot] speed_mps must be a number within [0.005, 0.5] (got 2.0)",
+                "[gripper] force must be an integer within [0, 255] (got 300)",
+            ],
+        ),
+        (
+            {"robot.home_joints": "[0.1, 0.2]"},
+            ["[robot] home_joints must be a list of 6 numbers (got [0.1, 0.2])"],
+        ),
+        (
+            {"robot.sped_mps": 0.05},
+            ["[robot] sped_mps: unknown key (did you mean [robot] speed_mps?)"],
+        ),
+        ({"robot.speed_mps": '"fast"'}, ["[robot] speed_mps must be a number within"]),
+        ({"gripper.port": '"63352"'}, ["[gripper] port must be an integer within [1, 65535]"]),
+        ({"robot.speed_mps": "nan"}, ["[robot] speed_mps must be a number within"]),
+        (
+            {"depth_camera.hand_eye": "[[1, 0], [0, 1]]"},
+            ["[depth_camera] hand_eye must be a finite 4 x 4 matrix"],
+        ),
+        (
+            {
+                "depth_camera.hand_eye": str(
+                    [[2.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
+                )
+            },
+            ["[depth_camera] hand_eye is not a rigid transform"],
+        ),
+        (
+            {"side_camera.device": "true"},
+            ["[side_camera] device must be an integer >= 0 or a non-empty string (got True)"],
+        ),
+        (
+            {"workspace.table_z_m": None, "robot.max_protective_stops": 0.5},
+            ["[workspace] table_z_m is missing", "[robot] max_protective_stops must be an integer"],
+        ),
+    ],
+)
 def test_bad_cell_files_name_every_bad_field(tmp_path, changes, needles):
     with pytest.raises(CellFileError) as err:
         load_cell_file(write_cell(tmp_path, **changes))
@@ -111,11 +137,13 @@ def test_ur_pose_round_trip_points_the_tool_down(yaw):
 
 def test_typos_and_wrong_tables_are_refused_in_one_line(tmp_path):
     text = write_cell(tmp_path).read_text()
-    cases = {text.replace("[colour]", "[color]"): "[color]: unknown table (did you mean [colour]?)",
-             "colour = 5\n" + text.replace("[colour]", "[spare]"):
-                 "[colour] must be a table (got 5)",
-             text.replace("[gripper]", "[gripper]\nhots = 1"):
-                 "[gripper] hots: unknown key (did you mean [gripper] host?)"}
+    cases = {
+        text.replace("[colour]", "[color]"): "[color]: unknown table (did you mean [colour]?)",
+        "colour = 5\n" + text.replace("[colour]", "[spare]"): "[colour] must be a table (got 5)",
+        text.replace(
+            "[gripper]", "[gripper]\nhots = 1"
+        ): "[gripper] hots: unknown key (did you mean [gripper] host?)",
+    }
     for bad, needle in cases.items():
         (tmp_path / "bad.toml").write_text(bad)
         with pytest.raises(CellFileError) as err:
@@ -247,8 +275,18 @@ def _arm(tmp_path, robot, gripper_server, speed_scale=1.0, **changes):
     gripper = RobotiqGripper("127.0.0.1", gripper_server.port, timeout_s=2.0)
     gripper.activate()
     rtde = rtde_fakes(robot)
-    arm = UR5eArm(Workspace(), cell.arm, 0.0, rtde.control, rtde.receive, rtde.dashboard,
-                  gripper, speed_scale=speed_scale, clock=robot.clock, sleep=robot.clock.sleep)
+    arm = UR5eArm(
+        Workspace(),
+        cell.arm,
+        0.0,
+        rtde.control,
+        rtde.receive,
+        rtde.dashboard,
+        gripper,
+        speed_scale=speed_scale,
+        clock=robot.clock,
+        sleep=robot.clock.sleep,
+    )
     return arm, rtde
 
 
@@ -262,8 +300,12 @@ def bare(tmp_path, robotiq):
 
 def test_nan_and_out_of_box_poses_are_refused_before_anything_moves(bare):
     arm, robot = bare
-    for pose in (Pose(math.nan, 0.0, 0.05), Pose(0.5, 0.0, math.inf), Pose(0.95, 0.0, 0.05),
-                 Pose(0.5, 0.0, 0.5)):
+    for pose in (
+        Pose(math.nan, 0.0, 0.05),
+        Pose(0.5, 0.0, math.inf),
+        Pose(0.95, 0.0, 0.05),
+        Pose(0.5, 0.0, 0.5),
+    ):
         with pytest.raises(WorkspaceError, match="refused pose"):
             arm.pick(pose)
     robot.unsafe_above_z_m = 0.05  # the controller's own limits refuse the approach point
@@ -422,8 +464,9 @@ def test_side_camera_through_opencv_and_the_cell_colour(tmp_path):
     red[10:30, 10:40] = (20, 20, 200)  # BGR: a red target in the gripper
     for i in range(3):
         cv2.imwrite(str(tmp_path / f"side_{i}.png"), red)
-    settings = load_cell_file(write_cell(
-        tmp_path, **{"side_camera.device": f'"{tmp_path}/side_%d.png"'})).side_camera
+    settings = load_cell_file(
+        write_cell(tmp_path, **{"side_camera.device": f'"{tmp_path}/side_%d.png"'})
+    ).side_camera
     cam = OpenCVSideCamera(settings)
     image = cam.capture()
     assert image.shape == (48, 64, 3) and tuple(image[20, 20]) == (200, 20, 20)  # RGB
@@ -431,13 +474,17 @@ def test_side_camera_through_opencv_and_the_cell_colour(tmp_path):
     class _Cell:
         side_camera = cam
         colour_thresholds = load_cell_file(write_cell(tmp_path)).colour
+
     held = PrimitiveResult(Primitive.PICK, completed=True, object_detected=True)
     assert pick_succeeded("target-colour", held, _Cell())
     _Cell.colour_thresholds = load_cell_file(write_cell(tmp_path, **{"colour.channel": 1})).colour
     assert not pick_succeeded("target-colour", held, _Cell())  # looking for green now
     with pytest.raises(CameraError, match="did not open"):
-        OpenCVSideCamera(load_cell_file(write_cell(
-            tmp_path, **{"side_camera.device": '"/nonexistent/cam%d.png"'})).side_camera)
+        OpenCVSideCamera(
+            load_cell_file(
+                write_cell(tmp_path, **{"side_camera.device": '"/nonexistent/cam%d.png"'})
+            ).side_camera
+        )
 
 
 def test_the_console_shows_a_reduced_speed():

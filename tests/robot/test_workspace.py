@@ -47,10 +47,17 @@ def test_projection_of_known_box_heights_and_footprint(workspace):
 def test_projection_max_height_per_cell_empty_cells_nan_and_outside(workspace):
     ws = workspace
     x, y = ws.pixel_to_world(10, 20)
-    pts = np.array([[x, y, 0.01], [x, y, 0.03], [x, y, 0.02],  # max wins
-                    [np.nan, y, 0.5], [x, np.nan, 0.1],  # NaN rows dropped
-                    [ws.x_min_m - 0.01, y, 0.05],  # outside in x
-                    [x, y + 0.01, 0.35]])  # above the box: dropped
+    pts = np.array(
+        [
+            [x, y, 0.01],
+            [x, y, 0.03],
+            [x, y, 0.02],  # max wins
+            [np.nan, y, 0.5],
+            [x, np.nan, 0.1],  # NaN rows dropped
+            [ws.x_min_m - 0.01, y, 0.05],  # outside in x
+            [x, y + 0.01, 0.35],
+        ]
+    )  # above the box: dropped
     hm = ws.heightmap_from_points(pts)
     assert hm[10, 20] == pytest.approx(0.03)
     assert np.count_nonzero(hm) == 1
@@ -70,9 +77,18 @@ def test_grasp_height_is_local_maximum(workspace):
     assert workspace.grasp_height(hm, 50, 40) == 0.0
 
 
-@pytest.mark.parametrize("pose", [
-    Pose(math.nan, 0.0, 0.05), Pose(0.5, 0.0, math.inf), Pose(0.5, 0.0, 0.05, math.nan),
-    Pose(0.29, 0.0, 0.05), Pose(0.5, 0.21, 0.05), Pose(0.5, 0.0, -0.01), Pose(0.5, 0.0, 0.3)])
+@pytest.mark.parametrize(
+    "pose",
+    [
+        Pose(math.nan, 0.0, 0.05),
+        Pose(0.5, 0.0, math.inf),
+        Pose(0.5, 0.0, 0.05, math.nan),
+        Pose(0.29, 0.0, 0.05),
+        Pose(0.5, 0.21, 0.05),
+        Pose(0.5, 0.0, -0.01),
+        Pose(0.5, 0.0, 0.3),
+    ],
+)
 def test_bad_poses_are_refused(workspace, pose):
     with pytest.raises(WorkspaceError, match="refused pose"):
         workspace.check_pose(pose)

@@ -9,7 +9,7 @@ from sim_backend.scenes import PlanarPose
 
 
 def _block_pose(cell):
-    (pos, yaw), = cell.object_poses()
+    ((pos, yaw),) = cell.object_poses()
     return pos, yaw
 
 
@@ -77,8 +77,9 @@ def test_push_moves_the_block_the_commanded_way(sim_cell, direction):
     assert sim_cell.jaws.tcp()[:3] == pytest.approx(sim_cell.home_xyz, abs=0.01)
 
 
-@pytest.mark.parametrize("block", [(0.13, 0.0, 0.0), (0.13, 0.06, math.pi / 4),
-                                   (0.13, 0.13, math.pi / 2)])
+@pytest.mark.parametrize(
+    "block", [(0.13, 0.0, 0.0), (0.13, 0.06, math.pi / 4), (0.13, 0.13, math.pi / 2)]
+)
 def test_a_push_from_the_wall_side_to_the_centre_brings_the_block_within_reach(sim_cell, block):
     """Block-Push's premise: a block out of the main arm's reach comes back into it with one
     Pre-Push on its wall side and one Push towards the workspace centre, and is then picked."""
@@ -91,8 +92,9 @@ def test_a_push_from_the_wall_side_to_the_centre_brings_the_block_within_reach(s
     assert not sim_cell.main_arm.pick(_grasp_at_block(sim_cell)).completed  # out of reach
     out = math.hypot(bx, by)
     ux, uy = bx / out, by / out
-    assert sim_cell.support_arm.pre_push(Pose(cx + bx + 0.035 * ux, cy + by + 0.035 * uy,
-                                              0.01)).completed
+    assert sim_cell.support_arm.pre_push(
+        Pose(cx + bx + 0.035 * ux, cy + by + 0.035 * uy, 0.01)
+    ).completed
     assert sim_cell.support_arm.push(Pose(cx + 0.03 * ux, cy + 0.03 * uy, 0.01)).completed
     pos, _ = _block_pose(sim_cell)
     assert region.in_inner(ws, pos[0], pos[1])
@@ -111,13 +113,24 @@ def test_pre_drag_reports_contact_only_on_an_object(sim_cell):
     assert not sim_cell.support_arm.pre_drag(Pose(0.4, 0.1, 0.01)).contact
 
 
-@pytest.mark.parametrize("pose", [Pose(math.nan, 0.0, 0.02), Pose(0.5, 0.0, 0.02, math.inf),
-                                  Pose(0.75, 0.0, 0.02), Pose(0.5, 0.0, -0.05)])
+@pytest.mark.parametrize(
+    "pose",
+    [
+        Pose(math.nan, 0.0, 0.02),
+        Pose(0.5, 0.0, 0.02, math.inf),
+        Pose(0.75, 0.0, 0.02),
+        Pose(0.5, 0.0, -0.05),
+    ],
+)
 def test_bad_poses_are_refused_before_anything_moves(sim_cell, pose):
     before = sim_cell.jaws.tcp()
     block_before = _block_pose(sim_cell)
-    for primitive in (sim_cell.main_arm.pick, sim_cell.support_arm.place,
-                      sim_cell.support_arm.pre_push, sim_cell.support_arm.drag):
+    for primitive in (
+        sim_cell.main_arm.pick,
+        sim_cell.support_arm.place,
+        sim_cell.support_arm.pre_push,
+        sim_cell.support_arm.drag,
+    ):
         with pytest.raises(WorkspaceError, match="refused pose"):
             primitive(pose)
     assert sim_cell.jaws.tcp() == before

@@ -5,7 +5,6 @@ import pybullet as pb
 import pytest
 
 from sim_backend.cameras import OrthoDepthCamera
-from sim_backend.cell import SimCell, SimConfig
 
 
 def _static_box(client, centre, half):
@@ -14,11 +13,14 @@ def _static_box(client, centre, half):
     return pb.createMultiBody(0, shape, vis, centre, physicsClientId=client)
 
 
-@pytest.mark.parametrize("x0,y0,size,height", [
-    (0.40, -0.05, (0.05, 0.025), 0.030),
-    (0.5123, 0.0711, (0.0321, 0.0777), 0.0915),
-    (0.31, -0.19, (0.02, 0.02), 0.150),
-])
+@pytest.mark.parametrize(
+    "x0,y0,size,height",
+    [
+        (0.40, -0.05, (0.05, 0.025), 0.030),
+        (0.5123, 0.0711, (0.0321, 0.0777), 0.0915),
+        (0.31, -0.19, (0.02, 0.02), 0.150),
+    ],
+)
 def test_heights_to_the_mm_and_footprint_to_the_pixel(workspace, x0, y0, size, height):
     ws = workspace
     client = pb.connect(pb.DIRECT)
@@ -42,7 +44,7 @@ def test_heights_to_the_mm_and_footprint_to_the_pixel(workspace, x0, y0, size, h
 def test_scene_block_height_and_side_image(sim_cell):
     hm = sim_cell.heightmap()
     assert hm.max() == pytest.approx(0.035, abs=1e-3)
-    (pos, _), = sim_cell.object_poses()
+    ((pos, _),) = sim_cell.object_poses()
     row, col = sim_cell.workspace.world_to_pixel(pos[0], pos[1])
     assert hm[row, col] == pytest.approx(0.035, abs=1e-3)
     image = sim_cell.side_camera.capture()

@@ -1,7 +1,6 @@
 """Targeted-Pick: the side-camera colour filter on rendered images, and the scenes."""
 
 import numpy as np
-import pytest
 
 from app.success import ColourFilter, pick_succeeded
 from robot.types import Pose
@@ -10,8 +9,9 @@ from sim_backend.scenes import N_DISTRACTORS, TEST_OBJECTS, TRAIN_OBJECTS
 
 
 def _cell(workspace, seed=0, **kw):
-    return SimCell(workspace, SimConfig(seed=seed, scene="target-clutter",
-                                        main_reach_limited=False, **kw))
+    return SimCell(
+        workspace, SimConfig(seed=seed, scene="target-clutter", main_reach_limited=False, **kw)
+    )
 
 
 def _grasp(cell, index, depth=0.015):
@@ -54,7 +54,10 @@ def test_buried_target_is_surrounded_free_target_is_not(workspace):
         near = [np.hypot(px - x, py - y) for (px, py, _), _ in cell.object_poses()[1:]]
         return sum(d < 0.08 for d in near)
 
-    buried, free = _cell(workspace, 1, placement="unreachable"), _cell(workspace, 1, placement="reachable")
+    buried, free = (
+        _cell(workspace, 1, placement="unreachable"),
+        _cell(workspace, 1, placement="reachable"),
+    )
     try:
         for _ in range(3):
             assert crowding(buried) >= 4 and crowding(free) == 0
