@@ -70,7 +70,7 @@ def pose_for(
             yaw,
         )
     if primitive in (Primitive.PRE_PUSH, Primitive.PRE_DRAG):
-        z = level_heights_m[decision.rotation_bin] if level_heights_m else PRE_PRIMITIVE_Z_M
+        z = level_heights_m[decision.level] if level_heights_m else PRE_PRIMITIVE_Z_M
         return Pose(x, y, ws.table_z_m + z, yaw)
     # Push, Drag: planar, at the height and yaw where the pre-primitive left the arm
     tcp = arm.tcp_pose()
@@ -129,7 +129,7 @@ def transition(step: Step, reward: float, done: bool) -> Transition:
         heightmap=before.heightmap,
         flag=before.flag,
         pixel=d.pixel,
-        rotation_bin=d.rotation_bin,
+        action_bin=d.action_bin,
         reward=reward,
         next_heightmap=after.heightmap,
         next_flag=after.flag,

@@ -39,7 +39,7 @@ class StepEvent:
     policy: str  # which policy acted
     primitive: str
     pixel: tuple[int, int]
-    rotation_bin: int
+    rotation_bin: int  # psi's bin of a grasping primitive
     reward: float
     success: bool
     explored: bool
@@ -52,6 +52,7 @@ class StepEvent:
     motion_ms: float  # the primitive and the reset on the cell
     rolling_success: float
     fault: str | None
+    level: int = 0  # a planar primitive's level (Targeted-Pick's sweep: 1)
     heightmap: np.ndarray | None = field(default=None, repr=False, compare=False)
     q1_map: np.ndarray | None = field(default=None, repr=False, compare=False)
     q2: np.ndarray | None = field(default=None, repr=False, compare=False)
@@ -68,6 +69,7 @@ class StepEvent:
             "row": self.pixel[0],
             "col": self.pixel[1],
             "rotation_bin": self.rotation_bin,
+            "level": self.level,
             "reward": round(self.reward, 5),
             "success": int(self.success),
             "explored": int(self.explored),

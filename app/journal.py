@@ -65,7 +65,7 @@ class ReplayJournal:
             item.flag,
             item.pixel[0],
             item.pixel[1],
-            item.rotation_bin,
+            item.action_bin,
             item.reward,
             item.next_flag,
             int(item.done),

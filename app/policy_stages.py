@@ -46,6 +46,7 @@ def step_event(
         primitive=step.primitive.value,
         pixel=d.pixel,
         rotation_bin=d.rotation_bin,
+        level=d.level,
         reward=float(success),
         success=success,
         explored=d.explored,

@@ -129,6 +129,7 @@ class Recorder:
                 row=e.pixel[0],
                 col=e.pixel[1],
                 rotation_bin=e.rotation_bin,
+                level=e.level,
                 reward=e.reward,
                 success=e.success,
                 explored=e.explored,

@@ -191,6 +191,7 @@ CSV_FIELDS = (
     "motion_ms",
     "rolling_success",
     "fault",
+    "level",  # last: a resumed run's older metrics.csv keeps its columns in place
 )
 
 

@@ -81,11 +81,17 @@ class Decision:
     """What the agent chose, with the maps the console shows."""
 
     pixel: tuple[int, int]
-    rotation_bin: int  # psi's bin; for a planar policy with levels, the level (else 0)
+    rotation_bin: int  # psi's bin (0 for a planar policy)
     q1_map: np.ndarray  # [H, W] float32 (of the chosen level)
     q2: np.ndarray  # [rotations] float32 at the chosen pixel
     value: float  # max of Q1 over the allowed pixels: the policy's confidence V(s)
     explored: bool
+    level: int = 0  # a planar policy's pre-primitive level (AgentConfig.level_heights_m)
+
+    @property
+    def action_bin(self) -> int:
+        """The discrete part of the action that learning indexes: psi's bin or the level."""
+        return self.level or self.rotation_bin
 
 
 def push_ends(
@@ -254,7 +260,9 @@ class ASRAgent:
             level, row, col = (int(v) for v in np.unravel_index(int(np.argmax(masked)), q1.shape))
             pixel = (row, col)
         if self.net.planar:
-            return Decision(pixel, level, q1[level], np.zeros(1, np.float32), value, explored)  # type: ignore[arg-type]
+            return Decision(
+                pixel, 0, q1[level], np.zeros(1, np.float32), value, explored, level=level
+            )
         q1 = q1[0]
         hm = torch.from_numpy(np.ascontiguousarray(heightmap, dtype=np.float32)).unsqueeze(0)
         q2 = self.net.q2_values(hm, torch.tensor([float(flag)]), torch.tensor([pixel]))[0].numpy()
@@ -297,12 +305,12 @@ class ASRAgent:
                 torch.from_numpy(known), torch.from_numpy(np.nan_to_num(batch.returns)), target
             )
         b = torch.arange(len(rewards))
-        levels = torch.from_numpy(batch.rotation_bins) if self.levels > 1 else torch.zeros_like(b)
+        levels = torch.from_numpy(batch.action_bins) if self.levels > 1 else torch.zeros_like(b)
         q1 = self.net.q1_levels(hm, flags)[b, levels, pixels[:, 0], pixels[:, 1]]
         loss1 = F.huber_loss(q1, target, delta=cfg.huber_delta)
         loss2 = torch.zeros(())
         if not self.net.planar:
-            q2 = self.net.q2_values(hm, flags, pixels)[b, torch.from_numpy(batch.rotation_bins)]
+            q2 = self.net.q2_values(hm, flags, pixels)[b, torch.from_numpy(batch.action_bins)]
             loss2 = F.huber_loss(q2, target, delta=cfg.huber_delta)
         self.optimizer.zero_grad(set_to_none=True)
         (loss1 + loss2).backward()

@@ -31,7 +31,7 @@ class Transition:
     heightmap: np.ndarray
     flag: int
     pixel: tuple[int, int]
-    rotation_bin: int
+    action_bin: int  # psi's bin of a grasping policy, the level of a planar one
     reward: float
     next_heightmap: np.ndarray
     next_flag: int
@@ -44,7 +44,7 @@ class Batch:
     heightmaps: np.ndarray  # [B, H, W] float32
     flags: np.ndarray  # [B] float32
     pixels: np.ndarray  # [B, 2] int64
-    rotation_bins: np.ndarray  # [B] int64
+    action_bins: np.ndarray  # [B] int64: psi's bin (grasping policy) or the level (planar)
     rewards: np.ndarray  # [B] float32
     next_heightmaps: np.ndarray
     next_flags: np.ndarray
@@ -61,7 +61,7 @@ class StoredTransition:
     heightmap: bytes
     flag: int
     pixel: tuple[int, int]
-    rotation_bin: int
+    action_bin: int  # psi's bin of a grasping policy, the level of a planar one
     reward: float
     next_heightmap: bytes
     next_flag: int
@@ -89,7 +89,7 @@ class ReplayMemory:
             encode_heightmap(t.heightmap),
             int(t.flag),
             (int(t.pixel[0]), int(t.pixel[1])),
-            int(t.rotation_bin),
+            int(t.action_bin),
             float(t.reward),
             encode_heightmap(t.next_heightmap),
             int(t.next_flag),
@@ -174,7 +174,7 @@ class ReplayMemory:
             heightmaps=np.stack([decode_heightmap(i.heightmap, px) for i in items]),
             flags=np.array([i.flag for i in items], dtype=np.float32),
             pixels=np.array([i.pixel for i in items], dtype=np.int64),
-            rotation_bins=np.array([i.rotation_bin for i in items], dtype=np.int64),
+            action_bins=np.array([i.action_bin for i in items], dtype=np.int64),
             rewards=np.array([i.reward for i in items], dtype=np.float32),
             next_heightmaps=np.stack([decode_heightmap(i.next_heightmap, px) for i in items]),
             next_flags=np.array([i.next_flag for i in items], dtype=np.float32),

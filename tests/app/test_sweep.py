@@ -52,8 +52,8 @@ def test_the_policy_chooses_among_both_levels_only_where_each_is_allowed():
     levels = []
     for _ in range(80):
         d = agent.act(hm, 0, 1.0)
-        assert masks[d.rotation_bin][d.pixel]
-        levels.append(d.rotation_bin)
+        assert masks[d.level][d.pixel] and d.rotation_bin == 0
+        levels.append(d.level)
     assert set(levels) == {0, 1}
     # exploring, a level is drawn first: a sweep's smaller mask is not starved
     spread = _covered_block()
@@ -61,12 +61,12 @@ def test_the_policy_chooses_among_both_levels_only_where_each_is_allowed():
         spread[r : r + 8, c : c + 8] = 0.02  # low objects all over: pushes along the table
     masks = agent.level_masks(spread, 0)
     assert masks[1].sum() < 0.3 * masks[0].sum()
-    levels = [agent.act(spread, 0, 1.0).rotation_bin for _ in range(80)]
+    levels = [agent.act(spread, 0, 1.0).level for _ in range(80)]
     assert 0.35 < np.mean(levels) < 0.65
     greedy = agent.act(hm, 0, 0.0)
     q = agent.q1_levels(hm, 0)
     assert greedy.value == pytest.approx(float(np.where(masks, q, -np.inf).max()))
-    assert greedy.value == pytest.approx(float(q[greedy.rotation_bin][greedy.pixel]))
+    assert greedy.value == pytest.approx(float(q[greedy.level][greedy.pixel]))
 
 
 def test_a_level_1_pre_push_goes_to_the_sweep_height(workspace):
@@ -76,7 +76,9 @@ def test_a_level_1_pre_push_goes_to_the_sweep_height(workspace):
     try:
         obs = Observation(cell.heightmap(), 0, cell.heightmap())
         for level, z in ((0, PRE_PRIMITIVE_Z_M), (1, TARGET_SWEEP_HEIGHT_M)):
-            d = Decision((64, 64), level, np.zeros((128, 128), np.float32), np.zeros(1), 0.0, False)
+            d = Decision(
+                (64, 64), 0, np.zeros((128, 128), np.float32), np.zeros(1), 0.0, False, level=level
+            )
             pose = pose_for(Primitive.PRE_PUSH, d, obs, cell, cell.support_arm, 1, heights)
             assert pose.z_m == pytest.approx(workspace.table_z_m + z)
     finally:

@@ -77,10 +77,10 @@ def _level_agent():
 
 
 def test_a_transition_trains_the_level_it_chose():
-    """The loss is on Q1 of the stored level (rotation_bin) at the stored pixel."""
+    """The loss is on Q1 of the stored level (action_bin) at the stored pixel."""
     agent = _level_agent()
     levels = np.array([1, 0, 1, 1])
-    batch = replace(_batch([0.45, 0.0, 0.54, 0.45]), rotation_bins=levels)
+    batch = replace(_batch([0.45, 0.0, 0.54, 0.45]), action_bins=levels)
     with torch.no_grad():
         q = agent.net.q1_levels(torch.from_numpy(batch.heightmaps), torch.zeros(4))
         q = q[torch.arange(4), torch.from_numpy(levels), batch.pixels[:, 0], batch.pixels[:, 1]]
