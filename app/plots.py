@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import csv
 import math
+import threading
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 
@@ -16,6 +18,49 @@ def _floats(rows: list[dict], key: str) -> list[float]:
         except ValueError:
             out.append(math.nan)
     return out
+
+
+class PlotWriter:
+    """Rewrites plots/<stage>.png off the control loop (a plot takes most of a second of
+    matplotlib): one worker thread, so pyplot is only ever used from it; a request for a plot
+    already waiting is dropped, as the waiting one reads the newer metrics anyway."""
+
+    def __init__(self) -> None:
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="plots")
+        self._lock = threading.Lock()
+        self._waiting: dict[tuple[Path, str], Future] = {}
+        self.errors: list[str] = []
+
+    def request(self, run_path: Path, stage: str) -> Future:
+        key = (Path(run_path), stage)
+        with self._lock:
+            if key not in self._waiting:
+                self._waiting[key] = self._pool.submit(self._write, key)
+            return self._waiting[key]
+
+    def _write(self, key: tuple[Path, str]) -> Path | None:
+        with self._lock:
+            self._waiting.pop(key, None)  # from here on a new request queues a new plot
+        try:
+            return write_stage_plot(*key)
+        except Exception as exc:  # a plot is not worth a training session
+            self.errors.append(f"plots/{key[1]}.png not written: {exc}")
+            return None
+
+    def flush(self) -> None:
+        """Wait for every requested plot."""
+        self._pool.submit(lambda: None).result()
+
+
+_writer: PlotWriter | None = None
+
+
+def plot_writer() -> PlotWriter:
+    """The process's one plot writer (every stage's plots, on the same thread)."""
+    global _writer
+    if _writer is None:
+        _writer = PlotWriter()
+    return _writer
 
 
 def write_stage_plot(run_path: Path, stage: str) -> Path | None:

@@ -26,7 +26,7 @@ from app.acting import Observation, Step, act, decide, execute, observe, primiti
 from app.events import StepEvent
 from app.journal import Counters, ReplayJournal
 from app.learner import Learner
-from app.plots import write_stage_plot
+from app.plots import plot_writer
 from app.resets import RESETS
 from app.runs import RunConfig, RunDir, sigma_error, valid_sigma
 from app.success import pick_succeeded
@@ -109,7 +109,7 @@ class _Stage:
             self.learner.drain()
             self.run.save_checkpoint(self.step_count, {"agent": self.agent.state_dict()}, self.name)
             self._saved_step = self.step_count
-            write_stage_plot(self.run.path, self.name)  # plots/<stage>.png follows the run
+            plot_writer().request(self.run.path, self.name)  # plots/<stage>.png follows the run
 
     def _session_state(self) -> dict:
         return {

@@ -260,10 +260,14 @@ def train(
         wiring.close()
         cell.close()
         if lock is not None:
-            from app.plots import write_stage_plot
+            from app.plots import plot_writer
 
+            plots = plot_writer()
             for stage_name in config.stages:
-                write_stage_plot(run.path, stage_name)
+                plots.request(run.path, stage_name)
+            plots.flush()
+            for error in plots.errors:
+                warn(error)
             stop_session(run.path, "unknown" if final is None else final.value)
             lock.release()
 

@@ -126,3 +126,27 @@ def test_reset_places_whatever_the_gripper_holds(workspace):
     assert outcome.placed and outcome.regrasps == 0 and not cell.gripper.object_detected()
     assert cell.heightmap().max() > 0.03
     cell.close()
+
+
+def test_a_checkpoint_s_plot_is_drawn_off_the_control_thread(workspace, tmp_path, monkeypatch):
+    import threading
+
+    from app import plots
+
+    drawn = []
+    real = plots.write_stage_plot
+
+    def recording(run_path, stage):
+        drawn.append((threading.current_thread().name, stage))
+        return real(run_path, stage)
+
+    monkeypatch.setattr(plots, "write_stage_plot", recording)
+    config = RunConfig(task=TASK.name, seed=5, steps=5, train_start=4, checkpoint_every=5)
+    run = RunDir.create(tmp_path / "run", config)
+    trainer, _ = _trainer(workspace, 5, 5, run)
+    trainer.train()
+    trainer.close()
+    trainer.cell.close()
+    plots.plot_writer().flush()
+    assert drawn and all(name.startswith("plots") and stage == "main" for name, stage in drawn)
+    assert (run.path / "plots" / "main.png").stat().st_size > 1000
