@@ -85,6 +85,7 @@ class _FrozenStage:
         self.sigma = sigma
         self.cap = max_support_episodes
         self.max_pre_attempts = max_pre_attempts
+        self.seed = seed
         self.rng = np.random.default_rng(seed)
         self.step_count = 0
         self.episode = 0
@@ -173,7 +174,7 @@ class EvalStage(_FrozenStage):
             self.support,
             self.episodes,
             self.max_actions,
-            seed=int(self.rng.integers(1 << 30)),
+            seed=self.seed,  # the put-backs' draws, as a plain `evaluate` seeds them
             on_episode=episode_done,
             max_support_episodes=self.cap,
             sigma=self.sigma,
