@@ -205,9 +205,8 @@ def run_support(
         # evaluation must not change training: keep the exploration RNG where it was
         saved = None if agent is None else agent.rng.bit_generator.state
         # the policy of this step, as its checkpoint would hold it: without the drain the last
-        # act's updates ran on the learner thread while the first evaluation decisions read
-        # the weights, and the owed ones never (seed 3 of Block-Push: 0.87 so, 0.97 from the
-        # weights saved after its training)
+        # act's updates ran on the learner thread while evaluation read the weights
+        # (docs/experiments.md, "An evaluation fix")
         trainer.learner.drain()
         cap = config.support_episode_cap(task.max_support_episodes)
         settings = dict(seed=seed, sigma=sigma, max_support_episodes=cap)
