@@ -22,7 +22,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from app.acting import Observation, Step, act, decide, execute, observe, primitive_code, transition
+from app.acting import (
+    Observation,
+    Step,
+    act,
+    decide,
+    execute,
+    observe,
+    pick_transition,
+    transition,
+)
 from app.events import StepEvent
 from app.journal import Counters, ReplayJournal
 from app.learner import Learner
@@ -33,7 +42,7 @@ from app.success import pick_succeeded
 from app.support_episode import SupportStep, support_episode
 from app.tasks import TaskSpec
 from learning.agent import ASRAgent
-from learning.replay import ReplayMemory, Transition
+from learning.replay import ReplayMemory
 from learning.rewards import scene_change_reward, value_reward
 from learning.selector import ThresholdSelector
 from robot.interfaces import Cell
@@ -280,41 +289,20 @@ class MainPolicyTrainer(_Trainer):
         the motion), store the outcome, reset the scene, publish."""
         s, cfg = self.s, self.s.config
         epsilon = cfg.epsilon(s.step_count)
-        obs = observe(s.cell)
+        cell, arm, spec = s.cell, s.cell.main_arm, s.task.main
+        obs = observe(cell)
         t0 = time.perf_counter()
         s.learner.wait()  # decide on weights no update is writing
-        primitive, decision = decide(self.agent, s.task.main, obs, s.cell, s.cell.main_arm, epsilon)
+        primitive, decision = decide(self.agent, spec, obs, cell, arm, epsilon)
         with s.learner.updating_during_motion():
-            step = execute(
-                primitive,
-                decision,
-                obs,
-                s.cell,
-                s.cell.main_arm,
-                s.task.main,
-                self.agent.config,
-                time.perf_counter() - t0,
-            )
-        success = pick_succeeded(s.task.success, step.result, s.cell)
+            compute_s = time.perf_counter() - t0  # the hand-off to the learner included
+            step = execute(primitive, decision, obs, cell, arm, spec, self.agent.config, compute_s)
+        success = pick_succeeded(s.task.success, step.result, cell)
         t0 = time.perf_counter()
         s.step_count += 1
         s.episode += 1
-        # a bandit transition: the episode ends with the pick, so its next state is unused
-        s.learner.store(
-            Transition(
-                heightmap=obs.heightmap,
-                flag=0,
-                pixel=decision.pixel,
-                action_bin=decision.action_bin,
-                reward=float(success),
-                next_heightmap=obs.heightmap,
-                next_flag=0,
-                done=True,
-                primitive=primitive_code(primitive),
-            ),
-            s.counters(),
-        )
-        compute_s = step.compute_s + time.perf_counter() - t0
+        s.learner.store(pick_transition(step, float(success)), s.counters())
+        compute_s += time.perf_counter() - t0
         motion_s = step.result.motion_s + s.reset_scene(step.after.held_z_m)
         event = s.event(
             "main",
