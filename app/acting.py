@@ -141,18 +141,7 @@ def transition(step: Step, reward: float, done: bool) -> Transition:
 def pick_transition(step: Step, reward: float) -> Transition:
     """A main-policy pick: the episode ends with it (bandit), so its next state is unused and
     stored as the state before (nothing is learnt from it)."""
-    before, d = step.before, step.decision
-    return Transition(
-        heightmap=before.heightmap,
-        flag=0,
-        pixel=d.pixel,
-        action_bin=d.action_bin,
-        reward=reward,
-        next_heightmap=before.heightmap,
-        next_flag=0,
-        done=True,
-        primitive=primitive_code(step.primitive),
-    )
+    return transition(replace(step, after=step.before), reward, done=True)
 
 
 def decide(

@@ -117,18 +117,18 @@ def run_episode(
     guard = RepeatGuard(cell.workspace.resolution_m)
     budget = max_actions - 1  # the main pick's primitive is kept free
     v = main.value(obs.scene, 0) if support is not None else float("nan")
+
+    def count(ss: SupportStep) -> bool:  # each supporting primitive, against the budget
+        nonlocal support_actions
+        support_actions += 1
+        if on_act is not None:
+            on_act("support", ss.step, ss.v_before)
+        return support_actions < budget
+
     while support is not None and support_actions < budget:
         if selector.choose(v, support_episodes) != "support":
             break
         support_episodes += 1
-
-        def count(ss: SupportStep) -> bool:
-            nonlocal support_actions
-            support_actions += 1
-            if on_act is not None:
-                on_act("support", ss.step, ss.v_before)
-            return support_actions < budget
-
         obs, v = support_episode(
             support, task.support, main, cell, obs, v, max_pre_attempts, count, guard=guard
         )
