@@ -45,7 +45,7 @@ def recent_successes(run: RunDir, count: int = RECENT_PICKS) -> list[np.ndarray]
     return [decode_heightmap(blob, memory.pixels) for blob in wins]
 
 
-def choose_main(run: RunDir, config: AgentConfig, seed: int) -> Handover:
+def choose_main(run: RunDir, config: AgentConfig, seed: int, device="cpu") -> Handover:
     files = run.checkpoint_files("main")
     if not files:
         raise RunError(f"{run.path} has no main-policy checkpoint yet; train it first")
@@ -65,7 +65,7 @@ def choose_main(run: RunDir, config: AgentConfig, seed: int) -> Handover:
         raise RunError("; ".join(warnings) + "; no usable checkpoint left")
     medians: dict[int, float] = {}
     for state in states:
-        agent = ASRAgent(config, seed=seed)
+        agent = ASRAgent(config, seed=seed, device=device)
         agent.load_state_dict(state["agent"])
         medians[int(state["step"])] = float(np.median([agent.value(h, 0) for h in wins]))
     best = max(medians.values())

@@ -68,8 +68,9 @@ def _machine() -> dict:
     return info
 
 
-def start_session(run_path: Path, command: str) -> dict:
-    """Append this session to run.json (written atomically); returns the entry to stop."""
+def start_session(run_path: Path, command: str, device: str | None = None) -> dict:
+    """Append this session to run.json (written atomically); returns the entry to stop.
+    `device`: where its networks run (learning.device.describe)."""
     path = Path(run_path) / "run.json"
     record = json.loads(path.read_text()) if path.is_file() else {}
     record.setdefault("version", metadata.version("symrl-robot"))
@@ -81,6 +82,7 @@ def start_session(run_path: Path, command: str) -> dict:
         "python": platform.python_version(),
         "packages": _packages(),
         "machine": _machine(),
+        "device": device,
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "stopped": None,
     }

@@ -17,6 +17,7 @@ import tomli_w
 import torch
 
 from learning.agent import AgentConfig
+from learning.networks import NET_SIZES
 from robot.strict_config import build, strict_model, validate
 
 
@@ -66,6 +67,10 @@ class RunConfig:
     keep_checkpoints: int = 3
     rolling_window: int = 50
     background_training: bool = True  # updates run while the arm moves (app/learner.py)
+    # The networks' size (learning.networks.NET_SIZES; `train --net`): the agents' widths
+    # below were drawn from it when the run started. The device is not part of a run: a
+    # run trained on a GPU evaluates, or resumes, on a CPU.
+    net: str = "small"
     backend_options: dict[str, Any] = field(default_factory=dict)
     agent: AgentConfig = field(default_factory=AgentConfig)
     support_agent: AgentConfig = field(default_factory=AgentConfig)
@@ -73,6 +78,8 @@ class RunConfig:
     def __post_init__(self) -> None:
         if self.sigma is not None and not valid_sigma(self.sigma):
             raise ValueError(sigma_error(self.sigma))
+        if self.net not in NET_SIZES:
+            raise ValueError(f"net must be one of: {', '.join(NET_SIZES)}; got {self.net!r}")
         if self.max_support_episodes is not None and self.max_support_episodes < 0:
             raise ValueError(f"max_support_episodes must be >= 0, got {self.max_support_episodes}")
 
@@ -103,6 +110,7 @@ class RunConfig:
         "stage",
         "main_from",
         "cell",
+        "net",
     )
 
     def check_resumed_with(self, given: dict[str, Any]) -> None:
@@ -117,6 +125,7 @@ class RunConfig:
             "stage": self.stages,
             "main_from": self.main_from,
             "cell": self.backend_options.get("cell_file"),
+            "net": self.net,
         }
         for name, value in given.items():
             if value != kept[name]:
@@ -294,7 +303,8 @@ class RunDir:
 
 
 def read_checkpoint(path: Path) -> dict[str, Any]:
-    state = torch.load(path, map_location="cpu", weights_only=True)  # no pickled code runs
+    # on the CPU whatever device wrote it (no pickled code runs); the agent moves it on
+    state = torch.load(path, map_location="cpu", weights_only=True)
     if not isinstance(state, dict) or "agent" not in state:
         raise ValueError("not a symrl-robot checkpoint")
     return state

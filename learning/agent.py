@@ -14,6 +14,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from learning.device import to_cpu
 from learning.jaw_clearance import JawGeometry, clear_grasps
 from learning.networks import NetConfig, QNetwork
 from learning.push_lines import object_centres, through_objects
@@ -111,11 +112,19 @@ def push_ends(
 
 
 class ASRAgent:
-    def __init__(self, config: AgentConfig = AgentConfig(), seed: int = 0) -> None:
+    def __init__(
+        self,
+        config: AgentConfig = AgentConfig(),
+        seed: int = 0,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        """`device`: where the networks and batches live (learning.device.resolve_device).
+        The weights are drawn on the CPU first, so a seed gives the same network anywhere."""
         self.config = config
+        self.device = torch.device(device)
         torch.manual_seed(seed)
-        self.net = QNetwork(config.net)
-        self.target = QNetwork(config.net) if config.gamma > 0 else None
+        self.net = QNetwork(config.net).to(self.device)
+        self.target = QNetwork(config.net).to(self.device) if config.gamma > 0 else None
         if self.target is not None:
             self.target.load_state_dict(self.net.state_dict())
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.lr)
@@ -211,11 +220,19 @@ class ASRAgent:
         # packed clutter may leave no clear spot: then beside an object is the best there is
         return allowed if allowed.any() else near & ~objects
 
+    def _tensor(self, array: np.ndarray) -> torch.Tensor:
+        """A numpy array (a batch's, a heightmap) on the agent's device."""
+        return torch.from_numpy(np.ascontiguousarray(array)).to(self.device, non_blocking=True)
+
+    def _one(self, heightmap: np.ndarray, flag: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """A batch of one (heightmap, flag) on the agent's device."""
+        hm = self._tensor(np.asarray(heightmap, dtype=np.float32)).unsqueeze(0)
+        return hm, torch.tensor([float(flag)], device=self.device)
+
     @torch.no_grad()
     def q1_levels(self, heightmap: np.ndarray, flag: int) -> np.ndarray:
         """[L, H, W]: the Q1 map of each level open at `flag`."""
-        hm = torch.from_numpy(np.ascontiguousarray(heightmap, dtype=np.float32)).unsqueeze(0)
-        q = self.net.q1_levels(hm, torch.tensor([float(flag)]))[0].numpy()
+        q = self.net.q1_levels(*self._one(heightmap, flag))[0].cpu().numpy()
         return q[: self.levels_at(flag)]
 
     def q1_map(self, heightmap: np.ndarray, flag: int) -> np.ndarray:
@@ -264,8 +281,8 @@ class ASRAgent:
                 pixel, 0, q1[level], np.zeros(1, np.float32), value, explored, level=level
             )
         q1 = q1[0]
-        hm = torch.from_numpy(np.ascontiguousarray(heightmap, dtype=np.float32)).unsqueeze(0)
-        q2 = self.net.q2_values(hm, torch.tensor([float(flag)]), torch.tensor([pixel]))[0].numpy()
+        at = torch.tensor([pixel], device=self.device)
+        q2 = self.net.q2_values(*self._one(heightmap, flag), at)[0].cpu().numpy()
         fits = self._rotations_at(heightmap, flag, pixel, len(q2))
         if explored:
             options = np.nonzero(fits)[0]
@@ -288,29 +305,26 @@ class ASRAgent:
     def update(self, batch: Batch) -> dict[str, float]:
         """One gradient step on Huber(Q1(s, x, y), y) + Huber(Q2(s, psi | x, y), y)."""
         cfg = self.config
-        hm = torch.from_numpy(batch.heightmaps)
-        flags = torch.from_numpy(batch.flags)
-        pixels = torch.from_numpy(batch.pixels)
-        rewards = torch.from_numpy(batch.rewards)
+        hm, flags = self._tensor(batch.heightmaps), self._tensor(batch.flags)
+        pixels, rewards = self._tensor(batch.pixels), self._tensor(batch.rewards)
         target = rewards
         known = np.zeros(len(batch.rewards), bool)
         if cfg.return_target and batch.returns is not None:
             known = ~np.isnan(batch.returns)
         if self.target is not None and not known.all():
-            target = rewards + cfg.gamma * (1 - torch.from_numpy(batch.dones)) * self._next_value(
-                batch
-            )
+            not_done = 1 - self._tensor(batch.dones)
+            target = rewards + cfg.gamma * not_done * self._next_value(batch)
         if known.any():
-            target = torch.where(
-                torch.from_numpy(known), torch.from_numpy(np.nan_to_num(batch.returns)), target
-            )
-        b = torch.arange(len(rewards))
-        levels = torch.from_numpy(batch.action_bins) if self.levels > 1 else torch.zeros_like(b)
+            returns = self._tensor(np.nan_to_num(batch.returns))
+            target = torch.where(self._tensor(known), returns, target)
+        b = torch.arange(len(rewards), device=self.device)
+        bins = self._tensor(batch.action_bins)
+        levels = bins if self.levels > 1 else torch.zeros_like(b)
         q1 = self.net.q1_levels(hm, flags)[b, levels, pixels[:, 0], pixels[:, 1]]
         loss1 = F.huber_loss(q1, target, delta=cfg.huber_delta)
-        loss2 = torch.zeros(())
+        loss2 = torch.zeros((), device=self.device)
         if not self.net.planar:
-            q2 = self.net.q2_values(hm, flags, pixels)[b, torch.from_numpy(batch.action_bins)]
+            q2 = self.net.q2_values(hm, flags, pixels)[b, bins]
             loss2 = F.huber_loss(q2, target, delta=cfg.huber_delta)
         self.optimizer.zero_grad(set_to_none=True)
         (loss1 + loss2).backward()
@@ -324,17 +338,16 @@ class ASRAgent:
     def _next_value(self, batch: Batch) -> torch.Tensor:
         """max_a' Q_target(s', a'): the greedy pixel of Q1, then the best rotation there."""
         assert self.target is not None
-        hm = torch.from_numpy(batch.next_heightmaps)
-        flags = torch.from_numpy(batch.next_flags)
+        hm, flags = self._tensor(batch.next_heightmaps), self._tensor(batch.next_flags)
         if self.target.planar:  # the best allowed (level, pixel)
             q = self.target.q1_levels(hm, flags)
             masks = np.zeros(q.shape, bool)
             for i, (h, f) in enumerate(zip(batch.next_heightmaps, batch.next_flags)):
                 m = self.level_masks(h, f)
                 masks[i, : len(m)] = m
-            return torch.where(torch.from_numpy(masks), q, -torch.inf).flatten(1).amax(1)
+            return torch.where(self._tensor(masks), q, -torch.inf).flatten(1).amax(1)
         q1 = self.target.q1_map(hm, flags)
-        masks = torch.from_numpy(
+        masks = self._tensor(
             np.stack(
                 [self.action_mask(h, f) for h, f in zip(batch.next_heightmaps, batch.next_flags)]
             )
@@ -345,15 +358,18 @@ class ASRAgent:
 
     # -- persistence ---------------------------------------------------------------------------
     def state_dict(self) -> dict:
+        """On the CPU, whatever the agent's device: a checkpoint loads anywhere."""
         return {
-            "net": self.net.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
-            "target": None if self.target is None else self.target.state_dict(),
+            "net": to_cpu(self.net.state_dict()),
+            "optimizer": to_cpu(self.optimizer.state_dict()),
+            "target": None if self.target is None else to_cpu(self.target.state_dict()),
             "updates": self.updates,
             "rng": self.rng.bit_generator.state,
         }
 
     def load_state_dict(self, state: dict) -> None:
+        """From any device's checkpoint: the weights are copied onto this agent's device and
+        torch's Adam moves its moments to its parameters' device."""
         self.net.load_state_dict(state["net"])
         self.optimizer.load_state_dict(state["optimizer"])
         if self.target is not None and state.get("target") is not None:

@@ -14,7 +14,7 @@ heightmap by 90 degrees swaps the two, so the bins shift by exactly 8.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 import torch.nn.functional as F
@@ -52,6 +52,23 @@ class NetConfig:
     # along the table, a sweep over a block's top). Each is an invariant field, so turning
     # the heightmap turns every channel's map and C4 equivariance is kept.
     levels: int = 1
+
+
+# Network sizes (`train --net`): the (Q1, Q2) widths in regular C4 fields. "small" fits two
+# CPU cores (one batch-8 update ~0.2 s on one thread); "paper" has the widths of Wang et al.'s
+# equivariant ASR networks (Q1's UNet 16/32/64/128, FIELD-NOTES), ~8 s per update on the CPU.
+NET_SIZES: dict[str, tuple[tuple[int, ...], tuple[int, ...]]] = {
+    "small": (NetConfig.widths, NetConfig.crop_widths),
+    "paper": ((16, 32, 64, 128, 128), (16, 32, 64, 128)),
+}
+
+
+def sized(net: NetConfig, size: str) -> NetConfig:
+    """`net` with the widths of a named size."""
+    if size not in NET_SIZES:
+        raise ValueError(f"unknown network size {size!r}; choose one of: {', '.join(NET_SIZES)}")
+    widths, crop_widths = NET_SIZES[size]
+    return replace(net, widths=widths, crop_widths=crop_widths)
 
 
 class EquiUNet(nn.Module):
@@ -154,8 +171,9 @@ class QNetwork(nn.Module):
         planes = [heightmaps.unsqueeze(1) * self.config.height_scale, plane]
         if self.config.radial_plane:
             half = (unpadded or h) / 2
-            rows = torch.arange(h, dtype=heightmaps.dtype) - (h - 1) / 2
-            cols = torch.arange(w, dtype=heightmaps.dtype) - (w - 1) / 2
+            on = {"dtype": heightmaps.dtype, "device": heightmaps.device}
+            rows = torch.arange(h, **on) - (h - 1) / 2
+            cols = torch.arange(w, **on) - (w - 1) / 2
             radius = torch.sqrt(rows[:, None] ** 2 + cols[None, :] ** 2) / half
             planes.append(radius.expand(b, 1, h, w))
         return torch.cat(planes, 1)

@@ -1,8 +1,11 @@
-"""Learning costs: action selection latency (batch 1, 128 x 128) and one training update of
-the main agent; one update of Block-Push's supporting agent (batch 8) with bootstrapped and
-with return targets, and its Push action mask; Targeted-Pick's jaw-clearance mask of the Pick
-and its main policy's action selection with it. Prints one JSON object. Each figure is
-measured with 1 and 2 torch threads (the mask, numpy only, once)."""
+"""Learning costs on one device (`--device cpu|cuda[:N]`), for each network size (`--nets`):
+action selection latency (batch 1, 128 x 128) and one training update of the main agent per
+batch size; one update of Block-Push's supporting agent (batch 8) with bootstrapped and with
+return targets, and its Push action mask; Targeted-Pick's jaw-clearance mask of the Pick and
+its main policy's action selection with it. Prints one JSON object with the device's name.
+On the CPU each figure is measured with 1 and 2 torch threads (the masks, numpy, once).
+Each update figure is a median of at least 3 and at most --update-repeats runs, stopped
+after --budget-s seconds (a paper-sized update on the CPU takes seconds)."""
 
 from __future__ import annotations
 
@@ -10,12 +13,29 @@ import argparse
 import json
 import statistics
 import time
+from dataclasses import replace
 
 import numpy as np
 import torch
 
 from learning.agent import AgentConfig, ASRAgent, push_ends
+from learning.device import describe, resolve_device
+from learning.networks import NetConfig, sized
 from learning.replay import ReplayMemory, Transition
+
+
+def timed(fn, inputs: list, budget_s: float = float("inf"), least: int = 3) -> list[float]:
+    """Seconds of `fn(x)` for each input, stopping once `budget_s` is spent (after `least`).
+    Every call ends in a value read back to the CPU, so a GPU has finished its work."""
+    times: list[float] = []
+    start = time.perf_counter()
+    for x in inputs:
+        if len(times) >= least and time.perf_counter() - start >= budget_s:
+            break
+        t0 = time.perf_counter()
+        fn(x)
+        times.append(time.perf_counter() - t0)
+    return times
 
 
 def _scene(rng: np.random.Generator) -> np.ndarray:
@@ -25,43 +45,37 @@ def _scene(rng: np.random.Generator) -> np.ndarray:
     return hm
 
 
-def bench(threads: int, repeats: int, batch_size: int) -> dict:
+def bench(net: str, device, threads: int, args) -> dict:
+    """The main agent: selection, replay sampling and one update per batch size."""
     torch.set_num_threads(threads)
     rng = np.random.default_rng(0)
-    agent = ASRAgent(AgentConfig(batch_size=batch_size), seed=0)
+    agent = ASRAgent(AgentConfig(net=sized(NetConfig(), net)), seed=0, device=device)
     memory = ReplayMemory()
     for i in range(64):
         hm = _scene(rng)
         memory.add(
             Transition(hm, 0, (int(rng.integers(128)), 5), i % 16, float(i % 2), hm, 0, True)
         )
-    scenes = [_scene(rng) for _ in range(repeats)]
-    agent.act(scenes[0], 0, 0.0)  # warm-up
-    select = []
-    for hm in scenes:
-        t0 = time.perf_counter()
-        agent.act(hm, 0, 0.0)
-        select.append(time.perf_counter() - t0)
-    update, sample = [], []
-    for _ in range(max(3, repeats // 4)):
-        t0 = time.perf_counter()
-        batch = memory.sample(batch_size, rng)
-        t1 = time.perf_counter()
-        agent.update(batch)
-        update.append(time.perf_counter() - t1)
-        sample.append(t1 - t0)
-    return {
+    agent.act(_scene(rng), 0, 0.0)  # warm-up (on a GPU: its kernels chosen and loaded)
+    scenes = [_scene(rng) for _ in range(args.repeats)]
+    select = timed(lambda hm: agent.act(hm, 0, 0.0), scenes)
+    out = {
         "select_ms_p50": 1e3 * float(np.percentile(select, 50)),
         "select_ms_p95": 1e3 * float(np.percentile(select, 95)),
-        f"update_b{batch_size}_ms_median": 1e3 * statistics.median(update),
-        "replay_sample_ms_median": 1e3 * statistics.median(sample),
     }
+    for batch_size in args.batches:
+        agent.update(memory.sample(batch_size, rng))  # warm-up
+        batches = [memory.sample(batch_size, rng) for _ in range(args.update_repeats)]
+        update = timed(agent.update, batches, args.budget_s)
+        out[f"update_b{batch_size}_ms_median"] = 1e3 * statistics.median(update)
+        out[f"update_b{batch_size}_runs"] = len(update)
+    sample = timed(lambda _: memory.sample(8, rng), range(args.repeats))
+    out["replay_sample_b8_ms_median"] = 1e3 * statistics.median(sample)
+    return out
 
 
-def bench_support(threads: int, repeats: int) -> dict:
+def bench_support(net: str, device, threads: int, args) -> dict:
     """Pre-Push -> Push episodes in replay; the same batches for both kinds of target."""
-    from dataclasses import replace
-
     from app.tasks import SUPPORT_GAMMA, get_task, support_agent_config
 
     torch.set_num_threads(threads)
@@ -72,20 +86,18 @@ def bench_support(threads: int, repeats: int) -> dict:
         memory.add(Transition(hm, 0, (64, 64), 0, 0.0, drawn, 1, False))
         memory.add(Transition(drawn, 1, (60, 60), 0, float(rng.random()), _scene(rng), 0, True))
     config = support_agent_config(get_task("block-push").support)
+    config = replace(config, net=sized(config.net, net))
     out = {}
     for name, returns in (("bootstrap", False), ("return_target", True)):
-        agent = ASRAgent(replace(config, return_target=returns), seed=0)
+        agent = ASRAgent(replace(config, return_target=returns), seed=0, device=device)
         batch_rng = np.random.default_rng(1)
-        times = []
-        for _ in range(max(3, repeats // 4)):
-            batch = memory.sample(8, batch_rng, SUPPORT_GAMMA if returns else None)
-            t0 = time.perf_counter()
-            agent.update(batch)
-            times.append(time.perf_counter() - t0)
+        gamma = SUPPORT_GAMMA if returns else None
+        batches = [memory.sample(8, batch_rng, gamma) for _ in range(args.update_repeats)]
+        times = timed(agent.update, batches, args.budget_s)
         out[f"support_update_b8_{name}_ms_median"] = 1e3 * statistics.median(times)
     # the Push action mask (learning.agent.push_ends), with Block-Push's centre lines and 15 cm cap
     masks = []
-    for _ in range(repeats):
+    for _ in range(args.repeats):
         hm = _scene(rng)
         r, c = np.argwhere(hm > 0)[0]
         t0 = time.perf_counter()
@@ -95,16 +107,18 @@ def bench_support(threads: int, repeats: int) -> dict:
     return out
 
 
-def bench_jaws(repeats: int) -> dict:
+def bench_jaws(net: str, device, args) -> dict:
     """Targeted-Pick's Pick mask (16 yaws, learning.jaw_clearance) on scenes of 8 objects, and
     its main policy's selection with it (1 thread): the mask is computed once per scene."""
     from app.tasks import agent_config, get_task
 
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
-    agent = ASRAgent(agent_config(get_task("targeted-pick").main), seed=0).frozen()
+    config = agent_config(get_task("targeted-pick").main)
+    config = replace(config, net=sized(config.net, net))
+    agent = ASRAgent(config, seed=0, device=device).frozen()
     scenes = []
-    for _ in range(repeats):
+    for _ in range(args.repeats):
         hm = np.zeros((128, 128), np.float32)
         for _ in range(8):
             r, c = rng.integers(10, 100, size=2)
@@ -128,15 +142,27 @@ def bench_jaws(repeats: int) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--repeats", type=int, default=40)
+    parser.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N | auto")
+    parser.add_argument("--nets", nargs="+", default=["small", "paper"])
+    parser.add_argument(
+        "--batches", type=int, nargs="+", default=None, help="default: 8 16 (CPU), 8 16 32 (GPU)"
+    )
+    parser.add_argument("--repeats", type=int, default=40, help="selections, masks")
+    parser.add_argument("--update-repeats", type=int, default=10)
+    parser.add_argument("--budget-s", type=float, default=20.0, help="per update figure")
     args = parser.parse_args()
-    agent = ASRAgent()
-    out = {"params": sum(p.numel() for p in agent.net.parameters()), "torch": torch.__version__}
-    for threads in (1, 2):
-        for batch in (8, 16):
-            out[f"threads{threads}_batch{batch}"] = bench(threads, args.repeats, batch)
-        out[f"threads{threads}_support"] = bench_support(threads, args.repeats)
-    out["targeted_pick_jaws"] = bench_jaws(args.repeats)
+    device = resolve_device(args.device)
+    gpu = device.type == "cuda"
+    args.batches = args.batches or ([8, 16, 32] if gpu else [8, 16])
+    out: dict = {"torch": torch.__version__, "device": describe(device)}
+    for net in args.nets:
+        config = AgentConfig(net=sized(NetConfig(), net))
+        figures: dict = {"params": sum(p.numel() for p in ASRAgent(config).net.parameters())}
+        for threads in (1,) if gpu else (1, 2):  # on a GPU the CPU's threads hardly matter
+            figures[f"threads{threads}"] = bench(net, device, threads, args)
+            figures[f"threads{threads}_support"] = bench_support(net, device, threads, args)
+        figures["targeted_pick_jaws"] = bench_jaws(net, device, args)
+        out[net] = figures
     print(json.dumps(out, indent=2))
 
 

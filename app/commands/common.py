@@ -16,10 +16,11 @@ from app.runs import RunConfig, RunDir, RunError, sigma_error, valid_sigma
 from app.tasks import TaskError
 from console.access import ConsoleError
 from learning.agent import AgentConfig
+from learning.device import DeviceError
 from robot.types import RobotError
 
 out = Console()
-USER_ERRORS = (TaskError, RobotError, RunError, JournalError, ConsoleError)
+USER_ERRORS = (TaskError, RobotError, RunError, JournalError, ConsoleError, DeviceError)
 
 
 def one_torch_thread() -> None:
@@ -28,6 +29,15 @@ def one_torch_thread() -> None:
     import torch
 
     torch.set_num_threads(1)
+
+
+def device_option():
+    """`--device`, the same on every command that runs a policy."""
+    import typer
+
+    from learning.device import DEVICE_HELP
+
+    return typer.Option("auto", help=f"where the networks run: {DEVICE_HELP}")
 
 
 def say(text: str) -> None:
@@ -59,16 +69,16 @@ def cell_options(
     return name, backend_options(name, None if cell is None else Path(cell), production)
 
 
-def load_agent(run: RunDir, stage: str, config: AgentConfig, seed: int):
-    """A stage's policy from its checkpoints: the supporting policy's newest, the main
-    policy's as app.handover chooses it (the newest whose V^M holds up)."""
+def load_agent(run: RunDir, stage: str, config: AgentConfig, seed: int, device="cpu"):
+    """A stage's policy from its checkpoints, on `device`: the supporting policy's newest,
+    the main policy's as app.handover chooses it (the newest whose V^M holds up)."""
     from app.handover import choose_main
     from learning.agent import ASRAgent
 
-    agent = ASRAgent(config, seed=seed)
+    agent = ASRAgent(config, seed=seed, device=device)
     try:
         if stage == "main":
-            handover = choose_main(run, config, seed)
+            handover = choose_main(run, config, seed, device)
             state, warnings = handover.state, list(handover.warnings)
         else:
             state, warnings = run.load_latest_checkpoint(stage)

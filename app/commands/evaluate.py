@@ -17,6 +17,7 @@ from app.commands.common import (
     Wiring,
     cell_options,
     check_sigma,
+    device_option,
     load_agent,
     one_torch_thread,
     out,
@@ -26,6 +27,7 @@ from app.commands.common import (
 )
 from app.runs import RunDir, RunError
 from app.tasks import TASKS, get_task
+from learning.device import describe, resolve_device
 from robot.placement import PLACEMENTS
 from robot.workspace import Workspace
 
@@ -106,6 +108,7 @@ def evaluate_cmd(
     ),
     speed_scale: float = typer.Option(1.0, help="real cell: fraction of the move speeds"),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
+    device: str = device_option(),
 ) -> None:
     """Declutter rate of M-Equi (main only) and, once trained, M-S-Equi (main + support),
     in the sim or on the real cell; the results go to RUN_DIR/eval-*.json."""
@@ -113,6 +116,7 @@ def evaluate_cmd(
     from app.policy_stages import EvalStage
 
     check_sigma(sigma)
+    where = resolve_device(device)
     if placement is not None and placement not in (*PLACEMENTS, "split"):
         raise RunError(
             f"unknown placement {placement!r}; choose one of: {', '.join((*PLACEMENTS, 'split'))}"
@@ -126,11 +130,11 @@ def evaluate_cmd(
         raise RunError("--placement is for the sim: on a real cell the operator sets the scenes up")
     sigma = config.selector_sigma(spec.sigma) if sigma is None else sigma
     main_agent, main_step = load_agent(
-        run.main_policy_run(config), "main", config.agent, config.seed
+        run.main_policy_run(config), "main", config.agent, config.seed, where
     )
     support = None
     if run.checkpoint_files("support"):
-        support, support_step = load_agent(run, "support", config.support_agent, config.seed)
+        support, support_step = load_agent(run, "support", config.support_agent, config.seed, where)
     one_torch_thread()
     if placement is not None and placement != "split":
         options["placement"] = placement
@@ -150,6 +154,7 @@ def evaluate_cmd(
         "max_support_episodes": cap,
         "seed": scene_seed,
         "main_checkpoint_step": main_step,
+        "device": describe(where),
     }
     agents = {"M-Equi": None} | ({"M-S-Equi": support} if support is not None else {})
 
@@ -283,6 +288,7 @@ def run_cmd(
     record: bool = typer.Option(True, "--record/--no-record", help="OUT/session.rrd"),
     out_dir: Path | None = typer.Option(None, "--out", help="default: POLICIES/production-DATE"),
     speed_scale: float = typer.Option(1.0, help="real cell: fraction of the move speeds"),
+    device: str = device_option(),
 ) -> None:
     """Production picking: the trained main and supporting policies act greedily with the
     selector, nothing learns, until stopped; picks, picks per hour and supporting actions per
@@ -291,6 +297,7 @@ def run_cmd(
 
     spec = get_task(task)
     check_sigma(sigma)
+    where = resolve_device(device)
     run = RunDir.open(policies)
     config = run.config()
     source = get_task(config.task)
@@ -305,8 +312,10 @@ def run_cmd(
     target = out_dir or run.path / f"production-{time.strftime('%Y%m%d-%H%M%S')}"
     RunDir.check_new(target)
     sigma = config.selector_sigma(spec.sigma) if sigma is None else sigma
-    main_agent, _ = load_agent(run.main_policy_run(config), "main", config.agent, config.seed)
-    support, _ = load_agent(run, "support", config.support_agent, config.seed)
+    main_agent, _ = load_agent(
+        run.main_policy_run(config), "main", config.agent, config.seed, where
+    )
+    support, _ = load_agent(run, "support", config.support_agent, config.seed, where)
     one_torch_thread()
     the_cell = make_cell(name, Workspace(), spec, seed, options, speed_scale)
     try:
@@ -365,14 +374,18 @@ def calibrate_sigma(
     run_dir: Path = typer.Argument(..., help="a run directory with a trained main policy"),
     episodes: int = typer.Option(100, min=2),
     seed: int | None = typer.Option(None, help="scene seed (default: the run's seed + 20000)"),
+    device: str = device_option(),
 ) -> None:
     """Roll out the main policy and propose sigma from V^M on successful vs failed picks."""
     from app.calibration import plot_values, propose_sigma, rollout_values
 
+    where = resolve_device(device)
     run = RunDir.open(run_dir)
     config = run.config()
     spec = get_task(config.task)
-    main_agent, step = load_agent(run.main_policy_run(config), "main", config.agent, config.seed)
+    main_agent, step = load_agent(
+        run.main_policy_run(config), "main", config.agent, config.seed, where
+    )
     one_torch_thread()
     scene_seed = config.seed + 20_000 if seed is None else seed
     cell = make_cell(config.backend, Workspace(), spec, scene_seed, dict(config.backend_options))

@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
+import torch
 import typer
 
 from app.backends import BACKENDS, backend_options, make_cell
 from app.commands.common import (
     Wiring,
     check_sigma,
+    device_option,
     load_agent,
     one_torch_thread,
     resolve_operator,
@@ -24,6 +27,9 @@ from app.runs import STAGE_CHOICES, SUPPORT_REWARDS, RunConfig, RunDir, RunError
 from app.session import Session, SessionOptions
 from app.supervisor import MainPolicyTrainer, SupportTrainer
 from app.tasks import TASKS, TaskSpec, agent_config, get_task, support_agent_config
+from learning.agent import AgentConfig
+from learning.device import describe, resolve_device
+from learning.networks import NET_SIZES, sized
 from robot.workspace import Workspace
 
 
@@ -39,6 +45,7 @@ def new_run(
     run_dir,
     cell=None,
     sigma=None,
+    net="small",
 ) -> tuple[Path, RunConfig]:
     """A new run's directory and config, validated; nothing is written yet (that waits until
     the cell answered, so a refused start leaves nothing behind)."""
@@ -66,6 +73,11 @@ def new_run(
             )
         main_run.load_latest_checkpoint("main")  # fail now, before anything moves
     steps = spec.main_steps if steps is None else steps
+    if net not in NET_SIZES:
+        raise RunError(f"unknown --net {net!r}; choose one of: {', '.join(NET_SIZES)}")
+    main_config = sized_agent(agent_config(spec.main), net)
+    if main_from is not None:  # the frozen main policy as it was trained (its size too)
+        main_config = main_run.config().agent
     config = RunConfig(
         task=spec.name,
         backend=backend,
@@ -77,8 +89,9 @@ def new_run(
         sigma=sigma,
         backend_options=options,
         main_from=None if main_from is None else str(main_from.resolve()),
-        agent=agent_config(spec.main),
-        support_agent=support_agent_config(spec.support),
+        net=net,
+        agent=main_config,
+        support_agent=sized_agent(support_agent_config(spec.support), net),
     )
     path = run_dir or Path("runs") / spec.name / f"{time.strftime('%Y%m%d-%H%M%S')}-s{seed}"
     RunDir.check_new(path)
@@ -168,10 +181,17 @@ def train(
         "session (default, from a terminal: the console "
         "stays up with its summary until Ctrl-C)",
     ),
+    device: str = device_option(),
+    net: str | None = typer.Option(
+        None,
+        help=f"the networks' size: {' | '.join(NET_SIZES)} (default: paper on a GPU, small "
+        "on the CPU; kept in config.toml)",
+    ),
 ) -> None:
     """Train the main picking policy, then the supporting policy (console, recording; Ctrl-C
     stops cleanly)."""
     spec = get_task(task)
+    where = resolve_device(device)
     if resume:
         if sigma is not None:
             raise RunError(
@@ -195,9 +215,15 @@ def train(
             run_dir,
             cell,
             sigma,
+            net or default_net(where),
         )
         lock = None  # taken once the run directory exists
     operator = resolve_operator(operator, config.backend, console)  # the run's, when resumed
+    if config.net != "small" and where.type == "cpu":
+        warn(
+            f"the {config.net}-sized networks on the CPU: each update takes seconds "
+            "(scripts/bench_learning.py); --net small is the CPU's size"
+        )
     one_torch_thread()
     cell = make_cell(
         config.backend, Workspace(), spec, config.seed, config.backend_options, speed_scale
@@ -211,9 +237,9 @@ def train(
         if not resume:
             run = RunDir.create(new_path, config)
             lock = RunLock(run.path)
-        start_session(run.path, "train")
+        start_session(run.path, "train", describe(where))
         say(f"run directory: {run.path}" + (" (resumed)" if resume else ""))
-        trainers = build_trainers(config, spec, cell, run, resume)
+        trainers = build_trainers(config, spec, cell, run, resume, where)
         session = Session(
             cell,
             trainers,
@@ -272,19 +298,34 @@ def train(
             lock.release()
 
 
-def build_trainers(config: RunConfig, spec: TaskSpec, cell, run: RunDir, resume: bool) -> list:
-    """The stages' trainers (a `--main-from` run's main policy loaded and frozen); a resumed
-    run's restored from its directory, with what the operator should know."""
+def sized_agent(config: AgentConfig, net: str) -> AgentConfig:
+    return replace(config, net=sized(config.net, net))
+
+
+def default_net(device: torch.device) -> str:
+    """The networks a new run gets without --net: the paper's where a GPU makes them cheap."""
+    return "paper" if device.type == "cuda" else "small"
+
+
+def build_trainers(
+    config: RunConfig, spec: TaskSpec, cell, run: RunDir, resume: bool, device=None
+) -> list:
+    """The stages' trainers on `device` (default: the CPU; a `--main-from` run's main policy
+    loaded and frozen); a resumed run's restored from its directory, with what the operator
+    should know."""
     from learning.agent import ASRAgent
 
+    device = device or torch.device("cpu")
     trainers: list = []
     if "main" in config.stages:
-        main_agent = ASRAgent(config.agent, seed=config.seed)
+        main_agent = ASRAgent(config.agent, seed=config.seed, device=device)
         trainers.append(MainPolicyTrainer(config, spec, cell, main_agent, run))
     else:
-        main_agent, _ = load_agent(run.main_policy_run(config), "main", config.agent, config.seed)
+        main_agent, _ = load_agent(
+            run.main_policy_run(config), "main", config.agent, config.seed, device
+        )
     if "support" in config.stages:
-        support = ASRAgent(config.support_agent, seed=config.seed + 1)
+        support = ASRAgent(config.support_agent, seed=config.seed + 1, device=device)
         trainers.append(SupportTrainer(config, spec, cell, main_agent, support, run))
     if resume:
         for trainer in trainers:

@@ -8,10 +8,12 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 from app.cli import main
 
 REPO = Path(__file__).resolve().parents[2]
+CUDA = torch.cuda.is_available()
 
 
 def run_cli(*args, cwd=None):
@@ -157,6 +159,17 @@ def test_train_then_eval_end_to_end(tmp_path):
         (["train", "block-pick", "--sigma", "nan"], 1, "--sigma must lie in (0, 1), got nan"),
         (["eval", "/nonexistent/run", "--sigma", "0"], 1, "--sigma must lie in (0, 1), got 0.0"),
         (["train", "block-pick", "--resume", "--sigma", "0.6"], 1, "--sigma is fixed when a run"),
+        (["train", "block-pick", "--device", "gpu"], 1, "unknown --device 'gpu'; choose one of"),
+        (["eval", "/nonexistent/run", "--device", "tpu"], 1, "unknown --device 'tpu'"),
+        (["train", "block-pick", "--net", "huge"], 1, "unknown --net 'huge'; choose one of"),
+        *(
+            pytest.param(argv, 1, needle, marks=pytest.mark.skipif(CUDA, reason="has CUDA"))
+            for argv, needle in (
+                (["train", "block-pick", "--device", "cuda"], "--device cuda: no CUDA here"),
+                (["run", "block-pick", "--policies", "/x", "--device", "cuda:1"], "no CUDA"),
+                (["calibrate-sigma", "/nonexistent/run", "--device", "cuda"], "no CUDA here"),
+            )
+        ),
     ],
 )
 def test_bad_input_is_one_line_and_non_zero(capsys, argv, code, needle):
@@ -434,3 +447,30 @@ def test_review_summarises_the_recording_and_serves_the_web_viewer(tmp_path, cap
         if str(port) in " ".join(p.info["cmdline"] or [])
         and "rerun" in " ".join(p.info["cmdline"] or [])
     ]
+
+
+def test_a_paper_sized_run_on_a_named_device_evaluates_anywhere(tmp_path, capsys):
+    """--net paper is kept in config.toml and the agents' widths; the session's device goes
+    to run.json; the checkpoint (CPU tensors) evaluates under --device auto; a resume may
+    change the device but not the networks' size."""
+    import tomllib
+
+    run = tmp_path / "paper"
+    argv = ["train", "block-pick", "--stage", "main", "--steps", "2", "--net", "paper"]
+    argv += ["--device", "cpu", "--run-dir", str(run), "--no-console", "--no-record"]
+    assert main(argv) == 0, capsys.readouterr().err
+    assert "paper-sized networks on the CPU" in capsys.readouterr().out
+    config = tomllib.loads((run / "config.toml").read_text())
+    assert config["net"] == "paper" and config["agent"]["net"]["widths"][0] == 16
+    assert json.loads((run / "run.json").read_text())["sessions"][-1]["device"] == "cpu"
+    assert main(["eval", str(run), "--episodes", "1", "--json", "--device", "auto"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["device"].startswith("cuda:") if CUDA else result["device"] == "cpu"
+    resumed = ["train", "block-pick", "--stage", "main", "--steps", "2", "--run-dir", str(run)]
+    assert main([*resumed, "--no-console", "--resume", "--net", "small"]) == 1
+    assert "--net small differs from the run's paper" in capsys.readouterr().err
+    default = tmp_path / "default"
+    argv = ["train", "block-pick", "--stage", "main", "--steps", "1", "--run-dir", str(default)]
+    assert main([*argv, "--no-console", "--no-record"]) == 0
+    expected = "paper" if CUDA else "small"  # auto: the paper's size where a GPU makes it cheap
+    assert tomllib.loads((default / "config.toml").read_text())["net"] == expected
