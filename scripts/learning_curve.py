@@ -12,7 +12,9 @@ the tasks whose main policy is the same). The selector's sigma
 is the task's (Table III) unless --sigma says otherwise: `calibrated` takes calibrate-sigma's
 proposal for each seed's main policy (60 rollouts), as an engineer would before stage 2.
 
-Every run is its own process with one torch thread, the simulator beside it.
+Every run is its own process with one torch thread, the simulator beside it; --device,
+--net and the updates per transition are `symrl-robot train`'s (a setting other than the
+default names the files it writes and the cached mains).
 """
 
 from __future__ import annotations
@@ -22,11 +24,61 @@ import csv
 import json
 import multiprocessing as mp
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 
+@dataclass(frozen=True)
+class Training:
+    """How each run learns: where its networks run, their size, updates per transition."""
+
+    device: str = "cpu"
+    net: str = "small"
+    updates: int = 1  # main policy (RunConfig.updates_per_step)
+    support_updates: int = 2  # supporting policy (RunConfig.support_updates_per_step)
+
+    def tag(self, stage: str) -> str:
+        """The file names' suffix: empty for the defaults (and the device, which changes
+        only the speed)."""
+        parts = [] if self.net == "small" else [self.net]
+        if stage == "main" and self.updates != 1:
+            parts.append(f"u{self.updates}")
+        if stage == "support" and self.support_updates != 2:
+            parts.append(f"su{self.support_updates}")
+        return "".join(f"-{p}" for p in parts)
+
+    def configure(self, config, **fields):
+        """A RunConfig with these settings and its agents at this size."""
+        from dataclasses import replace
+
+        from learning.networks import sized
+
+        config = replace(config, **fields)
+        return replace(
+            config,
+            net=self.net,
+            updates_per_step=self.updates,
+            support_updates_per_step=self.support_updates,
+            agent=replace(config.agent, net=sized(config.agent.net, self.net)),
+            support_agent=replace(
+                config.support_agent, net=sized(config.support_agent.net, self.net)
+            ),
+        )
+
+    def torch_device(self):
+        from learning.device import resolve_device
+
+        return resolve_device(self.device)
+
+
 def run_seed(
-    task_name: str, seed: int, steps: int, eval_every: int, episodes: int, out: Path
+    task_name: str,
+    seed: int,
+    steps: int,
+    eval_every: int,
+    episodes: int,
+    out: Path,
+    training: Training = Training(),
 ) -> list[dict]:
     import torch
 
@@ -40,14 +92,16 @@ def run_seed(
     from robot.workspace import Workspace
 
     task, ws = get_task(task_name), Workspace()
-    config = RunConfig(
-        task=task.name, seed=seed, steps=steps, stages=("main",), agent=agent_config(task.main)
+    config = training.configure(
+        RunConfig(task=task.name, seed=seed, steps=steps, stages=("main",)),
+        agent=agent_config(task.main),
     )
     # kept as a run directory: `--stage support --main-steps N` reuses it as its main policy
-    run = RunDir.create(_main_run_dir(out, task_name, steps, seed), config)
+    run = RunDir.create(_main_run_dir(out, task_name, steps, seed, training), config)
     cell = make_cell("sim", ws, task, seed)
     eval_cell = make_cell("sim", ws, task, 10_000 + seed, {"placement": "reachable"})
-    trainer = MainPolicyTrainer(config, task, cell, ASRAgent(config.agent, seed=seed), run)
+    agent = ASRAgent(config.agent, seed=seed, device=training.torch_device())
+    trainer = MainPolicyTrainer(config, task, cell, agent, run)
     rows: list[dict] = []
     t0 = time.perf_counter()
     train_s = 0.0
@@ -88,14 +142,14 @@ def write_csv(rows: list[dict], path: Path) -> None:
         writer.writerows(rows)
 
 
-def _main_run_dir(out: Path, task_name: str, steps: int, seed: int) -> Path:
+def _main_run_dir(out: Path, task_name: str, steps: int, seed: int, training: Training) -> Path:
     from app.tasks import get_task
 
-    task = get_task(task_name)
-    return out / f"main-{task.scene}-{steps}-s{seed}"  # block-pick and block-push share one
+    task = get_task(task_name)  # block-pick and block-push share one
+    return out / f"main-{task.scene}-{steps}{training.tag('main')}-s{seed}"
 
 
-def pretrain_main(task_name: str, seed: int, steps: int, out: Path) -> str:
+def pretrain_main(task_name: str, seed: int, steps: int, out: Path, training: Training) -> str:
     import torch
 
     torch.set_num_threads(1)
@@ -106,43 +160,47 @@ def pretrain_main(task_name: str, seed: int, steps: int, out: Path) -> str:
     from learning.agent import ASRAgent
     from robot.workspace import Workspace
 
-    path = _main_run_dir(out, task_name, steps, seed)
+    path = _main_run_dir(out, task_name, steps, seed, training)
     if (path / "config.toml").exists():
         run = RunDir.open(path)
         if run.checkpoint_files("main") and run.config().steps == steps:
             return str(path)
         raise SystemExit(f"{path} exists from another setting; remove it")
     task = get_task(task_name)
-    config = RunConfig(
-        task=task.name, seed=seed, steps=steps, stages=("main",), agent=agent_config(task.main)
+    config = training.configure(
+        RunConfig(task=task.name, seed=seed, steps=steps, stages=("main",)),
+        agent=agent_config(task.main),
     )
     run = RunDir.create(path, config)
     cell = make_cell("sim", Workspace(), task, seed)
-    MainPolicyTrainer(config, task, cell, ASRAgent(config.agent, seed=seed), run).train()
+    agent = ASRAgent(config.agent, seed=seed, device=training.torch_device())
+    MainPolicyTrainer(config, task, cell, agent, run).train()
     cell.close()
     return str(path)
 
 
-def _load_main(task, main_dir: str, seed: int):
+def _load_main(task, main_dir: str, seed: int, training: Training):
     """The frozen main policy of a cached pre-training run, chosen as stage 2 chooses it
     (app.handover); a warning on stderr where that is not its last checkpoint."""
     import sys
 
     from app.handover import choose_main
     from app.runs import RunDir
-    from app.tasks import agent_config
     from learning.agent import ASRAgent
 
-    config = agent_config(task.main)
-    handover = choose_main(RunDir.open(Path(main_dir)), config, seed)
+    run = RunDir.open(Path(main_dir))
+    config, device = run.config().agent, training.torch_device()  # as it was trained
+    handover = choose_main(run, config, seed, device)
     for warning in handover.warnings:
         print(f"{main_dir}: {warning}", file=sys.stderr)
-    main = ASRAgent(config, seed=seed)
+    main = ASRAgent(config, seed=seed, device=device)
     main.load_state_dict(handover.state["agent"])
     return main
 
 
-def calibrated_sigma(task_name: str, seed: int, main_dir: str, episodes: int = 60) -> float:
+def calibrated_sigma(
+    task_name: str, seed: int, main_dir: str, training: Training, episodes: int = 60
+) -> float:
     """What `symrl-robot calibrate-sigma` proposes for this seed's main policy (its scenes:
     seed + 20000, as the command's default)."""
     import torch
@@ -154,7 +212,7 @@ def calibrated_sigma(task_name: str, seed: int, main_dir: str, episodes: int = 6
     from robot.workspace import Workspace
 
     task = get_task(task_name)
-    main = _load_main(task, main_dir, seed)
+    main = _load_main(task, main_dir, seed, training)
     cell = make_cell("sim", Workspace(), task, 20_000 + seed)
     values, successes = rollout_values(task, cell, main, episodes, 20_000 + seed)
     cell.close()
@@ -171,6 +229,7 @@ def run_support(
     main_dir: str,
     sigma: float | None = None,
     placement: str = "any",
+    training: Training = Training(),
 ) -> list[dict]:
     import torch
 
@@ -184,17 +243,15 @@ def run_support(
     from robot.workspace import Workspace
 
     task, ws = get_task(task_name), Workspace()
-    main = _load_main(task, main_dir, seed)
-    config = RunConfig(
-        task=task.name,
-        seed=seed,
-        support_steps=steps,
-        support_reward=reward,
-        sigma=sigma,
+    main = _load_main(task, main_dir, seed, training)
+    config = training.configure(
+        RunConfig(
+            task=task.name, seed=seed, support_steps=steps, support_reward=reward, sigma=sigma
+        ),
         support_agent=support_agent_config(task.support),
     )
     cell = make_cell("sim", ws, task, seed)
-    support = ASRAgent(config.support_agent, seed=seed + 1)
+    support = ASRAgent(config.support_agent, seed=seed + 1, device=training.torch_device())
     trainer = SupportTrainer(config, task, cell, main, support)
     method = "M-S-Equi" if reward == "value" else "M-S-Equi-Scene"
     eval_options = {"objects": task.eval_objects} if task.eval_objects != "train" else {}
@@ -306,7 +363,8 @@ def support_main(args) -> None:
             zip(
                 args.seeds,
                 pool.starmap(
-                    pretrain_main, [(args.task, s, args.main_steps, args.out) for s in args.seeds]
+                    pretrain_main,
+                    [(args.task, s, args.main_steps, args.out, args.training) for s in args.seeds],
                 ),
             )
         )
@@ -314,7 +372,10 @@ def support_main(args) -> None:
             sigmas = dict(
                 zip(
                     args.seeds,
-                    pool.starmap(calibrated_sigma, [(args.task, s, mains[s]) for s in args.seeds]),
+                    pool.starmap(
+                        calibrated_sigma,
+                        [(args.task, s, mains[s], args.training) for s in args.seeds],
+                    ),
                 )
             )
         else:
@@ -330,6 +391,7 @@ def support_main(args) -> None:
                 mains[s],
                 sigmas[s],
                 args.placement,
+                args.training,
             )
             for s in args.seeds
             for reward in ("value", "scene")
@@ -340,6 +402,7 @@ def support_main(args) -> None:
         args.task
         + ("" if args.sigma == "task" else f"-sigma-{args.sigma}")
         + ("" if args.placement == "any" else f"-{args.placement}")
+        + args.training.tag("support")
     )
     csv_path, png_path = args.out / f"{name}-support.csv", args.out / f"{name}-support.png"
     write_csv(rows, csv_path)
@@ -361,6 +424,7 @@ def support_main(args) -> None:
                 "sigma": {str(s): v for s, v in sigmas.items()},
                 "eval_episodes": args.episodes,
                 "placement": args.placement,
+                "training": vars(args.training),
                 "wall_s": round(time.perf_counter() - t0, 1),
                 "final_declutter": final,
                 "mean_final_declutter": mean,
@@ -447,7 +511,20 @@ def main() -> None:
         "calibrated (calibrate-sigma's proposal per seed's main policy) | a value",
     )
     parser.add_argument("--out", type=Path, default=Path("runs/learning_curve"))
+    parser.add_argument("--device", default="cpu", help="cpu | cuda | cuda:N | auto")
+    parser.add_argument("--net", choices=("small", "paper"), default="small")
+    parser.add_argument("--updates-per-step", type=int, default=1, help="main policy")
+    parser.add_argument("--support-updates-per-step", type=int, default=2)
     args = parser.parse_args()
+    args.training = Training(
+        args.device, args.net, args.updates_per_step, args.support_updates_per_step
+    )
+    from learning.device import DeviceError
+
+    try:
+        args.training.torch_device()
+    except DeviceError as err:
+        parser.error(str(err))
     from app.tasks import TaskError, get_task
 
     try:
@@ -478,13 +555,14 @@ def main() -> None:
         per_seed = pool.starmap(
             run_seed,
             [
-                (args.task, s, args.steps, args.eval_every, args.episodes, args.out)
+                (args.task, s, args.steps, args.eval_every, args.episodes, args.out, args.training)
                 for s in args.seeds
             ],
         )
     wall = time.perf_counter() - t0
     rows = [r for seed_rows in per_seed for r in seed_rows]
-    csv_path, png_path = args.out / f"{args.task}-main.csv", args.out / f"{args.task}-main.png"
+    name = f"{args.task}-main{args.training.tag('main')}"
+    csv_path, png_path = args.out / f"{name}.csv", args.out / f"{name}.png"
     write_csv(rows, csv_path)
     plot(rows, png_path, f"{args.task}: main policy (C4-equivariant ASR)")
     first = {}
@@ -499,6 +577,7 @@ def main() -> None:
                 "steps": args.steps,
                 "seeds": args.seeds,
                 "eval_episodes": args.episodes,
+                "training": vars(args.training),
                 "wall_s": round(wall, 1),
                 "first_step_at_or_above_0.9": first,
                 "final_success": final,
