@@ -111,6 +111,8 @@ class RunConfig:
         "main_from",
         "cell",
         "net",
+        "updates_per_step",
+        "support_updates_per_step",
     )
 
     def check_resumed_with(self, given: dict[str, Any]) -> None:
@@ -126,6 +128,8 @@ class RunConfig:
             "main_from": self.main_from,
             "cell": self.backend_options.get("cell_file"),
             "net": self.net,
+            "updates_per_step": self.updates_per_step,
+            "support_updates_per_step": self.support_updates_per_step,
         }
         for name, value in given.items():
             if value != kept[name]:

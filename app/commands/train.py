@@ -46,6 +46,7 @@ def new_run(
     cell=None,
     sigma=None,
     net="small",
+    updates=(1, 2),
 ) -> tuple[Path, RunConfig]:
     """A new run's directory and config, validated; nothing is written yet (that waits until
     the cell answered, so a refused start leaves nothing behind)."""
@@ -90,6 +91,8 @@ def new_run(
         backend_options=options,
         main_from=None if main_from is None else str(main_from.resolve()),
         net=net,
+        updates_per_step=updates[0],
+        support_updates_per_step=updates[1],
         agent=main_config,
         support_agent=sized_agent(support_agent_config(spec.support), net),
     )
@@ -187,6 +190,12 @@ def train(
         help=f"the networks' size: {' | '.join(NET_SIZES)} (default: paper on a GPU, small "
         "on the CPU; kept in config.toml)",
     ),
+    updates_per_step: int = typer.Option(
+        1, min=1, help="gradient steps per stored transition, main policy (cheap on a GPU)"
+    ),
+    support_updates_per_step: int = typer.Option(
+        2, min=1, help="the same for the supporting policy"
+    ),
 ) -> None:
     """Train the main picking policy, then the supporting policy (console, recording; Ctrl-C
     stops cleanly)."""
@@ -216,6 +225,7 @@ def train(
             cell,
             sigma,
             net or default_net(where),
+            (updates_per_step, support_updates_per_step),
         )
         lock = None  # taken once the run directory exists
     operator = resolve_operator(operator, config.backend, console)  # the run's, when resumed

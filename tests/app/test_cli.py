@@ -474,3 +474,19 @@ def test_a_paper_sized_run_on_a_named_device_evaluates_anywhere(tmp_path, capsys
     assert main([*argv, "--no-console", "--no-record"]) == 0
     expected = "paper" if CUDA else "small"  # auto: the paper's size where a GPU makes it cheap
     assert tomllib.loads((default / "config.toml").read_text())["net"] == expected
+
+
+def test_updates_per_transition_are_the_run_s(tmp_path, capsys):
+    """From the 8th stored transition (train_start) each one owes --updates-per-step
+    gradient steps: 3 transitions x 3 by step 10; a resume keeps the number."""
+    from app.runs import RunDir, read_checkpoint
+
+    run = tmp_path / "u3"
+    argv = ["train", "block-pick", "--stage", "main", "--steps", "10", "--run-dir", str(run)]
+    assert main([*argv, "--updates-per-step", "3", "--no-console", "--no-record"]) == 0
+    state = read_checkpoint(RunDir.open(run).checkpoint_files("main")[-1])
+    assert state["step"] == 10 and state["agent"]["updates"] == 9
+    assert RunDir.open(run).config().updates_per_step == 3
+    capsys.readouterr()
+    assert main([*argv, "--updates-per-step", "1", "--no-console", "--resume"]) == 1
+    assert "--updates-per-step 1 differs from the run's 3" in capsys.readouterr().err
