@@ -14,6 +14,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from learning.augment import augmented
 from learning.device import to_cpu
 from learning.jaw_clearance import JawGeometry, clear_grasps
 from learning.networks import NetConfig, QNetwork
@@ -67,6 +68,9 @@ class AgentConfig:
     jaw_pad_length_px: float = 7.04  # 2.2 cm
     jaw_pad_thickness_px: float = 3.84  # 1.2 cm
     jaw_top_window_px: int = 3  # the grasp's top: the highest point this near (the app's)
+    # Each sampled transition also in its 7 other turns and mirrors (learning.augment): the
+    # non-equivariant baselines' substitute for the symmetry built into the C4 networks.
+    augment: bool = False
     net: NetConfig = field(default_factory=NetConfig)
 
     def __post_init__(self) -> None:
@@ -305,6 +309,8 @@ class ASRAgent:
     def update(self, batch: Batch) -> dict[str, float]:
         """One gradient step on Huber(Q1(s, x, y), y) + Huber(Q2(s, psi | x, y), y)."""
         cfg = self.config
+        if cfg.augment:
+            batch = augmented(batch, cfg.net.rotations)
         hm, flags = self._tensor(batch.heightmaps), self._tensor(batch.flags)
         pixels, rewards = self._tensor(batch.pixels), self._tensor(batch.rewards)
         target = rewards

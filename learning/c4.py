@@ -72,6 +72,12 @@ class GroupConv(nn.Module):
         )
 
 
+def nonlinearity(x: torch.Tensor) -> torch.Tensor:
+    """Leaky ReLU: pointwise, so it commutes with the group action. Plain ReLU let a main
+    policy die (every unit dark, a constant Q-map) after long runs of failed picks."""
+    return F.leaky_relu(x, 0.01)
+
+
 def group_pool(x: torch.Tensor, mode: str = "mean") -> torch.Tensor:
     """Regular fields -> invariant channels (one per field)."""
     b, c, h, w = x.shape

@@ -20,13 +20,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from learning.c4 import GROUP, GroupConv, LiftConv, group_pool
-
-
-def nonlinearity(x: torch.Tensor) -> torch.Tensor:
-    """Leaky ReLU: pointwise, so it commutes with the group action. Plain ReLU let a main
-    policy die (every unit dark, a constant Q-map) after long runs of failed picks."""
-    return F.leaky_relu(x, 0.01)
+from learning.c4 import GROUP, GroupConv, LiftConv, group_pool, nonlinearity
+from learning.plain_nets import PlainRotationNet, PlainUNet
 
 
 @dataclass(frozen=True)
@@ -52,6 +47,9 @@ class NetConfig:
     # along the table, a sweep over a block's top). Each is an invariant field, so turning
     # the heightmap turns every channel's map and C4 equivariance is kept.
     levels: int = 1
+    # False: the M-Norm-Aug baseline's plain convolutions of about the same parameter count
+    # (learning.plain_nets), which learn the symmetry from augmented data instead.
+    equivariant: bool = True
 
 
 # Network sizes (`train --net`): the (Q1, Q2) widths in regular C4 fields. "small" fits two
@@ -122,8 +120,9 @@ class EquiRotationNet(nn.Module):
         return self.head(h).flatten(1)  # [N, 4], one per rotation of the crop
 
 
-def crop_offsets(crop_px: int, sub_rotations: int) -> torch.Tensor:
-    """[R, S, S, 2] (row, col) offsets in pixels of each crop's samples from its centre.
+def crop_offsets(crop_px: int, sub_rotations: int, span: float = math.pi / 2) -> torch.Tensor:
+    """[R, S, S, 2] (row, col) offsets in pixels of each crop's samples from its centre,
+    crop j turned by j * span / R.
 
     Offsets sit on the half-integer grid, symmetric about the centre, so a 90-degree turn
     of the heightmap maps sample points onto sample points and crops turn exactly."""
@@ -131,7 +130,7 @@ def crop_offsets(crop_px: int, sub_rotations: int) -> torch.Tensor:
     dr, dc = torch.meshgrid(d, d, indexing="ij")
     out = []
     for j in range(sub_rotations):
-        t = j * math.pi / (2 * sub_rotations)
+        t = j * span / sub_rotations
         cos, sin = math.cos(t), math.sin(t)
         out.append(torch.stack([cos * dr - sin * dc, sin * dr + cos * dc], -1))
     return torch.stack(out).float()
@@ -150,15 +149,21 @@ class QNetwork(nn.Module):
         if config.levels < 1 or (config.levels > 1 and config.rotations != 1):
             raise ValueError("levels must be >= 1, and above 1 only for a planar policy")
         self.config = config
-        self.q1 = EquiUNet(
+        unet, rotation_net = (
+            (EquiUNet, EquiRotationNet) if config.equivariant else (PlainUNet, PlainRotationNet)
+        )
+        self.q1 = unet(
             config.widths, in_channels=3 if config.radial_plane else 2, levels=config.levels
         )
         # Planar primitives (push, pre-push, drag) have no rotation: Q1 is the whole Q.
         self.planar = config.rotations == 1
-        self.sub_rotations = max(config.rotations // 2, 1)
-        self.q2 = None if self.planar else EquiRotationNet(config.crop_widths)
+        # the equivariant crop net reads two angles off each crop (module docstring); a plain
+        # one scores one crop per bin, turned by the bin's angle over [0, pi)
+        self.sub_rotations = max(config.rotations // (2 if config.equivariant else 1), 1)
+        span = math.pi / 2 if config.equivariant else math.pi
+        self.q2 = None if self.planar else rotation_net(config.crop_widths)
         self.register_buffer(
-            "offsets", crop_offsets(config.crop_px, self.sub_rotations), persistent=False
+            "offsets", crop_offsets(config.crop_px, self.sub_rotations, span), persistent=False
         )
 
     def _input(
@@ -218,6 +223,9 @@ class QNetwork(nn.Module):
         r, s = self.sub_rotations, self.config.crop_px
         crops = self.crops(heightmaps, pixels) * self.config.height_scale
         plane = flags.to(crops.dtype).repeat_interleave(r).view(b * r, 1, 1, 1)
-        g = self.q2(torch.cat([crops, plane.expand(b * r, 1, s, s)], 1)).view(b, r, GROUP)
+        out = self.q2(torch.cat([crops, plane.expand(b * r, 1, s, s)], 1))
+        if not self.config.equivariant:
+            return out.view(b, r)  # crop j scores bin j
+        g = out.view(b, r, GROUP)
         # Half-turn symmetry of the jaws: g and g + 2 are the same grasp.
         return torch.cat([(g[..., 0] + g[..., 2]) / 2, (g[..., 1] + g[..., 3]) / 2], 1)

@@ -1,0 +1,68 @@
+"""8x data augmentation for the non-equivariant baselines (M-Norm-Aug, Table V): each sampled
+transition in the four 90-degree turns of the heightmap, with and without a mirror.
+
+Heightmap axes are (row, col) = (x, y) of the workspace, and rotation bin k is the yaw
+k * pi / bins measured from x towards y (robot.workspace.Workspace.yaw_from_bin), the angle
+crop k is turned by (learning.networks.crop_offsets). Under the mirror col -> W-1-col
+(y -> -y) a yaw t becomes -t; under np.rot90 (row, col) -> (W-1-col, row), a turn by
++90 degrees, t becomes t + pi/2. Bins cover [0, pi), so a quarter turn is bins / 2.
+A planar policy's action_bin is its level, which no turn or mirror changes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from learning.replay import Batch
+
+# (quarter turns, mirrored): the eight symmetries of the square, the identity first
+TRANSFORMS: tuple[tuple[int, bool], ...] = tuple((k, m) for m in (False, True) for k in range(4))
+
+
+def transform_heightmaps(maps: np.ndarray, turns: int, mirrored: bool) -> np.ndarray:
+    """[..., H, W]: mirrored (col -> W-1-col) first, then turned by `turns` quarter turns."""
+    if mirrored:
+        maps = maps[..., ::-1]
+    return np.ascontiguousarray(np.rot90(maps, turns, axes=(-2, -1)))
+
+
+def transform_pixels(pixels: np.ndarray, side: int, turns: int, mirrored: bool) -> np.ndarray:
+    """[N, 2] (row, col) under the same transform as `transform_heightmaps`."""
+    row, col = pixels[:, 0].copy(), pixels[:, 1].copy()
+    if mirrored:
+        col = side - 1 - col
+    for _ in range(turns % 4):
+        row, col = side - 1 - col, row
+    return np.stack([row, col], 1).astype(pixels.dtype)
+
+
+def transform_bins(bins: np.ndarray, rotations: int, turns: int, mirrored: bool) -> np.ndarray:
+    """Rotation bins over [0, pi) under the transform (a planar policy's, rotations 1: kept)."""
+    if rotations <= 1:
+        return bins
+    signed = -bins if mirrored else bins
+    return ((signed + turns * rotations // 2) % rotations).astype(bins.dtype)
+
+
+def augmented(batch: Batch, rotations: int) -> Batch:
+    """The batch in all eight transforms, [8 B]: heightmaps (and next ones), pixels and
+    rotation bins moved together; flags, rewards, dones and returns repeated."""
+    side = batch.heightmaps.shape[-1]
+
+    def each(fn) -> np.ndarray:
+        return np.concatenate([fn(k, m) for k, m in TRANSFORMS])
+
+    def repeated(a: np.ndarray | None) -> np.ndarray | None:
+        return None if a is None else np.concatenate([a] * len(TRANSFORMS))
+
+    return Batch(
+        heightmaps=each(lambda k, m: transform_heightmaps(batch.heightmaps, k, m)),
+        flags=repeated(batch.flags),
+        pixels=each(lambda k, m: transform_pixels(batch.pixels, side, k, m)),
+        action_bins=each(lambda k, m: transform_bins(batch.action_bins, rotations, k, m)),
+        rewards=repeated(batch.rewards),
+        next_heightmaps=each(lambda k, m: transform_heightmaps(batch.next_heightmaps, k, m)),
+        next_flags=repeated(batch.next_flags),
+        dones=repeated(batch.dones),
+        returns=repeated(batch.returns),
+    )
