@@ -12,6 +12,7 @@ from typer.exceptions import TyperException
 
 from app.commands import cell, evaluate, review, train
 from app.commands.common import USER_ERRORS, out
+from app.methods import DEFAULT_METHOD, METHODS
 from app.tasks import TASKS
 
 cli = typer.Typer(
@@ -59,6 +60,17 @@ def tasks() -> None:
             f"[bold]{t.name}[/]: {escape(t.summary)} (at most {t.max_support_episodes} "
             "supporting episodes, then the main policy picks)"
         )
+    methods = Table("method (train --method)", "Table V", "policies", "networks")
+    for m in METHODS.values():
+        methods.add_row(
+            m.name + (" (default)" if m.name == DEFAULT_METHOD else ""),
+            m.label,
+            f"{m.main_label} main frozen + supporting" if m.support else "main alone",
+            "C4-equivariant" if m.equivariant else "plain, 8x augmented",
+        )
+    out.print(methods)
+    for m in METHODS.values():
+        out.print(f"[bold]{m.name}[/]: {escape(m.summary)}")
 
 
 cli.command()(train.train)

@@ -16,6 +16,7 @@ from typing import Any
 import tomli_w
 import torch
 
+from app.methods import METHODS, Method
 from learning.agent import AgentConfig
 from learning.networks import NET_SIZES
 from robot.strict_config import build, strict_model, validate
@@ -47,6 +48,9 @@ class RunConfig:
     support_steps: int = 300  # stage 2: supporting-policy primitives
     main_from: str | None = None  # stage 2 only: take the frozen main policy from this run
     support_reward: str = "value"  # "value" (eq. 1-3) or "scene" (M-S-Equi-Scene)
+    # Table V's method (app.methods); None in runs made before methods were named: then
+    # M-S-Equi, or M-S-Equi-Scene with the scene reward
+    method: str | None = None
     # The selector's threshold (the main policy acts while V^M >= sigma); None: the task's
     # Table III value. `symrl-robot calibrate-sigma` proposes one from the main policy.
     sigma: float | None = None
@@ -78,10 +82,22 @@ class RunConfig:
     def __post_init__(self) -> None:
         if self.sigma is not None and not valid_sigma(self.sigma):
             raise ValueError(sigma_error(self.sigma))
+        if self.support_reward not in SUPPORT_REWARDS:
+            raise ValueError(
+                f"support_reward must be one of: {', '.join(SUPPORT_REWARDS)}; "
+                f"got {self.support_reward!r}"
+            )
+        if self.method is not None and self.method not in METHODS:
+            raise ValueError(f"method must be one of: {', '.join(METHODS)}; got {self.method!r}")
         if self.net not in NET_SIZES:
             raise ValueError(f"net must be one of: {', '.join(NET_SIZES)}; got {self.net!r}")
         if self.max_support_episodes is not None and self.max_support_episodes < 0:
             raise ValueError(f"max_support_episodes must be >= 0, got {self.max_support_episodes}")
+
+    def the_method(self) -> Method:
+        if self.method is not None:
+            return METHODS[self.method]
+        return METHODS["m-s-equi-scene" if self.support_reward == "scene" else "m-s-equi"]
 
     def selector_sigma(self, task_sigma: float) -> float:
         return task_sigma if self.sigma is None else self.sigma
@@ -106,7 +122,7 @@ class RunConfig:
         "seed",
         "steps",
         "support_steps",
-        "support_reward",
+        "method",
         "stage",
         "main_from",
         "cell",
@@ -123,7 +139,7 @@ class RunConfig:
             "seed": self.seed,
             "steps": self.steps,
             "support_steps": self.support_steps,
-            "support_reward": self.support_reward,
+            "method": self.the_method().name,
             "stage": self.stages,
             "main_from": self.main_from,
             "cell": self.backend_options.get("cell_file"),

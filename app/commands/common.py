@@ -12,6 +12,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 
 from app.backends import backend_options, get_backend
 from app.journal import JournalError
+from app.methods import MethodError
 from app.runs import RunConfig, RunDir, RunError, sigma_error, valid_sigma
 from app.tasks import TaskError
 from console.access import ConsoleError
@@ -20,7 +21,15 @@ from learning.device import DeviceError
 from robot.types import RobotError
 
 out = Console()
-USER_ERRORS = (TaskError, RobotError, RunError, JournalError, ConsoleError, DeviceError)
+USER_ERRORS = (
+    TaskError,
+    RobotError,
+    RunError,
+    JournalError,
+    ConsoleError,
+    DeviceError,
+    MethodError,
+)
 
 
 def one_torch_thread() -> None:

@@ -156,7 +156,9 @@ def evaluate_cmd(
         "main_checkpoint_step": main_step,
         "device": describe(where),
     }
-    agents = {"M-Equi": None} | ({"M-S-Equi": support} if support is not None else {})
+    method = config.the_method()  # its labels: M-Equi and M-S-Equi, M-Norm-Aug and ...
+    summary["method"] = method.name
+    agents = {method.main_label: None} | ({method.label: support} if support is not None else {})
 
     def cell_for(kind: str | None):
         chosen = options if kind is None else options | {"placement": kind}
@@ -184,7 +186,7 @@ def evaluate_cmd(
         try:
             stages = [
                 EvalStage(
-                    method,
+                    label,
                     episodes,
                     max_actions,
                     task=spec,
@@ -196,7 +198,7 @@ def evaluate_cmd(
                     max_pre_attempts=config.max_pre_attempts,
                     seed=scene_seed,
                 )
-                for method, sup in agents.items()
+                for label, sup in agents.items()
             ]
             run_session(
                 the_cell,
@@ -220,12 +222,12 @@ def evaluate_cmd(
                 raise RunError(f"evaluation stopped before {stage.name} finished; nothing written")
             summary[stage.name] = described(stage.result)
     else:
-        for method, sup in agents.items():
+        for label, sup in agents.items():
             # the same scenes for both: the cell is rebuilt from the same seed
-            with out.status(f"evaluating {method} on {episodes} scenes", spinner="dots"):
+            with out.status(f"evaluating {label} on {episodes} scenes", spinner="dots"):
                 if placement == "split":
                     split = evaluate_split(spec, cell_for, main_agent, sup, episodes, **settings)
-                    summary[method] = described(split) | {
+                    summary[label] = described(split) | {
                         "by_placement": {p: described(r) for p, r in split.parts.items()}
                     }
                     continue
@@ -236,22 +238,22 @@ def evaluate_cmd(
                     )
                 finally:
                     the_cell.close()
-            summary[method] = described(result)
+            summary[label] = described(result)
     if support is not None:
         summary["support_checkpoint_step"] = support_step
-        base = summary["M-Equi"]["declutter_rate"]
-        summary["ratio"] = summary["M-S-Equi"]["declutter_rate"] / base if base else None
+        base = summary[method.main_label]["declutter_rate"]
+        summary["ratio"] = summary[method.label]["declutter_rate"] / base if base else None
     stem = ("eval" if name == "sim" else f"eval-{name}") + f"-{placement or 'any'}-{scene_seed}"
     written = write_json(run.path, stem, summary)
     if as_json:
         print(json.dumps(summary))
         return
-    for method in agents:
-        r = summary[method]
+    for label in agents:
+        r = summary[label]
         parts = r.get("by_placement", {})
         count = "an even mix" if parts else f"{r['successes']}/{episodes}"
         out.print(
-            f"{spec.name} {method:8s}: declutter {count} = {r['declutter_rate']:.2f} "
+            f"{spec.name} {label:8s}: declutter {count} = {r['declutter_rate']:.2f} "
             f"(95 % CI {r['ci95'][0]:.2f}-{r['ci95'][1]:.2f}), "
             f"{r['support_actions_per_episode']:.1f} supporting actions per episode"
             + "".join(

@@ -22,8 +22,9 @@ from app.commands.common import (
     stay_up,
     warn,
 )
+from app.methods import DEFAULT_METHOD, METHODS, get_method
 from app.provenance import RunLock, start_session, stop_session
-from app.runs import STAGE_CHOICES, SUPPORT_REWARDS, RunConfig, RunDir, RunError
+from app.runs import STAGE_CHOICES, RunConfig, RunDir, RunError
 from app.session import Session, SessionOptions
 from app.supervisor import MainPolicyTrainer, SupportTrainer
 from app.tasks import TASKS, TaskSpec, agent_config, get_task, support_agent_config
@@ -40,7 +41,7 @@ def new_run(
     steps,
     support_steps,
     main_from,
-    support_reward,
+    method,
     seed,
     run_dir,
     cell=None,
@@ -55,11 +56,11 @@ def new_run(
     stages = STAGE_CHOICES.get(stage)
     if stages is None:
         raise RunError(f"unknown stage {stage!r}; choose one of: all, main, support")
-    if support_reward not in SUPPORT_REWARDS:
-        raise RunError(
-            f"unknown support reward {support_reward!r}; "
-            f"choose one of: {', '.join(SUPPORT_REWARDS)}"
-        )
+    method = get_method(method)
+    if not method.support:
+        if "support" in stages and stage != "all":
+            raise RunError(f"{method.name} has no supporting policy; --stage support is not one")
+        stages = ("main",)
     if stages == ("support",) and main_from is None:
         raise RunError("--stage support needs --main-from RUN_DIR (a run with a main policy)")
     if main_from is not None:
@@ -67,6 +68,12 @@ def new_run(
             raise RunError("--main-from is for --stage support; a full run trains its own main")
         main_run = RunDir.open(main_from)
         source = get_task(main_run.config().task)
+        trained = main_run.config().the_method().main_label
+        if trained != method.main_label:
+            raise RunError(
+                f"{main_from} trained an {trained} main policy; {method.name} freezes an "
+                f"{method.main_label} one (train it with --method {method.main_label.lower()})"
+            )
         if (source.main, source.scene) != (spec.main, spec.scene):  # block-pick/-push share
             raise RunError(
                 f"{main_from} trained the main policy of {source.name}, which "
@@ -76,7 +83,7 @@ def new_run(
     steps = spec.main_steps if steps is None else steps
     if net not in NET_SIZES:
         raise RunError(f"unknown --net {net!r}; choose one of: {', '.join(NET_SIZES)}")
-    main_config = sized_agent(agent_config(spec.main), net)
+    main_config = method.agent(sized_agent(agent_config(spec.main), net))
     if main_from is not None:  # the frozen main policy as it was trained (its size too)
         main_config = main_run.config().agent
     config = RunConfig(
@@ -86,7 +93,8 @@ def new_run(
         stages=stages,
         steps=steps,
         support_steps=support_steps,
-        support_reward=support_reward,
+        support_reward=method.support_reward,
+        method=method.name,
         sigma=sigma,
         backend_options=options,
         main_from=None if main_from is None else str(main_from.resolve()),
@@ -94,7 +102,7 @@ def new_run(
         updates_per_step=updates[0],
         support_updates_per_step=updates[1],
         agent=main_config,
-        support_agent=sized_agent(support_agent_config(spec.support), net),
+        support_agent=method.agent(sized_agent(support_agent_config(spec.support), net)),
     )
     path = run_dir or Path("runs") / spec.name / f"{time.strftime('%Y%m%d-%H%M%S')}-s{seed}"
     RunDir.check_new(path)
@@ -138,7 +146,9 @@ def train(
     ),
     support_steps: int = typer.Option(300, min=1, help="stage 2: supporting primitives"),
     main_from: Path | None = typer.Option(None, help="stage 2: the frozen main policy's run"),
-    support_reward: str = typer.Option("value", help="value (paper eq. 1-3) | scene"),
+    method: str = typer.Option(
+        DEFAULT_METHOD, help=f"Table V's method: {' | '.join(METHODS)} (see `tasks`)"
+    ),
     sigma: float | None = typer.Option(
         None,
         help="the selector's threshold: the main "
@@ -219,7 +229,7 @@ def train(
             steps,
             support_steps,
             main_from,
-            support_reward,
+            method,
             seed,
             run_dir,
             cell,

@@ -32,6 +32,8 @@ def test_tasks_lists_both_block_tasks(capsys):
     assert "block-pick" in text and "block-push" in text and "pre-push -> push" in text
     assert "5000" in text  # Targeted-Pick's main picks
     assert "at most 12 supporting episodes" in " ".join(text.split())  # Targeted-Pick's cap
+    for method in ("m-equi", "m-s-equi", "m-s-equi-scene", "m-norm-aug", "m-s-norm-aug"):
+        assert method in text
 
 
 def test_stage_1_runs_the_task_s_number_of_picks_unless_told(tmp_path):
@@ -40,7 +42,15 @@ def test_stage_1_runs_the_task_s_number_of_picks_unless_told(tmp_path):
 
     def steps(task, given):
         return _new_run(
-            get_task(task), "sim", "all", given, 300, None, "value", 0, tmp_path / f"{task}-{given}"
+            get_task(task),
+            "sim",
+            "all",
+            given,
+            300,
+            None,
+            "m-s-equi",
+            0,
+            tmp_path / f"{task}-{given}",
         )[1].steps
 
     assert steps("block-pick", None) == 1500 and steps("targeted-pick", None) == 5000
@@ -89,8 +99,8 @@ def test_train_then_eval_end_to_end(tmp_path):
         str(run_dir),
         "--support-steps",
         "4",
-        "--support-reward",
-        "scene",
+        "--method",
+        "m-s-equi-scene",
         "--run-dir",
         str(tmp_path / "push"),
     )
@@ -140,7 +150,12 @@ def test_train_then_eval_end_to_end(tmp_path):
         (["eval", "/nonexistent/run"], 1, "not a run directory"),
         (["train", "block-pick", "--stage", "both"], 1, "unknown stage 'both'"),
         (["train", "block-pick", "--stage", "support"], 1, "--stage support needs --main-from"),
-        (["train", "block-pick", "--support-reward", "joy"], 1, "unknown support reward 'joy'"),
+        (["train", "block-pick", "--method", "joy"], 1, "unknown method 'joy'; choose one of"),
+        (
+            ["train", "block-pick", "--method", "m-equi", "--stage", "support"],
+            1,
+            "m-equi has no supporting policy",
+        ),
         (["calibrate-sigma", "/nonexistent/run"], 1, "not a run directory"),
         (["train", "block-pick", "--resume"], 1, "--resume needs --run-dir DIR"),
         (
@@ -490,3 +505,57 @@ def test_updates_per_transition_are_the_run_s(tmp_path, capsys):
     capsys.readouterr()
     assert main([*argv, "--updates-per-step", "1", "--no-console", "--resume"]) == 1
     assert "--updates-per-step 1 differs from the run's 3" in capsys.readouterr().err
+
+
+def test_the_norm_aug_methods_end_to_end(tmp_path, capsys):
+    """M-Norm-Aug trains a plain, augmenting main policy alone; M-S-Norm-Aug freezes that one
+    (not an M-Equi main) under its supporting policy; eval names them as Table V does."""
+    import tomllib
+
+    from app.runs import RunDir, read_checkpoint
+
+    quiet = ["--no-console", "--no-record", "--seed", "2"]
+    main_run, support_run, equi = tmp_path / "aug", tmp_path / "s-aug", tmp_path / "equi"
+    argv = ["train", "block-pick", "--method", "m-norm-aug", "--steps", "10"]
+    assert main([*argv, "--run-dir", str(main_run), *quiet]) == 0, capsys.readouterr().err
+    config = tomllib.loads((main_run / "config.toml").read_text())
+    assert config["method"] == "m-norm-aug" and config["stages"] == ["main"]
+    assert config["agent"]["augment"] is True and config["agent"]["net"]["equivariant"] is False
+    assert not RunDir.open(main_run).checkpoint_files("support")
+    state = read_checkpoint(RunDir.open(main_run).checkpoint_files("main")[-1])
+    assert state["agent"]["updates"] == 3  # transitions 8, 9 and 10
+    assert "q1.lift.weight" in state["agent"]["net"]  # an nn.Conv2d's [out, in, 3, 3]
+    assert state["agent"]["net"]["q1.lift.weight"].dim() == 4
+    argv = ["train", "block-push", "--stage", "support", "--support-steps", "4"]
+    assert (
+        main(
+            [
+                *argv,
+                "--method",
+                "m-s-norm-aug",
+                "--main-from",
+                str(main_run),
+                "--run-dir",
+                str(support_run),
+                *quiet,
+            ]
+        )
+        == 0
+    ), capsys.readouterr().err
+    capsys.readouterr()
+    assert main(["eval", str(support_run), "--episodes", "2", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["method"] == "m-s-norm-aug" and {"M-Norm-Aug", "M-S-Norm-Aug"} <= set(result)
+    assert "M-Equi" not in result
+    # an M-Equi main cannot stand in for M-Norm-Aug's, nor the other way round
+    argv = ["train", "block-pick", "--stage", "main", "--steps", "1", "--run-dir", str(equi)]
+    assert main([*argv, *quiet]) == 0
+    capsys.readouterr()
+    argv = ["train", "block-push", "--stage", "support", "--method", "m-s-norm-aug"]
+    assert main([*argv, "--main-from", str(equi), "--run-dir", str(tmp_path / "x")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "trained an M-Equi main policy; m-s-norm-aug freezes an M-Norm-Aug one" in err
+    assert len(err.splitlines()) == 1 and not (tmp_path / "x").exists()
+    argv = ["train", "block-push", "--stage", "support", "--main-from", str(main_run)]
+    assert main([*argv, "--run-dir", str(tmp_path / "y")]) == 1
+    assert "m-s-equi freezes an M-Equi one" in capsys.readouterr().err
