@@ -52,7 +52,7 @@ class StepEvent:
     motion_ms: float  # the primitive and the reset on the cell
     rolling_success: float
     fault: str | None
-    level: int = 0  # a planar primitive's level (Targeted-Pick's sweep: 1)
+    level: int = 0  # a planar primitive's level (Targeted-Pick's skim: 1)
     heightmap: np.ndarray | None = field(default=None, repr=False, compare=False)
     q1_map: np.ndarray | None = field(default=None, repr=False, compare=False)
     q2: np.ndarray | None = field(default=None, repr=False, compare=False)

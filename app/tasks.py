@@ -31,9 +31,9 @@ class PolicySpec:
     pre_push_near_px: int | None = None
     push_max_px: int | None = None
     push_through_centres: bool = False  # a Push's line passes within 1 cm of an object's centre
-    # A second Pre-Push level: the fingertips this high above the table (a sweep over a
+    # A second Pre-Push level: the fingertips this high above the table (a skim over a
     # block's top, under what lies on it); the policy chooses the level with the pixel.
-    sweep_height_m: float | None = None
+    skim_height_m: float | None = None
     # Once frozen (stage 2, evaluation), a Pick only where both open jaw pads come down this
     # far below the grasp's top, clear of neighbours and walls (learning.jaw_clearance);
     # None: wherever the policy likes. Stage 1 always tries every grasp.
@@ -52,10 +52,10 @@ class PolicySpec:
             space += f"; push <= {self.push_max_px} px past it"
         if self.push_through_centres:
             space += "; push through its centre"
-        if self.sweep_height_m is not None:
+        if self.skim_height_m is not None:
             space += (
                 f"; pre-push at {PRE_PRIMITIVE_Z_M * 100:.0f} or "
-                f"{self.sweep_height_m * 100:.1f} cm (sweep)"
+                f"{self.skim_height_m * 100:.1f} cm (skim)"
             )
         if self.jaw_clearance_m is not None:
             space += (
@@ -95,9 +95,9 @@ PICK_MAIN = PolicySpec((Primitive.PICK,))
 # Block-Push brings one block into reach: its Pre-Push lands within 3 cm of the block, its
 # Push travels at most 15 cm past it and passes within 1 cm of its centre, so no push crosses
 # the whole bin (on the real cell that throws objects out). Targeted-Pick's pushes separate a
-# pile and keep the defaults, plus a sweep 8 mm above the target's top that pushes what lies
+# pile and keep the defaults, plus a skim 8 mm above the target's top that pushes what lies
 # on it off (docs/experiments.md, "Block-Push", "Targeted-Pick").
-TARGET_SWEEP_HEIGHT_M = 0.043
+TARGET_SKIM_HEIGHT_M = 0.043
 # The frozen main policy (stage 2, evaluation) picks only where both open jaw pads come 1 cm
 # below the grasp's top (learning.jaw_clearance): confident picks came up empty on a pad that
 # landed on a neighbour. Stage 1 tries every grasp, so that V^M learns what clutter costs.
@@ -149,7 +149,7 @@ TASKS: dict[str, TaskSpec] = {
             support=PolicySpec(
                 (Primitive.PRE_PUSH, Primitive.PUSH),
                 rotations=1,
-                sweep_height_m=TARGET_SWEEP_HEIGHT_M,
+                skim_height_m=TARGET_SKIM_HEIGHT_M,
             ),
             scene="target-clutter",
             reset="place-held",
@@ -226,10 +226,10 @@ def support_agent_config(policy: PolicySpec) -> AgentConfig:
         if policy.push_max_px is not None:
             config = replace(config, push_max_px=policy.push_max_px)
         config = replace(config, push_through_centres=policy.push_through_centres)
-        if policy.sweep_height_m is not None:
+        if policy.skim_height_m is not None:
             config = replace(
                 config,
-                level_heights_m=(PRE_PRIMITIVE_Z_M, policy.sweep_height_m),
+                level_heights_m=(PRE_PRIMITIVE_Z_M, policy.skim_height_m),
                 net=replace(config.net, levels=2),
             )
     return config

@@ -104,7 +104,7 @@ def push_ends(
 ) -> np.ndarray:
     """Where a Push from `start` (the fingers' pixel, `fingers_z_m` above the table) may end
     under a policy's settings (learning.push_lines), through what stands taller than the
-    fingers: a sweep's line must meet what lies on the block, not the block."""
+    fingers: a skim's line must meet what lies on the block, not the block."""
     floor = config.mask_min_height_m
     if config.level_heights_m:
         floor = max(floor, fingers_z_m - config.level_margin_m)
@@ -267,7 +267,7 @@ class ASRAgent:
         explored = bool(self.rng.random() < epsilon)
         if explored:
             # a level first, uniformly among those with an allowed pixel, then a pixel of it:
-            # uniform over (level, pixel) pairs starved the sweep, whose mask is the smaller
+            # uniform over (level, pixel) pairs starved the skim, whose mask is the smaller
             open_levels = [k for k in range(len(mask)) if mask[k].any()]
             level = (
                 open_levels[int(self.rng.integers(len(open_levels)))]

@@ -44,7 +44,7 @@ class NetConfig:
     # (scripts/receptive_field.py). A push that should end near the centre needs it.
     radial_plane: bool = False
     # A planar policy's Q1 channels: one per height its pre-primitive may go to (a push
-    # along the table, a sweep over a block's top). Each is an invariant field, so turning
+    # along the table, a skim over a block's top). Each is an invariant field, so turning
     # the heightmap turns every channel's map and C4 equivariance is kept.
     levels: int = 1
     # False: the M-Norm-Aug baseline's plain convolutions of about the same parameter count

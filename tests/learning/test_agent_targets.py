@@ -94,7 +94,7 @@ def test_bootstrapping_takes_the_best_allowed_level_and_pixel():
     agent = _level_agent()
     batch = _batch(None)
     nxt_hm = batch.next_heightmaps.copy()
-    nxt_hm[:, 50:55, 50:60] = 0.07  # something on the block: a sweep can start beside it
+    nxt_hm[:, 50:55, 50:60] = 0.07  # something on the block: a skim can start beside it
     flags = np.array([0, 1, 0, 1], np.float32)
     batch = replace(batch, next_heightmaps=nxt_hm, next_flags=flags)
     assert agent.level_masks(nxt_hm[0], 0)[1].any()

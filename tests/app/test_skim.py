@@ -1,5 +1,5 @@
-"""Targeted-Pick's sweep: a second Pre-Push level, 8 mm above the target's top, that pushes
-what lies on the target off it (app.tasks.TARGET_SWEEP_HEIGHT_M)."""
+"""Targeted-Pick's skim: a second Pre-Push level, 8 mm above the target's top, that pushes
+what lies on the target off it (app.tasks.TARGET_SKIM_HEIGHT_M)."""
 
 import numpy as np
 import pybullet as pb
@@ -7,7 +7,7 @@ import pytest
 
 from app.acting import Observation, pose_for
 from app.backends import make_cell
-from app.tasks import PRE_PRIMITIVE_Z_M, TARGET_SWEEP_HEIGHT_M, get_task, support_agent_config
+from app.tasks import PRE_PRIMITIVE_Z_M, TARGET_SKIM_HEIGHT_M, get_task, support_agent_config
 from learning.agent import ASRAgent, Decision, push_ends
 from learning.push_lines import through_objects
 from robot.types import Pose, Primitive
@@ -28,21 +28,21 @@ def _agent() -> ASRAgent:
     return ASRAgent(support_agent_config(get_task("targeted-pick").support))
 
 
-def test_the_sweep_starts_clear_of_what_stands_above_the_block_and_near_it():
+def test_the_skim_starts_clear_of_what_stands_above_the_block_and_near_it():
     agent = _agent()
     assert agent.levels == 2 and agent.net.config.levels == 2
     hm = _covered_block()
-    low, sweep = agent.level_masks(hm, 0)
+    low, skim = agent.level_masks(hm, 0)
     on_block_top = (58, 52)  # the block's bare end, 8 px from the box
-    assert sweep[on_block_top] and not low[on_block_top]  # the fingers pass 8 mm above it
-    assert not sweep[52, 65] and not low[52, 65]  # on the box
-    assert low[70, 64] and sweep[70, 64]  # the table beside both
-    assert low[58, 92] and not sweep[58, 92]  # beside the block's end, 22 px from the box
-    # the second primitive has one level, and a scene with nothing above the block no sweep
+    assert skim[on_block_top] and not low[on_block_top]  # the fingers pass 8 mm above it
+    assert not skim[52, 65] and not low[52, 65]  # on the box
+    assert low[70, 64] and skim[70, 64]  # the table beside both
+    assert low[58, 92] and not skim[58, 92]  # beside the block's end, 22 px from the box
+    # the second primitive has one level, and a scene with nothing above the block no skim
     assert agent.level_masks(hm, 1).shape == (1, 128, 128)
     flat = np.where(hm > 0.05, BLOCK_TOP_M, hm)
-    low_flat, sweep_flat = agent.level_masks(flat, 0)
-    assert not sweep_flat.any() and np.array_equal(low_flat, agent.action_mask(flat, 0))
+    low_flat, skim_flat = agent.level_masks(flat, 0)
+    assert not skim_flat.any() and np.array_equal(low_flat, agent.action_mask(flat, 0))
 
 
 def test_the_policy_chooses_among_both_levels_only_where_each_is_allowed():
@@ -55,7 +55,7 @@ def test_the_policy_chooses_among_both_levels_only_where_each_is_allowed():
         assert masks[d.level][d.pixel] and d.rotation_bin == 0
         levels.append(d.level)
     assert set(levels) == {0, 1}
-    # exploring, a level is drawn first: a sweep's smaller mask is not starved
+    # exploring, a level is drawn first: a skim's smaller mask is not starved
     spread = _covered_block()
     for r, c in ((15, 15), (15, 100), (100, 20), (105, 105), (100, 64)):
         spread[r : r + 8, c : c + 8] = 0.02  # low objects all over: pushes along the table
@@ -69,13 +69,13 @@ def test_the_policy_chooses_among_both_levels_only_where_each_is_allowed():
     assert greedy.value == pytest.approx(float(q[greedy.level][greedy.pixel]))
 
 
-def test_a_level_1_pre_push_goes_to_the_sweep_height(workspace):
+def test_a_level_1_pre_push_goes_to_the_skim_height(workspace):
     heights = _agent().config.level_heights_m
-    assert heights == (PRE_PRIMITIVE_Z_M, TARGET_SWEEP_HEIGHT_M)
+    assert heights == (PRE_PRIMITIVE_Z_M, TARGET_SKIM_HEIGHT_M)
     cell = make_cell("sim", workspace, get_task("block-push"), 0)
     try:
         obs = Observation(cell.heightmap(), 0, cell.heightmap())
-        for level, z in ((0, PRE_PRIMITIVE_Z_M), (1, TARGET_SWEEP_HEIGHT_M)):
+        for level, z in ((0, PRE_PRIMITIVE_Z_M), (1, TARGET_SKIM_HEIGHT_M)):
             d = Decision(
                 (64, 64), 0, np.zeros((128, 128), np.float32), np.zeros(1), 0.0, False, level=level
             )
@@ -85,18 +85,18 @@ def test_a_level_1_pre_push_goes_to_the_sweep_height(workspace):
         cell.close()
 
 
-def test_a_sweep_s_push_must_meet_what_lies_on_the_block_not_the_block():
+def test_a_skim_s_push_must_meet_what_lies_on_the_block_not_the_block():
     config = _agent().config
     hm = _covered_block()
     start = (60, 40)  # left of the block, level with its lower half (below the box)
     low = push_ends(config, hm, start, PRE_PRIMITIVE_Z_M)
-    high = push_ends(config, hm, start, TARGET_SWEEP_HEIGHT_M)
+    high = push_ends(config, hm, start, TARGET_SKIM_HEIGHT_M)
     assert low[60, 100] and not high[60, 100]  # along the block's lower half: misses the box
     assert high[50, 100] and low[50, 100]  # through the box
     assert np.array_equal(
         high,
         through_objects(
-            hm > TARGET_SWEEP_HEIGHT_M - config.level_margin_m,
+            hm > TARGET_SKIM_HEIGHT_M - config.level_margin_m,
             start,
             inside_px=config.push_inside_px,
         ),
@@ -128,11 +128,11 @@ def _position(cell, body):
 @pytest.mark.parametrize(
     "z, box_stays_on, block_moves",
     [
-        (TARGET_SWEEP_HEIGHT_M, False, False),  # the sweep clears the block's top
+        (TARGET_SKIM_HEIGHT_M, False, False),  # the skim clears the block's top
         (PRE_PRIMITIVE_Z_M, True, True),  # a push along the table carries the box with the block
     ],
 )
-def test_a_sweep_pushes_the_box_off_the_block_a_low_push_moves_both(
+def test_a_skim_pushes_the_box_off_the_block_a_low_push_moves_both(
     covered_cell, z, box_stays_on, block_moves
 ):
     cell, arm = covered_cell, covered_cell.support_arm
