@@ -10,7 +10,7 @@ from rich.markup import escape
 from rich.table import Table
 from typer.exceptions import TyperException
 
-from app.commands import cell, evaluate, review, train
+from app.commands import cell, evaluate, experiments, review, train
 from app.commands.common import USER_ERRORS, out
 from app.methods import DEFAULT_METHOD, METHODS
 from app.tasks import TASKS
@@ -78,6 +78,8 @@ cli.command("eval")(evaluate.evaluate_cmd)
 cli.command("run")(evaluate.run_cmd)
 cli.command("calibrate-sigma")(evaluate.calibrate_sigma)
 cli.command()(review.review)
+cli.command()(experiments.sweep)
+cli.command()(experiments.report)
 cli.command()(cell.check)
 cli.add_typer(cell.calibrate, name="calibrate")
 

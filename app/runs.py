@@ -247,7 +247,7 @@ class RunDir:
         cls.check_new(path)
         run = cls(path)
         run.checkpoints.mkdir(parents=True, exist_ok=True)
-        _atomic_write(run.config_path, config_to_toml(config).encode())
+        atomic_write(run.config_path, config_to_toml(config).encode())
         with run.metrics_path.open("w", newline="") as f:
             csv.writer(f).writerow(CSV_FIELDS)
         return run
@@ -272,7 +272,7 @@ class RunDir:
         return self.path / "replay" / f"{stage}.bin"
 
     def save_session_state(self, stage: str, state: dict[str, Any]) -> None:
-        _atomic_write(self.path / f"session-{stage}.json", json.dumps(state).encode(), fsync=False)
+        atomic_write(self.path / f"session-{stage}.json", json.dumps(state).encode(), fsync=False)
 
     def load_session_state(self, stage: str) -> dict[str, Any] | None:
         path = self.path / f"session-{stage}.json"
@@ -293,7 +293,7 @@ class RunDir:
         buf = io.BytesIO()
         torch.save({"step": step, "stage": stage, **state}, buf)
         path = self.checkpoints / f"{stage}_{step:07d}.pt"
-        _atomic_write(path, buf.getvalue())
+        atomic_write(path, buf.getvalue())
         for old in self.checkpoint_files(stage)[: -self._keep()]:
             old.unlink()
         return path
@@ -334,7 +334,7 @@ def unreadable(path: Path, exc: Exception) -> str:
     return f"checkpoint {path} is corrupt or truncated ({type(exc).__name__})"
 
 
-def _atomic_write(path: Path, data: bytes, fsync: bool = True) -> None:
+def atomic_write(path: Path, data: bytes, fsync: bool = True) -> None:
     """Write to a temporary file, fsync, rename: a crash leaves the old file or the new one."""
     tmp = path.with_name(f".{path.name}.tmp")
     with open(tmp, "wb") as f:

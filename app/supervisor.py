@@ -497,7 +497,7 @@ class SupportTrainer(_Trainer):
             return []
         from app.handover import choose_main
 
-        handover = choose_main(run, self.main.config, self.s.config.seed)
+        handover = choose_main(run, self.main.config, self.s.config.seed, self.main.device)
         self.main.load_state_dict(handover.state["agent"])
         return list(handover.warnings)
 

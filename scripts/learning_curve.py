@@ -235,7 +235,7 @@ def run_support(
 
     torch.set_num_threads(1)
     from app.backends import make_cell
-    from app.evaluate import evaluate, evaluate_split
+    from app.curves import support_point
     from app.runs import RunConfig
     from app.supervisor import SupportTrainer
     from app.tasks import get_task, support_agent_config
@@ -254,38 +254,16 @@ def run_support(
     support = ASRAgent(config.support_agent, seed=seed + 1, device=training.torch_device())
     trainer = SupportTrainer(config, task, cell, main, support)
     method = "M-S-Equi" if reward == "value" else "M-S-Equi-Scene"
-    eval_options = {"objects": task.eval_objects} if task.eval_objects != "train" else {}
     rows: list[dict] = []
     t0 = time.perf_counter()
 
     def measure(agent, name: str, step: int) -> None:
-        # evaluation must not change training: keep the exploration RNG where it was
-        saved = None if agent is None else agent.rng.bit_generator.state
         # the policy of this step, as its checkpoint would hold it: without the drain the last
         # act's updates ran on the learner thread while evaluation read the weights
         # (docs/experiments.md, "An evaluation fix")
         trainer.learner.drain()
         cap = config.support_episode_cap(task.max_support_episodes)
-        settings = dict(seed=seed, sigma=sigma, max_support_episodes=cap)
-        if placement == "split":  # half hard, half easy scenes, each kind from the same seed
-            result = evaluate_split(
-                task,
-                lambda kind: make_cell(
-                    "sim", ws, task, 10_000 + seed, eval_options | {"placement": kind}
-                ),
-                main,
-                agent,
-                episodes,
-                **settings,
-            )
-            by_kind = {f"rate_{kind}": r.rate for kind, r in result.parts.items()}
-        else:
-            eval_cell = make_cell("sim", ws, task, 10_000 + seed, eval_options)  # same scenes
-            result = evaluate(task, eval_cell, main, agent, episodes, **settings)
-            eval_cell.close()
-            by_kind = {}
-        if agent is not None:
-            agent.rng.bit_generator.state = saved
+        result, by_kind = support_point(task, main, agent, episodes, seed, sigma, cap, placement)
         lo, hi = result.wilson()
         rows.append(
             {

@@ -14,6 +14,7 @@ from app.backends import backend_options, get_backend
 from app.journal import JournalError
 from app.methods import MethodError
 from app.runs import RunConfig, RunDir, RunError, sigma_error, valid_sigma
+from app.sweep import SweepError
 from app.tasks import TaskError
 from console.access import ConsoleError
 from learning.agent import AgentConfig
@@ -29,6 +30,7 @@ USER_ERRORS = (
     ConsoleError,
     DeviceError,
     MethodError,
+    SweepError,
 )
 
 

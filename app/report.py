@@ -1,0 +1,251 @@
+"""`symrl-robot report SWEEP_DIR`: the paper's Fig. 5 from a sweep's finished runs.
+
+- fig5.png: declutter rate against supporting-policy steps per task, mean and standard
+  deviation over seeds for each method (single-policy methods as flat lines), with the
+  estimated robot time on a second axis (app.robot_time);
+- main.png: the main policies' learning curves (greedy success against main steps);
+- final.csv / final.md: each method's final declutter rate per task (mean, standard
+  deviation over seeds, a Wilson 95 % interval over all its final episodes), its ratio to
+  the single-policy method whose main it uses, supporting actions per successful pick,
+  and each main method's steps to 90 % of its final success.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import statistics
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+from app.evaluate import EvalResult
+from app.methods import METHODS
+from app.robot_time import MotionModel, session_seconds
+from app.sweep import CURVE, DONE, SweepError
+from robot.workspace import Workspace
+
+
+@dataclass(frozen=True)
+class Finished:
+    path: Path
+    done: dict
+    curve: list[dict]
+
+    @property
+    def kind(self) -> str:
+        return self.done["run"]["kind"]
+
+
+def finished_runs(root: Path) -> list[Finished]:
+    runs = []
+    for marker in sorted(Path(root).rglob(DONE)):
+        with (marker.parent / CURVE).open() as f:
+            curve = list(csv.DictReader(f))
+        runs.append(Finished(marker.parent, json.loads(marker.read_text()), curve))
+    if not runs:
+        raise SweepError(f"{root} has no finished sweep runs (no {DONE} under it)")
+    return runs
+
+
+def _mean_sd(values: list[float]) -> tuple[float, float]:
+    return statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else 0.0
+
+
+def final_table(runs: list[Finished]) -> list[dict]:
+    """One row per (task, method): the last curve point of each seed."""
+    by: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    for r in runs:
+        if r.kind != "main":
+            by[(r.done["run"]["task"], r.done["run"]["method"])].append(r.curve[-1])
+    rows = []
+    for (task, method), finals in sorted(by.items()):
+        mean, sd = _mean_sd([float(p["declutter_rate"]) for p in finals])
+        successes = sum(int(p["successes"]) for p in finals)
+        episodes = sum(int(p["episodes"]) for p in finals)
+        support_actions = sum(int(p["support_actions"]) for p in finals)
+        lo, hi = EvalResult(episodes, successes).wilson()
+        rows.append(
+            {
+                "task": task,
+                "method": METHODS[method].label,
+                "seeds": len(finals),
+                "support_step": max(int(p["support_step"]) for p in finals),
+                "declutter_mean": round(mean, 3),
+                "declutter_sd": round(sd, 3),
+                "ci95_lo": round(lo, 3),
+                "ci95_hi": round(hi, 3),
+                "support_actions_per_successful_pick": (
+                    round(support_actions / successes, 2) if successes else None
+                ),
+                "_main_label": METHODS[method].main_label,
+            }
+        )
+    alone = {(r["task"], r["method"]): r["declutter_mean"] for r in rows}
+    for r in rows:
+        base = alone.get((r["task"], r.pop("_main_label")))
+        r["ratio_to_main_alone"] = round(r["declutter_mean"] / base, 2) if base else None
+    return rows
+
+
+def steps_to_90(runs: list[Finished]) -> list[dict]:
+    """Each main method's first evaluated step at 90 % of its seed's final success."""
+    by: dict[tuple[str, str], list[int | None]] = defaultdict(list)
+    for r in runs:
+        if r.kind != "main":
+            continue
+        points = [(int(p["main_step"]), float(p["success_rate"])) for p in r.curve]
+        final = points[-1][1]
+        hit = next((s for s, v in points if s > 0 and v >= 0.9 * final), None) if final else None
+        by[(r.done["run"]["task"], r.done["run"]["method"])].append(hit)
+    return [
+        {
+            "main_of": task,
+            "method": METHODS[method].label,
+            "seeds": len(hits),
+            "steps_to_90pc_of_final": hits,
+        }
+        for (task, method), hits in sorted(by.items())
+    ]
+
+
+def robot_seconds_per_step(runs: list[Finished], task: str, model: MotionModel) -> float | None:
+    """Mean estimated robot seconds per supporting step of a task's supporting runs (their
+    main policy's picks between supporting episodes included)."""
+    ws, rates = Workspace(), []
+    for r in runs:
+        if r.kind == "support" and r.done["run"]["task"] == task:
+            seconds = session_seconds(r.path / "metrics.csv", model, ws)
+            steps = max(int(p["support_step"]) for p in r.curve)
+            if seconds and steps:
+                rates.append(seconds[-1] / steps)
+    return statistics.fmean(rates) if rates else None
+
+
+def plot_fig5(runs: list[Finished], path: Path, model: MotionModel) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = sorted({r.done["run"]["task"] for r in runs if r.kind != "main"})
+    fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 4), squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        curves: dict[str, dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
+        last = 1
+        for r in runs:
+            if r.kind == "main" or r.done["run"]["task"] != task:
+                continue
+            for p in r.curve:
+                step = int(p["support_step"])
+                curves[r.done["run"]["method"]][step].append(float(p["declutter_rate"]))
+                last = max(last, step)
+        for method, points in sorted(curves.items()):
+            steps = sorted(points)
+            mean = [statistics.fmean(points[s]) for s in steps]
+            sd = [_mean_sd(points[s])[1] for s in steps]
+            label = METHODS[method].label
+            if len(steps) == 1:  # a single-policy method: one value, the same at every step
+                steps, mean, sd = [0, last], mean * 2, sd * 2
+                ax.plot(steps, mean, "--", label=label)
+            else:
+                ax.plot(steps, mean, marker="o", label=label)
+            lo = [m - s for m, s in zip(mean, sd)]
+            hi = [m + s for m, s in zip(mean, sd)]
+            ax.fill_between(steps, lo, hi, alpha=0.15)
+        ax.set_title(task)
+        ax.set_xlabel("supporting-policy steps")
+        ax.set_ylabel("declutter rate")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="lower right")
+        per_step = robot_seconds_per_step(runs, task, model)
+        if per_step:
+            top = ax.secondary_xaxis(
+                "top",
+                functions=(lambda s, k=per_step: s * k / 3600, lambda h, k=per_step: h * 3600 / k),
+            )
+            top.set_xlabel("estimated robot time (h)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_mains(runs: list[Finished], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    by: dict[str, dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for r in runs:
+        if r.kind == "main":
+            key = f"{METHODS[r.done['run']['method']].label} ({r.done['run']['task']})"
+            for p in r.curve:
+                by[key][int(p["main_step"])].append(float(p["success_rate"]))
+    for key, points in sorted(by.items()):
+        steps = sorted(points)
+        mean = [statistics.fmean(points[s]) for s in steps]
+        sd = [_mean_sd(points[s])[1] for s in steps]
+        ax.plot(steps, mean, marker="o", label=key)
+        ax.fill_between(
+            steps, [m - s for m, s in zip(mean, sd)], [m + s for m, s in zip(mean, sd)], alpha=0.15
+        )
+    ax.set_xlabel("main-policy steps (picks)")
+    ax.set_ylabel("greedy success, reachable scenes")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def markdown(rows: list[dict]) -> str:
+    if not rows:
+        return ""
+    keys = list(rows[0])
+    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    for r in rows:
+        lines.append("| " + " | ".join("-" if r[k] is None else str(r[k]) for k in keys) + " |")
+    return "\n".join(lines)
+
+
+def write_report(root: Path, out: Path | None = None, cell_file: Path | None = None) -> dict:
+    """The figures and tables into `out` (default SWEEP_DIR/report); returns their paths
+    and the tables."""
+    runs = finished_runs(root)
+    out = Path(out or Path(root) / "report")
+    out.mkdir(parents=True, exist_ok=True)
+    model = MotionModel() if cell_file is None else MotionModel.from_cell_file(cell_file)
+    finals, mains = final_table(runs), steps_to_90(runs)
+    if finals:
+        with (out / "final.csv").open("w", newline="") as f:
+            writer = csv.DictWriter(f, list(finals[0]))
+            writer.writeheader()
+            writer.writerows(finals)
+        plot_fig5(runs, out / "fig5.png", model)
+    if any(r.kind == "main" for r in runs):
+        plot_mains(runs, out / "main.png")
+    text = (
+        "## Final declutter rates\n\n"
+        + markdown(finals)
+        + "\n\n## Main policies: steps to 90 % of the final success (per seed)\n\n"
+        + markdown(mains)
+        + "\n"
+    )
+    (out / "final.md").write_text(text)
+    tasks = sorted({r["task"] for r in finals})
+    seconds = {t: robot_seconds_per_step(runs, t, model) for t in tasks}
+    return {
+        "runs": len(runs),
+        "final": finals,
+        "mains": mains,
+        "robot_seconds_per_support_step": {
+            t: None if s is None or math.isnan(s) else round(s, 1) for t, s in seconds.items()
+        },
+        "files": sorted(str(p) for p in out.iterdir()),
+    }

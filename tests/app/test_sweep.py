@@ -1,0 +1,175 @@
+"""Sweeps: the expansion into runs, a 2 tasks x 2 methods x 2 seeds sweep of a few steps on a
+local Ray (its order, its idempotence, a killed run redone), the report built from it, and
+the robot-time estimate."""
+
+import csv
+import json
+import math
+import sys
+
+import pytest
+
+from app.cli import main
+from app.robot_time import MotionModel
+from app.sweep import Manifest, SweepError, expand, read_manifest
+
+TINY = """
+tasks = ["block-pick", "block-push"]
+methods = ["m-equi", "m-s-equi"]
+seeds = [0, 1]
+main_steps = 10
+support_steps = 4
+main_eval_every = 5
+support_eval_every = 2
+eval_episodes = 2
+"""
+
+
+def test_expansion_shares_a_main_per_seed_and_puts_it_first():
+    runs = expand(
+        Manifest(tasks=("block-pick", "block-push"), methods=("m-s-equi", "m-s-norm-aug"))
+    )
+    assert len({r.id for r in runs}) == len(runs) == 3 * (2 + 4)
+    mains = [r for r in runs if r.kind == "main"]
+    assert {r.id for r in mains} == {
+        f"mains/block-pick/{m}-1500/s{s}" for m in ("m-equi", "m-norm-aug") for s in range(3)
+    }
+    assert runs[: len(mains)] == mains  # every main before every run that needs one
+    by_id = {r.id: r for r in runs}
+    push = by_id["runs/block-push/m-s-norm-aug/s2"]
+    assert push.needs == "mains/block-pick/m-norm-aug-1500/s2" and push.kind == "support"
+    alone = expand(Manifest(tasks=("block-push",), methods=("m-equi",)))
+    assert [r.kind for r in alone] == ["main"] * 3 + ["alone"] * 3
+    assert alone[0].task == "block-pick"  # the main policy Block-Push shares with Block-Pick
+    # stable: the same manifest gives the same ids, in the same order
+    assert [r.id for r in runs] == [
+        r.id
+        for r in expand(
+            Manifest(tasks=("block-pick", "block-push"), methods=("m-s-equi", "m-s-norm-aug"))
+        )
+    ]
+    targeted = expand(Manifest(tasks=("targeted-pick",), methods=("m-equi",), seeds=(0,)))
+    assert targeted[0].id == "mains/targeted-pick/m-equi-5000/s0"
+
+
+@pytest.mark.parametrize(
+    "text,needle",
+    [
+        (
+            'tasks = ["block-pick"]\nmethods = ["m-equi"]\nseeds = [0]\nsupport_step = 3',
+            "support_step",
+        ),
+        ('tasks = ["block-stack"]\nmethods = ["m-equi"]', "unknown task 'block-stack'"),
+        ('tasks = ["block-pick"]\nmethods = ["vpg"]', "unknown method 'vpg'"),
+        ('tasks = ["block-pick"]\nmethods = ["m-equi"]\neval_episodes = "5"', "eval_episodes"),
+        ('tasks = "block-pick"', "tasks"),
+    ],
+)
+def test_a_bad_manifest_is_one_line(tmp_path, capsys, text, needle):
+    path = tmp_path / "m.toml"
+    path.write_text(text)
+    with pytest.raises(SweepError, match="is malformed"):
+        read_manifest(path)
+    assert main(["sweep", str(path), "--results", str(tmp_path / "s"), "--dry-run"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert needle in err and len(err.splitlines()) == 1
+
+
+def test_sweep_without_tasks_or_without_ray_is_one_line(tmp_path, capsys, monkeypatch):
+    assert main(["sweep", "--results", str(tmp_path), "--methods", "m-equi"]) == 1
+    assert "a sweep needs --tasks and --methods" in capsys.readouterr().err
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if Ray were not installed
+    argv = ["sweep", "--results", str(tmp_path), "--tasks", "block-pick", "--methods", "m-equi"]
+    assert main(argv) == 1
+    err = capsys.readouterr().err.strip()
+    assert "pip install -e '.[sweep]'" in err and len(err.splitlines()) == 1
+    assert main(["report", str(tmp_path / "none")]) == 1
+    assert "is not a sweep directory" in capsys.readouterr().err
+    assert main(["report", str(tmp_path)]) == 1
+    assert "has no finished sweep runs" in capsys.readouterr().err
+
+
+@pytest.fixture
+def local_ray():
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    yield ray
+    ray.shutdown()
+
+
+def _done(root):
+    return {
+        str(p.parent.relative_to(root)): json.loads(p.read_text()) for p in root.rglob("done.json")
+    }
+
+
+def test_a_small_sweep_on_local_ray_is_ordered_idempotent_and_reported(tmp_path, capsys, local_ray):
+    manifest, root = tmp_path / "m.toml", tmp_path / "sweep"
+    manifest.write_text(TINY)
+    assert main(["sweep", str(manifest), "--results", str(root)]) == 0
+    capsys.readouterr()
+    done = _done(root)
+    assert len(done) == 2 + 2 * 2 * 2  # two mains (shared by both tasks), eight runs
+    for run_id, d in done.items():  # a run started only after its main had finished
+        needs = d["run"]["needs"]
+        if needs is not None:
+            assert d["started"] >= done[needs]["finished"], run_id
+    for s in (0, 1):  # ordinary run directories
+        support = root / f"runs/block-push/m-s-equi/s{s}"
+        assert (support / "config.toml").is_file() and list(support.glob("checkpoints/support_*"))
+        with (support / "curve.csv").open() as f:
+            steps = [int(row["support_step"]) for row in csv.DictReader(f)]
+        # step 0, then after whole episodes (an episode may take several supporting steps)
+        assert steps[0] == 0 and steps[-1] >= 4 and steps == sorted(set(steps))
+    # a rerun runs nothing
+    before = {k: d["finished"] for k, d in done.items()}
+    assert main(["sweep", str(manifest), "--results", str(root)]) == 0
+    assert "(10 already done)" in capsys.readouterr().out
+    assert {k: d["finished"] for k, d in _done(root).items()} == before
+    # a run killed before its marker is redone from scratch, and only it
+    killed = root / "runs/block-pick/m-s-equi/s1"
+    (killed / "done.json").unlink()
+    (killed / "metrics.csv").write_text("half a file")
+    assert main(["sweep", str(manifest), "--results", str(root)]) == 0
+    out = capsys.readouterr().out
+    assert "(9 already done)" in out and "done runs/block-pick/m-s-equi/s1" in out
+    after = {k: d["finished"] for k, d in _done(root).items()}
+    assert [k for k in after if after[k] != before[k]] == ["runs/block-pick/m-s-equi/s1"]
+    assert (killed / "metrics.csv").read_text().startswith("stage,step")
+    # the report: a row per task and method, the figures drawn
+    assert main(["report", str(root), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    rows = {(r["task"], r["method"]): r for r in summary["final"]}
+    assert set(rows) == {
+        (t, m) for t in ("block-pick", "block-push") for m in ("M-Equi", "M-S-Equi")
+    }
+    assert rows[("block-push", "M-S-Equi")]["seeds"] == 2
+    assert rows[("block-push", "M-S-Equi")]["support_step"] == 4
+    assert all(0 <= r["ci95_lo"] <= r["declutter_mean"] <= r["ci95_hi"] <= 1 for r in rows.values())
+    assert all(s > 0 for s in summary["robot_seconds_per_support_step"].values())
+    import matplotlib.image
+
+    image = matplotlib.image.imread(root / "report" / "fig5.png")[..., :3]
+    coloured = (image.max(-1) - image.min(-1)) > 0.2  # the curves' colours, not grey axes
+    assert coloured.sum() > 200
+    assert (root / "report" / "main.png").is_file()
+    assert "| block-push | M-S-Equi | 2 |" in (root / "report" / "final.md").read_text()
+
+
+def test_the_robot_time_of_moves_and_primitives():
+    m = MotionModel()
+    assert m.line_s(0.5) == pytest.approx(0.5 / 0.25 + 0.25 / 1.2)  # cruising
+    assert m.line_s(0.01) == pytest.approx(2 * math.sqrt(0.01 / 1.2))  # a triangle
+    home = m.trapezoid_s(1.2, 1.05, 1.4)
+    assert m.primitive_s("pick") == pytest.approx(0.6 + 2 * home + 2 * m.line_s(0.1) + 1.0)
+    assert m.primitive_s("push", 0.1) > m.primitive_s("push", 0.0)
+    assert m.primitive_s("pre-push") == pytest.approx(0.6 + home + 0.1 / 0.02)
+
+
+def test_the_cell_file_s_speeds_set_the_robot_time():
+    from pathlib import Path
+
+    example = Path(__file__).resolve().parents[2] / "cell.example.toml"  # read, never dialled
+    slow = MotionModel.from_cell_file(example)
+    assert slow.speed_mps <= MotionModel().speed_mps
+    assert slow.primitive_s("pick") > MotionModel().primitive_s("pick")
