@@ -49,6 +49,22 @@ def finished_runs(root: Path) -> list[Finished]:
     return runs
 
 
+def label(run: dict) -> str:
+    """A run's method as the report names it: Table V's label, and the action masks when
+    they are the paper's."""
+    return _with_masks(METHODS[run["method"]].label, run)
+
+
+def base_label(run: dict) -> str:
+    """The single-policy method a run's ratio is taken to (under the same masks)."""
+    return _with_masks(METHODS[run["method"]].main_label, run)
+
+
+def _with_masks(name: str, run: dict) -> str:
+    masks = run.get("action_masks", "engineered")
+    return name + ("" if masks == "engineered" else f" ({masks} masks)")
+
+
 def _mean_sd(values: list[float]) -> tuple[float, float]:
     return statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else 0.0
 
@@ -56,11 +72,13 @@ def _mean_sd(values: list[float]) -> tuple[float, float]:
 def final_table(runs: list[Finished]) -> list[dict]:
     """One row per (task, method): the last curve point of each seed."""
     by: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    bases: dict[str, str] = {}
     for r in runs:
         if r.kind != "main":
-            by[(r.done["run"]["task"], r.done["run"]["method"])].append(r.curve[-1])
+            by[(r.done["run"]["task"], label(r.done["run"]))].append(r.curve[-1])
+            bases[label(r.done["run"])] = base_label(r.done["run"])
     rows = []
-    for (task, method), finals in sorted(by.items()):
+    for (task, name), finals in sorted(by.items()):
         mean, sd = _mean_sd([float(p["declutter_rate"]) for p in finals])
         successes = sum(int(p["successes"]) for p in finals)
         episodes = sum(int(p["episodes"]) for p in finals)
@@ -69,7 +87,7 @@ def final_table(runs: list[Finished]) -> list[dict]:
         rows.append(
             {
                 "task": task,
-                "method": METHODS[method].label,
+                "method": name,
                 "seeds": len(finals),
                 "support_step": max(int(p["support_step"]) for p in finals),
                 "declutter_mean": round(mean, 3),
@@ -79,7 +97,7 @@ def final_table(runs: list[Finished]) -> list[dict]:
                 "support_actions_per_successful_pick": (
                     round(support_actions / successes, 2) if successes else None
                 ),
-                "_main_label": METHODS[method].main_label,
+                "_main_label": bases[name],
             }
         )
     alone = {(r["task"], r["method"]): r["declutter_mean"] for r in rows}
@@ -139,18 +157,17 @@ def plot_fig5(runs: list[Finished], path: Path, model: MotionModel) -> None:
                 continue
             for p in r.curve:
                 step = int(p["support_step"])
-                curves[r.done["run"]["method"]][step].append(float(p["declutter_rate"]))
+                curves[label(r.done["run"])][step].append(float(p["declutter_rate"]))
                 last = max(last, step)
-        for method, points in sorted(curves.items()):
+        for name, points in sorted(curves.items()):
             steps = sorted(points)
             mean = [statistics.fmean(points[s]) for s in steps]
             sd = [_mean_sd(points[s])[1] for s in steps]
-            label = METHODS[method].label
             if len(steps) == 1:  # a single-policy method: one value, the same at every step
                 steps, mean, sd = [0, last], mean * 2, sd * 2
-                ax.plot(steps, mean, "--", label=label)
+                ax.plot(steps, mean, "--", label=name)
             else:
-                ax.plot(steps, mean, marker="o", label=label)
+                ax.plot(steps, mean, marker="o", label=name)
             lo = [m - s for m, s in zip(mean, sd)]
             hi = [m + s for m, s in zip(mean, sd)]
             ax.fill_between(steps, lo, hi, alpha=0.15)

@@ -51,6 +51,9 @@ class RunConfig:
     # Table V's method (app.methods); None in runs made before methods were named: then
     # M-S-Equi, or M-S-Equi-Scene with the scene reward
     method: str | None = None
+    # "engineered" (app.tasks.PRIMITIVE_MASKS and the push and jaw rules) or "paper" (the
+    # flags' sequencing and grasps above the table only: app.tasks.PAPER_MASKS)
+    action_masks: str = "engineered"
     # The selector's threshold (the main policy acts while V^M >= sigma); None: the task's
     # Table III value. `symrl-robot calibrate-sigma` proposes one from the main policy.
     sigma: float | None = None
@@ -89,6 +92,8 @@ class RunConfig:
             )
         if self.method is not None and self.method not in METHODS:
             raise ValueError(f"method must be one of: {', '.join(METHODS)}; got {self.method!r}")
+        if self.action_masks not in ("engineered", "paper"):
+            raise ValueError(f"action_masks must be engineered or paper, got {self.action_masks!r}")
         if self.net not in NET_SIZES:
             raise ValueError(f"net must be one of: {', '.join(NET_SIZES)}; got {self.net!r}")
         if self.max_support_episodes is not None and self.max_support_episodes < 0:
@@ -123,6 +128,7 @@ class RunConfig:
         "steps",
         "support_steps",
         "method",
+        "action_masks",
         "stage",
         "main_from",
         "cell",
@@ -140,6 +146,7 @@ class RunConfig:
             "steps": self.steps,
             "support_steps": self.support_steps,
             "method": self.the_method().name,
+            "action_masks": self.action_masks,
             "stage": self.stages,
             "main_from": self.main_from,
             "cell": self.backend_options.get("cell_file"),

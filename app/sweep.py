@@ -56,6 +56,7 @@ class Manifest:
     placement: str = "any"  # "split": half hard, half easy evaluation scenes
     device: str = "cpu"  # each run's --device
     net: str = "small"
+    action_masks: str = "engineered"  # or "paper" (app.tasks.PAPER_MASKS)
     cpus_per_run: float = 1.0
     gpus_per_run: float = 0.0  # a fraction of a GPU per run, where the cluster has GPUs
 
@@ -68,6 +69,8 @@ class Manifest:
                 raise ValueError(f"unknown method {name!r}; choose from: {', '.join(METHODS)}")
         if not (self.tasks and self.methods and self.seeds):
             raise ValueError("a sweep needs at least one task, method and seed")
+        if self.action_masks not in ("engineered", "paper"):
+            raise ValueError(f"action_masks must be engineered or paper, not {self.action_masks!r}")
         if self.placement not in ("any", "split"):
             raise ValueError(f"placement must be any or split, got {self.placement!r}")
         for name in ("support_steps", "main_eval_every", "support_eval_every", "eval_episodes"):
@@ -101,6 +104,9 @@ class SweepRun:
     method: str  # a main run's: the single-policy method whose main it trains
     seed: int
     needs: str | None = None  # the main run's id
+    # the action masks a supporting or alone run acts under; a main run learns the same
+    # way under both (its grasps' only mask is the height threshold while it learns)
+    action_masks: str = "engineered"
 
     @property
     def path(self) -> str:
@@ -127,8 +133,10 @@ def expand(manifest: Manifest) -> list[SweepRun]:
                 main_id = f"mains/{group}/{main_method}-{steps}/s{seed}"
                 mains.setdefault(main_id, SweepRun(main_id, "main", group, main_method, seed))
                 kind = "support" if method.support else "alone"
-                run_id = f"runs/{task.name}/{method.name}/s{seed}"
-                others.append(SweepRun(run_id, kind, task.name, method.name, seed, main_id))
+                masks = manifest.action_masks
+                name = method.name + ("" if masks == "engineered" else f"-{masks}-masks")
+                run_id = f"runs/{task.name}/{name}/s{seed}"
+                others.append(SweepRun(run_id, kind, task.name, method.name, seed, main_id, masks))
     return list(mains.values()) + others
 
 
@@ -196,8 +204,9 @@ def _config(run: SweepRun, manifest: Manifest, method: Method, main_agent=None, 
         method=method.name,
         support_reward=method.support_reward,
         net=manifest.net,
-        agent=main_agent or agent(agent_config(task.main)),
-        support_agent=agent(support_agent_config(task.support)),
+        action_masks=manifest.action_masks,
+        agent=main_agent or agent(agent_config(task.main, masks=manifest.action_masks)),
+        support_agent=agent(support_agent_config(task.support, manifest.action_masks)),
         **fields,
     )
 
@@ -259,10 +268,12 @@ def _train_main(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
 def _main_policy(run: SweepRun, manifest: Manifest, root: Path):
     from app.handover import choose_main
     from app.runs import RunDir
+    from app.tasks import agent_config, with_masks
     from learning.agent import ASRAgent
 
     main_run = RunDir.open(root / run.needs)
-    config, device = main_run.config().agent, _device(manifest)
+    masks = agent_config(get_task(run.task).main, masks=manifest.action_masks)
+    config, device = with_masks(main_run.config().agent, masks), _device(manifest)
     handover = choose_main(main_run, config, run.seed, device)
     agent = ASRAgent(config, seed=run.seed, device=device)
     agent.load_state_dict(handover.state["agent"])
@@ -325,7 +336,7 @@ def _train_support(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
         get_method(run.method),
         stages=("support",),
         support_steps=manifest.support_steps,
-        main_agent=main_run.config().agent,
+        main_agent=main.config,
         main_from=str(main_run.path.resolve()),
     )
     directory = RunDir.create(root / run.path, config)

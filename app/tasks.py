@@ -174,6 +174,22 @@ PRIMITIVE_MASKS = {
     Primitive.PRE_DRAG: "objects",
     Primitive.DRAG: "all",
 }
+# `train --action-masks paper`: the paper's action space, without the hand-made rules above
+# (near objects and clear of them, push lines through objects, the jaws' room): the flags'
+# sequencing, and grasps on what stands above the table (the anchor implementations' height
+# threshold, AgentConfig.mask_min_height_m); every other primitive anywhere.
+PAPER_MASKS = {p: ("objects" if p is Primitive.PICK else "all") for p in Primitive}
+ACTION_MASKS = ("engineered", "paper")
+# the AgentConfig fields the action masks set
+MASK_FIELDS = (
+    "flag_masks",
+    "jaw_clearance_m",
+    "near_objects_px",
+    "push_through_objects",
+    "push_inside_px",
+    "push_max_px",
+    "push_through_centres",
+)
 SUPPORT_GAMMA = 0.9  # two-step episodes: the pre-primitive's value is the act's, discounted
 # The supporting policy learns from 300 transitions: a target network every 20 updates, lr
 # 3e-4, 2 updates per transition; a finished episode's pre-primitive learns from what its act
@@ -189,17 +205,27 @@ PUSH_BORDER_PX = 8
 PUSH_INSIDE_PX = 3
 
 
+def check_masks(masks: str) -> None:
+    if masks not in ACTION_MASKS:
+        raise TaskError(f"unknown action masks {masks!r}; choose one of: {', '.join(ACTION_MASKS)}")
+
+
 def agent_config(
-    policy: PolicySpec, gamma: float = 0.0, base: AgentConfig = AgentConfig()
+    policy: PolicySpec,
+    gamma: float = 0.0,
+    base: AgentConfig = AgentConfig(),
+    masks: str = "engineered",
 ) -> AgentConfig:
     """The agent of one policy: its rotation bins, one action mask per state flag."""
+    check_masks(masks)
+    table = PRIMITIVE_MASKS if masks == "engineered" else PAPER_MASKS
     config = replace(
         base,
         gamma=gamma,
-        flag_masks=tuple(PRIMITIVE_MASKS[p] for p in policy.primitives),
+        flag_masks=tuple(table[p] for p in policy.primitives),
         net=replace(base.net, rotations=policy.rotations),
     )
-    if policy.jaw_clearance_m is not None:
+    if policy.jaw_clearance_m is not None and masks == "engineered":
         px, pads = Workspace().resolution_m, FingerGeometry()
         config = replace(
             config,
@@ -212,27 +238,32 @@ def agent_config(
     return config
 
 
-def support_agent_config(policy: PolicySpec) -> AgentConfig:
-    config = agent_config(policy, SUPPORT_GAMMA, SUPPORT_AGENT)
+def support_agent_config(policy: PolicySpec, masks: str = "engineered") -> AgentConfig:
+    config = agent_config(policy, SUPPORT_GAMMA, SUPPORT_AGENT, masks)
     if Primitive.PUSH in policy.primitives:
         config = replace(
-            config,
-            push_through_objects=True,
-            push_inside_px=PUSH_INSIDE_PX,
-            net=replace(config.net, border_px=PUSH_BORDER_PX, radial_plane=True),
+            config, net=replace(config.net, border_px=PUSH_BORDER_PX, radial_plane=True)
         )
-        if policy.pre_push_near_px is not None:
-            config = replace(config, near_objects_px=policy.pre_push_near_px)
-        if policy.push_max_px is not None:
-            config = replace(config, push_max_px=policy.push_max_px)
-        config = replace(config, push_through_centres=policy.push_through_centres)
-        if policy.skim_height_m is not None:
+        if policy.skim_height_m is not None:  # a height to choose: part of the action space
             config = replace(
                 config,
                 level_heights_m=(PRE_PRIMITIVE_Z_M, policy.skim_height_m),
                 net=replace(config.net, levels=2),
             )
+        if masks == "paper":
+            return config
+        config = replace(config, push_through_objects=True, push_inside_px=PUSH_INSIDE_PX)
+        if policy.pre_push_near_px is not None:
+            config = replace(config, near_objects_px=policy.pre_push_near_px)
+        if policy.push_max_px is not None:
+            config = replace(config, push_max_px=policy.push_max_px)
+        config = replace(config, push_through_centres=policy.push_through_centres)
     return config
+
+
+def with_masks(config: AgentConfig, like: AgentConfig) -> AgentConfig:
+    """`config` (a trained policy's) acting under the action masks of `like`."""
+    return replace(config, **{name: getattr(like, name) for name in MASK_FIELDS})
 
 
 def get_task(name: str) -> TaskSpec:

@@ -202,10 +202,12 @@ class ASRAgent:
             raise ValueError(
                 f"unknown action mask {mode!r}; choose one of: {', '.join(MASK_MODES)}"
             )
+        if mode == "all":
+            return np.ones(heightmap.shape, dtype=bool)
         objects = heightmap > self.object_height_m(level)
         if level > 0 and not objects.any():  # nothing this high to push
             return np.zeros(heightmap.shape, dtype=bool)
-        if mode == "all" or not objects.any():
+        if not objects.any():
             return np.ones(heightmap.shape, dtype=bool)
         if mode == "objects":
             clear = self.clear_grasps(heightmap)

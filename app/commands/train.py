@@ -27,7 +27,15 @@ from app.provenance import RunLock, start_session, stop_session
 from app.runs import STAGE_CHOICES, RunConfig, RunDir, RunError
 from app.session import Session, SessionOptions
 from app.supervisor import MainPolicyTrainer, SupportTrainer
-from app.tasks import TASKS, TaskSpec, agent_config, get_task, support_agent_config
+from app.tasks import (
+    TASKS,
+    TaskSpec,
+    agent_config,
+    check_masks,
+    get_task,
+    support_agent_config,
+    with_masks,
+)
 from learning.agent import AgentConfig
 from learning.device import describe, resolve_device
 from learning.networks import NET_SIZES, sized
@@ -48,6 +56,7 @@ def new_run(
     sigma=None,
     net="small",
     updates=(1, 2),
+    action_masks="engineered",
 ) -> tuple[Path, RunConfig]:
     """A new run's directory and config, validated; nothing is written yet (that waits until
     the cell answered, so a refused start leaves nothing behind)."""
@@ -83,9 +92,10 @@ def new_run(
     steps = spec.main_steps if steps is None else steps
     if net not in NET_SIZES:
         raise RunError(f"unknown --net {net!r}; choose one of: {', '.join(NET_SIZES)}")
-    main_config = method.agent(sized_agent(agent_config(spec.main), net))
+    check_masks(action_masks)
+    main_config = method.agent(sized_agent(agent_config(spec.main, masks=action_masks), net))
     if main_from is not None:  # the frozen main policy as it was trained (its size too)
-        main_config = main_run.config().agent
+        main_config = with_masks(main_run.config().agent, main_config)
     config = RunConfig(
         task=spec.name,
         backend=backend,
@@ -102,7 +112,10 @@ def new_run(
         updates_per_step=updates[0],
         support_updates_per_step=updates[1],
         agent=main_config,
-        support_agent=method.agent(sized_agent(support_agent_config(spec.support), net)),
+        action_masks=action_masks,
+        support_agent=method.agent(
+            sized_agent(support_agent_config(spec.support, action_masks), net)
+        ),
     )
     path = run_dir or Path("runs") / spec.name / f"{time.strftime('%Y%m%d-%H%M%S')}-s{seed}"
     RunDir.check_new(path)
@@ -206,6 +219,11 @@ def train(
     support_updates_per_step: int = typer.Option(
         2, min=1, help="the same for the supporting policy"
     ),
+    action_masks: str = typer.Option(
+        "engineered",
+        help="engineered (the push lines, near-object and jaw-room rules) | paper (the flags' "
+        "sequencing and grasps above the table only)",
+    ),
 ) -> None:
     """Train the main picking policy, then the supporting policy (console, recording; Ctrl-C
     stops cleanly)."""
@@ -236,6 +254,7 @@ def train(
             sigma,
             net or default_net(where),
             (updates_per_step, support_updates_per_step),
+            action_masks,
         )
         lock = None  # taken once the run directory exists
     operator = resolve_operator(operator, config.backend, console)  # the run's, when resumed
