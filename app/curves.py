@@ -37,16 +37,20 @@ def support_point(
     sigma: float | None,
     max_support_episodes: int,
     placement: str = "any",
+    compare_values: bool = False,
 ) -> tuple[EvalResult, dict[str, float]]:
     """Declutter rate of main + support (support None: the main policy alone) on the task's
     scenes (placement "split": half hard, half easy, each from the same seed), and the rate
     of each part of a split. The supporting agent's exploration RNG is left where it was,
-    so a curve's evaluations do not change its training."""
+    so a curve's evaluations do not change its training. `compare_values`: VPG's selector."""
     ws = Workspace()
     options = {"objects": task.eval_objects} if task.eval_objects != "train" else {}
     saved = None if support is None else support.rng.bit_generator.state
     settings: dict[str, Any] = dict(
-        seed=seed, sigma=sigma, max_support_episodes=max_support_episodes
+        seed=seed,
+        sigma=sigma,
+        max_support_episodes=max_support_episodes,
+        compare_values=compare_values,
     )
     scene_seed = EVAL_SEED_OFFSET + seed
     try:

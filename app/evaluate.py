@@ -26,7 +26,7 @@ from app.success import pick_succeeded
 from app.support_episode import SupportStep, support_episode
 from app.tasks import TaskSpec
 from learning.agent import ASRAgent
-from learning.selector import RepeatGuard, ThresholdSelector
+from learning.selector import RepeatGuard, ThresholdSelector, ValueSelector, make_selector
 from robot.interfaces import Cell
 
 
@@ -101,7 +101,7 @@ def run_episode(
     cell: Cell,
     main: ASRAgent,
     support: ASRAgent | None,
-    selector: ThresholdSelector,
+    selector: ThresholdSelector | ValueSelector,
     max_actions: int,
     rng: np.random.Generator,
     max_pre_attempts: int = 3,
@@ -126,7 +126,8 @@ def run_episode(
         return support_actions < budget
 
     while support is not None and support_actions < budget:
-        if selector.choose(v, support_episodes) != "support":
+        support_v = support.value(obs.scene, 0) if selector.compares_values else math.nan
+        if selector.choose(v, support_episodes, support_v) != "support":
             break
         support_episodes += 1
         obs, v = support_episode(
@@ -172,15 +173,17 @@ def evaluate(
     fresh_scene: Callable[[int], None] | None = None,
     on_act: OnAct | None = None,
     max_pre_attempts: int = 3,
+    compare_values: bool = False,
 ) -> EvalResult:
     """`sigma` and `max_support_episodes` None: the task's; `max_actions` None: room for
     every supporting episode (action_cap). The main policy acts frozen (ASRAgent.frozen),
     alone and with the supporting one. `fresh_scene(i)` sets up episode i's scene (default:
-    the cell's own request, which the mock answers from its seeded generator)."""
+    the cell's own request, which the mock answers from its seeded generator).
+    `compare_values`: VPG's selector (learning.selector.ValueSelector) instead of sigma's."""
     main = main.frozen()
     cap = task.max_support_episodes if max_support_episodes is None else max_support_episodes
     max_actions = action_cap(cap) if max_actions is None else max_actions
-    selector = ThresholdSelector(task.sigma if sigma is None else sigma, cap)
+    selector = make_selector(task.sigma if sigma is None else sigma, cap, compare_values)
     rng = np.random.default_rng(seed)
     successes = support_actions = actions = 0
     for i in range(episodes):

@@ -27,6 +27,9 @@ class Method:
     support: bool  # a supporting policy after the main one
     support_reward: str = "value"  # "value" (eq. 1-3) or "scene"
     summary: str = ""
+    # VPG: both policies from scratch, trained together (app.parallel), the one whose best
+    # Q-value is higher acting (learning.selector.ValueSelector), judged by its last weights
+    parallel: bool = False
 
     def agent(self, config: AgentConfig) -> AgentConfig:
         """A policy's agent under this method's networks."""
@@ -37,6 +40,10 @@ class Method:
     @property
     def stages(self) -> tuple[str, ...]:
         return ("main", "support") if self.support else ("main",)
+
+    @property
+    def compares_values(self) -> bool:
+        return self.parallel
 
 
 METHODS = {
@@ -82,6 +89,17 @@ METHODS = {
             False,
             True,
             summary="M-Norm-Aug frozen + a plain, 8x augmented supporting policy, value reward",
+        ),
+        Method(
+            "vpg-equi",
+            "VPG-Equi",
+            "VPG-Equi",
+            True,
+            True,
+            "scene",
+            summary="VPG: both C4 policies from scratch, in parallel, scene-change reward; "
+            "the higher best Q-value acts; twice the samples; judged at its last checkpoint",
+            parallel=True,
         ),
     )
 }

@@ -20,7 +20,7 @@ from app.events import StepEvent
 from app.resets import RESETS, place_held, targeted_scene
 from app.tasks import TaskSpec
 from learning.agent import ASRAgent
-from learning.selector import ThresholdSelector
+from learning.selector import make_selector
 from robot.interfaces import Cell
 
 OnStep = Callable[[StepEvent], None]
@@ -78,8 +78,11 @@ class _FrozenStage:
         max_support_episodes: int,
         max_pre_attempts: int,
         seed: int,
+        compare_values: bool = False,
     ) -> None:
+        """`compare_values`: VPG's selector (the higher best Q-value acts), not sigma's."""
         self.task, self.cell = task, cell
+        self.compare_values = compare_values
         self.main = main.frozen()
         self.support = support
         self.sigma = sigma
@@ -181,6 +184,7 @@ class EvalStage(_FrozenStage):
             fresh_scene=self._fresh,
             on_act=self._publish,
             max_pre_attempts=self.max_pre_attempts,
+            compare_values=self.compare_values,
         )
         self.done = True
 
@@ -235,7 +239,7 @@ class ProductionStage(_FrozenStage):
 
     def train(self, on_step: OnStep | None = None) -> None:
         self._on_step = on_step
-        selector = ThresholdSelector(self.sigma, self.cap)
+        selector = make_selector(self.sigma, self.cap, self.compare_values)
         max_actions = action_cap(self.cap, self.max_pre_attempts)
         failed = 0
         self.fresh_scene(0)

@@ -56,8 +56,10 @@ def label(run: dict) -> str:
 
 
 def base_label(run: dict) -> str:
-    """The single-policy method a run's ratio is taken to (under the same masks)."""
-    return _with_masks(METHODS[run["method"]].main_label, run)
+    """The single-policy method a run's ratio is taken to (under the same masks): its own
+    main's, and M-Equi for VPG-Equi, whose main learns beside its supporting policy."""
+    method = METHODS[run["method"]]
+    return _with_masks("M-Equi" if method.parallel else method.main_label, run)
 
 
 def _with_masks(name: str, run: dict) -> str:
@@ -151,9 +153,13 @@ def plot_fig5(runs: list[Finished], path: Path, model: MotionModel) -> None:
     fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 4), squeeze=False)
     for ax, task in zip(axes[0], tasks):
         curves: dict[str, dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
+        finals: dict[str, list[float]] = defaultdict(list)  # VPG-Equi: its last weights only
         last = 1
         for r in runs:
             if r.kind == "main" or r.done["run"]["task"] != task:
+                continue
+            if r.kind == "parallel":
+                finals[label(r.done["run"])].append(float(r.curve[-1]["declutter_rate"]))
                 continue
             for p in r.curve:
                 step = int(p["support_step"])
@@ -171,6 +177,17 @@ def plot_fig5(runs: list[Finished], path: Path, model: MotionModel) -> None:
             lo = [m - s for m, s in zip(mean, sd)]
             hi = [m + s for m, s in zip(mean, sd)]
             ax.fill_between(steps, lo, hi, alpha=0.15)
+        for name, values in sorted(finals.items()):
+            mean, sd = _mean_sd(values)
+            ax.errorbar(
+                [last],
+                [mean],
+                [sd],
+                fmt="*",
+                markersize=12,
+                capsize=4,
+                label=f"{name} (final, 2x samples)",
+            )
         ax.set_title(task)
         ax.set_xlabel("supporting-policy steps")
         ax.set_ylabel("declutter rate")

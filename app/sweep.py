@@ -9,6 +9,8 @@ A sweep's runs are of three kinds:
   policy trained for `support_steps`, the declutter rate every `support_eval_every` steps.
 - `alone`: a single-policy method (M-*) on a task: its main run's policy alone on the
   task's scenes, once (a flat line in the report).
+- `parallel`: VPG-Equi: both policies from scratch, together, for twice the primitives of
+  the sequential methods (main_steps + support_steps, twice), judged once at the end.
 Each is an ordinary run directory (config.toml, checkpoints, replay, metrics.csv) with
 curve.csv beside it and done.json written last. A run without done.json was interrupted:
 it is removed and run again. Dependencies are Ray object refs, so a supporting run starts
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import shutil
 import time
@@ -99,7 +102,7 @@ def read_manifest(path: Path) -> Manifest:
 @dataclass(frozen=True)
 class SweepRun:
     id: str  # stable: the same manifest gives the same ids and directories
-    kind: str  # "main" | "support" | "alone"
+    kind: str  # "main" | "support" | "alone" | "parallel"
     task: str  # a main run's: the first task in TASKS whose main policy it is
     method: str  # a main run's: the single-policy method whose main it trains
     seed: int
@@ -127,15 +130,20 @@ def expand(manifest: Manifest) -> list[SweepRun]:
             task = get_task(task_name)
             for method_name in manifest.methods:
                 method = get_method(method_name)
+                masks = manifest.action_masks
+                name = method.name + ("" if masks == "engineered" else f"-{masks}-masks")
+                run_id = f"runs/{task.name}/{name}/s{seed}"
+                if method.parallel:  # no main to wait for: it learns its own
+                    others.append(
+                        SweepRun(run_id, "parallel", task.name, method.name, seed, None, masks)
+                    )
+                    continue
                 main_method = method.main_label.lower()
                 steps = manifest.steps_of(task)
                 group = _main_group(task)
                 main_id = f"mains/{group}/{main_method}-{steps}/s{seed}"
                 mains.setdefault(main_id, SweepRun(main_id, "main", group, main_method, seed))
                 kind = "support" if method.support else "alone"
-                masks = manifest.action_masks
-                name = method.name + ("" if masks == "engineered" else f"-{masks}-masks")
-                run_id = f"runs/{task.name}/{name}/s{seed}"
                 others.append(SweepRun(run_id, kind, task.name, method.name, seed, main_id, masks))
     return list(mains.values()) + others
 
@@ -162,9 +170,12 @@ def execute(run: SweepRun, manifest: Manifest, root: str, *_needs: Any) -> dict[
     if path.exists():
         shutil.rmtree(path)
     started = time.time()
-    rows = {"main": _train_main, "support": _train_support, "alone": _main_alone}[run.kind](
-        run, manifest, base
-    )
+    rows = {
+        "main": _train_main,
+        "support": _train_support,
+        "alone": _main_alone,
+        "parallel": _train_parallel,
+    }[run.kind](run, manifest, base)
     with (path / CURVE).open("w", newline="") as f:
         writer = csv.DictWriter(f, list(rows[0]))
         writer.writeheader()
@@ -367,6 +378,43 @@ def _train_support(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
         trainer.close()
         cell.close()
     return rows
+
+
+def _train_parallel(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
+    from app.backends import make_cell
+    from app.curves import support_point
+    from app.parallel import ParallelTrainer
+    from app.runs import RunDir
+    from learning.agent import ASRAgent
+    from robot.workspace import Workspace
+
+    task = get_task(run.task)
+    config = _config(
+        run,
+        manifest,
+        get_method(run.method),
+        steps=manifest.steps_of(task),
+        support_steps=manifest.support_steps,
+    )
+    directory = RunDir.create(root / run.path, config)
+    cell = make_cell("sim", Workspace(), task, run.seed)
+    device = _device(manifest)
+    main = ASRAgent(config.agent, seed=run.seed, device=device)
+    support = ASRAgent(config.support_agent, seed=run.seed + 1, device=device)
+    trainer = ParallelTrainer(config, task, cell, main, support, directory)
+    t0 = time.perf_counter()
+    try:
+        trainer.train()
+        trainer.checkpoint()
+    finally:
+        trainer.close()
+        cell.close()
+    cap = config.support_episode_cap(task.max_support_episodes)
+    result, extra = support_point(
+        task, main, support, manifest.eval_episodes, run.seed, None, cap, manifest.placement, True
+    )
+    extra = {"main_steps": trainer.picker.step_count, **extra}  # its final weights, both
+    return [_curve_row(run, task, result, extra, trainer.step_count, t0, math.nan)]
 
 
 # -- the sweep ------------------------------------------------------------------------------

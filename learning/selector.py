@@ -1,8 +1,11 @@
-"""The threshold selector (paper §IV-D): the main policy acts while V^M(s) >= sigma."""
+"""Which policy acts: the threshold selector (paper §IV-D: the main policy acts while
+V^M(s) >= sigma), or VPG's comparison of the two policies' best Q-values (Table V)."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -13,11 +16,37 @@ from learning.rewards import scene_changed
 class ThresholdSelector:
     sigma: float
     max_support_episodes: int = 3  # then the main policy acts regardless
+    compares_values: ClassVar[bool] = False  # choose() needs no supporting value
 
-    def choose(self, main_value: float, support_episodes_so_far: int) -> str:
+    def choose(
+        self, main_value: float, support_episodes_so_far: int, support_value: float = math.nan
+    ) -> str:
         if main_value >= self.sigma or support_episodes_so_far >= self.max_support_episodes:
             return "main"
         return "support"
+
+
+@dataclass(frozen=True)
+class ValueSelector:
+    """VPG's rule (Zeng et al. 2018), VPG-Equi's in Table V: the policy whose best Q-value
+    on the scene is the higher acts, with no threshold; the same cap on supporting episodes
+    in one task episode as the threshold selector's."""
+
+    max_support_episodes: int = 3
+    compares_values: ClassVar[bool] = True
+
+    def choose(self, main_value: float, support_episodes_so_far: int, support_value: float) -> str:
+        if support_episodes_so_far >= self.max_support_episodes or main_value >= support_value:
+            return "main"
+        return "support"
+
+
+def make_selector(
+    sigma: float, max_support_episodes: int, compare_values: bool = False
+) -> ThresholdSelector | ValueSelector:
+    if compare_values:
+        return ValueSelector(max_support_episodes)
+    return ThresholdSelector(sigma, max_support_episodes)
 
 
 class RepeatGuard:

@@ -80,15 +80,18 @@ def cell_options(
     return name, backend_options(name, None if cell is None else Path(cell), production)
 
 
-def load_agent(run: RunDir, stage: str, config: AgentConfig, seed: int, device="cpu"):
+def load_agent(
+    run: RunDir, stage: str, config: AgentConfig, seed: int, device="cpu", newest: bool = False
+):
     """A stage's policy from its checkpoints, on `device`: the supporting policy's newest,
-    the main policy's as app.handover chooses it (the newest whose V^M holds up)."""
+    the main policy's as app.handover chooses it (the newest whose V^M holds up), or its
+    newest with `newest` (VPG-Equi is judged by its last weights)."""
     from app.handover import choose_main
     from learning.agent import ASRAgent
 
     agent = ASRAgent(config, seed=seed, device=device)
     try:
-        if stage == "main":
+        if stage == "main" and not newest:
             handover = choose_main(run, config, seed, device)
             state, warnings = handover.state, list(handover.warnings)
         else:

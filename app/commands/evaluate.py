@@ -129,8 +129,9 @@ def evaluate_cmd(
     if real and placement is not None:
         raise RunError("--placement is for the sim: on a real cell the operator sets the scenes up")
     sigma = config.selector_sigma(spec.sigma) if sigma is None else sigma
+    method = config.the_method()  # its labels: M-Equi and M-S-Equi, M-Norm-Aug and ...
     main_agent, main_step = load_agent(
-        run.main_policy_run(config), "main", config.agent, config.seed, where
+        run.main_policy_run(config), "main", config.agent, config.seed, where, method.parallel
     )
     support = None
     if run.checkpoint_files("support"):
@@ -156,9 +157,9 @@ def evaluate_cmd(
         "main_checkpoint_step": main_step,
         "device": describe(where),
     }
-    method = config.the_method()  # its labels: M-Equi and M-S-Equi, M-Norm-Aug and ...
     summary["method"] = method.name
     agents = {method.main_label: None} | ({method.label: support} if support is not None else {})
+    # (VPG-Equi's two labels are one: its policies act together, there is no main alone)
 
     def cell_for(kind: str | None):
         chosen = options if kind is None else options | {"placement": kind}
@@ -180,6 +181,7 @@ def evaluate_cmd(
         max_support_episodes=cap,
         sigma=sigma,
         max_pre_attempts=config.max_pre_attempts,
+        compare_values=method.compares_values,
     )
     if real or console:  # a session: the operator's prompts, the console, stop and faults
         the_cell = cell_for(None)
@@ -197,6 +199,7 @@ def evaluate_cmd(
                     max_support_episodes=cap,
                     max_pre_attempts=config.max_pre_attempts,
                     seed=scene_seed,
+                    compare_values=method.compares_values,
                 )
                 for label, sup in agents.items()
             ]
@@ -241,8 +244,9 @@ def evaluate_cmd(
             summary[label] = described(result)
     if support is not None:
         summary["support_checkpoint_step"] = support_step
-        base = summary[method.main_label]["declutter_rate"]
-        summary["ratio"] = summary[method.label]["declutter_rate"] / base if base else None
+        if method.main_label != method.label:
+            base = summary[method.main_label]["declutter_rate"]
+            summary["ratio"] = summary[method.label]["declutter_rate"] / base if base else None
     stem = ("eval" if name == "sim" else f"eval-{name}") + f"-{placement or 'any'}-{scene_seed}"
     written = write_json(run.path, stem, summary)
     if as_json:
@@ -314,8 +318,9 @@ def run_cmd(
     target = out_dir or run.path / f"production-{time.strftime('%Y%m%d-%H%M%S')}"
     RunDir.check_new(target)
     sigma = config.selector_sigma(spec.sigma) if sigma is None else sigma
+    newest = config.the_method().parallel
     main_agent, _ = load_agent(
-        run.main_policy_run(config), "main", config.agent, config.seed, where
+        run.main_policy_run(config), "main", config.agent, config.seed, where, newest
     )
     support, _ = load_agent(run, "support", config.support_agent, config.seed, where)
     one_torch_thread()
@@ -334,6 +339,7 @@ def run_cmd(
             max_support_episodes=config.support_episode_cap(spec.max_support_episodes),
             max_pre_attempts=config.max_pre_attempts,
             seed=seed,
+            compare_values=config.the_method().compares_values,
         )
         say(
             f"picking with {policies}"

@@ -66,6 +66,8 @@ def new_run(
     if stages is None:
         raise RunError(f"unknown stage {stage!r}; choose one of: all, main, support")
     method = get_method(method)
+    if method.parallel and (stage != "all" or main_from is not None):
+        raise RunError(f"{method.name} trains both policies together: no --stage, no --main-from")
     if not method.support:
         if "support" in stages and stage != "all":
             raise RunError(f"{method.name} has no supporting policy; --stage support is not one")
@@ -294,7 +296,7 @@ def train(
             wiring.record(run.path, run.path.name, spec.name)
         if wiring.view is not None:  # a resumed supporting stage shows its own live sigma
             wiring.view.sigma.value = next(
-                (t.selector.sigma for t in trainers if isinstance(t, SupportTrainer)),
+                (t.s.live_sigma() for t in trainers if isinstance(t, SupportTrainer)),
                 wiring.view.sigma.value,
             )
         totals = {"main": config.steps, "support": config.support_steps}
@@ -356,16 +358,23 @@ def build_trainers(
 
     device = device or torch.device("cpu")
     trainers: list = []
-    if "main" in config.stages:
+    if config.the_method().parallel:  # VPG-Equi: both policies from scratch, together
+        from app.parallel import ParallelTrainer
+
         main_agent = ASRAgent(config.agent, seed=config.seed, device=device)
-        trainers.append(MainPolicyTrainer(config, spec, cell, main_agent, run))
-    else:
-        main_agent, _ = load_agent(
-            run.main_policy_run(config), "main", config.agent, config.seed, device
-        )
-    if "support" in config.stages:
         support = ASRAgent(config.support_agent, seed=config.seed + 1, device=device)
-        trainers.append(SupportTrainer(config, spec, cell, main_agent, support, run))
+        trainers.append(ParallelTrainer(config, spec, cell, main_agent, support, run))
+    else:
+        if "main" in config.stages:
+            main_agent = ASRAgent(config.agent, seed=config.seed, device=device)
+            trainers.append(MainPolicyTrainer(config, spec, cell, main_agent, run))
+        else:
+            main_agent, _ = load_agent(
+                run.main_policy_run(config), "main", config.agent, config.seed, device
+            )
+        if "support" in config.stages:
+            support = ASRAgent(config.support_agent, seed=config.seed + 1, device=device)
+            trainers.append(SupportTrainer(config, spec, cell, main_agent, support, run))
     if resume:
         for trainer in trainers:
             for w in trainer.restore():

@@ -1,0 +1,96 @@
+"""VPG-Equi (Table V): the main and the supporting policy learnt from scratch, together, as
+VPG does (Zeng et al. 2018), with the C4 networks of the other methods.
+
+At each decision the policy whose best Q-value on the scene is the higher acts
+(learning.selector.ValueSelector, no threshold): a supporting episode (its reward the
+scene change: VPG's push reward) or the pick that ends the task episode, which is learnt
+from too (the main policy is not frozen). Its budget is twice the sequential methods'
+primitives, 2 x (steps + support_steps), counted over both policies; it is judged by its
+last weights, as VPG's training reports them.
+"""
+
+from __future__ import annotations
+
+from app.acting import observe
+from app.supervisor import MainPolicyTrainer, OnStep, SupportTrainer
+from app.support_episode import support_episode
+from learning.selector import ValueSelector
+
+
+class ParallelTrainer(SupportTrainer):
+    """Both stages in one: the supporting stage's episodes, the main stage's picks."""
+
+    def __init__(self, config, task, cell, main, support, run=None) -> None:
+        if config.support_reward != "scene":
+            raise ValueError("VPG-Equi's supporting policy learns from the scene change")
+        super().__init__(config, task, cell, main, support, run)
+        self.main = main  # the learning policy itself: no frozen view, no jaw-room check
+        self.picker = MainPolicyTrainer(config, task, cell, main, run)
+        self.budget = 2 * (config.steps + config.support_steps)
+
+    @property
+    def selector(self) -> ValueSelector:
+        return ValueSelector(self.s.config.support_episode_cap(self.s.task.max_support_episodes))
+
+    @property
+    def primitives(self) -> int:
+        return self.picker.step_count + self.step_count
+
+    @property
+    def done(self) -> bool:
+        return self.primitives >= self.budget
+
+    def set_request_scene(self, request) -> None:
+        super().set_request_scene(request)
+        self.picker.set_request_scene(request)
+
+    def prepare(self) -> list[str]:
+        return []  # the main policy is this run's own, learning: no hand-over to choose
+
+    def restore(self) -> list[str]:
+        return self.picker.restore() + super().restore()
+
+    def checkpoint(self) -> None:
+        self.picker.checkpoint()
+        super().checkpoint()
+
+    def close(self) -> None:
+        self.picker.close()
+        super().close()
+
+    def episode(self, on_step: OnStep | None = None) -> None:
+        """Supporting episodes while the supporting policy's best Q-value is the higher,
+        then the main policy's pick (a main-stage step: stored, learnt, the scene reset)."""
+        s, cfg, task = self.s, self.s.config, self.s.task
+        s.episode += 1
+        obs = observe(s.cell)
+        support_episodes = 0
+        self._last = None
+        while not self.done:
+            v = self.main.value(obs.scene, 0)
+            choice = self.selector.choose(v, support_episodes, self.support.value(obs.scene, 0))
+            if choice == "main":
+                break
+            support_episodes += 1
+            obs, _ = support_episode(
+                self.support,
+                task.support,
+                self.main,
+                s.cell,
+                obs,
+                v,
+                cfg.max_pre_attempts,
+                lambda ss: self._store_support(ss, on_step),
+                epsilon=lambda: cfg.support_epsilon(s.step_count),
+                learner=s.learner,
+            )
+        if self.done:  # the budget ran out, perhaps mid-sequence: leave the scene clean
+            s.reset_scene(obs.held_z_m)
+            return
+        self.picker.step(on_step)
+
+    def train(self, on_step: OnStep | None = None) -> None:
+        while not self.done:
+            self.episode(on_step)
+        self.picker.s.learner.drain()
+        self.s.learner.drain()

@@ -1,0 +1,104 @@
+"""VPG-Equi: VPG's selector (the higher best Q-value acts, no threshold) and both policies
+learnt together from scratch, for twice the sequential methods' primitives."""
+
+import json
+
+import pytest
+
+from app.backends import make_cell
+from app.cli import main
+from app.evaluate import evaluate
+from app.parallel import ParallelTrainer
+from app.runs import RunConfig, RunDir
+from app.sweep import Manifest, expand
+from app.tasks import agent_config, get_task, support_agent_config
+from learning.agent import ASRAgent
+from learning.selector import ThresholdSelector, ValueSelector
+from robot.workspace import Workspace
+
+
+def test_the_value_selector_compares_the_two_best_q_values():
+    vpg = ValueSelector(max_support_episodes=2)
+    assert vpg.choose(0.9, 0, 1.0) == "support"  # above any sigma, yet the supporting is higher
+    assert vpg.choose(0.2, 0, 0.1) == "main"
+    assert vpg.choose(0.2, 2, 1.0) == "main"  # the cap holds
+    assert ThresholdSelector(0.5).choose(0.9, 0, 1.0) == "main"
+    assert (
+        ThresholdSelector(0.5).choose(0.1, 0) == "support" and not ThresholdSelector.compares_values
+    )
+
+
+def valued(agent, value):
+    """The agent, its V(s) pinned: what the selectors compare."""
+    agent.value = lambda heightmap, flag: value
+    return agent
+
+
+def agents(task):
+    main_agent = ASRAgent(agent_config(task.main), seed=0)
+    support = ASRAgent(support_agent_config(task.support), seed=1)
+    return main_agent, support
+
+
+@pytest.mark.parametrize("compare_values,supported", [(False, False), (True, True)])
+def test_evaluation_under_vpg_s_selector_lets_the_higher_value_act(compare_values, supported):
+    task = get_task("block-push")
+    main_agent, support = agents(task)
+    valued(main_agent, 0.9)  # confident: sigma's selector lets the main policy pick at once
+    valued(support, 1.0)
+    cell = make_cell("sim", Workspace(), task, 3)
+    try:
+        result = evaluate(task, cell, main_agent, support, 2, compare_values=compare_values)
+    finally:
+        cell.close()
+    assert (result.support_actions > 0) == supported
+
+
+def test_both_policies_learn_together_for_twice_the_primitives(tmp_path):
+    task = get_task("block-push")
+    config = RunConfig(
+        task=task.name,
+        method="vpg-equi",
+        support_reward="scene",
+        steps=6,
+        support_steps=6,
+        train_start=2,
+        agent=agent_config(task.main),
+        support_agent=support_agent_config(task.support),
+    )
+    run = RunDir.create(tmp_path / "vpg", config)
+    main_agent, support = agents(task)
+    cell = make_cell("sim", Workspace(), task, 0)
+    trainer = ParallelTrainer(config, task, cell, main_agent, support, run)
+    values = iter([0.0, 1.0] * 50)  # the supporting policy first, then the main, and so on
+    valued(support, 0.5)
+    learnt_value = main_agent.value
+    main_agent.value = lambda hm, flag: next(values) if flag == 0 else learnt_value(hm, flag)
+    try:
+        trainer.train()
+    finally:
+        trainer.close()
+        cell.close()
+    assert trainer.primitives == 2 * (6 + 6) and trainer.done
+    assert trainer.picker.step_count >= 2 and trainer.step_count >= 2
+    assert trainer.picker.replay.added == trainer.picker.step_count  # the picks learn too
+    assert main_agent.updates > 0 and support.updates > 0
+    assert run.checkpoint_files("main") and run.checkpoint_files("support")
+    rows = (tmp_path / "vpg" / "metrics.csv").read_text().splitlines()[1:]
+    assert {r.split(",")[0] for r in rows} == {"main", "support"}
+
+
+def test_vpg_through_the_cli_and_the_sweep(tmp_path, capsys):
+    argv = ["train", "block-push", "--method", "vpg-equi", "--steps", "3", "--support-steps", "3"]
+    run = tmp_path / "vpg"
+    assert main([*argv, "--run-dir", str(run), "--no-console", "--no-record"]) == 0
+    capsys.readouterr()
+    assert main(["eval", str(run), "--episodes", "2", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert set(result) >= {"VPG-Equi", "support_checkpoint_step"} and "M-Equi" not in result
+    assert "ratio" not in result
+    assert main([*argv, "--stage", "main", "--run-dir", str(tmp_path / "x")]) == 1
+    assert "trains both policies together" in capsys.readouterr().err
+    runs = expand(Manifest(tasks=("block-pick",), methods=("vpg-equi", "m-equi"), seeds=(0,)))
+    vpg = next(r for r in runs if r.method == "vpg-equi")
+    assert vpg.kind == "parallel" and vpg.needs is None
