@@ -20,11 +20,15 @@ EVAL_SEED_OFFSET = 10_000  # evaluation scenes: the run's seed + this
 
 
 def main_point(agent: ASRAgent, task: TaskSpec, seed: int, episodes: int) -> EvalResult:
-    """Greedy pick success on `episodes` reachable scenes (seed + EVAL_SEED_OFFSET)."""
+    """Greedy pick success on `episodes` reachable scenes (seed + EVAL_SEED_OFFSET). Acting
+    draws from the agent's exploration RNG even when greedy: it is put back, so a curve's
+    evaluations do not change its training."""
     cell = make_cell("sim", Workspace(), task, EVAL_SEED_OFFSET + seed, {"placement": "reachable"})
+    saved = agent.rng.bit_generator.state
     try:
         return evaluate_main(agent, cell, task, episodes)
     finally:
+        agent.rng.bit_generator.state = saved
         cell.close()
 
 
