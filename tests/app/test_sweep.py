@@ -173,3 +173,22 @@ def test_the_cell_file_s_speeds_set_the_robot_time():
     slow = MotionModel.from_cell_file(example)
     assert slow.speed_mps <= MotionModel().speed_mps
     assert slow.primitive_s("pick") > MotionModel().primitive_s("pick")
+
+
+def test_a_curve_point_leaves_the_training_rng_where_it_was():
+    from app.backends import make_cell
+    from app.curves import main_point
+    from app.evaluate import evaluate_main
+    from app.tasks import agent_config, get_task
+    from learning.agent import ASRAgent
+    from robot.workspace import Workspace
+
+    task = get_task("block-pick")
+    agent = ASRAgent(agent_config(task.main), seed=0)
+    before = agent.rng.bit_generator.state
+    main_point(agent, task, 0, 2)
+    assert agent.rng.bit_generator.state == before
+    cell = make_cell("sim", Workspace(), task, 0)
+    evaluate_main(agent, cell, task, 2)  # without the care, greedy acting moves it
+    cell.close()
+    assert agent.rng.bit_generator.state != before
