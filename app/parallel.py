@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from app.acting import observe
 from app.supervisor import MainPolicyTrainer, OnStep, SupportTrainer
-from app.support_episode import support_episode
 from learning.selector import ValueSelector
 
 
@@ -61,7 +60,7 @@ class ParallelTrainer(SupportTrainer):
     def episode(self, on_step: OnStep | None = None) -> None:
         """Supporting episodes while the supporting policy's best Q-value is the higher,
         then the main policy's pick (a main-stage step: stored, learnt, the scene reset)."""
-        s, cfg, task = self.s, self.s.config, self.s.task
+        s = self.s
         s.episode += 1
         obs = observe(s.cell)
         support_episodes = 0
@@ -72,18 +71,7 @@ class ParallelTrainer(SupportTrainer):
             if choice == "main":
                 break
             support_episodes += 1
-            obs, _ = support_episode(
-                self.support,
-                task.support,
-                self.main,
-                s.cell,
-                obs,
-                v,
-                cfg.max_pre_attempts,
-                lambda ss: self._store_support(ss, on_step),
-                epsilon=lambda: cfg.support_epsilon(s.step_count),
-                learner=s.learner,
-            )
+            obs, _ = self.supporting_episode(obs, v, on_step)
         if self.done:  # the budget ran out, perhaps mid-sequence: leave the scene clean
             s.reset_scene(obs.held_z_m)
             return

@@ -400,18 +400,7 @@ class SupportTrainer(_Trainer):
             if self.selector.choose(v, support_episodes) == "main":
                 break
             support_episodes += 1
-            obs, v = support_episode(
-                self.support,
-                task.support,
-                self.main,
-                s.cell,
-                obs,
-                v,
-                cfg.max_pre_attempts,
-                lambda ss: self._store_support(ss, on_step),
-                epsilon=lambda: cfg.support_epsilon(s.step_count),
-                learner=s.learner,
-            )
+            obs, v = self.supporting_episode(obs, v, on_step)
         else:
             s.reset_scene(obs.held_z_m)
             return
@@ -440,6 +429,25 @@ class SupportTrainer(_Trainer):
                 rolling=rolling,
             ),
             on_step,
+        )
+
+    def supporting_episode(
+        self, obs: Observation, v: float, on_step: OnStep | None
+    ) -> tuple[Observation, float]:
+        """One supporting episode from `obs` (V^M = `v`), exploring, each primitive stored
+        and learnt from (app.support_episode); the last observation and V^M on it."""
+        s, cfg = self.s, self.s.config
+        return support_episode(
+            self.support,
+            s.task.support,
+            self.main,
+            s.cell,
+            obs,
+            v,
+            cfg.max_pre_attempts,
+            lambda ss: self._store_support(ss, on_step),
+            epsilon=lambda: cfg.support_epsilon(s.step_count),
+            learner=s.learner,
         )
 
     def _store_support(self, ss: SupportStep, on_step: OnStep | None) -> bool:
