@@ -192,3 +192,17 @@ def test_a_curve_point_leaves_the_training_rng_where_it_was():
     evaluate_main(agent, cell, task, 2)  # without the care, greedy acting moves it
     cell.close()
     assert agent.rng.bit_generator.state != before
+
+
+def test_the_shipped_manifests_read_and_expand():
+    from pathlib import Path
+
+    shipped = sorted((Path(__file__).resolve().parents[2] / "sweeps").glob("*.toml"))
+    assert shipped
+    for path in shipped:
+        runs = expand(read_manifest(path))
+        assert runs and len({r.id for r in runs}) == len(runs), path.name
+    folder = shipped[0].parent
+    fig5 = {r.id for r in expand(read_manifest(folder / "fig5.toml"))}
+    masks = {r.id for r in expand(read_manifest(folder / "paper-masks.toml"))}
+    assert {i for i in masks if i.startswith("mains/")} <= fig5  # the same mains
