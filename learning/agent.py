@@ -14,7 +14,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from learning.augment import augmented
+from learning.augment import transformed
 from learning.device import to_cpu
 from learning.jaw_clearance import JawGeometry, clear_grasps
 from learning.networks import NetConfig, QNetwork
@@ -68,7 +68,7 @@ class AgentConfig:
     jaw_pad_length_px: float = 7.04  # 2.2 cm
     jaw_pad_thickness_px: float = 3.84  # 1.2 cm
     jaw_top_window_px: int = 3  # the grasp's top: the highest point this near (the app's)
-    # Each sampled transition also in its 7 other turns and mirrors (learning.augment): the
+    # Each sampled transition in one of its 8 turns and mirrors (learning.augment): the
     # non-equivariant baselines' substitute for the symmetry built into the C4 networks.
     augment: bool = False
     net: NetConfig = field(default_factory=NetConfig)
@@ -133,6 +133,7 @@ class ASRAgent:
             self.target.load_state_dict(self.net.state_dict())
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.lr)
         self.rng = np.random.default_rng(seed)
+        self.augment_rng = np.random.default_rng([seed, 8])  # the learner's own draws
         self.updates = 0
         self.checks_jaws = False  # see frozen()
         self._clear_cache: tuple[np.ndarray, np.ndarray] | None = None
@@ -312,7 +313,7 @@ class ASRAgent:
         """One gradient step on Huber(Q1(s, x, y), y) + Huber(Q2(s, psi | x, y), y)."""
         cfg = self.config
         if cfg.augment:
-            batch = augmented(batch, cfg.net.rotations)
+            batch = transformed(batch, cfg.net.rotations, self.augment_rng)
         hm, flags = self._tensor(batch.heightmaps), self._tensor(batch.flags)
         pixels, rewards = self._tensor(batch.pixels), self._tensor(batch.rewards)
         target = rewards
@@ -373,6 +374,7 @@ class ASRAgent:
             "target": None if self.target is None else to_cpu(self.target.state_dict()),
             "updates": self.updates,
             "rng": self.rng.bit_generator.state,
+            "augment_rng": self.augment_rng.bit_generator.state,
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -384,3 +386,5 @@ class ASRAgent:
             self.target.load_state_dict(state["target"])
         self.updates = int(state["updates"])
         self.rng.bit_generator.state = state["rng"]
+        if "augment_rng" in state:  # checkpoints before the augmentation had none
+            self.augment_rng.bit_generator.state = state["augment_rng"]

@@ -1,5 +1,10 @@
-"""8x data augmentation for the non-equivariant baselines (M-Norm-Aug, Table V): each sampled
-transition in the four 90-degree turns of the heightmap, with and without a mirror.
+"""8x data augmentation for the non-equivariant baselines (M-Norm-Aug, Table V): the four
+90-degree turns of the heightmap, with and without a mirror.
+
+Wang et al. store each new transition in all eight; sampling a batch from such a buffer is
+sampling transitions and then one of the eight transforms of each, uniformly, which
+`transformed` does at the batch's size and cost (`augmented`, all eight at once, is what
+the tests check the transforms with).
 
 Heightmap axes are (row, col) = (x, y) of the workspace, and rotation bin k is the yaw
 k * pi / bins measured from x towards y (robot.workspace.Workspace.yaw_from_bin), the angle
@@ -10,6 +15,8 @@ A planar policy's action_bin is its level, which no turn or mirror changes.
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 
@@ -42,6 +49,25 @@ def transform_bins(bins: np.ndarray, rotations: int, turns: int, mirrored: bool)
         return bins
     signed = -bins if mirrored else bins
     return ((signed + turns * rotations // 2) % rotations).astype(bins.dtype)
+
+
+def transformed(batch: Batch, rotations: int, rng: np.random.Generator) -> Batch:
+    """Each transition of the batch in one of its eight transforms, drawn uniformly."""
+    side = batch.heightmaps.shape[-1]
+    picks = rng.integers(len(TRANSFORMS), size=len(batch.rewards))
+    out = {
+        "heightmaps": batch.heightmaps.copy(),
+        "next_heightmaps": batch.next_heightmaps.copy(),
+        "pixels": batch.pixels.copy(),
+        "action_bins": batch.action_bins.copy(),
+    }
+    for i, t in enumerate(picks):
+        k, m = TRANSFORMS[t]
+        out["heightmaps"][i] = transform_heightmaps(batch.heightmaps[i], k, m)
+        out["next_heightmaps"][i] = transform_heightmaps(batch.next_heightmaps[i], k, m)
+        out["pixels"][i] = transform_pixels(batch.pixels[i : i + 1], side, k, m)[0]
+        out["action_bins"][i] = transform_bins(batch.action_bins[i : i + 1], rotations, k, m)[0]
+    return replace(batch, **out)
 
 
 def augmented(batch: Batch, rotations: int) -> Batch:

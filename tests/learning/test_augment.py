@@ -15,6 +15,7 @@ from learning.augment import (
     transform_bins,
     transform_heightmaps,
     transform_pixels,
+    transformed,
 )
 from learning.networks import NetConfig, QNetwork
 from learning.replay import Batch
@@ -147,13 +148,50 @@ def test_plain_networks_have_about_the_c4_networks_parameters_and_no_symmetry():
     assert not torch.allclose(torch.rot90(q, 1, (-2, -1)), q_turned, atol=1e-4)
 
 
+def test_each_sampled_transition_in_one_of_its_eight_transforms():
+    """Sampling from Wang et al.'s buffer of eight copies, at the batch's own size."""
+    rng = np.random.default_rng(4)
+    batch = batch_of(rng)
+    seen = set()
+    for _ in range(40):
+        out = transformed(batch, BINS, rng)
+        assert out.heightmaps.shape == batch.heightmaps.shape
+        for i in range(len(batch.rewards)):
+            matches = [
+                t
+                for t, (k, m) in enumerate(TRANSFORMS)
+                if np.array_equal(
+                    out.heightmaps[i], transform_heightmaps(batch.heightmaps[i], k, m)
+                )
+            ]
+            assert len(matches) == 1
+            k, m = TRANSFORMS[matches[0]]
+            np.testing.assert_array_equal(
+                out.next_heightmaps[i], transform_heightmaps(batch.next_heightmaps[i], k, m)
+            )
+            assert np.array_equal(
+                out.pixels[i], transform_pixels(batch.pixels[i : i + 1], 128, k, m)[0]
+            )
+            assert out.action_bins[i] == transform_bins(batch.action_bins[i : i + 1], BINS, k, m)[0]
+            seen.add(matches[0])
+        assert np.array_equal(out.rewards, batch.rewards) and np.array_equal(out.flags, batch.flags)
+    assert seen == set(range(8))
+
+
 @pytest.mark.parametrize("equivariant", [True, False])
-def test_an_augmenting_agent_learns_from_eight_times_its_batch(equivariant):
+def test_an_augmenting_agent_learns_from_transformed_batches(equivariant):
     config = AgentConfig(augment=True, net=replace(NetConfig(), equivariant=equivariant))
     agent = ASRAgent(config, seed=0)
-    seen = []
-    agent.net.q1.register_forward_pre_hook(lambda _, args: seen.append(args[0].shape[0]))
+    fed = []
+    agent.net.q1.register_forward_pre_hook(lambda _, args: fed.append(args[0][:, 0].clone()))
     before = [p.detach().clone() for p in agent.net.parameters()]
-    losses = agent.update(batch_of(np.random.default_rng(2)))
-    assert seen == [24] and np.isfinite(losses["loss_q1"]) and np.isfinite(losses["loss_q2"])
+    batch = batch_of(np.random.default_rng(2))
+    losses = agent.update(batch)
+    assert len(fed) == 1 and fed[0].shape[0] == 3  # the batch's size: no extra cost
+    given = torch.from_numpy(batch.heightmaps) * config.net.height_scale
+    assert not torch.equal(fed[0], given)  # some transition came turned or mirrored
+    assert np.isfinite(losses["loss_q1"]) and np.isfinite(losses["loss_q2"])
     assert any(not torch.equal(a, b) for a, b in zip(before, agent.net.parameters()))
+    again = ASRAgent(config, seed=0)  # the draws are the agent's own, kept in its state
+    again.load_state_dict(agent.state_dict())
+    assert again.augment_rng.bit_generator.state == agent.augment_rng.bit_generator.state
