@@ -419,8 +419,6 @@ def _train_parallel(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]
 
 # -- the sweep ------------------------------------------------------------------------------
 def import_ray():
-    # Ray's core logs its start-up (an auth token written, ...) to the terminal: errors only
-    os.environ.setdefault("RAY_BACKEND_LOG_LEVEL", "error")
     try:
         import ray
     except ImportError:
