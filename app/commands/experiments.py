@@ -85,8 +85,9 @@ def report(
     ),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
-    """Fig. 5 (declutter rate vs supporting steps per task, robot time on a second axis),
-    the main policies' curves, and the final rates as CSV and markdown."""
+    """The paper's Fig. 5 from a sweep: declutter rate against supporting steps per task
+    (robot time on a second axis), the main policies' curves, the final rates as CSV and
+    markdown."""
     from app.report import write_report
 
     if not sweep_dir.is_dir():
