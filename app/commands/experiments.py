@@ -85,7 +85,7 @@ def report(
     ),
     as_json: bool = typer.Option(False, "--json", help="print one JSON object"),
 ) -> None:
-    """The paper's Fig. 5 from a sweep: declutter rate against supporting steps per task
+    """The paper's Figure 5 from a sweep: declutter rate against supporting steps per task
     (robot time on a second axis), the main policies' curves, the final rates as CSV and
     markdown."""
     from app.report import write_report
