@@ -30,6 +30,7 @@ def sweep(
     main_steps: int | None = typer.Option(None, min=1, help="default: each task's"),
     support_steps: int | None = typer.Option(None, min=1),
     eval_episodes: int | None = typer.Option(None, min=1, help="scenes per curve point"),
+    action_masks: str | None = typer.Option(None, help="engineered (default) | paper"),
     address: str | None = typer.Option(
         None, help="a Ray cluster's address (default: Ray on this machine)"
     ),
@@ -42,6 +43,7 @@ def sweep(
         "main_steps": main_steps,
         "support_steps": support_steps,
         "eval_episodes": eval_episodes,
+        "action_masks": action_masks,
     }
     if seeds is not None:
         try:
