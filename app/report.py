@@ -152,7 +152,11 @@ def plot_fig5(runs: list[Finished], path: Path, model: MotionModel) -> None:
     tasks = sorted({r.done["run"]["task"] for r in runs if r.kind != "main"})
     fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 4), squeeze=False)
     for ax, task in zip(axes[0], tasks):
-        curves: dict[str, dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
+        # by the point's index: curve points come after whole episodes, so the seeds' k-th
+        # points lie a step or two apart (100, 102, 104); each is drawn at their mean step
+        curves: dict[str, dict[int, list[tuple[int, float]]]] = defaultdict(
+            lambda: defaultdict(list)
+        )
         finals: dict[str, list[float]] = defaultdict(list)  # VPG-Equi: its last weights only
         last = 1
         for r in runs:
@@ -161,14 +165,14 @@ def plot_fig5(runs: list[Finished], path: Path, model: MotionModel) -> None:
             if r.kind == "parallel":
                 finals[label(r.done["run"])].append(float(r.curve[-1]["declutter_rate"]))
                 continue
-            for p in r.curve:
+            for k, p in enumerate(r.curve):
                 step = int(p["support_step"])
-                curves[label(r.done["run"])][step].append(float(p["declutter_rate"]))
+                curves[label(r.done["run"])][k].append((step, float(p["declutter_rate"])))
                 last = max(last, step)
         for name, points in sorted(curves.items()):
-            steps = sorted(points)
-            mean = [statistics.fmean(points[s]) for s in steps]
-            sd = [_mean_sd(points[s])[1] for s in steps]
+            steps = [statistics.fmean(s for s, _ in points[k]) for k in sorted(points)]
+            mean = [statistics.fmean(v for _, v in points[k]) for k in sorted(points)]
+            sd = [_mean_sd([v for _, v in points[k]])[1] for k in sorted(points)]
             if len(steps) == 1:  # a single-policy method: one value, the same at every step
                 steps, mean, sd = [0, last], mean * 2, sd * 2
                 ax.plot(steps, mean, "--", label=name)
