@@ -150,7 +150,7 @@ def plot_fig5(runs: list[Finished], path: Path, model: MotionModel) -> None:
     import matplotlib.pyplot as plt
 
     tasks = sorted({r.done["run"]["task"] for r in runs if r.kind != "main"})
-    fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 4), squeeze=False)
+    fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 5.2), squeeze=False)
     for ax, task in zip(axes[0], tasks):
         # by the point's index: curve points come after whole episodes, so the seeds' k-th
         # points lie a step or two apart (100, 102, 104); each is drawn at their mean step
@@ -197,7 +197,7 @@ def plot_fig5(runs: list[Finished], path: Path, model: MotionModel) -> None:
         ax.set_ylabel("declutter rate")
         ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="lower right")
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)
         per_step = robot_seconds_per_step(runs, task, model)
         if per_step:
             top = ax.secondary_xaxis(
