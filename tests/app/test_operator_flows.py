@@ -217,10 +217,11 @@ def test_the_console_stays_up_with_the_summary_until_ctrl_c(tmp_path):
                 break
         assert any("stays up" in line for line in lines), "".join(lines)
         url = next(line.split()[1] for line in lines if line.startswith("console: "))
-        assert urllib.request.urlopen(url, timeout=10).status == 200  # still serving
+        with urllib.request.urlopen(url, timeout=10) as page:  # closed: nothing left open
+            assert page.status == 200  # still serving
         assert proc.poll() is None
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(30) == 0
+        assert proc.wait(60) == 0  # its last plots are drawn first (seconds on a busy machine)
     finally:
         if proc.poll() is None:
             proc.kill()
