@@ -215,13 +215,13 @@ def stay_up(url: str) -> None:
     """The console stays up with the session's summary until Ctrl-C."""
     import threading
 
-    out.print(
-        f"the console stays up at {url} with the summary; Ctrl-C to exit",
-        highlight=False,
-        soft_wrap=True,
-        markup=False,
-    )
-    try:
+    try:  # a Ctrl-C right after the line is printed is caught too
+        out.print(
+            f"the console stays up at {url} with the summary; Ctrl-C to exit",
+            highlight=False,
+            soft_wrap=True,
+            markup=False,
+        )
         threading.Event().wait()
     except KeyboardInterrupt:
         pass

@@ -221,7 +221,8 @@ def test_the_console_stays_up_with_the_summary_until_ctrl_c(tmp_path):
             assert page.status == 200  # still serving
         assert proc.poll() is None
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(60) == 0  # its last plots are drawn first (seconds on a busy machine)
+        # its last plots are drawn first; a fresh clone's first run is the slowest
+        assert proc.wait(120) == 0, proc.stdout.read()
     finally:
         if proc.poll() is None:
             proc.kill()
