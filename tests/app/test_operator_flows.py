@@ -208,6 +208,9 @@ def test_the_console_stays_up_with_the_summary_until_ctrl_c(tmp_path):
         stdin=terminal,
         text=True,
         env=env,
+        # a Ctrl-C from a terminal: a shell that runs this suite in the background leaves
+        # SIGINT ignored, and a child inherits that (its KeyboardInterrupt never comes)
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         lines = []
@@ -221,8 +224,7 @@ def test_the_console_stays_up_with_the_summary_until_ctrl_c(tmp_path):
             assert page.status == 200  # still serving
         assert proc.poll() is None
         proc.send_signal(signal.SIGINT)
-        # its last plots are drawn first; a fresh clone's first run is the slowest
-        assert proc.wait(120) == 0, proc.stdout.read()
+        assert proc.wait(60) == 0, proc.stdout.read()
     finally:
         if proc.poll() is None:
             proc.kill()
