@@ -19,7 +19,6 @@ from pathlib import Path
 
 from robot.workspace import Workspace
 
-LIFTED = ("pick", "place", "home")
 PRE = ("pre-push", "pre-drag")
 LATERAL = ("push", "drag")
 
