@@ -17,7 +17,8 @@ from learning.replay import Transition
 from learning.selector import RepeatGuard
 from robot.fingers import DEFAULT_HELD_Z_M, RELEASE_CLEARANCE_M, draw_fingers, grasp_z
 from robot.interfaces import Arm, Cell
-from robot.types import Pose, Primitive, PrimitiveResult
+from robot.suction import SUCTION_TOP_RADIUS_PX, suction_z
+from robot.types import Pose, Primitive, PrimitiveResult, Tool
 
 
 @dataclass(frozen=True)
@@ -49,13 +50,17 @@ def pose_for(
     arm: Arm,
     rotations: int,
     level_heights_m: tuple[float, ...] = (),
+    tool: Tool = Tool.JAWS,
 ) -> Pose:
     """`level_heights_m`: a planar policy's pre-primitive heights (AgentConfig's), indexed by
-    the decision's level."""
+    the decision's level; `tool`: the gripper that acts (a cup picks on the top itself)."""
     ws = cell.workspace
     row, col = decision.pixel
     x, y = ws.pixel_to_world(row, col)
     yaw = ws.yaw_from_bin(decision.rotation_bin, rotations) if rotations > 1 else 0.0
+    if primitive is Primitive.PICK and tool is Tool.SUCTION:
+        top = ws.grasp_height(obs.scene, row, col, radius_px=SUCTION_TOP_RADIUS_PX)
+        return Pose(x, y, suction_z(top), yaw)
     if primitive is Primitive.PICK:
         return Pose(x, y, grasp_z(ws.grasp_height(obs.scene, row, col)), yaw)
     if primitive is Primitive.PLACE:
@@ -185,8 +190,10 @@ def execute(
     compute_s: float = 0.0,
 ) -> Step:
     """The decision as a pose, run on the arm; then the observation Table I says follows."""
-    pose = pose_for(primitive, decision, obs, cell, arm, spec.rotations, config.level_heights_m)
-    result = arm.execute(primitive, pose)
+    pose = pose_for(
+        primitive, decision, obs, cell, arm, spec.rotations, config.level_heights_m, spec.tool
+    )
+    result = arm.execute(primitive, pose, spec.tool)
     after = next_observation(primitive, result, pose, obs, cell, arm)
     return Step(primitive, decision, pose, result, obs, after, compute_s)
 

@@ -13,7 +13,7 @@ from typing import Any
 
 from app.tasks import TaskSpec
 from robot.interfaces import Cell
-from robot.types import RobotError
+from robot.types import RobotError, Tool
 from robot.workspace import Workspace
 
 
@@ -36,6 +36,7 @@ def _sim(
             scene=task.scene,
             region=task.region,
             main_reach_limited=task.main_reach_limited,
+            suction=Tool.SUCTION in task.tools,
             **options,
         ),
     )
@@ -56,6 +57,11 @@ def _ur5e(
         raise RobotError(
             "the ur5e backend takes exactly one option, cell_file "
             f"(got {', '.join(sorted(options)) or 'none'})"
+        )
+    if Tool.SUCTION in task.tools:  # before anything connects
+        raise RobotError(
+            f"{task.name} needs a suction gripper (Table III: S); the ur5e backend drives "
+            "only the Robotiq 2F-140 jaws so far: train it on --backend sim"
         )
     # the cell file's workspace box (in the robot base frame) replaces the default one
     return UR5eCell(load_cell_file(options["cell_file"]), speed_scale=speed_scale)

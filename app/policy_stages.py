@@ -17,7 +17,7 @@ import numpy as np
 from app.acting import Step
 from app.evaluate import EvalResult, action_cap, evaluate, run_episode
 from app.events import StepEvent
-from app.resets import RESETS, place_held, targeted_scene
+from app.resets import RESETS, place_held, scene_instruction
 from app.tasks import TaskSpec
 from learning.agent import ASRAgent
 from learning.selector import make_selector
@@ -146,7 +146,7 @@ class _FrozenStage:
         else:
             self.request_scene(
                 f"episode {i + 1}: set up a {self.task.name} scene"
-                + (f" ({targeted_scene(i + 1)})" if self.task.scene_every else "")
+                + (f" ({scene_instruction(self.task, i + 1)})" if self.task.scene_every else "")
             )
 
 

@@ -110,4 +110,34 @@ def targeted_scene(episode: int) -> str:
     return "leave the target free: the distractors apart from it"
 
 
-RESETS = {"block-centroid": reset_block, "place-held": reset_place_held}
+def reset_drawer(
+    task: TaskSpec,
+    cell: Cell,
+    rng: np.random.Generator,
+    held_at_z_m: float | None,
+    episode: int = 0,
+    request_scene: Callable[[str], None] | None = None,
+) -> ResetOutcome:
+    """Drawer-Pick: a picked object goes to the output tray, and every episode the operator
+    (the mock's automatic one) puts an object back into the drawer, closed or open. Pulling
+    a drawer shut and putting an object into it are not primitives of Table I."""
+    held = cell.gripper.object_detected()
+    if held:
+        cell.deliver_held()
+    (request_scene or cell.request_scene)(drawer_scene(episode))
+    return ResetOutcome(placed=held, regrasps=0, scene_requested=True)
+
+
+def drawer_scene(episode: int) -> str:
+    """Closed or open with the task's 50 %, drawn from the episode number."""
+    if np.random.default_rng([episode, 24]).random() < 0.5:
+        return "put an object into the drawer and close it"
+    return "put an object into the drawer and leave the drawer open"
+
+
+def scene_instruction(task: TaskSpec, episode: int) -> str:
+    """What the operator is asked to set up for an episode of a task that asks each time."""
+    return drawer_scene(episode) if task.reset == "drawer" else targeted_scene(episode)
+
+
+RESETS = {"block-centroid": reset_block, "place-held": reset_place_held, "drawer": reset_drawer}

@@ -7,7 +7,7 @@ from dataclasses import dataclass, replace
 from learning.agent import AgentConfig
 from robot.fingers import PREGRASP_WIDTH_M, FingerGeometry
 from robot.placement import PlacementRegion
-from robot.types import Primitive
+from robot.types import Primitive, Tool
 from robot.workspace import GRASP_TOP_RADIUS_PX, Workspace
 
 PRE_PRIMITIVE_Z_M = (
@@ -19,11 +19,15 @@ class TaskError(ValueError):
     """An unknown task name or an inconsistent task definition."""
 
 
+TOOL_LABELS = {Tool.JAWS: "JP", Tool.SUCTION: "S"}  # Table III's names
+
+
 @dataclass(frozen=True)
 class PolicySpec:
     """One policy's primitives (in sequence) and its action discretisation (Table IV)."""
 
     primitives: tuple[Primitive, ...]
+    tool: Tool = Tool.JAWS  # Table III: the gripper its primitives use
     pixels: int = 128
     rotations: int = 16  # bins over [0, pi); non-grasping primitives use only (x, y)
     # A pushing policy's reach, in pixels (3.125 mm at 128 over 0.4 m); None: AgentConfig's.
@@ -31,6 +35,9 @@ class PolicySpec:
     pre_push_near_px: int | None = None
     push_max_px: int | None = None
     push_through_centres: bool = False  # a Push's line passes within 1 cm of an object's centre
+    # ... through objects eroded by this many pixels (None: PUSH_INSIDE_PX); 0 for thin
+    # parts, such as a drawer's handle, which erosion would remove
+    push_inside_px: int | None = None
     # A second Pre-Push level: the fingertips this high above the table (a skim over a
     # block's top, under what lies on it); the policy chooses the level with the pixel.
     skim_height_m: float | None = None
@@ -44,7 +51,7 @@ class PolicySpec:
         return not any(p.is_grasping for p in self.primitives)
 
     def describe(self) -> str:
-        acts = " -> ".join(p.value for p in self.primitives)
+        acts = " -> ".join(p.value for p in self.primitives) + f" [{TOOL_LABELS[self.tool]}]"
         space = f"xy {self.pixels}^2" + ("" if self.planar_only else f" x psi {self.rotations}")
         if self.pre_push_near_px is not None:
             space += f"; pre-push within {self.pre_push_near_px} px of an object"
@@ -90,6 +97,11 @@ class TaskSpec:
     # pushing forever.
     max_support_episodes: int = 3
 
+    @property
+    def tools(self) -> frozenset[Tool]:
+        """The grippers the cell needs for this task."""
+        return frozenset({self.main.tool, self.support.tool})
+
 
 PICK_MAIN = PolicySpec((Primitive.PICK,))
 # Block-Push brings one block into reach: its Pre-Push lands within 3 cm of the block, its
@@ -106,6 +118,11 @@ TARGET_JAW_CLEARANCE_M = 0.01
 TARGET_MAX_SUPPORT_EPISODES = 12
 BLOCK_PRE_PUSH_NEAR_PX = 10
 BLOCK_PUSH_MAX_PX = 48
+# Drawer-Pick pulls the drawer open by its handle: the closed jaws come down in the gap
+# behind the bar and push it away. The bar is 1 cm thick, so the push lines run through
+# objects as they are (no erosion), at most 15 cm past the bar.
+DRAWER_PRE_PUSH_NEAR_PX = 10
+DRAWER_PUSH_MAX_PX = 48
 
 TASKS: dict[str, TaskSpec] = {
     t.name: t
@@ -159,6 +176,26 @@ TASKS: dict[str, TaskSpec] = {
             eval_objects="test",
             main_steps=5000,
             max_support_episodes=TARGET_MAX_SUPPORT_EPISODES,
+        ),
+        TaskSpec(
+            name="drawer-pick",
+            summary="pick the object in the drawer with the suction cup; half the time the "
+            "drawer is closed and the supporting policy pulls it open by its handle",
+            sigma=0.5,
+            beta=None,
+            main=PolicySpec((Primitive.PICK,), tool=Tool.SUCTION),
+            support=PolicySpec(
+                (Primitive.PRE_PUSH, Primitive.PUSH),
+                rotations=1,
+                pre_push_near_px=DRAWER_PRE_PUSH_NEAR_PX,
+                push_max_px=DRAWER_PUSH_MAX_PX,
+                push_inside_px=0,
+            ),
+            scene="drawer",
+            reset="drawer",
+            main_reach_limited=False,
+            scene_every=1,
+            main_steps=1500,
         ),
     )
 }
@@ -252,7 +289,8 @@ def support_agent_config(policy: PolicySpec, masks: str = "engineered") -> Agent
             )
         if masks == "paper":
             return config
-        config = replace(config, push_through_objects=True, push_inside_px=PUSH_INSIDE_PX)
+        inside = PUSH_INSIDE_PX if policy.push_inside_px is None else policy.push_inside_px
+        config = replace(config, push_through_objects=True, push_inside_px=inside)
         if policy.pre_push_near_px is not None:
             config = replace(config, near_objects_px=policy.pre_push_near_px)
         if policy.push_max_px is not None:

@@ -12,12 +12,13 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
-from robot.types import Pose, Primitive, PrimitiveResult
+from robot.types import Pose, Primitive, PrimitiveResult, RobotError, Tool
 from robot.workspace import Workspace
 
 
 class Gripper(ABC):
-    """A parallel-jaw gripper (Robotiq 2F-140: 0-140 mm stroke)."""
+    """A parallel-jaw gripper (Robotiq 2F-140: 0-140 mm stroke), or a suction cup whose
+    `object_detected` is its vacuum switch and whose width is 0."""
 
     max_width_m: float = 0.140
 
@@ -50,11 +51,23 @@ class Arm(ABC):
     return home; a pre-primitive stays down, and only its own action (Push after Pre-Push,
     Drag after Pre-Drag) may follow. Backends implement the motions (the `_`-methods)."""
 
+    tools: frozenset[Tool] = frozenset({Tool.JAWS})  # the grippers this arm can work with
+
     def __init__(self, workspace: Workspace) -> None:
         self.workspace = workspace
         self.pre_primitive: Primitive | None = None  # the pre-primitive that left the arm down
 
-    def execute(self, primitive: Primitive, pose: Pose) -> PrimitiveResult:
+    def execute(self, primitive: Primitive, pose: Pose, tool: Tool = Tool.JAWS) -> PrimitiveResult:
+        """`tool`: the gripper the primitive uses (Table III); mounted first if another is."""
+        if tool not in self.tools:
+            raise RobotError(
+                f"this cell has no {tool.value} gripper for a {primitive.value} "
+                f"(it has: {', '.join(sorted(t.value for t in self.tools))})"
+            )
+        if tool is not self.tool:
+            if self.pre_primitive is not None:
+                self.home()  # the pre-primitive's arm never stays down through a tool change
+            self._mount(tool)
         return {
             Primitive.PICK: self.pick,
             Primitive.PLACE: self.place,
@@ -97,6 +110,14 @@ class Arm(ABC):
     def drag(self, pose: Pose) -> PrimitiveResult:
         """From the pre-drag pose to (x, y), pressing down -> home."""
         return self._lateral(Primitive.DRAG, Primitive.PRE_DRAG, pose, press_m=DRAG_PRESS_M)
+
+    @property
+    def tool(self) -> Tool:
+        """The gripper mounted now."""
+        return Tool.JAWS
+
+    def _mount(self, tool: Tool) -> None:  # noqa: B027 (one-tool arms never change)
+        """Change to `tool` (at home)."""
 
     def home(self) -> PrimitiveResult:
         """Back to the home pose, clear of the top-down camera."""

@@ -32,6 +32,13 @@ class Primitive(str, Enum):
         return self in (Primitive.PICK, Primitive.PLACE)
 
 
+class Tool(str, Enum):
+    """Table III's grippers: which one a primitive uses (JP: jaw-parallel, S: suction)."""
+
+    JAWS = "jaws"
+    SUCTION = "suction"
+
+
 @dataclass(frozen=True)
 class Pose:
     """A top-down end-effector pose in the robot base frame (metres, radians).

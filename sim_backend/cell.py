@@ -1,8 +1,10 @@
 """The PyBullet mock of the cell behind the `robot` interfaces (DIRECT mode, no display).
 
 One floating jaw gripper serves as both arms: the main arm refuses targets outside its reach
-region (as a real arm's IK would), the support arm reaches the whole box. Success signals
-are the gripper's own (its jaws stopped on something); nothing here reads ground truth.
+region (as a real arm's IK would), the support arm reaches the whole box. A task that needs
+suction gets a floating suction cup too, mounted in the jaws' place for its primitives.
+Success signals are the gripper's own (its jaws stopped on something, the cup's vacuum);
+nothing here reads ground truth.
 """
 
 from __future__ import annotations
@@ -15,11 +17,13 @@ import pybullet as pb
 from robot.fingers import PREGRASP_WIDTH_M
 from robot.interfaces import Arm, Cell, Gripper
 from robot.placement import PLACEMENTS, PlacementRegion
-from robot.types import Pose, Primitive, PrimitiveResult, RobotError
+from robot.types import Pose, Primitive, PrimitiveResult, RobotError, Tool
 from robot.workspace import Workspace
 from sim_backend import scenes
 from sim_backend.cameras import OrthoDepthCamera, SimSideCamera
+from sim_backend.floating_tool import FloatingTool
 from sim_backend.jaw_gripper import FINGER_TRAVEL_M, SIM_HZ, JawGripper
+from sim_backend.suction_cup import SuctionCup
 
 APPROACH_Z_M = 0.22  # TCP height for free-space moves: clears anything in the 0.2 m box
 OBJECT_MIN_WIDTH_M = 0.004  # jaws stopped wider than this: an object is between them
@@ -36,6 +40,7 @@ class SimConfig:
     main_reach_limited: bool = True  # Block-Pick/-Push: the main arm reaches the easy square
     objects: str = "train"  # Targeted-Pick's distractor set: train | test
     pregrasp_width_m: float = PREGRASP_WIDTH_M
+    suction: bool = False  # a suction cup beside the jaws (Drawer-Pick, Drag-Pick)
 
 
 class SimGripper(Gripper):
@@ -51,11 +56,33 @@ class SimGripper(Gripper):
         return self._cell.jaws.opening_m() > OBJECT_MIN_WIDTH_M and self._cell.grasping
 
 
+class SimSuction(Gripper):
+    max_width_m = 0.0
+
+    def __init__(self, cell: SimCell) -> None:
+        self._cell = cell
+
+    def width_m(self) -> float:
+        return 0.0
+
+    def object_detected(self) -> bool:
+        """The vacuum switch: the seal holds."""
+        return self._cell.cup.check_seal()
+
+
 class SimArm(Arm):
     def __init__(self, cell: SimCell, limited_reach: bool) -> None:
         super().__init__(cell.workspace)
         self.cell = cell
         self.limited_reach = limited_reach
+        self.tools = frozenset(cell.grippers)
+
+    @property
+    def tool(self) -> Tool:
+        return self.cell.tool
+
+    def _mount(self, tool: Tool) -> None:
+        self.cell.mount(tool)
 
     def _refusal(self, primitive: Primitive, pose: Pose) -> PrimitiveResult | None:
         region = self.cell.config.region
@@ -67,18 +94,20 @@ class SimArm(Arm):
 
     def _descend(self, pose: Pose) -> bool:
         """From above the pose straight down; True when it stopped on something."""
-        jaws = self.cell.jaws
+        tool = self.cell.active
         if self.cell.holding:
-            jaws.move_linear(
+            tool.move_linear(
                 (pose.x_m, pose.y_m, APPROACH_Z_M), TRANSPORT_MPS, yaw_rad=pose.yaw_rad
             )
         else:
-            jaws.teleport((pose.x_m, pose.y_m, APPROACH_Z_M), pose.yaw_rad)
-        jaws.move_linear((pose.x_m, pose.y_m, pose.z_m), DESCEND_MPS)
-        x, y, z, _ = jaws.tcp()
+            tool.teleport((pose.x_m, pose.y_m, APPROACH_Z_M), pose.yaw_rad)
+        tool.move_linear((pose.x_m, pose.y_m, pose.z_m), DESCEND_MPS)
+        x, y, z, _ = tool.tcp()
         if z > pose.z_m + CONTACT_MARGIN_M:
+            if self.cell.tool is Tool.SUCTION:
+                return True  # a cup stays pressed on what it met: it seals there
             # A force-limited descent stops on contact: stop pressing where it stopped.
-            jaws.move_linear((x, y, z + 0.002), DESCEND_MPS, settle_steps=2)
+            tool.move_linear((x, y, z + 0.002), DESCEND_MPS, settle_steps=2)
             return True
         return False
 
@@ -87,6 +116,11 @@ class SimArm(Arm):
         cell = self.cell
         if cell.holding:
             raise RobotError("pick while the gripper holds an object; place it first")
+        if cell.tool is Tool.SUCTION:
+            contact = self._descend(pose)
+            sealed = cell.cup.vacuum_on()
+            cell.cup.move_linear((pose.x_m, pose.y_m, APPROACH_Z_M), DESCEND_MPS)
+            return contact, sealed and cell.gripper.object_detected()  # after the lift
         cell.jaws.set_opening(cell.config.pregrasp_width_m, instant=True)
         cell.grasping = False
         contact = self._descend(pose)
@@ -99,37 +133,44 @@ class SimArm(Arm):
     def _release(self, pose: Pose) -> bool:
         cell = self.cell
         contact = self._descend(pose)
-        cell.jaws.set_opening(cell.config.pregrasp_width_m)
-        cell.grasping = False
+        if cell.tool is Tool.SUCTION:
+            cell.cup.vacuum_off()
+        else:
+            cell.jaws.set_opening(cell.config.pregrasp_width_m)
+            cell.grasping = False
         return contact
 
     def _descend_closed(self, pose: Pose) -> bool:
         cell = self.cell
+        if cell.tool is Tool.SUCTION:  # Pre-Drag: down onto the object, and suck
+            return self._descend(pose) and cell.cup.vacuum_on()
         if not cell.holding:
             cell.jaws.set_opening(0.0, instant=True)
             cell.grasping = False  # closed to push with, not a grasp
         return self._descend(pose)
 
     def _slide(self, pose: Pose, press_m: float) -> None:
-        z = self.cell.jaws.tcp()[2] - press_m
-        self.cell.jaws.move_linear((pose.x_m, pose.y_m, z), PUSH_MPS)
+        tool = self.cell.active
+        z = tool.tcp()[2] - press_m
+        tool.move_linear((pose.x_m, pose.y_m, z), PUSH_MPS)
 
     def _go_home(self) -> None:
         cell = self.cell
-        x, y, z, _ = cell.jaws.tcp()
+        tool = cell.active
+        x, y, z, _ = tool.tcp()
         if cell.holding:
-            cell.jaws.move_linear((x, y, APPROACH_Z_M), DESCEND_MPS, settle_steps=0)
-            cell.jaws.move_linear(cell.home_xyz, TRANSPORT_MPS)
+            tool.move_linear((x, y, APPROACH_Z_M), DESCEND_MPS, settle_steps=0)
+            tool.move_linear(cell.home_xyz, TRANSPORT_MPS)
         else:
             if z < APPROACH_Z_M - 0.01:
-                cell.jaws.move_linear((x, y, z + 0.03), DESCEND_MPS, settle_steps=0)
-            cell.jaws.teleport(cell.home_xyz, 0.0)
+                tool.move_linear((x, y, z + 0.03), DESCEND_MPS, settle_steps=0)
+            tool.teleport(cell.home_xyz, 0.0)
 
     def tcp_pose(self) -> Pose:
-        return Pose(*self.cell.jaws.tcp())
+        return Pose(*self.cell.active.tcp())
 
     def gripper_width_m(self) -> float:
-        return self.cell.jaws.opening_m()
+        return self.cell.gripper.width_m()
 
 
 class SimCell(Cell):
@@ -157,7 +198,10 @@ class SimCell(Cell):
             workspace.center_y_m,
             workspace.table_z_m + 0.30,
         )
-        self.gripper = SimGripper(self)
+        self.grippers: dict[Tool, Gripper] = {Tool.JAWS: SimGripper(self)}
+        if config.suction:
+            self.grippers[Tool.SUCTION] = SimSuction(self)
+        self.tool = Tool.JAWS
         self.main_arm = SimArm(self, limited_reach=config.main_reach_limited)
         self.support_arm = SimArm(self, limited_reach=False)
         self.objects: list[int] = []
@@ -178,6 +222,10 @@ class SimCell(Cell):
         scenes.build_static(c, self.workspace)
         self.jaws = JawGripper(c, self.home_xyz)
         self.grasping = False  # a grasp (close) command is what the jaws last did
+        self.tool = Tool.JAWS  # a new scene starts with the jaws mounted, the cup parked
+        if self.config.suction:
+            self.cup = SuctionCup(c, self.home_xyz)
+            self.cup.park(self.home_xyz)
         for arm in (self.main_arm, self.support_arm):  # a new scene: both arms start at home
             arm.pre_primitive = None
         self.depth_camera = OrthoDepthCamera(c, self.workspace)
@@ -202,6 +250,24 @@ class SimCell(Cell):
                 break
 
     @property
+    def gripper(self) -> Gripper:
+        """The mounted gripper."""
+        return self.grippers[self.tool]
+
+    @property
+    def active(self) -> FloatingTool:
+        """The mounted tool's body."""
+        return self.cup if self.tool is Tool.SUCTION else self.jaws
+
+    def mount(self, tool: Tool) -> None:
+        """At home: the mounted tool goes to its rack, `tool` comes to the home pose."""
+        if tool is self.tool:
+            return
+        self.active.park(self.home_xyz)
+        self.tool = tool
+        self.active.teleport(self.home_xyz, 0.0)
+
+    @property
     def holding(self) -> bool:
         """From the gripper's own signal, so an object that slipped out is not 'held'."""
         return self.gripper.object_detected()
@@ -209,8 +275,11 @@ class SimCell(Cell):
     def deliver_held(self) -> None:
         """The arm is home, outside the bin: open, and the object drops onto the table there
         (the output tray), out of the camera's box."""
-        self.jaws.set_opening(2 * FINGER_TRAVEL_M)
-        self.grasping = False
+        if self.tool is Tool.SUCTION:
+            self.cup.vacuum_off()
+        else:
+            self.jaws.set_opening(2 * FINGER_TRAVEL_M)
+            self.grasping = False
         self._settle(240)
 
     def request_scene(self, instruction: str) -> None:

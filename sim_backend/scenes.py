@@ -232,3 +232,12 @@ SCENES["target-clutter"] = target_clutter
 SCENES["target-clutter-test"] = target_clutter_test
 # Fewer solver iterations where they do not change outcomes: clutter settling dominates.
 SOLVER_ITERATIONS = {"target-clutter": 20, "target-clutter-test": 20}
+
+
+def _drawer(client, workspace, rng, region, placement) -> list[int]:
+    from sim_backend.drawer import drawer_scene
+
+    return drawer_scene(client, workspace, rng, region, placement)
+
+
+SCENES["drawer"] = _drawer
