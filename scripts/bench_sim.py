@@ -129,6 +129,68 @@ def bench_targeted_pick(steps: int, seed: int) -> dict:
     }
 
 
+def bench_drawer_pick(steps: int, seed: int) -> dict:
+    """Each episode as the task runs it: a fresh scene (its reset asks every episode), on a
+    closed drawer a Pre-Push into the handle's gap and a Push that pulls it open, then a
+    suction Pick at a random pixel of what stands above the table. The gap is found from
+    the cabinet's pose: a benchmark's shortcut, not what a policy knows."""
+    import pybullet as pb
+
+    from robot.suction import suction_z
+    from robot.types import Primitive, Tool
+    from sim_backend.drawer import drawer_opening_m
+
+    task = get_task("drawer-pick")
+    cell = make_cell("sim", Workspace(), task, seed)
+    rng = np.random.default_rng(seed)
+    ws = cell.workspace
+    times, rebuild, picked = [], [], 0
+    episodes = 0
+    while len(times) < steps:
+        t0 = time.perf_counter()
+        cell.request_scene("bench")
+        cell.heightmap()
+        rebuild.append(time.perf_counter() - t0)
+        episodes += 1
+        cabinet = cell.objects[1]
+        if drawer_opening_m(cell.client, cabinet) < 0.01:
+            (cx, cy, _), orn = pb.getBasePositionAndOrientation(
+                cabinet, physicsClientId=cell.client
+            )
+            yaw = pb.getEulerFromQuaternion(orn)[2]
+            ax, ay = math.cos(yaw), math.sin(yaw)
+            gx, gy = cx + 0.085 * ax, cy + 0.085 * ay
+            t0 = time.perf_counter()
+            cell.support_arm.execute(Primitive.PRE_PUSH, Pose(gx, gy, 0.01))
+            cell.heightmap()
+            t1 = time.perf_counter()
+            cell.support_arm.execute(Primitive.PUSH, Pose(gx + 0.1 * ax, gy + 0.1 * ay, 0.01))
+            cell.heightmap()
+            times += [t1 - t0, time.perf_counter() - t1]
+        hm = cell.heightmap()
+        rows, cols = np.nonzero(hm > 0.01)
+        k = int(rng.integers(len(rows)))
+        x, y = ws.pixel_to_world(rows[k], cols[k])
+        z = suction_z(ws.grasp_height(hm, rows[k], cols[k], radius_px=2))
+        t0 = time.perf_counter()
+        result = cell.main_arm.execute(Primitive.PICK, Pose(x, y, z), Tool.SUCTION)
+        cell.heightmap()
+        times.append(time.perf_counter() - t0)
+        picked += bool(result.object_detected)
+        if result.object_detected:
+            cell.deliver_held()
+    cell.close()
+    per_episode = statistics.median(rebuild)
+    return {
+        "primitive_steps_per_s": _median_rate(times),
+        "mean_primitive_steps_per_s": len(times) / sum(times),
+        # with the scene rebuilt every episode, as the task's reset asks for one
+        "loop_steps_per_s": len(times) / (sum(times) + sum(rebuild)),
+        "scene_rebuild_ms_median": 1e3 * per_episode,
+        "random_pick_success": picked / episodes,
+    }
+
+
 def bench_heightmap(repeats: int, seed: int) -> dict:
     """Render + projection time, and what a replay transition (two heightmaps) costs."""
     out = {}
@@ -158,19 +220,23 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--only", nargs="+", choices=sorted(BENCHES), help="default: all")
     args = parser.parse_args()
-    print(
-        json.dumps(
-            {
-                "block-pick": bench_block_pick(args.steps, args.seed),
-                "block-push": bench_block_push(args.steps // 2, args.seed),
-                "targeted-pick": bench_targeted_pick(args.steps // 2, args.seed),
-                "heightmap_render": bench_heightmap(args.steps, args.seed),
-                "steps": args.steps,
-            },
-            indent=2,
-        )
-    )
+    out = {
+        name: BENCHES[name](args.steps, args.seed)
+        for name in BENCHES
+        if args.only is None or name in args.only
+    }
+    print(json.dumps(out | {"steps": args.steps}, indent=2))
+
+
+BENCHES = {
+    "block-pick": bench_block_pick,
+    "block-push": lambda steps, seed: bench_block_push(steps // 2, seed),
+    "targeted-pick": lambda steps, seed: bench_targeted_pick(steps // 2, seed),
+    "drawer-pick": lambda steps, seed: bench_drawer_pick(steps // 2, seed),
+    "heightmap_render": bench_heightmap,
+}
 
 
 if __name__ == "__main__":

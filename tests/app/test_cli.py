@@ -34,6 +34,7 @@ def test_tasks_lists_both_block_tasks(capsys):
     assert "at most 12 supporting episodes" in " ".join(text.split())  # Targeted-Pick's cap
     for method in ("m-equi", "m-s-equi", "m-s-equi-scene", "m-norm-aug", "m-s-norm-aug"):
         assert method in text
+    assert "drawer-pick" in text and "pick [S]" in text and "pick [JP]" in text  # Table III
 
 
 def test_stage_1_runs_the_task_s_number_of_picks_unless_told(tmp_path):
@@ -333,6 +334,29 @@ def test_targeted_pick_two_stages_end_to_end(tmp_path, capsys):
     result = json.loads(capsys.readouterr().out)
     assert result["max_support_episodes"] == 1
     assert 0 < result["M-S-Equi"]["support_actions_per_episode"] <= 4
+
+
+def test_drawer_pick_two_stages_end_to_end_with_a_recording(tmp_path, capsys):
+    """The suction main policy, then the jaws' supporting policy, recorded and evaluated;
+    every scene asked of the (automatic) operator, each episode."""
+    from app.review import summarise
+
+    run = tmp_path / "dp"
+    argv = ["train", "drawer-pick", "--steps", "6", "--support-steps", "6", "--seed", "1"]
+    assert main([*argv, "--run-dir", str(run), "--no-console"]) == 0
+    with (run / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    main_rows = [r for r in rows if r["stage"] == "main"]
+    assert len(main_rows) == 6 and {r["primitive"] for r in main_rows} == {"pick"}
+    support = {r["primitive"] for r in rows if r["policy"] == "support"}
+    assert support <= {"pre-push", "push"} and "pre-push" in support
+    assert list((run / "checkpoints").glob("support_0000006.pt"))
+    assert "drawer" in capsys.readouterr().out  # the operator's prompts name the drawer
+    assert summarise(run).steps >= 12 and summarise(run).by_policy["main"] >= 6
+    assert main(["eval", str(run), "--episodes", "2", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert set(result) >= {"M-Equi", "M-S-Equi"} and result["task"] == "drawer-pick"
+    assert result["sigma"] == 0.5  # Table III's
 
 
 def test_review_summarises_the_recording_and_serves_the_web_viewer(tmp_path, capsys):

@@ -534,3 +534,17 @@ def test_run_on_the_sim_reports_picks_per_hour(tmp_path, capsys):
     assert summary["attempts"] == 3 and summary["picks_per_hour"] >= 0
     assert main(["run", "block-pick", "--policies", str(run), "--no-console"]) == 1
     assert "holds block-push policies" in capsys.readouterr().err
+
+
+def test_a_suction_task_on_the_real_cell_is_refused_in_one_line(tmp_path, monkeypatch, capsys):
+    def connect(ip):  # never reached: the refusal comes first
+        raise AssertionError("connected")
+
+    monkeypatch.setattr("robot.ur5e.cell.CONNECT_RTDE", connect)
+    cell = write_cell(tmp_path, **{"robot.ip": '"127.0.0.1"', "gripper.host": '"127.0.0.1"'})
+    argv = ["train", "drawer-pick", "--backend", "ur5e", "--cell", str(cell), "--no-console"]
+    argv += ["--operator", "auto", "--run-dir", str(tmp_path / "r")]
+    assert main(argv) == 1
+    err = capsys.readouterr().err.strip()
+    assert "drawer-pick needs a suction gripper" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "r").exists()
