@@ -34,6 +34,7 @@ class PolicySpec:
     # How close to an object a Pre-Push lands, and how far a Push may go once it meets one.
     pre_push_near_px: int | None = None
     push_max_px: int | None = None
+    push_min_px: int | None = None  # ... and at least this far (None: AgentConfig's)
     push_through_centres: bool = False  # a Push's line passes within 1 cm of an object's centre
     # ... through objects eroded by this many pixels (None: PUSH_INSIDE_PX); 0 for thin
     # parts, such as a drawer's handle, which erosion would remove
@@ -56,7 +57,8 @@ class PolicySpec:
         if self.pre_push_near_px is not None:
             space += f"; pre-push within {self.pre_push_near_px} px of an object"
         if self.push_max_px is not None:
-            space += f"; push <= {self.push_max_px} px past it"
+            low = "" if self.push_min_px is None else f"{self.push_min_px}-"
+            space += f"; push {low or '<= '}{self.push_max_px} px past it"
         if self.push_through_centres:
             space += "; push through its centre"
         if self.skim_height_m is not None:
@@ -120,8 +122,12 @@ BLOCK_PRE_PUSH_NEAR_PX = 10
 BLOCK_PUSH_MAX_PX = 48
 # Drawer-Pick pulls the drawer open by its handle: the closed jaws come down in the gap
 # behind the bar and push it away. The bar is 1 cm thick, so the push lines run through
-# objects as they are (no erosion), at most 15 cm past the bar.
-DRAWER_PRE_PUSH_NEAR_PX = 10
+# objects as they are (no erosion); a pull ends 6-15 cm past what it meets, which opens a
+# drawer 7 cm or more (its object in view). Pre-pushes within 2 cm of an object and the
+# longer pulls took random supporting episodes from 9 to 17 % and more successful
+# (docs/experiments.md, "Drawer-Pick").
+DRAWER_PRE_PUSH_NEAR_PX = 6
+DRAWER_PUSH_MIN_PX = 20
 DRAWER_PUSH_MAX_PX = 48
 
 TASKS: dict[str, TaskSpec] = {
@@ -189,6 +195,7 @@ TASKS: dict[str, TaskSpec] = {
                 rotations=1,
                 pre_push_near_px=DRAWER_PRE_PUSH_NEAR_PX,
                 push_max_px=DRAWER_PUSH_MAX_PX,
+                push_min_px=DRAWER_PUSH_MIN_PX,
                 push_inside_px=0,
             ),
             scene="drawer",
@@ -225,6 +232,7 @@ MASK_FIELDS = (
     "push_through_objects",
     "push_inside_px",
     "push_max_px",
+    "push_min_px",
     "push_through_centres",
 )
 SUPPORT_GAMMA = 0.9  # two-step episodes: the pre-primitive's value is the act's, discounted
@@ -295,6 +303,8 @@ def support_agent_config(policy: PolicySpec, masks: str = "engineered") -> Agent
             config = replace(config, near_objects_px=policy.pre_push_near_px)
         if policy.push_max_px is not None:
             config = replace(config, push_max_px=policy.push_max_px)
+        if policy.push_min_px is not None:
+            config = replace(config, push_min_px=policy.push_min_px)
         config = replace(config, push_through_centres=policy.push_through_centres)
     return config
 

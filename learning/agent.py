@@ -51,6 +51,7 @@ class AgentConfig:
     push_through_objects: bool = False
     push_inside_px: int = 0  # ... through the objects' cores: eroded by this many pixels
     push_max_px: int = 0  # ... at most this far past the object's near face (0: anywhere)
+    push_min_px: int = 4  # ... at least this far past it
     push_through_centres: bool = False  # ... within 1 cm of an object's centre, not its core
     # A planar policy whose first primitive also chooses its height: the fingertips' height
     # above the table at each level (net.levels of them; empty: one level, the masks above).
@@ -111,7 +112,12 @@ def push_ends(
     objects = scene > floor
     cores = object_centres(objects) if config.push_through_centres else None
     return through_objects(
-        objects, start, inside_px=config.push_inside_px, max_px=config.push_max_px, cores=cores
+        objects,
+        start,
+        beyond_px=config.push_min_px,
+        inside_px=config.push_inside_px,
+        max_px=config.push_max_px,
+        cores=cores,
     )
 
 
