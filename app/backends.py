@@ -26,7 +26,7 @@ def _sim(
 ) -> Cell:
     from sim_backend.cell import SimCell, SimConfig
 
-    unknown = set(options) - {"placement", "objects"}
+    unknown = set(options) - {"placement", "objects", "object_dir"}
     if unknown:
         raise RobotError(f"the sim backend has no option(s) {', '.join(sorted(unknown))}")
     return SimCell(
@@ -94,14 +94,24 @@ def get_backend(name: str) -> Backend:
     return BACKENDS[name]
 
 
-def backend_options(name: str, cell_file: Path | None, production: bool = False) -> dict[str, Any]:
+def backend_options(
+    name: str, cell_file: Path | None, production: bool = False, object_dir: Path | None = None
+) -> dict[str, Any]:
     """The options a new run stores for its backend; a cell file is validated now, before
-    anything connects or moves (`production`: picked objects need somewhere to go)."""
+    anything connects or moves (`production`: picked objects need somewhere to go), and an
+    object directory is read (`object_dir`: the sim's meshes in GraspNet's layout)."""
     backend = get_backend(name)
+    if object_dir is not None and backend.needs_cell_file:
+        raise RobotError(f"--object-dir is for the sim, not --backend {name}")
     if not backend.needs_cell_file:
         if cell_file is not None:
             raise RobotError(f"--cell is for a real cell, not --backend {name}")
-        return {}
+        if object_dir is None:
+            return {}
+        from sim_backend.object_sets import graspnet_objects
+
+        graspnet_objects(object_dir)  # fail now on a directory without meshes
+        return {"object_dir": str(Path(object_dir).resolve())}
     if cell_file is None:
         raise RobotError(f"--backend {name} needs --cell cell.toml (see cell.example.toml)")
     from robot.cell_file import load_cell_file

@@ -23,6 +23,7 @@ from sim_backend import scenes
 from sim_backend.cameras import OrthoDepthCamera, SimSideCamera
 from sim_backend.floating_tool import FloatingTool
 from sim_backend.jaw_gripper import FINGER_TRAVEL_M, SIM_HZ, JawGripper
+from sim_backend.object_sets import object_sets
 from sim_backend.suction_cup import SuctionCup
 
 APPROACH_Z_M = 0.22  # TCP height for free-space moves: clears anything in the 0.2 m box
@@ -41,6 +42,7 @@ class SimConfig:
     objects: str = "train"  # Targeted-Pick's distractor set: train | test
     pregrasp_width_m: float = PREGRASP_WIDTH_M
     suction: bool = False  # a suction cup beside the jaws (Drawer-Pick, Drag-Pick)
+    object_dir: str | None = None  # meshes in GraspNet's layout; None: pybullet's random_urdfs
 
 
 class SimGripper(Gripper):
@@ -189,6 +191,11 @@ class SimCell(Cell):
             raise RobotError(
                 f"unknown placement {config.placement!r}; choose one of: {', '.join(PLACEMENTS)}"
             )
+        if config.object_dir is not None and config.scene not in scenes.MESH_SCENES:
+            raise RobotError(f"--object-dir: the {config.scene!r} scene uses no mesh objects")
+        self.meshes = (
+            None if config.object_dir is None else object_sets(config.object_dir)[config.objects]
+        )
         self.workspace = workspace
         self.config = config
         self.rng = np.random.default_rng(config.seed)
@@ -230,8 +237,9 @@ class SimCell(Cell):
             arm.pre_primitive = None
         self.depth_camera = OrthoDepthCamera(c, self.workspace)
         self.side_camera = SimSideCamera(c, self.home_xyz)
+        meshes = {} if self.meshes is None else {"objects": self.meshes}
         self.objects = scenes.SCENES[scene](
-            c, self.workspace, self.rng, self.config.region, placement
+            c, self.workspace, self.rng, self.config.region, placement, **meshes
         )
         self._settle()
 

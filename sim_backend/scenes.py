@@ -13,6 +13,13 @@ import pybullet as pb
 
 from robot.placement import Placement, PlacementRegion
 from robot.workspace import Workspace
+from sim_backend.object_sets import (  # noqa: F401 (TRAIN/TEST_OBJECTS: the sets' ids)
+    TEST_OBJECTS,
+    TRAIN_OBJECTS,
+    MeshObject,
+    object_sets,
+    read_vertices,
+)
 
 BLOCK_SIZE_M = (0.10, 0.035, 0.035)  # long enough that a 90-degree-off grasp cannot close on it
 BLOCK_MASS_KG = 0.08
@@ -113,24 +120,8 @@ DISTRACTOR_RGBA = (
     (0.45, 0.3, 0.7, 1),
     (0.2, 0.7, 0.75, 1),
 )
-# Fixed object sets from pybullet_data/random_urdfs, as the paper's Fig. 9 splits its own.
-TRAIN_OBJECTS = (0, 3, 4, 8, 9, 12, 14, 16, 21, 23, 24, 29)
-TEST_OBJECTS = (1, 5, 7, 10, 13, 15, 17, 18, 19, 20, 26, 28)
-DISTRACTOR_SCALE = 0.5  # ~4.5-7.5 cm: bin-sized next to the 10 cm target
 HULL_VERTICES = 32  # simplified convex hulls: clutter settling is the simulator's cost
 N_DISTRACTORS = 7
-
-
-def _mesh_vertices(index: int) -> tuple[str, np.ndarray]:
-    import os
-
-    import pybullet_data
-
-    folder = os.path.join(pybullet_data.getDataPath(), "random_urdfs", f"{index:03d}")
-    obj = os.path.join(folder, f"{index:03d}.obj")
-    with open(obj) as f:
-        v = np.array([[float(t) for t in line.split()[1:4]] for line in f if line.startswith("v ")])
-    return obj, v
 
 
 def _farthest_points(points: np.ndarray, k: int) -> np.ndarray:
@@ -143,21 +134,20 @@ def _farthest_points(points: np.ndarray, k: int) -> np.ndarray:
     return points[chosen]
 
 
-_SHAPES: dict[tuple[int, int], tuple[int, int, float]] = {}
+_SHAPES: dict[tuple[int, str], tuple[int, int, float]] = {}
 
 
 def spawn_distractor(
     client: int,
-    index: int,
+    mesh: MeshObject,
     xy: tuple[float, float],
     yaw: float,
     rgba: tuple[float, ...],
     drop_z_m: float,
 ) -> int:
-    key = (client, index)
+    key = (client, mesh.obj_path)
     if key not in _SHAPES:
-        obj, v = _mesh_vertices(index)
-        scale = 0.015 * DISTRACTOR_SCALE  # the URDFs' own mesh scale, then ours
+        obj, v, scale = mesh.obj_path, read_vertices(mesh.obj_path), mesh.scale
         v = (v - (v.max(0) + v.min(0)) / 2) * scale
         hull = _farthest_points(v, HULL_VERTICES)
         col = pb.createCollisionShape(pb.GEOM_MESH, vertices=hull.tolist(), physicsClientId=client)
@@ -189,10 +179,11 @@ def target_clutter(
     rng: np.random.Generator,
     region: PlacementRegion,
     placement: Placement,
-    objects: tuple[int, ...] = TRAIN_OBJECTS,
+    objects: tuple[MeshObject, ...] | None = None,
 ) -> list[int]:
     """The target first (index 0), then distractors: around and on it half of the time
     ("buried"; placement 'unreachable' forces it, 'reachable' forbids it), else apart."""
+    objects = objects or object_sets(None)["train"]
     buried = rng.random() < 0.5 if placement == "any" else placement == "unreachable"
     cx, cy = workspace.center_x_m, workspace.center_y_m
     tx, ty = (float(v) for v in rng.uniform(-0.08, 0.08, size=2) + (cx, cy))
@@ -201,7 +192,7 @@ def target_clutter(
     )
     bodies = [target]
     for i in range(N_DISTRACTORS):
-        index = objects[int(rng.integers(len(objects)))]
+        mesh = objects[int(rng.integers(len(objects)))]
         if buried:  # a ring around the target, the later ones dropped onto it
             angle = 2 * np.pi * i / N_DISTRACTORS + rng.uniform(-0.3, 0.3)
             r = rng.uniform(0.035, 0.06) if i < N_DISTRACTORS - 2 else rng.uniform(0.0, 0.02)
@@ -214,12 +205,14 @@ def target_clutter(
                     break
             z = 0.002 + 0.05 * (i % 2)
         rgba = DISTRACTOR_RGBA[int(rng.integers(len(DISTRACTOR_RGBA)))]
-        bodies.append(spawn_distractor(client, index, xy, float(rng.uniform(0, np.pi)), rgba, z))
+        bodies.append(spawn_distractor(client, mesh, xy, float(rng.uniform(0, np.pi)), rgba, z))
     return bodies
 
 
-def target_clutter_test(client, workspace, rng, region, placement) -> list[int]:
-    return target_clutter(client, workspace, rng, region, placement, TEST_OBJECTS)
+def target_clutter_test(client, workspace, rng, region, placement, objects=None) -> list[int]:
+    return target_clutter(
+        client, workspace, rng, region, placement, objects or object_sets(None)["test"]
+    )
 
 
 def forget_shapes(client: int) -> None:
@@ -230,6 +223,7 @@ def forget_shapes(client: int) -> None:
 
 SCENES["target-clutter"] = target_clutter
 SCENES["target-clutter-test"] = target_clutter_test
+MESH_SCENES = ("target-clutter", "target-clutter-test")  # scenes that take `objects=`
 # Fewer solver iterations where they do not change outcomes: clutter settling dominates.
 SOLVER_ITERATIONS = {"target-clutter": 20, "target-clutter-test": 20}
 

@@ -57,11 +57,12 @@ def new_run(
     net="small",
     updates=(1, 2),
     action_masks="engineered",
+    object_dir=None,
 ) -> tuple[Path, RunConfig]:
     """A new run's directory and config, validated; nothing is written yet (that waits until
     the cell answered, so a refused start leaves nothing behind)."""
     check_sigma(sigma)
-    options = backend_options(backend, cell)
+    options = backend_options(backend, cell, object_dir=object_dir)
     stages = STAGE_CHOICES.get(stage)
     if stages is None:
         raise RunError(f"unknown stage {stage!r}; choose one of: all, main, support")
@@ -144,7 +145,7 @@ def check_resume_matches(ctx: typer.Context, config: RunConfig) -> None:
         value = ctx.params[name]
         if name == "stage":
             value = STAGE_CHOICES.get(value, value)
-        elif name in ("main_from", "cell") and value is not None:
+        elif name in ("main_from", "cell", "object_dir") and value is not None:
             value = str(Path(value).resolve())
         given[name] = value
     config.check_resumed_with(given)
@@ -155,6 +156,12 @@ def train(
     task: str = typer.Argument(..., help=f"one of: {', '.join(TASKS)}"),
     backend: str = typer.Option("sim", help=f"one of: {', '.join(BACKENDS)}"),
     cell: Path | None = typer.Option(None, help="the real cell's file (--backend ur5e)"),
+    object_dir: Path | None = typer.Option(
+        None,
+        help="sim: the scenes' mesh objects from a directory in GraspNet-1Billion's layout "
+        "(<id>/convex.obj; by sorted id, every other one held out for eval); default: pybullet's "
+        "random_urdfs",
+    ),
     stage: str = typer.Option("all", help="all (main, then support) | main | support"),
     steps: int | None = typer.Option(
         None, min=1, help="stage 1: main-policy picks (default: the task's, see `tasks`)"
@@ -257,6 +264,7 @@ def train(
             net or default_net(where),
             (updates_per_step, support_updates_per_step),
             action_masks,
+            object_dir,
         )
         lock = None  # taken once the run directory exists
     operator = resolve_operator(operator, config.backend, console)  # the run's, when resumed
