@@ -17,7 +17,7 @@ from learning.replay import Transition
 from learning.selector import RepeatGuard
 from robot.fingers import DEFAULT_HELD_Z_M, RELEASE_CLEARANCE_M, draw_fingers, grasp_z
 from robot.interfaces import Arm, Cell
-from robot.suction import SUCTION_TOP_RADIUS_PX, suction_z
+from robot.suction import SUCTION_TOP_RADIUS_PX, draw_cup, suction_z
 from robot.types import Pose, Primitive, PrimitiveResult, Tool
 
 
@@ -114,7 +114,12 @@ def next_observation(
     if primitive in (Primitive.PRE_PUSH, Primitive.PRE_DRAG):
         if not result.completed:
             return replace(before, flag=0)
-        drawn = draw_fingers(before.scene, cell.workspace, arm.tcp_pose(), cell.gripper.width_m())
+        if arm.tool is Tool.SUCTION:
+            drawn = draw_cup(before.scene, cell.workspace, arm.tcp_pose())
+        else:
+            drawn = draw_fingers(
+                before.scene, cell.workspace, arm.tcp_pose(), cell.gripper.width_m()
+            )
         flag = 1 if primitive is Primitive.PRE_PUSH else int(result.contact)
         return Observation(drawn, flag, before.scene)
     hm = cell.heightmap()  # Place, Push, Drag end at home: the camera sees the scene

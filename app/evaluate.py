@@ -5,9 +5,10 @@ policy is not confident (V^M(s) < sigma) the supporting policy runs its episodes
 `max_support_episodes`, then the main policy picks once and that pick decides the episode.
 M-Equi is the main policy's one pick on the same scene. Each episode asks the cell for a
 fresh, independent scene (the mock's automatic operator draws it from its seeded generator;
-on the real cell the operator sets it up). Block tasks and Targeted-Pick have one object of
-interest, so the declutter rate (grasped / total objects of interest) is the episode success
-rate; in Targeted-Pick picking a distractor first is a failure, as a mis-pick of an order
+on the real cell the operator sets it up). Block tasks, Drawer-Pick and Targeted-Pick have
+one object of interest, so the declutter rate (grasped / total objects of interest) is the
+episode success rate (Drag-Pick clears a bin of several per episode: run_bin); in
+Targeted-Pick picking a distractor first is a failure, as a mis-pick of an order
 is (with several main picks allowed the main policy alone clears a buried target by picking
 the distractors out of the way; docs/experiments.md has the figures).
 """
@@ -21,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.acting import Step, act, observe
-from app.resets import place_held
+from app.resets import bin_empty, place_held
 from app.success import pick_succeeded
 from app.support_episode import SupportStep, support_episode
 from app.tasks import TaskSpec
@@ -32,10 +33,14 @@ from robot.interfaces import Cell
 
 @dataclass(frozen=True)
 class EvalResult:
+    """`episodes` and `successes`: objects of interest and those picked (one per episode,
+    or a bin's worth per bin in a bin-clearing task: `bins` of them)."""
+
     episodes: int
     successes: int
     support_actions: int = 0
     actions: int = 0
+    bins: int = 0
 
     @property
     def rate(self) -> float:
@@ -107,11 +112,13 @@ def run_episode(
     max_pre_attempts: int = 3,
     on_act: OnAct | None = None,
     keep_held: bool = False,
+    main_guard: RepeatGuard | None = None,
 ) -> EpisodeOutcome:
     """One greedy task episode: supporting episodes while V^M < sigma, then the main pick.
     `max_actions` caps the supporting primitives plus the main pick (a pre-primitive may be
     retried). `on_act` sees every primitive; with `keep_held` a picked object stays in the
-    gripper (production delivers it), else it is put back before the next scene."""
+    gripper (production delivers it), else it is put back before the next scene;
+    `main_guard` keeps the main pick off spots already tried on the same scene (a bin)."""
     obs = observe(cell)
     support_actions = support_episodes = 0
     guard = RepeatGuard(cell.workspace.resolution_m)
@@ -142,7 +149,7 @@ def run_episode(
             v = main.value(obs.scene, 0)
     if on_act is not None and math.isnan(v):
         v = main.value(obs.scene, 0)
-    step = act(main, task.main, obs, cell, cell.main_arm, 0.0)
+    step = act(main, task.main, obs, cell, cell.main_arm, 0.0, guard=main_guard)
     success = pick_succeeded(task.success, step.result, cell)
     if on_act is not None:
         on_act("main", step, v)
@@ -151,6 +158,57 @@ def run_episode(
         place_held(task, cell, rng, held_z_m)
         held_z_m = None
     return EpisodeOutcome(success, support_actions + 1, support_actions, held_z_m)
+
+
+@dataclass(frozen=True)
+class BinOutcome:
+    picked: int
+    actions: int
+    support_actions: int
+
+
+def run_bin(
+    task: TaskSpec,
+    cell: Cell,
+    main: ASRAgent,
+    support: ASRAgent | None,
+    selector: ThresholdSelector | ValueSelector,
+    max_actions: int,
+    rng: np.random.Generator,
+    max_pre_attempts: int = 3,
+    on_act: OnAct | None = None,
+) -> BinOutcome:
+    """A bin-clearing episode: task episodes (run_episode) on the same scene until it is
+    empty or `task.bin_primitive_cap` primitives are spent; each picked object goes to the
+    output tray. The main pick avoids the spots it already tried on an unchanged scene, as
+    a greedy policy would otherwise repeat a failed pick to the cap."""
+    picked = actions = support_actions = 0
+    guard = RepeatGuard(cell.workspace.resolution_m)
+    while picked < task.objects_per_scene and actions < task.bin_primitive_cap:
+        if bin_empty(cell):
+            break
+        budget = min(max_actions, task.bin_primitive_cap - actions)
+        outcome = run_episode(
+            task,
+            cell,
+            main,
+            support,
+            selector,
+            budget,
+            rng,
+            max_pre_attempts,
+            on_act,
+            keep_held=True,
+            main_guard=guard,
+        )
+        actions += outcome.actions
+        support_actions += outcome.support_actions
+        if outcome.success:
+            picked += 1
+            cell.deliver_held()
+        elif outcome.held_z_m is not None:
+            place_held(task, cell, rng, outcome.held_z_m)
+    return BinOutcome(picked, actions, support_actions)
 
 
 def action_cap(max_support_episodes: int, max_pre_attempts: int = 3) -> int:
@@ -185,12 +243,24 @@ def evaluate(
     max_actions = action_cap(cap) if max_actions is None else max_actions
     selector = make_selector(task.sigma if sigma is None else sigma, cap, compare_values)
     rng = np.random.default_rng(seed)
-    successes = support_actions = actions = 0
+    successes = support_actions = actions = objects = 0
     for i in range(episodes):
         if fresh_scene is None:
             cell.request_scene(f"evaluation episode {i + 1}: set up a {task.name} scene")
         else:
             fresh_scene(i)
+        if task.clear_bin:
+            binned = run_bin(
+                task, cell, main, support, selector, max_actions, rng, max_pre_attempts, on_act
+            )
+            successes += binned.picked
+            objects += task.objects_per_scene
+            actions += binned.actions
+            support_actions += binned.support_actions
+            if on_episode is not None:
+                on_episode(i + 1, binned.picked / task.objects_per_scene)
+            continue
+        objects += 1
         outcome = run_episode(
             task, cell, main, support, selector, max_actions, rng, max_pre_attempts, on_act
         )
@@ -199,7 +269,9 @@ def evaluate(
         support_actions += outcome.support_actions
         if on_episode is not None:
             on_episode(i + 1, outcome.success)
-    return EvalResult(episodes, successes, support_actions, actions)
+    return EvalResult(
+        objects, successes, support_actions, actions, episodes if task.clear_bin else 0
+    )
 
 
 def evaluate_main(

@@ -17,7 +17,7 @@ import numpy as np
 from app.acting import Step
 from app.evaluate import EvalResult, action_cap, evaluate, run_episode
 from app.events import StepEvent
-from app.resets import RESETS, place_held, scene_instruction
+from app.resets import RESETS, bin_empty, place_held, scene_instruction
 from app.tasks import TaskSpec
 from learning.agent import ASRAgent
 from learning.selector import make_selector
@@ -270,7 +270,7 @@ class ProductionStage(_FrozenStage):
                 self.report(self.describe())
             if self.max_episodes is not None and self.episode >= self.max_episodes:
                 break
-            if outcome.success:
+            if outcome.success and (not self.task.clear_bin or bin_empty(self.cell)):
                 self.request_scene(
                     f"picked {self.picks}: refill the bin ({self.task.summary.split(';')[0]})"
                 )

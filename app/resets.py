@@ -135,9 +135,50 @@ def drawer_scene(episode: int) -> str:
     return "put an object into the drawer and leave the drawer open"
 
 
+def bin_empty(cell: Cell) -> bool:
+    """Nothing left above the table in the heightmap."""
+    return not (cell.heightmap() > OBJECT_MIN_HEIGHT_M).any()
+
+
+def reset_clear_bin(
+    task: TaskSpec,
+    cell: Cell,
+    rng: np.random.Generator,
+    held_at_z_m: float | None,
+    episode: int = 0,
+    request_scene: Callable[[str], None] | None = None,
+) -> ResetOutcome:
+    """Drag-Pick: a picked object goes to the output tray; the bin is refilled once it is
+    empty, or every `scene_every` episodes (what is left in the corners stays until then:
+    the main policy learns what trying them costs)."""
+    held = cell.gripper.object_detected()
+    if held:
+        cell.deliver_held()
+    if bin_empty(cell) or (task.scene_every and episode % task.scene_every == 0):
+        (request_scene or cell.request_scene)(clear_bin_scene(task))
+        return ResetOutcome(placed=held, regrasps=0, scene_requested=True)
+    return ResetOutcome(placed=held, regrasps=0, scene_requested=False)
+
+
+def clear_bin_scene(task: TaskSpec) -> str:
+    return (
+        f"refill the bin: {task.objects_per_scene - 4} objects in the middle and one red "
+        "block in each corner, against both walls"
+    )
+
+
 def scene_instruction(task: TaskSpec, episode: int) -> str:
     """What the operator is asked to set up for an episode of a task that asks each time."""
-    return drawer_scene(episode) if task.reset == "drawer" else targeted_scene(episode)
+    if task.reset == "drawer":
+        return drawer_scene(episode)
+    if task.clear_bin:
+        return clear_bin_scene(task)
+    return targeted_scene(episode)
 
 
-RESETS = {"block-centroid": reset_block, "place-held": reset_place_held, "drawer": reset_drawer}
+RESETS = {
+    "block-centroid": reset_block,
+    "place-held": reset_place_held,
+    "drawer": reset_drawer,
+    "clear-bin": reset_clear_bin,
+}

@@ -458,6 +458,10 @@ class SupportTrainer(_Trainer):
             task.bonus == "support-pick"
             and step.primitive is Primitive.PICK
             and step.result.object_detected
+        ) or (
+            task.bonus == "support-contact"
+            and step.primitive is Primitive.PRE_DRAG
+            and step.after.flag == 1
         )
         reward = self._reward(step.before, step.after, ss.v_before, ss.v_after, bonus)
         epsilon = s.config.support_epsilon(s.step_count)  # what the primitive explored at

@@ -88,6 +88,7 @@ class TaskSpec:
     success: str = "gripper"  # or "target-colour": side-camera colour filter on the held object
     bonus: str | None = None  # "support-pick": the supporting Pick held an object;
     #                           "main-pick": the main pick right after the supporting episode
+    #                           "support-contact": the supporting Pre-Drag's cup sealed
     main_reach_limited: bool = True  # the scenario limits the main arm to the easy region
     scene_every: int | None = None  # resets ask for a fresh scene every N episodes
     eval_objects: str = "train"  # evaluate on the training or the held-out object set
@@ -98,6 +99,12 @@ class TaskSpec:
     # regardless; the paper caps none, the cap keeps a policy that cannot raise V^M from
     # pushing forever.
     max_support_episodes: int = 3
+    # Bin clearing (Drag-Pick): an episode is the whole bin, scored by objects picked over
+    # `objects_per_scene`, within `bin_primitive_cap` primitives; picks go on until it is
+    # empty. Other tasks: one object of interest, one pick per episode.
+    clear_bin: bool = False
+    objects_per_scene: int = 1
+    bin_primitive_cap: int = 0
 
     @property
     def tools(self) -> frozenset[Tool]:
@@ -126,6 +133,11 @@ BLOCK_PUSH_MAX_PX = 48
 # drawer 7 cm or more (its object in view). Pre-pushes within 2 cm of an object and the
 # longer pulls took random supporting episodes from 9 to 17 % and more successful
 # (docs/experiments.md, "Drawer-Pick").
+# Drag-Pick: 9 objects, each corner block a Pre-Drag, a Drag and a pick at least (17
+# primitives for a clean sweep); a bin gets 30. Training refills the bin once it is empty
+# or after 15 episodes, so the main policy also learns what a corner block costs.
+DRAG_BIN_PRIMITIVE_CAP = 30
+DRAG_SCENE_EVERY = 15
 DRAWER_PRE_PUSH_NEAR_PX = 6
 DRAWER_PUSH_MIN_PX = 20
 DRAWER_PUSH_MAX_PX = 48
@@ -182,6 +194,26 @@ TASKS: dict[str, TaskSpec] = {
             eval_objects="test",
             main_steps=5000,
             max_support_episodes=TARGET_MAX_SUPPORT_EPISODES,
+        ),
+        TaskSpec(
+            name="drag-pick",
+            summary="clear the bin: free objects, and four red blocks in the corners that "
+            "the jaws cannot grasp until the supporting policy drags them out with the "
+            "suction cup",
+            sigma=0.6,
+            beta=0.05,
+            bonus="support-contact",
+            main=PICK_MAIN,
+            support=PolicySpec(
+                (Primitive.PRE_DRAG, Primitive.DRAG), tool=Tool.SUCTION, rotations=1
+            ),
+            scene="drag-bin",
+            reset="clear-bin",
+            main_reach_limited=False,
+            scene_every=DRAG_SCENE_EVERY,
+            clear_bin=True,
+            objects_per_scene=9,
+            bin_primitive_cap=DRAG_BIN_PRIMITIVE_CAP,
         ),
         TaskSpec(
             name="drawer-pick",
@@ -285,10 +317,12 @@ def agent_config(
 
 def support_agent_config(policy: PolicySpec, masks: str = "engineered") -> AgentConfig:
     config = agent_config(policy, SUPPORT_GAMMA, SUPPORT_AGENT, masks)
-    if Primitive.PUSH in policy.primitives:
+    if Primitive.PUSH in policy.primitives or Primitive.DRAG in policy.primitives:
+        # where a planar move should end depends on the walls and on the bin's centre
         config = replace(
             config, net=replace(config.net, border_px=PUSH_BORDER_PX, radial_plane=True)
         )
+    if Primitive.PUSH in policy.primitives:
         if policy.skim_height_m is not None:  # a height to choose: part of the action space
             config = replace(
                 config,

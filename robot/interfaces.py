@@ -104,12 +104,15 @@ class Arm(ABC):
         return self._lateral(Primitive.PUSH, Primitive.PRE_PUSH, pose, press_m=0.0)
 
     def pre_drag(self, pose: Pose) -> PrimitiveResult:
-        """Down onto the pose until contact, and stay; reports whether contact was made."""
+        """Down onto the pose until contact, and stay; reports whether contact was made (the
+        suction cup: whether it sealed on what it met)."""
         return self._pre_contact(Primitive.PRE_DRAG, pose)
 
     def drag(self, pose: Pose) -> PrimitiveResult:
-        """From the pre-drag pose to (x, y), pressing down -> home."""
-        return self._lateral(Primitive.DRAG, Primitive.PRE_DRAG, pose, press_m=DRAG_PRESS_M)
+        """From the pre-drag pose to (x, y) -> home: the closed jaws pressing down, or the
+        suction cup at its contact height, the object held by the vacuum and let go there."""
+        press = 0.0 if self.tool is Tool.SUCTION else DRAG_PRESS_M
+        return self._lateral(Primitive.DRAG, Primitive.PRE_DRAG, pose, press_m=press)
 
     @property
     def tool(self) -> Tool:

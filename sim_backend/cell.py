@@ -155,6 +155,8 @@ class SimArm(Arm):
         tool = self.cell.active
         z = tool.tcp()[2] - press_m
         tool.move_linear((pose.x_m, pose.y_m, z), PUSH_MPS)
+        if self.cell.tool is Tool.SUCTION:
+            self.cell.cup.vacuum_off()  # a suction drag lets go where it ends
 
     def _go_home(self) -> None:
         cell = self.cell
@@ -193,8 +195,11 @@ class SimCell(Cell):
             )
         if config.object_dir is not None and config.scene not in scenes.MESH_SCENES:
             raise RobotError(f"--object-dir: the {config.scene!r} scene uses no mesh objects")
+        # the mesh scenes' object set (train or held out), from --object-dir or pybullet's
         self.meshes = (
-            None if config.object_dir is None else object_sets(config.object_dir)[config.objects]
+            object_sets(config.object_dir)[config.objects]
+            if config.scene in scenes.MESH_SCENES
+            else None
         )
         self.workspace = workspace
         self.config = config

@@ -235,3 +235,13 @@ def _drawer(client, workspace, rng, region, placement) -> list[int]:
 
 
 SCENES["drawer"] = _drawer
+
+
+def _drag_bin(client, workspace, rng, region, placement, objects=None) -> list[int]:
+    from sim_backend.corner_bin import drag_bin
+
+    return drag_bin(client, workspace, rng, region, placement, objects)
+
+
+SCENES["drag-bin"] = _drag_bin
+MESH_SCENES += ("drag-bin",)

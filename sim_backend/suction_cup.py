@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 import pybullet as pb
 
+from robot.suction import CUP_RADIUS_M
 from sim_backend.floating_tool import FloatingTool
 
-CUP_RADIUS_M = 0.016  # a 32 mm bellows cup
 CUP_HEIGHT_M = 0.02
 SHAFT_RADIUS_M = 0.012
 SHAFT_LENGTH_M = 0.16
