@@ -359,6 +359,28 @@ def test_drawer_pick_two_stages_end_to_end_with_a_recording(tmp_path, capsys):
     assert result["sigma"] == 0.5  # Table III's
 
 
+def test_drag_pick_trains_and_evaluates_whole_bins(tmp_path, capsys):
+    """The jaws' main policy, the cup's Pre-Drag -> Drag; evaluation clears bins and scores
+    objects picked over objects present."""
+    run = tmp_path / "dg"
+    argv = ["train", "drag-pick", "--steps", "5", "--support-steps", "6", "--no-console"]
+    assert main([*argv, "--no-record", "--run-dir", str(run)]) == 0
+    with (run / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    support = [r for r in rows if r["policy"] == "support"]
+    assert {r["primitive"] for r in support} <= {"pre-drag", "drag"} and support
+    for r in (r for r in support if r["primitive"] == "pre-drag"):
+        # V^M is unchanged by a pre-primitive (the camera saw nothing new): the reward is
+        # Table II's bonus exactly when the cup sealed on something, else 0
+        assert float(r["reward"]) == (0.05 if r["success"] == "1" else 0.0)
+    capsys.readouterr()
+    assert main(["eval", str(run), "--episodes", "1", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    for method in ("M-Equi", "M-S-Equi"):
+        assert result[method]["bins"] == 1 and result[method]["objects"] == 9
+        assert result[method]["declutter_rate"] == result[method]["successes"] / 9
+
+
 def test_review_summarises_the_recording_and_serves_the_web_viewer(tmp_path, capsys):
     import socket
     import time
