@@ -191,6 +191,54 @@ def bench_drawer_pick(steps: int, seed: int) -> dict:
     }
 
 
+def bench_drag_pick(steps: int, seed: int) -> dict:
+    """A full bin (9 objects), refilled every 15 episodes as the task's reset does: picks at
+    random object pixels (upright, random rotation) alternating with a suction Pre-Drag on
+    a random object pixel and a Drag towards the centre; rebuild cost reported apart."""
+    from robot.fingers import grasp_z
+    from robot.types import Primitive, Tool
+
+    task = get_task("drag-pick")
+    cell = make_cell("sim", Workspace(), task, seed)
+    rng = np.random.default_rng(seed)
+    ws = cell.workspace
+    times, rebuild = [], []
+    for i in range(steps):
+        if i % task.scene_every == 0:
+            t0 = time.perf_counter()
+            cell.request_scene("bench")
+            rebuild.append(time.perf_counter() - t0)
+        hm = cell.heightmap()
+        rows, cols = np.nonzero(hm > 0.01)
+        if not len(rows):
+            cell.request_scene("bench")
+            continue
+        k = int(rng.integers(len(rows)))
+        x, y = ws.pixel_to_world(rows[k], cols[k])
+        t0 = time.perf_counter()
+        if i % 2 == 0:
+            z = grasp_z(ws.grasp_height(hm, rows[k], cols[k]))
+            result = cell.main_arm.execute(Primitive.PICK, Pose(x, y, z, rng.uniform(0, math.pi)))
+            cell.heightmap()
+            times.append(time.perf_counter() - t0)
+            if result.object_detected:
+                cell.deliver_held()
+        else:
+            cell.support_arm.execute(Primitive.PRE_DRAG, Pose(x, y, 0.01), Tool.SUCTION)
+            cell.heightmap()
+            t1 = time.perf_counter()
+            end = Pose((x + ws.center_x_m) / 2, (y + ws.center_y_m) / 2, 0.01)
+            cell.support_arm.execute(Primitive.DRAG, end, Tool.SUCTION)
+            cell.heightmap()
+            times += [t1 - t0, time.perf_counter() - t1]
+    cell.close()
+    return {
+        "primitive_steps_per_s": _median_rate(times),
+        "mean_primitive_steps_per_s": len(times) / sum(times),
+        "scene_rebuild_ms_median": 1e3 * statistics.median(rebuild),
+    }
+
+
 def bench_heightmap(repeats: int, seed: int) -> dict:
     """Render + projection time, and what a replay transition (two heightmaps) costs."""
     out = {}
@@ -235,6 +283,7 @@ BENCHES = {
     "block-push": lambda steps, seed: bench_block_push(steps // 2, seed),
     "targeted-pick": lambda steps, seed: bench_targeted_pick(steps // 2, seed),
     "drawer-pick": lambda steps, seed: bench_drawer_pick(steps // 2, seed),
+    "drag-pick": lambda steps, seed: bench_drag_pick(steps // 2, seed),
     "heightmap_render": bench_heightmap,
 }
 
