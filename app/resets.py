@@ -110,6 +110,14 @@ def targeted_scene(episode: int) -> str:
     return "leave the target free: the distractors apart from it"
 
 
+def deliver_if_held(cell: Cell) -> bool:
+    """A picked object (the gripper's signal) to the output tray; whether there was one."""
+    held = cell.gripper.object_detected()
+    if held:
+        cell.deliver_held()
+    return held
+
+
 def reset_drawer(
     task: TaskSpec,
     cell: Cell,
@@ -121,9 +129,7 @@ def reset_drawer(
     """Drawer-Pick: a picked object goes to the output tray, and every episode the operator
     (the mock's automatic one) puts an object back into the drawer, closed or open. Pulling
     a drawer shut and putting an object into it are not primitives of Table I."""
-    held = cell.gripper.object_detected()
-    if held:
-        cell.deliver_held()
+    held = deliver_if_held(cell)
     (request_scene or cell.request_scene)(drawer_scene(episode))
     return ResetOutcome(placed=held, regrasps=0, scene_requested=True)
 
@@ -151,9 +157,7 @@ def reset_clear_bin(
     """Drag-Pick: a picked object goes to the output tray; the bin is refilled once it is
     empty, or every `scene_every` episodes (what is left in the corners stays until then:
     the main policy learns what trying them costs)."""
-    held = cell.gripper.object_detected()
-    if held:
-        cell.deliver_held()
+    held = deliver_if_held(cell)
     if bin_empty(cell) or (task.scene_every and episode % task.scene_every == 0):
         (request_scene or cell.request_scene)(clear_bin_scene(task))
         return ResetOutcome(placed=held, regrasps=0, scene_requested=True)

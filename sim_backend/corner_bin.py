@@ -12,10 +12,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pybullet as pb
 
 from robot.placement import Placement, PlacementRegion
 from robot.workspace import Workspace
+from sim_backend.bodies import spawn_box
 from sim_backend.object_sets import MeshObject, object_sets
 
 CORNER_BLOCK_M = (0.045, 0.045, 0.04)  # under the 6 cm walls
@@ -27,28 +27,11 @@ FREE_SPACING_M = 0.065
 OBJECT_MASS_KG = 0.08
 
 
-def _box(client: int, half: tuple[float, float, float], xyz, yaw: float, rgba) -> int:
-    shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=client)
-    visual = pb.createVisualShape(
-        pb.GEOM_BOX, halfExtents=half, rgbaColor=rgba, physicsClientId=client
-    )
-    body = pb.createMultiBody(
-        OBJECT_MASS_KG,
-        shape,
-        visual,
-        xyz,
-        pb.getQuaternionFromEuler((0, 0, yaw)),
-        physicsClientId=client,
-    )
-    pb.changeDynamics(body, -1, lateralFriction=0.8, spinningFriction=0.001, physicsClientId=client)
-    return body
-
-
 def corner_blocks(client: int, workspace: Workspace) -> list[int]:
     half = tuple(s / 2 for s in CORNER_BLOCK_M)
     inset = workspace.size_m / 2 - half[0] - 0.0005  # the walls' faces stand at the box edge
     return [
-        _box(
+        spawn_box(
             client,
             half,
             (
@@ -58,6 +41,7 @@ def corner_blocks(client: int, workspace: Workspace) -> list[int]:
             ),
             0.0,
             CORNER_RGBA,
+            OBJECT_MASS_KG,
         )
         for sx, sy in ((1, 1), (-1, 1), (-1, -1), (1, -1))
     ]
@@ -93,5 +77,5 @@ def drag_bin(
         else:
             half = (float(rng.uniform(0.02, 0.03)), float(rng.uniform(0.014, 0.02)), 0.0175)
             xyz = (cx + dx, cy + dy, workspace.table_z_m + half[2] + 1e-4)
-            bodies.append(_box(client, half, xyz, yaw, rgba))
+            bodies.append(spawn_box(client, half, xyz, yaw, rgba, OBJECT_MASS_KG))
     return bodies

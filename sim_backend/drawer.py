@@ -16,6 +16,7 @@ import pybullet as pb
 
 from robot.placement import Placement, PlacementRegion
 from robot.workspace import Workspace
+from sim_backend.bodies import spawn_box
 
 DRAWER_JOINT = 0
 DRAWER_TRAVEL_M = 0.11
@@ -74,27 +75,21 @@ def spawn_object(client: int, rng: np.random.Generator, xyz, yaw_rad: float) -> 
     if rng.random() < 0.5:
         half = (float(rng.uniform(0.016, 0.022)), float(rng.uniform(0.016, 0.022)))
         height = float(rng.uniform(0.02, 0.028))
-        shape = pb.createCollisionShape(
-            pb.GEOM_BOX, halfExtents=(*half, height / 2), physicsClientId=client
+        xyz = (xyz[0], xyz[1], xyz[2] + height / 2 + 1e-4)
+        return spawn_box(
+            client, (*half, height / 2), xyz, yaw_rad, OBJECT_RGBA, OBJECT_MASS_KG, 0.0
         )
-        visual = pb.createVisualShape(
-            pb.GEOM_BOX,
-            halfExtents=(*half, height / 2),
-            rgbaColor=OBJECT_RGBA,
-            physicsClientId=client,
-        )
-    else:
-        radius, height = float(rng.uniform(0.016, 0.021)), float(rng.uniform(0.02, 0.028))
-        shape = pb.createCollisionShape(
-            pb.GEOM_CYLINDER, radius=radius, height=height, physicsClientId=client
-        )
-        visual = pb.createVisualShape(
-            pb.GEOM_CYLINDER,
-            radius=radius,
-            length=height,
-            rgbaColor=OBJECT_RGBA,
-            physicsClientId=client,
-        )
+    radius, height = float(rng.uniform(0.016, 0.021)), float(rng.uniform(0.02, 0.028))
+    shape = pb.createCollisionShape(
+        pb.GEOM_CYLINDER, radius=radius, height=height, physicsClientId=client
+    )
+    visual = pb.createVisualShape(
+        pb.GEOM_CYLINDER,
+        radius=radius,
+        length=height,
+        rgbaColor=OBJECT_RGBA,
+        physicsClientId=client,
+    )
     body = pb.createMultiBody(
         OBJECT_MASS_KG,
         shape,

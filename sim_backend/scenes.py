@@ -13,6 +13,7 @@ import pybullet as pb
 
 from robot.placement import Placement, PlacementRegion
 from robot.workspace import Workspace
+from sim_backend.bodies import spawn_box
 from sim_backend.object_sets import (  # noqa: F401 (TRAIN/TEST_OBJECTS: the sets' ids)
     TEST_OBJECTS,
     TRAIN_OBJECTS,
@@ -80,19 +81,8 @@ def spawn_block(
     rgba: tuple[float, float, float, float] = (0.9, 0.65, 0.2, 1.0),
 ) -> int:
     he = tuple(s / 2 for s in BLOCK_SIZE_M)
-    shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=he, physicsClientId=client)
-    vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=he, rgbaColor=rgba, physicsClientId=client)
-    orn = pb.getQuaternionFromEuler((0, 0, pose.yaw_rad))
-    body = pb.createMultiBody(
-        BLOCK_MASS_KG,
-        shape,
-        vis,
-        (pose.x_m, pose.y_m, workspace.table_z_m + he[2] + 1e-4),
-        orn,
-        physicsClientId=client,
-    )
-    pb.changeDynamics(body, -1, lateralFriction=0.8, spinningFriction=0.001, physicsClientId=client)
-    return body
+    xyz = (pose.x_m, pose.y_m, workspace.table_z_m + he[2] + 1e-4)
+    return spawn_box(client, he, xyz, pose.yaw_rad, rgba, BLOCK_MASS_KG)
 
 
 def single_block(

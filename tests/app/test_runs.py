@@ -31,6 +31,7 @@ def test_the_cap_on_supporting_episodes_is_the_tasks_unless_the_run_sets_one():
         "block-pick": 3,
         "block-push": 3,
         "targeted-pick": 12,
+        "drag-pick": 3,
         "drawer-pick": 3,
     }
     assert RunConfig(task="targeted-pick").support_episode_cap(12) == 12
