@@ -184,7 +184,7 @@ def run_bin(
     a greedy policy would otherwise repeat a failed pick to the cap."""
     picked = actions = support_actions = 0
     guard = RepeatGuard(cell.workspace.resolution_m)
-    while picked < task.objects_per_scene and actions < task.bin_primitive_cap:
+    while actions < task.bin_primitive_cap:
         if bin_empty(cell):
             break
         budget = min(max_actions, task.bin_primitive_cap - actions)
@@ -250,15 +250,16 @@ def evaluate(
         else:
             fresh_scene(i)
         if task.clear_bin:
+            present = cell.objects_in_scene() or task.objects_per_scene
             binned = run_bin(
                 task, cell, main, support, selector, max_actions, rng, max_pre_attempts, on_act
             )
             successes += binned.picked
-            objects += task.objects_per_scene
+            objects += present
             actions += binned.actions
             support_actions += binned.support_actions
             if on_episode is not None:
-                on_episode(i + 1, binned.picked / task.objects_per_scene)
+                on_episode(i + 1, binned.picked / present)
             continue
         objects += 1
         outcome = run_episode(

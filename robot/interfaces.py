@@ -212,6 +212,11 @@ class Cell(ABC):
     speed_scale = 1.0  # the arm's moves at this fraction of their configured speeds
     rebuilds_scenes = False  # True: request_scene makes the scene itself (the mock's operator)
 
+    def objects_in_scene(self) -> int | None:
+        """How many loose objects the scene set up now holds (a bin-clearing task's
+        denominator); None: what the operator's prompt asked for."""
+        return None
+
     def deliver_held(self) -> None:
         """Put the object the gripper holds (at home, after a pick) into the output tray."""
         raise NotImplementedError(f"{type(self).__name__} cannot deliver picked objects")

@@ -217,7 +217,7 @@ class SimCell(Cell):
         self.main_arm = SimArm(self, limited_reach=config.main_reach_limited)
         self.support_arm = SimArm(self, limited_reach=False)
         self.objects: list[int] = []
-        self._build(placement=config.placement)
+        self.request_scene("the first scene")
 
     def _build(self, placement: str) -> None:
         c = self.client
@@ -297,6 +297,14 @@ class SimCell(Cell):
 
     def request_scene(self, instruction: str) -> None:
         self._build(placement=self.config.placement)
+        self._loose = sum(
+            pb.getDynamicsInfo(b, -1, physicsClientId=self.client)[0] > 0 for b in self.objects
+        )
+
+    def objects_in_scene(self) -> int:
+        """The loose bodies the generator put in (fixtures such as the cabinet excluded),
+        counted when the scene was built: the scene's size, not what is left of it."""
+        return self._loose
 
     def close(self) -> None:
         if pb.isConnected(self.client):
