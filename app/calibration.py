@@ -8,10 +8,11 @@ from pathlib import Path
 import numpy as np
 
 from app.acting import act, observe
-from app.resets import place_held
+from app.resets import bin_empty, place_held
 from app.success import pick_succeeded
 from app.tasks import TaskSpec
 from learning.agent import ASRAgent
+from learning.selector import RepeatGuard
 from robot.interfaces import Cell
 
 SIGMA_GRID = (0.5, 0.6, 0.7)  # Table III's choices
@@ -68,20 +69,28 @@ def rollout_values(
     task: TaskSpec, cell: Cell, main: ASRAgent, episodes: int, seed: int = 0, on_episode=None
 ) -> tuple[np.ndarray, np.ndarray]:
     """V^M(s) and the outcome of one greedy pick on each of `episodes` fresh scenes, the main
-    policy frozen as stage 2 will use it."""
+    policy frozen as stage 2 will use it. A bin-clearing task's picks go on in each bin
+    until it is empty or its primitive cap is spent (what is left late in a bin, the corner
+    blocks, is what the selector must hand over), each pick avoiding spots already tried."""
     main = main.frozen()
     rng = np.random.default_rng(seed)
     values, successes = [], []
-    for i in range(episodes):
-        cell.request_scene(f"sigma calibration {i + 1}: set up a {task.name} scene")
-        obs = observe(cell)
-        values.append(main.value(obs.scene, 0))
-        step = act(main, task.main, obs, cell, cell.main_arm, 0.0)
-        successes.append(pick_succeeded(task.success, step.result, cell))
-        if step.after.held_z_m is not None:
-            place_held(task, cell, rng, step.after.held_z_m)
-        if on_episode is not None:
-            on_episode(i + 1)
+    while len(values) < episodes:
+        cell.request_scene(f"sigma calibration {len(values) + 1}: set up a {task.name} scene")
+        guard = RepeatGuard(cell.workspace.resolution_m) if task.clear_bin else None
+        for _ in range(task.bin_primitive_cap if task.clear_bin else 1):
+            obs = observe(cell)
+            if len(values) >= episodes or (task.clear_bin and bin_empty(cell)):
+                break
+            values.append(main.value(obs.scene, 0))
+            step = act(main, task.main, obs, cell, cell.main_arm, 0.0, guard=guard)
+            successes.append(pick_succeeded(task.success, step.result, cell))
+            if task.clear_bin and successes[-1]:
+                cell.deliver_held()
+            elif step.after.held_z_m is not None:
+                place_held(task, cell, rng, step.after.held_z_m)
+            if on_episode is not None:
+                on_episode(len(values))
     return np.array(values), np.array(successes)
 
 
