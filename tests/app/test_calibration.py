@@ -67,3 +67,24 @@ def test_calibrate_sigma_cli_prints_and_plots(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(app.calibration, "rollout_values", lambda *a, **k: (values, values > -1))
     assert main(["calibrate-sigma", str(run)]) == 1
     assert "cannot calibrate sigma" in capsys.readouterr().err
+
+
+def test_a_bin_clearing_rollout_picks_on_in_each_bin_until_it_is_empty(workspace):
+    """Drag-Pick: the picks go on in one bin (each one off the spots already tried), so
+    the rollout reaches the states late in a bin; a new scene only once a bin is done."""
+    from app.backends import make_cell
+    from app.calibration import rollout_values
+    from app.tasks import agent_config, get_task
+    from learning.agent import ASRAgent
+
+    task = get_task("drag-pick")
+    cell = make_cell("sim", workspace, task, 0)
+    scenes = []
+    build = cell.request_scene
+    cell.request_scene = lambda text: (scenes.append(text), build(text))
+    try:
+        values, successes = rollout_values(task, cell, ASRAgent(agent_config(task.main)), 40)
+    finally:
+        cell.close()
+    assert len(values) == len(successes) == 40
+    assert len(scenes) == 2  # 30 primitives in the first bin (its cap), 10 in the second
