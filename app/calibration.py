@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from app.acting import act, observe
-from app.resets import bin_empty, place_held
+from app.resets import is_empty, place_held
 from app.success import pick_succeeded
 from app.tasks import TaskSpec
 from learning.agent import ASRAgent
@@ -79,8 +79,10 @@ def rollout_values(
         cell.request_scene(f"sigma calibration {len(values) + 1}: set up a {task.name} scene")
         guard = RepeatGuard(cell.workspace.resolution_m) if task.clear_bin else None
         for _ in range(task.bin_primitive_cap if task.clear_bin else 1):
+            if len(values) >= episodes:
+                break
             obs = observe(cell)
-            if len(values) >= episodes or (task.clear_bin and bin_empty(cell)):
+            if task.clear_bin and is_empty(obs.scene):
                 break
             values.append(main.value(obs.scene, 0))
             step = act(main, task.main, obs, cell, cell.main_arm, 0.0, guard=guard)

@@ -81,6 +81,10 @@ class SplitResult:
         return sum(r.support_actions for r in self.parts.values())
 
     @property
+    def bins(self) -> int:
+        return sum(r.bins for r in self.parts.values())
+
+    @property
     def rate(self) -> float:
         return sum(r.rate for r in self.parts.values()) / len(self.parts)
 

@@ -141,9 +141,14 @@ def drawer_scene(episode: int) -> str:
     return "put an object into the drawer and leave the drawer open"
 
 
+def is_empty(heightmap: np.ndarray) -> bool:
+    """Nothing above the table."""
+    return not (heightmap > OBJECT_MIN_HEIGHT_M).any()
+
+
 def bin_empty(cell: Cell) -> bool:
-    """Nothing left above the table in the heightmap."""
-    return not (cell.heightmap() > OBJECT_MIN_HEIGHT_M).any()
+    """Nothing left above the table in a fresh camera heightmap."""
+    return is_empty(cell.heightmap())
 
 
 def reset_clear_bin(

@@ -99,9 +99,10 @@ class TaskSpec:
     # regardless; the paper caps none, the cap keeps a policy that cannot raise V^M from
     # pushing forever.
     max_support_episodes: int = 3
-    # Bin clearing (Drag-Pick): an episode is the whole bin, scored by objects picked over
-    # `objects_per_scene`, within `bin_primitive_cap` primitives; picks go on until it is
-    # empty. Other tasks: one object of interest, one pick per episode.
+    # Bin clearing (Drag-Pick): an episode is the whole bin, within `bin_primitive_cap`
+    # primitives, picks going on until it is empty; scored by objects picked over those the
+    # scene held (Cell.objects_in_scene; `objects_per_scene` where the cell cannot count,
+    # as the operator's prompt asks for them). Other tasks: one pick per episode.
     clear_bin: bool = False
     objects_per_scene: int = 1
     bin_primitive_cap: int = 0
@@ -133,14 +134,14 @@ BLOCK_PUSH_MAX_PX = 48
 # drawer 7 cm or more (its object in view). Pre-pushes within 2 cm of an object and the
 # longer pulls took random supporting episodes from 9 to 17 % and more successful
 # (docs/experiments.md, "Drawer-Pick").
+DRAWER_PRE_PUSH_NEAR_PX = 6
+DRAWER_PUSH_MIN_PX = 20
+DRAWER_PUSH_MAX_PX = 48
 # Drag-Pick: 9 objects, each corner block a Pre-Drag, a Drag and a pick at least (17
 # primitives for a clean sweep); a bin gets 30. Training refills the bin once it is empty
 # or after 15 episodes, so the main policy also learns what a corner block costs.
 DRAG_BIN_PRIMITIVE_CAP = 30
 DRAG_SCENE_EVERY = 15
-DRAWER_PRE_PUSH_NEAR_PX = 6
-DRAWER_PUSH_MIN_PX = 20
-DRAWER_PUSH_MAX_PX = 48
 
 TASKS: dict[str, TaskSpec] = {
     t.name: t

@@ -7,6 +7,8 @@ from __future__ import annotations
 import numpy as np
 
 from robot.fingers import MIN_TCP_Z_M
+from robot.types import Pose
+from robot.workspace import Workspace
 
 CUP_RADIUS_M = 0.016  # a 32 mm bellows cup (the sim's, and what the observation draws)
 SUCTION_PRESS_M = 0.01  # the cup aims this far below the top under it
@@ -18,7 +20,13 @@ def suction_z(top_m: float) -> float:
     return max(top_m - SUCTION_PRESS_M, MIN_TCP_Z_M)
 
 
-def draw_cup(heightmap, workspace, tcp, radius_m: float = CUP_RADIUS_M, length_m: float = 0.06):
+def draw_cup(
+    heightmap: np.ndarray,
+    workspace: Workspace,
+    tcp: Pose,
+    radius_m: float = CUP_RADIUS_M,
+    length_m: float = 0.06,
+) -> np.ndarray:
     """A copy of `heightmap` with the cup (a disc at the TCP) raised `length_m` above the TCP:
     the occlusion-free observation after a suction Pre-Drag (robot.fingers for the jaws)."""
     out = np.array(heightmap, dtype=np.float32, copy=True)

@@ -1,10 +1,11 @@
-"""Procedural bodies shared by the scenes: boxes (blocks, corner blocks, drawer objects)."""
+"""Procedural bodies shared by the scenes: boxes (blocks, corner blocks, drawer objects)
+and cylinders (drawer objects)."""
 
 from __future__ import annotations
 
 import pybullet as pb
 
-BOX_FRICTION = 0.8
+FRICTION = 0.8
 
 
 def spawn_box(
@@ -17,14 +18,35 @@ def spawn_box(
     spinning_friction: float = 0.001,
 ) -> int:
     """A box whose centre is at `xyz`, turned by `yaw_rad` about z."""
-    shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half_extents, physicsClientId=client)
-    visual = pb.createVisualShape(
-        pb.GEOM_BOX, halfExtents=half_extents, rgbaColor=rgba, physicsClientId=client
+    shape = {"halfExtents": half_extents}
+    return _spawn(client, pb.GEOM_BOX, shape, shape, xyz, yaw_rad, rgba, mass_kg, spinning_friction)
+
+
+def spawn_cylinder(
+    client: int,
+    radius_m: float,
+    height_m: float,
+    xyz: tuple[float, float, float],
+    yaw_rad: float,
+    rgba: tuple[float, ...],
+    mass_kg: float,
+    spinning_friction: float = 0.0,
+) -> int:
+    """An upright cylinder whose centre is at `xyz`."""
+    collision = {"radius": radius_m, "height": height_m}
+    visual = {"radius": radius_m, "length": height_m}  # pybullet names the height twice
+    return _spawn(
+        client, pb.GEOM_CYLINDER, collision, visual, xyz, yaw_rad, rgba, mass_kg, spinning_friction
     )
+
+
+def _spawn(client, geom, collision, visual, xyz, yaw_rad, rgba, mass_kg, spinning_friction) -> int:
+    shape = pb.createCollisionShape(geom, **collision, physicsClientId=client)
+    look = pb.createVisualShape(geom, **visual, rgbaColor=rgba, physicsClientId=client)
     body = pb.createMultiBody(
         mass_kg,
         shape,
-        visual,
+        look,
         xyz,
         pb.getQuaternionFromEuler((0, 0, yaw_rad)),
         physicsClientId=client,
@@ -32,7 +54,7 @@ def spawn_box(
     pb.changeDynamics(
         body,
         -1,
-        lateralFriction=BOX_FRICTION,
+        lateralFriction=FRICTION,
         spinningFriction=spinning_friction,
         physicsClientId=client,
     )

@@ -21,9 +21,9 @@ from robot.types import Pose, Primitive, PrimitiveResult, RobotError, Tool
 from robot.workspace import Workspace
 from sim_backend import scenes
 from sim_backend.cameras import OrthoDepthCamera, SimSideCamera
-from sim_backend.floating_tool import FloatingTool
-from sim_backend.jaw_gripper import FINGER_TRAVEL_M, SIM_HZ, JawGripper
-from sim_backend.object_sets import object_sets
+from sim_backend.floating_tool import SIM_HZ, FloatingTool
+from sim_backend.jaw_gripper import FINGER_TRAVEL_M, JawGripper
+from sim_backend.object_sets import forget_shapes, object_sets
 from sim_backend.suction_cup import SuctionCup
 
 APPROACH_Z_M = 0.22  # TCP height for free-space moves: clears anything in the 0.2 m box
@@ -213,7 +213,6 @@ class SimCell(Cell):
         self.grippers: dict[Tool, Gripper] = {Tool.JAWS: SimGripper(self)}
         if config.suction:
             self.grippers[Tool.SUCTION] = SimSuction(self)
-        self.tool = Tool.JAWS
         self.main_arm = SimArm(self, limited_reach=config.main_reach_limited)
         self.support_arm = SimArm(self, limited_reach=False)
         self.objects: list[int] = []
@@ -222,7 +221,7 @@ class SimCell(Cell):
     def _build(self, placement: str) -> None:
         c = self.client
         pb.resetSimulation(physicsClientId=c)
-        scenes.forget_shapes(c)
+        forget_shapes(c)
         scene = self.config.scene
         if self.config.objects == "test" and scene + "-test" in scenes.SCENES:
             scene += "-test"

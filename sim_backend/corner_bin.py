@@ -16,7 +16,7 @@ import numpy as np
 from robot.placement import Placement, PlacementRegion
 from robot.workspace import Workspace
 from sim_backend.bodies import spawn_box
-from sim_backend.object_sets import MeshObject, object_sets
+from sim_backend.object_sets import MeshObject, object_sets, spawn_mesh
 
 CORNER_BLOCK_M = (0.045, 0.045, 0.04)  # under the 6 cm walls
 CORNER_RGBA = (0.85, 0.08, 0.06, 1.0)
@@ -57,8 +57,6 @@ def drag_bin(
 ) -> list[int]:
     """[four corner blocks, then the free objects]; placement "unreachable": the corner
     blocks alone (the scene that needs the supporting policy), "reachable": none of them."""
-    from sim_backend.scenes import spawn_distractor  # the mesh loader and its shape cache
-
     meshes = objects or object_sets(None)["train"]
     bodies = [] if placement == "reachable" else corner_blocks(client, workspace)
     if placement == "unreachable":
@@ -73,7 +71,7 @@ def drag_bin(
         yaw, rgba = float(rng.uniform(0, math.pi)), FREE_RGBA[i % len(FREE_RGBA)]
         if i < N_MESHES:
             mesh = meshes[int(rng.integers(len(meshes)))]
-            bodies.append(spawn_distractor(client, mesh, (cx + dx, cy + dy), yaw, rgba, 0.002))
+            bodies.append(spawn_mesh(client, mesh, (cx + dx, cy + dy), yaw, rgba, 0.002))
         else:
             half = (float(rng.uniform(0.02, 0.03)), float(rng.uniform(0.014, 0.02)), 0.0175)
             xyz = (cx + dx, cy + dy, workspace.table_z_m + half[2] + 1e-4)

@@ -16,7 +16,7 @@ import pybullet as pb
 
 from robot.placement import Placement, PlacementRegion
 from robot.workspace import Workspace
-from sim_backend.bodies import spawn_box
+from sim_backend.bodies import spawn_box, spawn_cylinder
 
 DRAWER_JOINT = 0
 DRAWER_TRAVEL_M = 0.11
@@ -80,26 +80,8 @@ def spawn_object(client: int, rng: np.random.Generator, xyz, yaw_rad: float) -> 
             client, (*half, height / 2), xyz, yaw_rad, OBJECT_RGBA, OBJECT_MASS_KG, 0.0
         )
     radius, height = float(rng.uniform(0.016, 0.021)), float(rng.uniform(0.02, 0.028))
-    shape = pb.createCollisionShape(
-        pb.GEOM_CYLINDER, radius=radius, height=height, physicsClientId=client
-    )
-    visual = pb.createVisualShape(
-        pb.GEOM_CYLINDER,
-        radius=radius,
-        length=height,
-        rgbaColor=OBJECT_RGBA,
-        physicsClientId=client,
-    )
-    body = pb.createMultiBody(
-        OBJECT_MASS_KG,
-        shape,
-        visual,
-        (xyz[0], xyz[1], xyz[2] + height / 2 + 1e-4),
-        pb.getQuaternionFromEuler((0, 0, yaw_rad)),
-        physicsClientId=client,
-    )
-    pb.changeDynamics(body, -1, lateralFriction=0.8, physicsClientId=client)
-    return body
+    xyz = (xyz[0], xyz[1], xyz[2] + height / 2 + 1e-4)
+    return spawn_cylinder(client, radius, height, xyz, yaw_rad, OBJECT_RGBA, OBJECT_MASS_KG)
 
 
 def drawer_scene(

@@ -12,9 +12,7 @@ from importlib import resources
 
 import pybullet as pb
 
-from sim_backend.floating_tool import SIM_HZ, FloatingTool
-
-__all__ = ["FINGER_TRAVEL_M", "SIM_HZ", "TCP_BELOW_PALM_M", "JawGripper"]
+from sim_backend.floating_tool import FloatingTool
 
 TCP_BELOW_PALM_M = 0.075  # fingertips below the palm centre (see gripper.urdf)
 FINGER_TRAVEL_M = 0.070  # per finger; opening = 2 * joint position

@@ -17,12 +17,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pybullet as pb
 
 from robot.types import RobotError
 
 DISTRACTOR_SCALE = 0.5  # ~4.5-7.5 cm: bin-sized next to the 10 cm target
 URDF_MESH_SCALE = 0.015  # random_urdfs' own <mesh scale>
 MAX_EXTENT_M = 0.08
+HULL_VERTICES = 32  # simplified convex hulls: clutter settling is the simulator's cost
 # Fixed object sets from pybullet_data/random_urdfs, as the paper's Fig. 9 splits its own.
 TRAIN_OBJECTS = (0, 3, 4, 8, 9, 12, 14, 16, 21, 23, 24, 29)
 TEST_OBJECTS = (1, 5, 7, 10, 13, 15, 17, 18, 19, 20, 26, 28)
@@ -91,3 +93,59 @@ def object_sets(directory: str | None) -> dict[str, tuple[MeshObject, ...]]:
     if directory is not None:
         return graspnet_objects(directory)
     return {"train": random_urdf_objects(TRAIN_OBJECTS), "test": random_urdf_objects(TEST_OBJECTS)}
+
+
+def _farthest_points(points: np.ndarray, k: int) -> np.ndarray:
+    """k points spread over the cloud (the hull of these approximates the full hull)."""
+    chosen = [int(np.argmax(np.linalg.norm(points - points.mean(0), axis=1)))]
+    dist = np.linalg.norm(points - points[chosen[0]], axis=1)
+    for _ in range(min(k, len(points)) - 1):
+        chosen.append(int(np.argmax(dist)))
+        dist = np.minimum(dist, np.linalg.norm(points - points[chosen[-1]], axis=1))
+    return points[chosen]
+
+
+_SHAPES: dict[tuple[int, str], tuple[int, int, float]] = {}
+
+
+def spawn_mesh(
+    client: int,
+    mesh: MeshObject,
+    xy: tuple[float, float],
+    yaw: float,
+    rgba: tuple[float, ...],
+    drop_z_m: float,
+) -> int:
+    """A mesh object dropped from `drop_z_m`; its hull and visual are made once per client."""
+    key = (client, mesh.obj_path)
+    if key not in _SHAPES:
+        obj, v, scale = mesh.obj_path, read_vertices(mesh.obj_path), mesh.scale
+        v = (v - (v.max(0) + v.min(0)) / 2) * scale
+        hull = _farthest_points(v, HULL_VERTICES)
+        col = pb.createCollisionShape(pb.GEOM_MESH, vertices=hull.tolist(), physicsClientId=client)
+        vis = pb.createVisualShape(
+            pb.GEOM_MESH,
+            fileName=obj,
+            meshScale=[scale] * 3,
+            visualFramePosition=(-(v.max(0) + v.min(0)) / 2).tolist(),
+            physicsClientId=client,
+        )
+        _SHAPES[key] = (col, vis, float(v[:, 2].max() - v[:, 2].min()))
+    col, vis, height = _SHAPES[key]
+    body = pb.createMultiBody(
+        0.05,
+        col,
+        vis,
+        (xy[0], xy[1], drop_z_m + height / 2),
+        pb.getQuaternionFromEuler((0, 0, yaw)),
+        physicsClientId=client,
+    )
+    pb.changeVisualShape(body, -1, rgbaColor=rgba, physicsClientId=client)
+    pb.changeDynamics(body, -1, lateralFriction=0.7, physicsClientId=client)
+    return body
+
+
+def forget_shapes(client: int) -> None:
+    """After resetSimulation the cached collision/visual shapes no longer exist."""
+    for key in [k for k in _SHAPES if k[0] == client]:
+        del _SHAPES[key]

@@ -14,13 +14,9 @@ import pybullet as pb
 from robot.placement import Placement, PlacementRegion
 from robot.workspace import Workspace
 from sim_backend.bodies import spawn_box
-from sim_backend.object_sets import (  # noqa: F401 (TRAIN/TEST_OBJECTS: the sets' ids)
-    TEST_OBJECTS,
-    TRAIN_OBJECTS,
-    MeshObject,
-    object_sets,
-    read_vertices,
-)
+from sim_backend.corner_bin import drag_bin
+from sim_backend.drawer import drawer_scene
+from sim_backend.object_sets import MeshObject, object_sets, spawn_mesh
 
 BLOCK_SIZE_M = (0.10, 0.035, 0.035)  # long enough that a 90-degree-off grasp cannot close on it
 BLOCK_MASS_KG = 0.08
@@ -110,57 +106,7 @@ DISTRACTOR_RGBA = (
     (0.45, 0.3, 0.7, 1),
     (0.2, 0.7, 0.75, 1),
 )
-HULL_VERTICES = 32  # simplified convex hulls: clutter settling is the simulator's cost
 N_DISTRACTORS = 7
-
-
-def _farthest_points(points: np.ndarray, k: int) -> np.ndarray:
-    """k points spread over the cloud (the hull of these approximates the full hull)."""
-    chosen = [int(np.argmax(np.linalg.norm(points - points.mean(0), axis=1)))]
-    dist = np.linalg.norm(points - points[chosen[0]], axis=1)
-    for _ in range(min(k, len(points)) - 1):
-        chosen.append(int(np.argmax(dist)))
-        dist = np.minimum(dist, np.linalg.norm(points - points[chosen[-1]], axis=1))
-    return points[chosen]
-
-
-_SHAPES: dict[tuple[int, str], tuple[int, int, float]] = {}
-
-
-def spawn_distractor(
-    client: int,
-    mesh: MeshObject,
-    xy: tuple[float, float],
-    yaw: float,
-    rgba: tuple[float, ...],
-    drop_z_m: float,
-) -> int:
-    key = (client, mesh.obj_path)
-    if key not in _SHAPES:
-        obj, v, scale = mesh.obj_path, read_vertices(mesh.obj_path), mesh.scale
-        v = (v - (v.max(0) + v.min(0)) / 2) * scale
-        hull = _farthest_points(v, HULL_VERTICES)
-        col = pb.createCollisionShape(pb.GEOM_MESH, vertices=hull.tolist(), physicsClientId=client)
-        vis = pb.createVisualShape(
-            pb.GEOM_MESH,
-            fileName=obj,
-            meshScale=[scale] * 3,
-            visualFramePosition=(-(v.max(0) + v.min(0)) / 2).tolist(),
-            physicsClientId=client,
-        )
-        _SHAPES[key] = (col, vis, float(v[:, 2].max() - v[:, 2].min()))
-    col, vis, height = _SHAPES[key]
-    body = pb.createMultiBody(
-        0.05,
-        col,
-        vis,
-        (xy[0], xy[1], drop_z_m + height / 2),
-        pb.getQuaternionFromEuler((0, 0, yaw)),
-        physicsClientId=client,
-    )
-    pb.changeVisualShape(body, -1, rgbaColor=rgba, physicsClientId=client)
-    pb.changeDynamics(body, -1, lateralFriction=0.7, physicsClientId=client)
-    return body
 
 
 def target_clutter(
@@ -195,7 +141,7 @@ def target_clutter(
                     break
             z = 0.002 + 0.05 * (i % 2)
         rgba = DISTRACTOR_RGBA[int(rng.integers(len(DISTRACTOR_RGBA)))]
-        bodies.append(spawn_distractor(client, mesh, xy, float(rng.uniform(0, np.pi)), rgba, z))
+        bodies.append(spawn_mesh(client, mesh, xy, float(rng.uniform(0, np.pi)), rgba, z))
     return bodies
 
 
@@ -205,33 +151,10 @@ def target_clutter_test(client, workspace, rng, region, placement, objects=None)
     )
 
 
-def forget_shapes(client: int) -> None:
-    """After resetSimulation the cached collision/visual shapes no longer exist."""
-    for key in [k for k in _SHAPES if k[0] == client]:
-        del _SHAPES[key]
-
-
 SCENES["target-clutter"] = target_clutter
 SCENES["target-clutter-test"] = target_clutter_test
-MESH_SCENES = ("target-clutter", "target-clutter-test")  # scenes that take `objects=`
+SCENES["drawer"] = drawer_scene
+SCENES["drag-bin"] = drag_bin
+MESH_SCENES = ("target-clutter", "target-clutter-test", "drag-bin")  # they take `objects=`
 # Fewer solver iterations where they do not change outcomes: clutter settling dominates.
 SOLVER_ITERATIONS = {"target-clutter": 20, "target-clutter-test": 20}
-
-
-def _drawer(client, workspace, rng, region, placement) -> list[int]:
-    from sim_backend.drawer import drawer_scene
-
-    return drawer_scene(client, workspace, rng, region, placement)
-
-
-SCENES["drawer"] = _drawer
-
-
-def _drag_bin(client, workspace, rng, region, placement, objects=None) -> list[int]:
-    from sim_backend.corner_bin import drag_bin
-
-    return drag_bin(client, workspace, rng, region, placement, objects)
-
-
-SCENES["drag-bin"] = _drag_bin
-MESH_SCENES += ("drag-bin",)

@@ -173,9 +173,7 @@ def evaluate_cmd(
             "successes": result.successes,
             "episodes": result.episodes,
             "support_actions_per_episode": result.support_actions / result.episodes,
-        } | (
-            {"bins": result.bins, "objects": result.episodes} if getattr(result, "bins", 0) else {}
-        )
+        } | ({"bins": result.bins, "objects": result.episodes} if result.bins else {})
 
     settings = dict(
         max_actions=max_actions,

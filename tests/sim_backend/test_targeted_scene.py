@@ -5,7 +5,8 @@ import numpy as np
 from app.success import ColourFilter, pick_succeeded
 from robot.types import Pose
 from sim_backend.cell import SimCell, SimConfig
-from sim_backend.scenes import N_DISTRACTORS, TEST_OBJECTS, TRAIN_OBJECTS
+from sim_backend.object_sets import TEST_OBJECTS, TRAIN_OBJECTS
+from sim_backend.scenes import N_DISTRACTORS
 
 
 def _cell(workspace, seed=0, **kw):
