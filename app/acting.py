@@ -15,7 +15,14 @@ from app.tasks import PRE_PRIMITIVE_Z_M, PolicySpec
 from learning.agent import AgentConfig, ASRAgent, Decision, push_ends
 from learning.replay import Transition
 from learning.selector import RepeatGuard
-from robot.fingers import DEFAULT_HELD_Z_M, RELEASE_CLEARANCE_M, draw_fingers, grasp_z
+from learning.six_dof import SixDofConfig
+from robot.fingers import (
+    DEFAULT_HELD_Z_M,
+    GRASP_POINT_ABOVE_TIP_M,
+    RELEASE_CLEARANCE_M,
+    draw_fingers,
+    grasp_z,
+)
 from robot.interfaces import Arm, Cell
 from robot.suction import SUCTION_TOP_RADIUS_PX, draw_cup, suction_z
 from robot.types import Pose, Primitive, PrimitiveResult, Tool
@@ -51,13 +58,27 @@ def pose_for(
     rotations: int,
     level_heights_m: tuple[float, ...] = (),
     tool: Tool = Tool.JAWS,
+    six_dof: SixDofConfig | None = None,
 ) -> Pose:
     """`level_heights_m`: a planar policy's pre-primitive heights (AgentConfig's), indexed by
-    the decision's level; `tool`: the gripper that acts (a cup picks on the top itself)."""
+    the decision's level; `tool`: the gripper that acts (a cup picks on the top itself);
+    `six_dof`: a 6-DOF grasp's bins, whose z and tilts are the decision's own."""
     ws = cell.workspace
     row, col = decision.pixel
     x, y = ws.pixel_to_world(row, col)
     yaw = ws.yaw_from_bin(decision.rotation_bin, rotations) if rotations > 1 else 0.0
+    if primitive is Primitive.PICK and six_dof is not None:
+        grasp_point = Pose(
+            x,
+            y,
+            six_dof.z_m(decision.z_bin),
+            yaw,
+            six_dof.tilt_rad(decision.phi_bin),
+            six_dof.tilt_rad(decision.theta_bin),
+        )
+        tip = grasp_point.backed_off(-GRASP_POINT_ABOVE_TIP_M)
+        # a tilt at the heightmap's edge may put the tips a few mm past it: keep them inside
+        return replace(tip, x_m=ws.clamp_x(tip.x_m), y_m=ws.clamp_y(tip.y_m))
     if primitive is Primitive.PICK and tool is Tool.SUCTION:
         top = ws.grasp_height(obs.scene, row, col, radius_px=SUCTION_TOP_RADIUS_PX)
         return Pose(x, y, suction_z(top), yaw)
@@ -145,6 +166,7 @@ def transition(step: Step, reward: float, done: bool) -> Transition:
         next_flag=after.flag,
         done=done,
         primitive=primitive_code(step.primitive),
+        pose_bins=d.pose_bins,
     )
 
 
@@ -196,7 +218,15 @@ def execute(
 ) -> Step:
     """The decision as a pose, run on the arm; then the observation Table I says follows."""
     pose = pose_for(
-        primitive, decision, obs, cell, arm, spec.rotations, config.level_heights_m, spec.tool
+        primitive,
+        decision,
+        obs,
+        cell,
+        arm,
+        spec.rotations,
+        config.level_heights_m,
+        spec.tool,
+        spec.six_dof,
     )
     result = arm.execute(primitive, pose, spec.tool)
     after = next_observation(primitive, result, pose, obs, cell, arm)

@@ -4,6 +4,8 @@ fsynced as it is written, so a session killed at any instant loses nothing it st
 Record = kind (1 byte) | payload length (u32) | CRC-32 of the payload (u32) | payload.
 Kinds: a transition (with the step and episode counters after it), or a reward change of an
 earlier transition (an operator's relabel, or the main-pick bonus of a supporting episode).
+Transitions are written as kind 3, which adds a 6-DOF grasp's (z, phi, theta) bins to kind
+1's fields; journals of kind-1 records (written before 6-DOF grasps) read as before.
 A record cut short by a kill is found by its length or CRC; reading stops there, and the
 damaged tail is moved aside to `<name>.damaged-<offset>` (kept, never deleted).
 """
@@ -20,8 +22,9 @@ from learning.replay import ReplayMemory, StoredTransition
 
 _HEADER = struct.Struct("<BII")
 _TRANSITION = struct.Struct("<qqBhhhfBBBII")
+_POSE_BINS = struct.Struct("<BBB")
 _REWARD = struct.Struct("<qf")
-KIND_TRANSITION, KIND_REWARD = 1, 2
+KIND_TRANSITION, KIND_REWARD, KIND_TRANSITION_6DOF = 1, 2, 3
 
 
 class JournalError(Exception):
@@ -72,8 +75,8 @@ class ReplayJournal:
             item.primitive,
             len(item.heightmap),
             len(item.next_heightmap),
-        )
-        self._write(KIND_TRANSITION, head + item.heightmap + item.next_heightmap)
+        ) + _POSE_BINS.pack(*item.pose_bins)
+        self._write(KIND_TRANSITION_6DOF, head + item.heightmap + item.next_heightmap)
 
     def set_reward(self, index: int, reward: float) -> None:
         self._write(KIND_REWARD, _REWARD.pack(index, reward))
@@ -95,10 +98,10 @@ class ReplayJournal:
                 break
             kind, length, crc = _HEADER.unpack_from(data, offset)
             payload = data[offset + _HEADER.size : offset + _HEADER.size + length]
-            if len(payload) < length or zlib.crc32(payload) != crc or kind not in (1, 2):
+            if len(payload) < length or zlib.crc32(payload) != crc or kind not in (1, 2, 3):
                 break
-            if kind == KIND_TRANSITION:
-                counters = self._apply_transition(memory, payload)
+            if kind in (KIND_TRANSITION, KIND_TRANSITION_6DOF):
+                counters = self._apply_transition(memory, payload, kind == KIND_TRANSITION_6DOF)
                 count += 1
             else:
                 index, reward = _REWARD.unpack(payload)
@@ -122,11 +125,14 @@ class ReplayJournal:
         return Loaded(counters, count, warning)
 
     @staticmethod
-    def _apply_transition(memory: ReplayMemory, payload: bytes) -> Counters:
+    def _apply_transition(memory: ReplayMemory, payload: bytes, six_dof: bool) -> Counters:
         (step, episode, flag, row, col, rot, reward, next_flag, done, primitive, n1, n2) = (
             _TRANSITION.unpack_from(payload)
         )
-        start = _TRANSITION.size
+        start, pose_bins = _TRANSITION.size, (0, 0, 0)
+        if six_dof:
+            pose_bins = _POSE_BINS.unpack_from(payload, start)
+            start += _POSE_BINS.size
         memory.add_stored(
             StoredTransition(
                 payload[start : start + n1],
@@ -138,6 +144,7 @@ class ReplayJournal:
                 next_flag,
                 bool(done),
                 primitive,
+                pose_bins,
             )
         )
         return Counters(step, episode)

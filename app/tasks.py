@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 from learning.agent import AgentConfig
+from learning.six_dof import SixDofConfig
 from robot.fingers import PREGRASP_WIDTH_M, FingerGeometry
 from robot.placement import PlacementRegion
 from robot.types import Primitive, Tool
@@ -46,6 +48,9 @@ class PolicySpec:
     # far below the grasp's top, clear of neighbours and walls (learning.jaw_clearance);
     # None: wherever the policy likes. Stage 1 always tries every grasp.
     jaw_clearance_m: float | None = None
+    # Table IV's 6-DOF grasps (Drag-Pick's main): z and two tilts from Q3-Q5 besides
+    # (x, y, psi); None: top-down, the grasp's height read off the heightmap.
+    six_dof: SixDofConfig | None = None
 
     @property
     def planar_only(self) -> bool:
@@ -54,6 +59,12 @@ class PolicySpec:
     def describe(self) -> str:
         acts = " -> ".join(p.value for p in self.primitives) + f" [{TOOL_LABELS[self.tool]}]"
         space = f"xy {self.pixels}^2" + ("" if self.planar_only else f" x psi {self.rotations}")
+        if (six := self.six_dof) is not None:
+            lo, hi = six.z_range_m
+            space += (
+                f" x z {six.z_bins} ({lo:.2f}-{hi:.2f} m) x phi, theta {six.tilt_bins} "
+                f"(+-{math.degrees(six.tilt_max_rad):.0f} deg)"
+            )
         if self.pre_push_near_px is not None:
             space += f"; pre-push within {self.pre_push_near_px} px of an object"
         if self.push_max_px is not None:
@@ -204,7 +215,7 @@ TASKS: dict[str, TaskSpec] = {
             sigma=0.6,
             beta=0.05,
             bonus="support-contact",
-            main=PICK_MAIN,
+            main=replace(PICK_MAIN, six_dof=SixDofConfig(pixel_m=Workspace().resolution_m)),
             support=PolicySpec(
                 (Primitive.PRE_DRAG, Primitive.DRAG), tool=Tool.SUCTION, rotations=1
             ),
@@ -301,7 +312,7 @@ def agent_config(
         base,
         gamma=gamma,
         flag_masks=tuple(table[p] for p in policy.primitives),
-        net=replace(base.net, rotations=policy.rotations),
+        net=replace(base.net, rotations=policy.rotations, six_dof=policy.six_dof),
     )
     if policy.jaw_clearance_m is not None and masks == "engineered":
         px, pads = Workspace().resolution_m, FingerGeometry()

@@ -8,7 +8,7 @@ pick) the target is the reward and no target network is needed.
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -93,11 +93,22 @@ class Decision:
     value: float  # max of Q1 over the allowed pixels: the policy's confidence V(s)
     explored: bool
     level: int = 0  # a planar policy's pre-primitive level (AgentConfig.level_heights_m)
+    # a 6-DOF grasp's bins (learning.six_dof) and the Q3-Q5 values they were chosen from
+    z_bin: int = 0
+    phi_bin: int = 0
+    theta_bin: int = 0
+    q3: np.ndarray | None = None
+    q4: np.ndarray | None = None
+    q5: np.ndarray | None = None
 
     @property
     def action_bin(self) -> int:
         """The discrete part of the action that learning indexes: psi's bin or the level."""
         return self.level or self.rotation_bin
+
+    @property
+    def pose_bins(self) -> tuple[int, int, int]:
+        return self.z_bin, self.phi_bin, self.theta_bin
 
 
 def push_ends(
@@ -302,7 +313,44 @@ class ASRAgent:
             rotation = int(options[int(self.rng.integers(len(options)))])
         else:
             rotation = int(np.argmax(np.where(fits, q2, -np.inf)))
-        return Decision(pixel, rotation, q1, q2, value, explored)  # type: ignore[arg-type]
+        decision = Decision(pixel, rotation, q1, q2, value, explored)  # type: ignore[arg-type]
+        if self.net.six_dof is not None:
+            decision = self._six_dof(heightmap, decision)
+        return decision
+
+    def z_mask(self, heightmap: np.ndarray, pixel: tuple[int, int]) -> np.ndarray:
+        """[z_bins] bool: heights at or below the grasp's top (the highest point within
+        `jaw_top_window_px`), where closing jaws can meet it; the lowest bin if none is."""
+        six = self.config.net.six_dof
+        assert six is not None
+        r, (row, col) = self.config.jaw_top_window_px, pixel
+        top = float(heightmap[max(row - r, 0) : row + r + 1, max(col - r, 0) : col + r + 1].max())
+        mask = six.z_centres() <= top
+        mask[0] = mask[0] or not mask.any()
+        return mask
+
+    def _six_dof(self, heightmap: np.ndarray, d: Decision) -> Decision:
+        """Q3 (z) on the crop aligned by (x, y, psi), then Q4 and Q5 (the tilts) on its
+        occupancy at that height; exploring when the pixel was explored."""
+        hm = self._one(heightmap, 0)[0]
+        at = torch.tensor([d.pixel], device=self.device)
+        psi = torch.tensor([d.rotation_bin], device=self.device)
+        q3 = self.net.z_values(hm, at, psi)[0].cpu().numpy()
+        allowed = self.z_mask(heightmap, d.pixel)
+        if d.explored:
+            options = np.nonzero(allowed)[0]
+            z = int(options[int(self.rng.integers(len(options)))])
+        else:
+            z = int(np.argmax(np.where(allowed, q3, -np.inf)))
+        q4, q5 = (
+            q[0].cpu().numpy()
+            for q in self.net.tilt_values(hm, at, psi, torch.tensor([z], device=self.device))
+        )
+        if d.explored:
+            phi, theta = (int(b) for b in self.rng.integers(len(q4), size=2))
+        else:
+            phi, theta = int(np.argmax(q4)), int(np.argmax(q5))
+        return replace(d, z_bin=z, phi_bin=phi, theta_bin=theta, q3=q3, q4=q4, q5=q5)
 
     def _rotations_at(
         self, heightmap: np.ndarray, flag: int, pixel: tuple[int, int], rotations: int
@@ -319,7 +367,9 @@ class ASRAgent:
         """One gradient step on Huber(Q1(s, x, y), y) + Huber(Q2(s, psi | x, y), y)."""
         cfg = self.config
         if cfg.augment:
-            batch = transformed(batch, cfg.net.rotations, self.augment_rng)
+            six = cfg.net.six_dof
+            tilts = 0 if six is None else six.tilt_bins
+            batch = transformed(batch, cfg.net.rotations, self.augment_rng, tilts)
         hm, flags = self._tensor(batch.heightmaps), self._tensor(batch.flags)
         pixels, rewards = self._tensor(batch.pixels), self._tensor(batch.rewards)
         target = rewards
@@ -341,13 +391,22 @@ class ASRAgent:
         if not self.net.planar:
             q2 = self.net.q2_values(hm, flags, pixels)[b, bins]
             loss2 = F.huber_loss(q2, target, delta=cfg.huber_delta)
+        losses = {"loss_q1": loss1, "loss_q2": loss2}
+        if self.net.six_dof is not None and batch.pose_bins is not None:
+            # Q3-Q5 at the executed (z, phi, theta), against the same target as Q1 and Q2
+            z, phi, theta = self._tensor(batch.pose_bins).unbind(1)
+            q3 = self.net.z_values(hm, pixels, bins)[b, z]
+            q4, q5 = self.net.tilt_values(hm, pixels, bins, z)
+            losses["loss_q3"] = F.huber_loss(q3, target, delta=cfg.huber_delta)
+            losses["loss_q4"] = F.huber_loss(q4[b, phi], target, delta=cfg.huber_delta)
+            losses["loss_q5"] = F.huber_loss(q5[b, theta], target, delta=cfg.huber_delta)
         self.optimizer.zero_grad(set_to_none=True)
-        (loss1 + loss2).backward()
+        sum(losses.values()).backward()
         self.optimizer.step()
         self.updates += 1
         if self.target is not None and self.updates % cfg.target_update_steps == 0:
             self.target.load_state_dict(self.net.state_dict())
-        return {"loss_q1": loss1.item(), "loss_q2": loss2.item()}
+        return {name: loss.item() for name, loss in losses.items()}
 
     @torch.no_grad()
     def _next_value(self, batch: Batch) -> torch.Tensor:

@@ -12,6 +12,12 @@ crop k is turned by (learning.networks.crop_offsets). Under the mirror col -> W-
 (y -> -y) a yaw t becomes -t; under np.rot90 (row, col) -> (W-1-col, row), a turn by
 +90 degrees, t becomes t + pi/2. Bins cover [0, pi), so a quarter turn is bins / 2.
 A planar policy's action_bin is its level, which no turn or mirror changes.
+
+A 6-DOF grasp's tilts (learning.six_dof; robot.types.tool_rotation R = Rz(psi) Rx(phi)
+Ry(theta)) turn with the tool: a turn keeps them, the mirror y -> -y conjugates R into
+Rz(-psi) Rx(-phi) Ry(theta). Each time psi is wrapped back into [0, pi) the grasp is
+rewritten as its half turn about the tool's axis, (psi + pi, -phi, -theta), the same jaws;
+symmetric tilt bins negate as T-1-k. The height bin is kept.
 """
 
 from __future__ import annotations
@@ -51,7 +57,23 @@ def transform_bins(bins: np.ndarray, rotations: int, turns: int, mirrored: bool)
     return ((signed + turns * rotations // 2) % rotations).astype(bins.dtype)
 
 
-def transformed(batch: Batch, rotations: int, rng: np.random.Generator) -> Batch:
+def transform_pose_bins(
+    pose_bins: np.ndarray, bins: np.ndarray, rotations: int, tilts: int, turns: int, mirrored: bool
+) -> np.ndarray:
+    """[N, 3] (z, phi, theta) bins of grasps with rotation bins `bins` under the transform."""
+    if rotations <= 1:
+        return pose_bins
+    signed = -bins if mirrored else bins
+    wraps = ((signed + turns * rotations // 2) // rotations) % 2  # half turns added to psi
+    flip_phi = (wraps == 1) != mirrored
+    flip_theta = wraps == 1
+    out = pose_bins.copy()
+    out[:, 1] = np.where(flip_phi, tilts - 1 - pose_bins[:, 1], pose_bins[:, 1])
+    out[:, 2] = np.where(flip_theta, tilts - 1 - pose_bins[:, 2], pose_bins[:, 2])
+    return out
+
+
+def transformed(batch: Batch, rotations: int, rng: np.random.Generator, tilts: int = 0) -> Batch:
     """Each transition of the batch in one of its eight transforms, drawn uniformly."""
     side = batch.heightmaps.shape[-1]
     picks = rng.integers(len(TRANSFORMS), size=len(batch.rewards))
@@ -61,8 +83,15 @@ def transformed(batch: Batch, rotations: int, rng: np.random.Generator) -> Batch
         "pixels": batch.pixels.copy(),
         "action_bins": batch.action_bins.copy(),
     }
+    six_dof = tilts and batch.pose_bins is not None
+    if six_dof:
+        out["pose_bins"] = batch.pose_bins.copy()
     for i, t in enumerate(picks):
         k, m = TRANSFORMS[t]
+        if six_dof:
+            out["pose_bins"][i] = transform_pose_bins(
+                batch.pose_bins[i : i + 1], batch.action_bins[i : i + 1], rotations, tilts, k, m
+            )[0]
         out["heightmaps"][i] = transform_heightmaps(batch.heightmaps[i], k, m)
         out["next_heightmaps"][i] = transform_heightmaps(batch.next_heightmaps[i], k, m)
         out["pixels"][i] = transform_pixels(batch.pixels[i : i + 1], side, k, m)[0]
@@ -70,9 +99,10 @@ def transformed(batch: Batch, rotations: int, rng: np.random.Generator) -> Batch
     return replace(batch, **out)
 
 
-def augmented(batch: Batch, rotations: int) -> Batch:
+def augmented(batch: Batch, rotations: int, tilts: int = 0) -> Batch:
     """The batch in all eight transforms, [8 B]: heightmaps (and next ones), pixels and
-    rotation bins moved together; flags, rewards, dones and returns repeated."""
+    rotation bins (and a 6-DOF grasp's tilt bins) moved together; flags, rewards, dones and
+    returns repeated."""
     side = batch.heightmaps.shape[-1]
 
     def each(fn) -> np.ndarray:
@@ -91,4 +121,13 @@ def augmented(batch: Batch, rotations: int) -> Batch:
         next_flags=repeated(batch.next_flags),
         dones=repeated(batch.dones),
         returns=repeated(batch.returns),
+        pose_bins=(
+            each(
+                lambda k, m: transform_pose_bins(
+                    batch.pose_bins, batch.action_bins, rotations, tilts, k, m
+                )
+            )
+            if tilts and batch.pose_bins is not None
+            else repeated(batch.pose_bins)
+        ),
     )

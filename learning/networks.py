@@ -22,6 +22,7 @@ from torch import nn
 
 from learning.c4 import GROUP, GroupConv, LiftConv, group_pool, nonlinearity
 from learning.plain_nets import PlainRotationNet, PlainUNet
+from learning.six_dof import SixDofConfig, SixDofHeads
 
 
 @dataclass(frozen=True)
@@ -50,6 +51,9 @@ class NetConfig:
     # False: the M-Norm-Aug baseline's plain convolutions of about the same parameter count
     # (learning.plain_nets), which learn the symmetry from augmented data instead.
     equivariant: bool = True
+    # Drag-Pick's 6-DOF main policy: Q3-Q5 over z and the two tilts (learning.six_dof);
+    # None: a top-down grasp, its height read off the heightmap.
+    six_dof: SixDofConfig | None = None
 
 
 # Network sizes (`train --net`): the (Q1, Q2) widths in regular C4 fields. "small" fits two
@@ -165,6 +169,17 @@ class QNetwork(nn.Module):
         self.register_buffer(
             "offsets", crop_offsets(config.crop_px, self.sub_rotations, span), persistent=False
         )
+        self.six_dof = None
+        if config.six_dof is not None:
+            if self.planar:
+                raise ValueError("6-DOF heads need a grasping policy's rotation bins")
+            self.six_dof = SixDofHeads(config.six_dof, config.crop_px, config.height_scale)
+            # crop k turned by psi_k = k pi / rotations: the frame Q3-Q5 see the grasp in
+            self.register_buffer(
+                "aligned_offsets",
+                crop_offsets(config.crop_px, config.rotations, math.pi),
+                persistent=False,
+            )
 
     def _input(
         self, heightmaps: torch.Tensor, flags: torch.Tensor, unpadded: int = 0
@@ -198,10 +213,23 @@ class QNetwork(nn.Module):
 
     def crops(self, heightmaps: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
         """[B, H, W], [B, 2] (row, col) -> [B * R, 1, S, S] crops at the sub-rotations."""
+        return self._sample(heightmaps, pixels, self.offsets.unsqueeze(0))
+
+    def aligned_crops(
+        self, heightmaps: torch.Tensor, pixels: torch.Tensor, rotation_bins: torch.Tensor
+    ) -> torch.Tensor:
+        """[B, H, W], [B, 2], [B] psi's bins -> [B, 1, S, S]: each crop turned by its psi
+        (heights in metres), what Q3-Q5 see."""
+        return self._sample(heightmaps, pixels, self.aligned_offsets[rotation_bins].unsqueeze(1))
+
+    def _sample(
+        self, heightmaps: torch.Tensor, pixels: torch.Tensor, offsets: torch.Tensor
+    ) -> torch.Tensor:
+        """Bilinear samples at `pixels` + `offsets` ([B or 1, R, S, S, 2]): [B * R, 1, S, S]."""
         b, h, w = heightmaps.shape
-        r, s = self.sub_rotations, self.config.crop_px
+        r, s = offsets.shape[1], self.config.crop_px
         centre = pixels.to(torch.float32).view(b, 1, 1, 1, 2) + 0.5
-        pts = centre + self.offsets.unsqueeze(0)  # [B, R, S, S, (row, col)]
+        pts = centre + offsets  # [B, R, S, S, (row, col)]
         # grid_sample wants (x = col, y = row) normalised to [-1, 1] over the pixel edges.
         grid = torch.stack([pts[..., 1] / w, pts[..., 0] / h], -1) * 2 - 1
         out = F.grid_sample(
@@ -229,3 +257,24 @@ class QNetwork(nn.Module):
         g = out.view(b, r, GROUP)
         # Half-turn symmetry of the jaws: g and g + 2 are the same grasp.
         return torch.cat([(g[..., 0] + g[..., 2]) / 2, (g[..., 1] + g[..., 3]) / 2], 1)
+
+    def z_values(
+        self, heightmaps: torch.Tensor, pixels: torch.Tensor, rotation_bins: torch.Tensor
+    ) -> torch.Tensor:
+        """Q3: [B, H, W], [B, 2], [B] -> [B, z_bins] over the grasp height."""
+        if self.six_dof is None:
+            raise ValueError("a top-down policy has no height Q-function")
+        return self.six_dof.z_values(self.aligned_crops(heightmaps, pixels, rotation_bins))
+
+    def tilt_values(
+        self,
+        heightmaps: torch.Tensor,
+        pixels: torch.Tensor,
+        rotation_bins: torch.Tensor,
+        z_bins: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Q4, Q5: -> ([B, tilt_bins] over phi, [B, tilt_bins] over theta) at each z."""
+        if self.six_dof is None:
+            raise ValueError("a top-down policy has no tilt Q-functions")
+        z_m = torch.from_numpy(self.six_dof.config.z_centres()).to(heightmaps.device)[z_bins]
+        return self.six_dof.tilt_values(self.aligned_crops(heightmaps, pixels, rotation_bins), z_m)

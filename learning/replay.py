@@ -37,6 +37,8 @@ class Transition:
     next_flag: int
     done: bool
     primitive: int = 0
+    # a 6-DOF grasp's (z, phi, theta) bins (learning.six_dof); zeros for every other policy
+    pose_bins: tuple[int, int, int] = (0, 0, 0)
 
 
 @dataclass(frozen=True)
@@ -52,6 +54,7 @@ class Batch:
     # [B] float32: the discounted return to the end of each transition's episode, NaN where
     # the episode is not finished yet (only when `sample` is given a gamma)
     returns: np.ndarray | None = None
+    pose_bins: np.ndarray | None = None  # [B, 3] int64: (z, phi, theta) bins of 6-DOF grasps
 
 
 @dataclass(frozen=True)
@@ -67,6 +70,7 @@ class StoredTransition:
     next_flag: int
     done: bool
     primitive: int
+    pose_bins: tuple[int, int, int] = (0, 0, 0)
 
     @property
     def nbytes(self) -> int:
@@ -95,6 +99,7 @@ class ReplayMemory:
             int(t.next_flag),
             bool(t.done),
             int(t.primitive),
+            tuple(int(b) for b in t.pose_bins),
         )
 
     def add(self, t: Transition) -> StoredTransition:
@@ -180,4 +185,5 @@ class ReplayMemory:
             next_flags=np.array([i.next_flag for i in items], dtype=np.float32),
             dones=np.array([i.done for i in items], dtype=np.float32),
             returns=returns,
+            pose_bins=np.array([i.pose_bins for i in items], dtype=np.int64),
         )

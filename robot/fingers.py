@@ -18,6 +18,10 @@ from robot.workspace import Workspace
 PREGRASP_WIDTH_M = 0.085  # the jaws' opening on the way down to a grasp (sim and real cell)
 GRASP_DEPTH_M = 0.02  # a grasp closes with the fingertips this far below the object's top
 MIN_TCP_Z_M = 0.005  # never drive the fingertips into the table
+# A 6-DOF grasp's z (Table IV: 0.02-0.20 m) is the height of its grasp point, this far up
+# the tool's axis from the fingertips: z = 0.02 puts the tips at MIN_TCP_Z_M, so the
+# lowest bin still grasps a 2 cm object.
+GRASP_POINT_ABOVE_TIP_M = 0.015
 DEFAULT_HELD_Z_M = 0.02  # release height when the grasp height is unknown
 RELEASE_CLEARANCE_M = 0.003  # a held object is released this far above where it was grasped
 

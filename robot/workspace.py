@@ -15,6 +15,9 @@ import numpy as np
 from robot.types import Pose, WorkspaceError
 
 GRASP_TOP_RADIUS_PX = 3  # a grasp's top: the highest point this near its pixel
+# A 6-DOF grasp tilts the tool at most this far from vertical about either axis: beyond it
+# the flange and the wrist camera cable come close to the bin walls.
+MAX_TILT_RAD = math.pi / 4
 
 
 @dataclass(frozen=True)
@@ -61,6 +64,11 @@ class Workspace:
         """Return the pose if it is finite and inside the box, else raise WorkspaceError."""
         if not pose.is_finite():
             raise WorkspaceError(f"refused pose with a non-finite value: {pose}")
+        if max(abs(pose.phi_rad), abs(pose.theta_rad)) > MAX_TILT_RAD:
+            raise WorkspaceError(
+                f"refused pose tilted by more than {math.degrees(MAX_TILT_RAD):.0f} degrees: "
+                f"phi={math.degrees(pose.phi_rad):.1f} theta={math.degrees(pose.theta_rad):.1f}"
+            )
         if not self.contains(pose.x_m, pose.y_m, pose.z_m):
             raise WorkspaceError(
                 f"refused pose outside the workspace box: x={pose.x_m:.3f} y={pose.y_m:.3f} "
@@ -69,6 +77,12 @@ class Workspace:
                 f" z [{self.table_z_m:.3f}, {self.table_z_m + self.height_m:.3f}]"
             )
         return pose
+
+    def clamp_x(self, x_m: float) -> float:
+        return min(max(x_m, self.x_min_m), self.x_min_m + self.size_m)
+
+    def clamp_y(self, y_m: float) -> float:
+        return min(max(y_m, self.y_min_m), self.y_min_m + self.size_m)
 
     # -- pixels ------------------------------------------------------------------------------
     def pixel_to_world(self, row: float, col: float) -> tuple[float, float]:

@@ -9,7 +9,7 @@ nothing here reads ground truth.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pybullet as pb
@@ -95,23 +95,32 @@ class SimArm(Arm):
         return None
 
     def _descend(self, pose: Pose) -> bool:
-        """From above the pose straight down; True when it stopped on something."""
+        """From above the pose down the tool's axis (straight down for an upright tool);
+        True when it stopped on something."""
         tool = self.cell.active
+        start = pose.backed_off_to(APPROACH_Z_M)
+        tilts = (pose.phi_rad, pose.theta_rad)
         if self.cell.holding:
             tool.move_linear(
-                (pose.x_m, pose.y_m, APPROACH_Z_M), TRANSPORT_MPS, yaw_rad=pose.yaw_rad
+                (start.x_m, start.y_m, start.z_m), TRANSPORT_MPS, yaw_rad=pose.yaw_rad, tilts=tilts
             )
         else:
-            tool.teleport((pose.x_m, pose.y_m, APPROACH_Z_M), pose.yaw_rad)
+            tool.teleport((start.x_m, start.y_m, start.z_m), pose.yaw_rad, tilts)
         tool.move_linear((pose.x_m, pose.y_m, pose.z_m), DESCEND_MPS)
         x, y, z, _ = tool.tcp()
-        if z > pose.z_m + CONTACT_MARGIN_M:
+        if z > pose.z_m + CONTACT_MARGIN_M * pose.rotation()[2, 2]:
             if self.cell.tool is Tool.SUCTION:
                 return True  # a cup stays pressed on what it met: it seals there
             # A force-limited descent stops on contact: stop pressing where it stopped.
-            tool.move_linear((x, y, z + 0.002), DESCEND_MPS, settle_steps=2)
+            back = replace(pose, x_m=x, y_m=y, z_m=z).backed_off(0.002)
+            tool.move_linear((back.x_m, back.y_m, back.z_m), DESCEND_MPS, settle_steps=2)
             return True
         return False
+
+    def _retreat(self, pose: Pose) -> None:
+        """Back up the tool's axis to the approach height, the way the descent came."""
+        up = pose.backed_off_to(APPROACH_Z_M)
+        self.cell.active.move_linear((up.x_m, up.y_m, up.z_m), DESCEND_MPS)
 
     # -- the motions ---------------------------------------------------------------------------
     def _grasp(self, pose: Pose) -> tuple[bool, bool]:
@@ -121,7 +130,7 @@ class SimArm(Arm):
         if cell.tool is Tool.SUCTION:
             contact = self._descend(pose)
             sealed = cell.cup.vacuum_on()
-            cell.cup.move_linear((pose.x_m, pose.y_m, APPROACH_Z_M), DESCEND_MPS)
+            self._retreat(pose)
             return contact, sealed and cell.gripper.object_detected()  # after the lift
         cell.jaws.set_opening(cell.config.pregrasp_width_m, instant=True)
         cell.grasping = False
@@ -129,7 +138,7 @@ class SimArm(Arm):
         cell.jaws.set_opening(0.0)
         cell.grasping = True
         detected_closed = cell.gripper.object_detected()
-        cell.jaws.move_linear((pose.x_m, pose.y_m, APPROACH_Z_M), DESCEND_MPS)
+        self._retreat(pose)
         return contact, detected_closed and cell.gripper.object_detected()  # after the lift
 
     def _release(self, pose: Pose) -> bool:
@@ -164,14 +173,14 @@ class SimArm(Arm):
         x, y, z, _ = tool.tcp()
         if cell.holding:
             tool.move_linear((x, y, APPROACH_Z_M), DESCEND_MPS, settle_steps=0)
-            tool.move_linear(cell.home_xyz, TRANSPORT_MPS)
+            tool.move_linear(cell.home_xyz, TRANSPORT_MPS, tilts=(0.0, 0.0))
         else:
             if z < APPROACH_Z_M - 0.01:
                 tool.move_linear((x, y, z + 0.03), DESCEND_MPS, settle_steps=0)
             tool.teleport(cell.home_xyz, 0.0)
 
     def tcp_pose(self) -> Pose:
-        return Pose(*self.cell.active.tcp())
+        return Pose(*self.cell.active.tcp_full())
 
     def gripper_width_m(self) -> float:
         return self.cell.gripper.width_m()

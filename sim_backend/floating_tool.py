@@ -9,10 +9,26 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pybullet as pb
 
+from robot.types import angles_of, tool_rotation
+
 SIM_HZ = 240  # 120 Hz lets grasped blocks slip (FIELD-NOTES)
+Orientation = tuple[float, float, float]  # (yaw, phi, theta): robot.types.tool_rotation
 PARKED_OFFSET_M = (0.0, 0.8, 0.0)  # an unmounted tool waits here from home, out of every view
+
+
+def quaternion(rotation: Orientation) -> tuple[float, float, float, float]:
+    """PyBullet's (x, y, z, w) of a tool orientation: Rz(yaw) Rx(phi) Ry(theta) composed."""
+    yaw, phi, theta = rotation
+    origin = (0.0, 0.0, 0.0)
+    qz = (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+    qx = (math.sin(phi / 2), 0.0, 0.0, math.cos(phi / 2))
+    qy = (0.0, math.sin(theta / 2), 0.0, math.cos(theta / 2))
+    _, q = pb.multiplyTransforms(origin, qz, origin, qx)
+    _, q = pb.multiplyTransforms(origin, q, origin, qy)
+    return q
 
 
 class FloatingTool:
@@ -23,7 +39,7 @@ class FloatingTool:
         self.body = body
         self.tcp_below_m = tcp_below_m
         pos, _ = pb.getBasePositionAndOrientation(body, physicsClientId=client)
-        orn = pb.getQuaternionFromEuler((0.0, 0.0, yaw_rad))
+        orn = quaternion((yaw_rad, 0.0, 0.0))
         self.anchor = pb.createConstraint(
             body,
             -1,
@@ -38,23 +54,45 @@ class FloatingTool:
         )
         self.max_force_n = 120.0
         self._target_base = tuple(pos)
-        self._target_yaw = yaw_rad
+        self._target_rot: Orientation = (yaw_rad, 0.0, 0.0)
 
     # -- state ---------------------------------------------------------------------------------
-    def tcp(self) -> tuple[float, float, float, float]:
-        """Actual (x, y, z, yaw) of the TCP."""
+    def _axes(self) -> tuple[tuple[float, ...], np.ndarray]:
         pos, orn = pb.getBasePositionAndOrientation(self.body, physicsClientId=self.client)
-        yaw = pb.getEulerFromQuaternion(orn)[2]
-        return pos[0], pos[1], pos[2] - self.tcp_below_m, yaw
+        m = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        return pos, m
+
+    def tcp(self) -> tuple[float, float, float, float]:
+        """Actual (x, y, z, yaw) of the TCP: `tcp_below_m` down the tool's axis."""
+        x, y, z, yaw, _, _ = self.tcp_full()
+        return x, y, z, yaw
+
+    def tcp_full(self) -> tuple[float, float, float, float, float, float]:
+        """Actual (x, y, z, yaw, phi, theta) of the TCP."""
+        pos, m = self._axes()
+        tip = np.asarray(pos) - self.tcp_below_m * m[:, 2]
+        return (float(tip[0]), float(tip[1]), float(tip[2]), *angles_of(m))
+
+    def _base_for(self, tcp_xyz: tuple[float, float, float], rotation: Orientation) -> tuple:
+        axis = tool_rotation(*rotation)[:, 2]
+        return tuple(float(t + self.tcp_below_m * a) for t, a in zip(tcp_xyz, axis))
 
     # -- motion --------------------------------------------------------------------------------
-    def teleport(self, tcp_xyz: tuple[float, float, float], yaw_rad: float) -> None:
-        """Jump through free space (nothing held, path above every object)."""
-        base = (tcp_xyz[0], tcp_xyz[1], tcp_xyz[2] + self.tcp_below_m)
-        orn = pb.getQuaternionFromEuler((0.0, 0.0, yaw_rad))
-        pb.resetBasePositionAndOrientation(self.body, base, orn, physicsClientId=self.client)
+    def teleport(
+        self,
+        tcp_xyz: tuple[float, float, float],
+        yaw_rad: float,
+        tilts: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
+        """Jump through free space (nothing held, path above every object); `tilts`: the
+        tool's (phi, theta)."""
+        rotation = (yaw_rad, *tilts)
+        base = self._base_for(tcp_xyz, rotation)
+        pb.resetBasePositionAndOrientation(
+            self.body, base, quaternion(rotation), physicsClientId=self.client
+        )
         pb.resetBaseVelocity(self.body, (0, 0, 0), (0, 0, 0), physicsClientId=self.client)
-        self._hold(base, yaw_rad)
+        self._hold(base, rotation)
 
     def park(self, home_xyz: tuple[float, float, float]) -> None:
         """Out of the way while the other tool works (a tool rack beside the cell)."""
@@ -66,17 +104,22 @@ class FloatingTool:
         speed_mps: float,
         settle_steps: int = 6,
         yaw_rad: float | None = None,
+        tilts: tuple[float, float] | None = None,
     ) -> None:
-        """Move the TCP target along a straight line (turning to `yaw_rad` on the way, else
-        at constant yaw), stepping physics."""
-        start, yaw0 = self._target_base, self._target_yaw
-        goal = (tcp_xyz[0], tcp_xyz[1], tcp_xyz[2] + self.tcp_below_m)
+        """Move the TCP target along a straight line (turning to `yaw_rad` and `tilts` on
+        the way, else at a constant orientation), stepping physics."""
+        start, (yaw0, phi0, theta0) = self._target_base, self._target_rot
+        start_tcp = np.asarray(start) - self.tcp_below_m * tool_rotation(*self._target_rot)[:, 2]
         turn = 0.0 if yaw_rad is None else (yaw_rad - yaw0 + math.pi) % (2 * math.pi) - math.pi
-        dist = max(math.dist(start, goal), abs(turn) * 0.05)  # 1 rad counts as 5 cm
+        phi1, theta1 = (phi0, theta0) if tilts is None else tilts
+        tilt = max(abs(phi1 - phi0), abs(theta1 - theta0))
+        dist = max(math.dist(start_tcp, tcp_xyz), (abs(turn) + tilt) * 0.05)  # 1 rad: 5 cm
         steps = max(1, math.ceil(dist / (speed_mps / SIM_HZ)))
         for i in range(1, steps + 1):
             f = i / steps
-            self._hold(tuple(s + f * (g - s) for s, g in zip(start, goal)), yaw0 + f * turn)
+            rot = (yaw0 + f * turn, phi0 + f * (phi1 - phi0), theta0 + f * (theta1 - theta0))
+            tip = tuple(s + f * (g - s) for s, g in zip(start_tcp, tcp_xyz))
+            self._hold(self._base_for(tip, rot), rot)
             self.step()
         for _ in range(settle_steps):
             self.step()
@@ -84,14 +127,13 @@ class FloatingTool:
     def step(self) -> None:
         pb.stepSimulation(physicsClientId=self.client)
 
-    def _hold(self, base: tuple[float, float, float], yaw_rad: float) -> None:
+    def _hold(self, base: tuple[float, float, float], rotation: Orientation) -> None:
         self._target_base = base
-        self._target_yaw = yaw_rad
-        orn = pb.getQuaternionFromEuler((0.0, 0.0, yaw_rad))
+        self._target_rot = rotation
         pb.changeConstraint(
             self.anchor,
             base,
-            jointChildFrameOrientation=orn,
+            jointChildFrameOrientation=quaternion(rotation),
             maxForce=self.max_force_n,
             physicsClientId=self.client,
         )

@@ -21,6 +21,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -85,7 +86,7 @@ class UR5eArm(Arm):
         if not pose.is_finite():
             raise WorkspaceError(f"refused pose with a non-finite value: {pose}")
         if pose.z_m < Z_FLOOR_M:
-            pose = Pose(pose.x_m, pose.y_m, Z_FLOOR_M, pose.yaw_rad)
+            pose = replace(pose, z_m=Z_FLOOR_M)
         target = to_ur(pose, self.table_z_m)
         if not self.control.isPoseWithinSafetyLimits(target):
             raise WorkspaceError(f"refused pose outside the robot's safety limits: {pose}")
@@ -215,15 +216,17 @@ class UR5eArm(Arm):
         self._move(self._target(self.workspace.check_pose(pose)))
 
     def _above(self, pose: Pose) -> Pose:
-        return Pose(pose.x_m, pose.y_m, pose.z_m + self.s.approach_m, pose.yaw_rad)
+        """Where the approach starts: up the tool's axis, so a tilted grasp goes in along it."""
+        return pose.backed_off(self.s.approach_m)
 
     # -- the motions ----------------------------------------------------------------------------
     def _go_home(self) -> None:
-        """Straight up, clear of the objects, then a moveJ to the cell file's home joints."""
+        """Straight up at the tool's orientation, clear of the objects, then a moveJ to the
+        cell file's home joints."""
         self._abort.clear()
         tcp = self.tcp_pose()
         if tcp.z_m < self.s.approach_m:
-            self._move(self._target(Pose(tcp.x_m, tcp.y_m, self.s.approach_m, tcp.yaw_rad)))
+            self._move(self._target(replace(tcp, z_m=self.s.approach_m)))
         self.move_joints(list(self.s.home_joints))
 
     def move_joints(self, q: list[float]) -> None:
