@@ -25,17 +25,30 @@ def as_tuples(value: Any) -> Any:
     return value
 
 
+def _dataclass_in(kind: Any) -> type | None:
+    """The dataclass a field holds: `kind` itself, or X of an optional `X | None`."""
+    if dataclasses.is_dataclass(kind):
+        return kind
+    if typing.get_origin(kind) in (typing.Union, types.UnionType):
+        inner = [a for a in typing.get_args(kind) if a is not type(None)]
+        if len(inner) == 1 and dataclasses.is_dataclass(inner[0]):
+            return inner[0]
+    return None
+
+
 def strict_model(cls: type) -> type[BaseModel]:
     """A strict pydantic model with the fields of a (frozen) dataclass, nested dataclasses
-    included, so a plain dataclass of learning/ or app/ can be read from a file strictly."""
+    (optional ones too) included, so a plain dataclass of learning/ or app/ can be read from
+    a file strictly."""
     hints = typing.get_type_hints(cls)
     fields: dict[str, Any] = {}
     for f in dataclasses.fields(cls):
         if not f.init:
             continue
         kind = hints[f.name]
-        if dataclasses.is_dataclass(kind):
-            kind = strict_model(kind)
+        if (inner := _dataclass_in(kind)) is not None:
+            model = strict_model(inner)
+            kind = model if dataclasses.is_dataclass(kind) else model | None
         if f.default is not dataclasses.MISSING:
             default = f.default
         elif f.default_factory is not dataclasses.MISSING:
@@ -56,9 +69,8 @@ def build(cls: type, model: BaseModel) -> Any:
         if not f.init:
             continue
         value = getattr(model, f.name)
-        kw[f.name] = (
-            build(hints[f.name], value) if dataclasses.is_dataclass(hints[f.name]) else value
-        )
+        inner = _dataclass_in(hints[f.name])
+        kw[f.name] = build(inner, value) if inner is not None and value is not None else value
     return cls(**kw)
 
 
