@@ -147,6 +147,13 @@ def next_observation(
     return Observation(hm, 0, hm)
 
 
+def six_dof_grasp(step: Step) -> tuple[float, float, float] | None:
+    """A 6-DOF grasp's fingertip height and tilts as executed (StepEvent.grasp_6dof)."""
+    if step.decision.q3 is None:
+        return None
+    return step.pose.z_m, step.pose.phi_rad, step.pose.theta_rad
+
+
 def primitive_code(primitive: Primitive) -> int:
     """What a transition stores of its primitive (learning/ knows no robot types): 1 + its
     place in Table I's order; 0 is a journal written before transitions carried it."""

@@ -184,8 +184,9 @@ def run_bin(
 ) -> BinOutcome:
     """A bin-clearing episode: task episodes (run_episode) on the same scene until it is
     empty or `task.bin_primitive_cap` primitives are spent; each picked object goes to the
-    output tray. The main pick avoids the spots it already tried on an unchanged scene, as
-    a greedy policy would otherwise repeat a failed pick to the cap."""
+    output tray, counted when the gripper still holds it at home. The main pick avoids the
+    spots it already tried on an unchanged scene, as a greedy policy would otherwise repeat
+    a failed pick to the cap."""
     picked = actions = support_actions = 0
     guard = RepeatGuard(cell.workspace.resolution_m)
     while actions < task.bin_primitive_cap:
@@ -207,7 +208,9 @@ def run_bin(
         )
         actions += outcome.actions
         support_actions += outcome.support_actions
-        if outcome.success:
+        if outcome.success and cell.gripper.object_detected():
+            # counted once it reaches the tray: a grasp that slips on the way home drops
+            # its object back into the bin, to be picked (and counted) again
             picked += 1
             cell.deliver_held()
         elif outcome.held_z_m is not None:

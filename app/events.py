@@ -53,6 +53,8 @@ class StepEvent:
     rolling_success: float
     fault: str | None
     level: int = 0  # a planar primitive's level (Targeted-Pick's skim: 1)
+    # a 6-DOF grasp's fingertip height (m) and tilts (rad) as executed; None: top-down
+    grasp_6dof: tuple[float, float, float] | None = None
     heightmap: np.ndarray | None = field(default=None, repr=False, compare=False)
     q1_map: np.ndarray | None = field(default=None, repr=False, compare=False)
     q2: np.ndarray | None = field(default=None, repr=False, compare=False)
@@ -83,7 +85,26 @@ class StepEvent:
             "motion_ms": round(self.motion_ms, 2),
             "rolling_success": round(self.rolling_success, 4),
             "fault": self.fault or "",
+            **(
+                {}
+                if self.grasp_6dof is None
+                else {
+                    "tip_z_m": round(self.grasp_6dof[0], 4),
+                    "phi_deg": round(math.degrees(self.grasp_6dof[1]), 2),
+                    "theta_deg": round(math.degrees(self.grasp_6dof[2]), 2),
+                }
+            ),
         }
+
+    def grasp_text(self) -> str:
+        """The chosen z and tilts of a 6-DOF grasp, for the console and the recording."""
+        if self.grasp_6dof is None:
+            return ""
+        z, phi, theta = self.grasp_6dof
+        return (
+            f"6-DOF grasp: tips at z {z * 100:.1f} cm, phi {math.degrees(phi):+.1f} deg, "
+            f"theta {math.degrees(theta):+.1f} deg"
+        )
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from app.acting import Step
+from app.acting import Step, six_dof_grasp
 from app.evaluate import EvalResult, action_cap, evaluate, run_episode
 from app.events import StepEvent
 from app.resets import RESETS, bin_empty, place_held, scene_instruction
@@ -62,6 +62,7 @@ def step_event(
         heightmap=step.before.heightmap,
         q1_map=d.q1_map,
         q2=d.q2,
+        grasp_6dof=six_dof_grasp(step),
     )
 
 

@@ -107,6 +107,11 @@ class Recorder:
         )
         if e.q2 is not None and e.q2.size > 1:
             rec.log("q2", rr.BarChart(np.asarray(e.q2, dtype=np.float32)))
+        if e.grasp_6dof is not None:  # Drag-Pick's z and tilts, as executed
+            z, phi, theta = e.grasp_6dof
+            rec.log("grasp/tip_z_m", rr.Scalars(z))
+            rec.log("grasp/phi_deg", rr.Scalars(math.degrees(phi)))
+            rec.log("grasp/theta_deg", rr.Scalars(math.degrees(theta)))
         rec.log("confidence/V_main", rr.Scalars(e.main_value))
         rec.log("confidence/sigma", rr.Scalars(e.sigma))
         rec.log(f"confidence/acted_{e.policy}", rr.Scalars(e.main_value))

@@ -229,7 +229,10 @@ CSV_FIELDS = (
     "motion_ms",
     "rolling_success",
     "fault",
-    "level",  # last: a resumed run's older metrics.csv keeps its columns in place
+    "level",  # from here on appended: a resumed run's older metrics.csv keeps its columns
+    "tip_z_m",  # a 6-DOF grasp's (app.events.StepEvent.grasp_6dof); empty for the others
+    "phi_deg",
+    "theta_deg",
 )
 
 

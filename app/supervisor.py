@@ -30,6 +30,7 @@ from app.acting import (
     execute,
     observe,
     pick_transition,
+    six_dof_grasp,
     transition,
 )
 from app.events import StepEvent
@@ -214,6 +215,7 @@ class _Stage:
             heightmap=step.before.heightmap,
             q1_map=d.q1_map,
             q2=d.q2,
+            grasp_6dof=six_dof_grasp(step),
         )
 
     def live_sigma(self) -> float:

@@ -389,6 +389,8 @@ class Console:
                 f" · stage {e.stage} · step {e.step} · episode {e.episode} · "
                 f"{e.policy} acted ({e.primitive})"
             )
+            if e.grasp_6dof is not None:
+                head += f"  \n{e.grasp_text()}"
         return head + (f"  \n{note}" if note else "")
 
     # -- rendering (own thread, <= max_hz) ------------------------------------------------------

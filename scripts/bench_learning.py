@@ -2,7 +2,8 @@
 action selection latency (batch 1, 128 x 128) and one training update of the main agent per
 batch size; one update of Block-Push's supporting agent (batch 8) with bootstrapped and with
 return targets, and its Push action mask; Targeted-Pick's jaw-clearance mask of the Pick and
-its main policy's action selection with it. Prints one JSON object with the device's name.
+its main policy's action selection with it; Drag-Pick's 6-DOF main agent (Q1-Q5): its
+selection and update. Prints one JSON object with the device's name.
 On the CPU each figure is measured with 1 and 2 torch threads (the masks, numpy, once).
 Each update figure is a median of at least 3 and at most --update-repeats runs, stopped
 after --budget-s seconds (a paper-sized update on the CPU takes seconds)."""
@@ -45,16 +46,29 @@ def _scene(rng: np.random.Generator) -> np.ndarray:
     return hm
 
 
-def bench(net: str, device, threads: int, args) -> dict:
-    """The main agent: selection, replay sampling and one update per batch size."""
+def bench(net: str, device, threads: int, args, config: AgentConfig | None = None) -> dict:
+    """The main agent (or `config`'s): selection, replay sampling and one update per batch
+    size."""
     torch.set_num_threads(threads)
     rng = np.random.default_rng(0)
-    agent = ASRAgent(AgentConfig(net=sized(NetConfig(), net)), seed=0, device=device)
+    config = config or AgentConfig()
+    agent = ASRAgent(replace(config, net=sized(config.net, net)), seed=0, device=device)
     memory = ReplayMemory()
     for i in range(64):
         hm = _scene(rng)
+        bins = tuple(int(b) for b in rng.integers(0, (6, 16, 16)))
         memory.add(
-            Transition(hm, 0, (int(rng.integers(128)), 5), i % 16, float(i % 2), hm, 0, True)
+            Transition(
+                hm,
+                0,
+                (int(rng.integers(128)), 5),
+                i % 16,
+                float(i % 2),
+                hm,
+                0,
+                True,
+                pose_bins=bins,
+            )
         )
     agent.act(_scene(rng), 0, 0.0)  # warm-up (on a GPU: its kernels chosen and loaded)
     scenes = [_scene(rng) for _ in range(args.repeats)]
@@ -155,12 +169,16 @@ def main() -> None:
     gpu = device.type == "cuda"
     args.batches = args.batches or ([8, 16, 32] if gpu else [8, 16])
     out: dict = {"torch": torch.__version__, "device": describe(device)}
+    from app.tasks import agent_config, get_task
+
+    six = agent_config(get_task("drag-pick").main)  # Q1-Q5 of Drag-Pick's main policy
     for net in args.nets:
         config = AgentConfig(net=sized(NetConfig(), net))
         figures: dict = {"params": sum(p.numel() for p in ASRAgent(config).net.parameters())}
         for threads in (1,) if gpu else (1, 2):  # on a GPU the CPU's threads hardly matter
             figures[f"threads{threads}"] = bench(net, device, threads, args)
             figures[f"threads{threads}_support"] = bench_support(net, device, threads, args)
+            figures[f"threads{threads}_drag_pick_6dof"] = bench(net, device, threads, args, six)
         figures["targeted_pick_jaws"] = bench_jaws(net, device, args)
         out[net] = figures
     print(json.dumps(out, indent=2))

@@ -192,13 +192,16 @@ def bench_drawer_pick(steps: int, seed: int) -> dict:
 
 
 def bench_drag_pick(steps: int, seed: int) -> dict:
-    """A full bin (9 objects), refilled every 15 episodes as the task's reset does: picks at
-    random object pixels (upright, random rotation) alternating with a suction Pre-Drag on
-    a random object pixel and a Drag towards the centre; rebuild cost reported apart."""
-    from robot.fingers import grasp_z
+    """A full bin (9 objects), refilled every 15 episodes as the task's reset does: 6-DOF
+    picks at random object pixels (random rotation and tilts, a random height bin at or
+    below the top, posed by app.acting's rule) alternating with a suction Pre-Drag on a
+    random object pixel and a Drag towards the centre; rebuild cost reported apart."""
+    from app.acting import Observation, pose_for
+    from learning.agent import Decision
     from robot.types import Primitive, Tool
 
     task = get_task("drag-pick")
+    six = task.main.six_dof
     cell = make_cell("sim", Workspace(), task, seed)
     rng = np.random.default_rng(seed)
     ws = cell.workspace
@@ -217,8 +220,22 @@ def bench_drag_pick(steps: int, seed: int) -> dict:
         x, y = ws.pixel_to_world(rows[k], cols[k])
         t0 = time.perf_counter()
         if i % 2 == 0:
-            z = grasp_z(ws.grasp_height(hm, rows[k], cols[k]))
-            result = cell.main_arm.execute(Primitive.PICK, Pose(x, y, z, rng.uniform(0, math.pi)))
+            top = ws.grasp_height(hm, rows[k], cols[k])
+            z_bins = np.nonzero(six.z_centres() <= top)[0]
+            decision = Decision(
+                (int(rows[k]), int(cols[k])),
+                int(rng.integers(16)),
+                hm,
+                hm[0],
+                0.0,
+                True,
+                z_bin=int(rng.choice(z_bins)) if len(z_bins) else 0,
+                phi_bin=int(rng.integers(six.tilt_bins)),
+                theta_bin=int(rng.integers(six.tilt_bins)),
+            )
+            obs = Observation(hm, 0, hm)
+            pose = pose_for(Primitive.PICK, decision, obs, cell, cell.main_arm, 16, six_dof=six)
+            result = cell.main_arm.execute(Primitive.PICK, pose)
             cell.heightmap()
             times.append(time.perf_counter() - t0)
             if result.object_detected:

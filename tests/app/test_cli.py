@@ -362,11 +362,22 @@ def test_drawer_pick_two_stages_end_to_end_with_a_recording(tmp_path, capsys):
 def test_drag_pick_trains_and_evaluates_whole_bins(tmp_path, capsys):
     """The jaws' main policy, the cup's Pre-Drag -> Drag; evaluation clears bins and scores
     objects picked over objects present."""
+    from rerun.chunk import RrdReader
+
     run = tmp_path / "dg"
     argv = ["train", "drag-pick", "--steps", "5", "--support-steps", "6", "--no-console"]
-    assert main([*argv, "--no-record", "--run-dir", str(run)]) == 0
+    assert main([*argv, "--run-dir", str(run)]) == 0
     with (run / "metrics.csv").open() as f:
         rows = list(csv.DictReader(f))
+    # the main policy's 6-DOF grasps: z and tilts in the metrics and the recording
+    picks = [r for r in rows if r["policy"] == "main"]
+    assert picks and all(0.0 < float(r["tip_z_m"]) <= 0.2 for r in picks)
+    assert all(abs(float(r[k])) <= 30 for r in picks for k in ("phi_deg", "theta_deg"))
+    assert len({(r["phi_deg"], r["theta_deg"]) for r in picks}) > 1
+    recorded = {}
+    for chunk in RrdReader(run / "session.rrd").store().stream():
+        recorded[chunk.entity_path] = recorded.get(chunk.entity_path, 0) + chunk.num_rows
+    assert recorded["/grasp/tip_z_m"] == recorded["/grasp/theta_deg"] == len(picks)
     support = [r for r in rows if r["policy"] == "support"]
     assert {r["primitive"] for r in support} <= {"pre-drag", "drag"} and support
     for r in (r for r in support if r["primitive"] == "pre-drag"):

@@ -75,3 +75,43 @@ def test_a_reward_change_for_a_missing_transition_is_an_error(tmp_path):
     journal.close()
     with pytest.raises(JournalError, match="refers to transition 5 of 2"):
         ReplayJournal(tmp_path / "main.bin").load_into(ReplayMemory())
+
+
+def test_a_6dof_grasp_s_bins_come_back_and_older_records_still_read(tmp_path):
+    """Kind-3 records carry the (z, phi, theta) bins; a journal of kind-1 records (written
+    before 6-DOF grasps, the same fields without them) reads with zeros there."""
+    import struct
+    import zlib
+
+    from app import journal as jr
+
+    path = tmp_path / "main.bin"
+    journal, memory = ReplayJournal(path), ReplayMemory()
+    t = _transition(5)
+    six = Transition(**{**t.__dict__, "pose_bins": (35, 0, 15)})
+    journal.append(memory.add(six), Counters(1, 1))
+    old = memory.encode(_transition(6))
+    head = jr._TRANSITION.pack(
+        2,
+        2,
+        old.flag,
+        *old.pixel,
+        old.action_bin,
+        old.reward,
+        old.next_flag,
+        int(old.done),
+        old.primitive,
+        len(old.heightmap),
+        len(old.next_heightmap),
+    )
+    payload = head + old.heightmap + old.next_heightmap
+    journal.close()
+    with open(path, "ab") as f:
+        f.write(struct.pack("<BII", jr.KIND_TRANSITION, len(payload), zlib.crc32(payload)))
+        f.write(payload)
+    loaded = ReplayMemory()
+    assert ReplayJournal(path).load_into(loaded).transitions == 2
+    assert loaded._items[0] == memory._items[0] and loaded._items[0].pose_bins == (35, 0, 15)
+    assert loaded._items[1] == old and loaded._items[1].pose_bins == (0, 0, 0)
+    batch = loaded.sample(8, np.random.default_rng(0))
+    assert {tuple(b) for b in batch.pose_bins} <= {(35, 0, 15), (0, 0, 0)}

@@ -342,14 +342,16 @@ def _journal_count(path):
     return ReplayJournal(path).load_into(memory).transitions if path.exists() else 0
 
 
-def test_kill_9_then_resume_loses_no_transition(tmp_path):
+@pytest.mark.parametrize("task", ["block-pick", "drag-pick"])
+def test_kill_9_then_resume_loses_no_transition(tmp_path, task):
+    """Drag-Pick's main policy too: its 6-DOF grasps' (z, phi, theta) bins survive."""
     run_dir = tmp_path / "run"
     exe = Path(sys.executable).with_name("symrl-robot")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "app.cli"]
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     args = [
         "train",
-        "block-pick",
+        task,
         "--stage",
         "main",
         "--steps",
@@ -387,6 +389,8 @@ def test_kill_9_then_resume_loses_no_transition(tmp_path):
     memory = ReplayMemory()
     loaded = ReplayJournal(journal).load_into(memory)
     assert loaded.transitions == 24 and loaded.counters.step == 24
+    six_dof = [item.pose_bins != (0, 0, 0) for item in memory.items()]
+    assert sum(six_dof) >= 20 if task == "drag-pick" else not any(six_dof)
     import csv
 
     with (run_dir / "metrics.csv").open() as f:

@@ -102,3 +102,63 @@ def test_vpg_through_the_cli_and_the_sweep(tmp_path, capsys):
     runs = expand(Manifest(tasks=("block-pick",), methods=("vpg-equi", "m-equi"), seeds=(0,)))
     vpg = next(r for r in runs if r.method == "vpg-equi")
     assert vpg.kind == "parallel" and vpg.needs is None
+
+
+def test_vpg_killed_with_9_resumes_both_policies_and_loses_no_transition(tmp_path):
+    """Both journals keep every transition stored before the kill, and the resumed run
+    ends on the method's budget, 2 x (steps + support steps) primitives in all."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import threading
+    from pathlib import Path
+
+    from tests.app.test_session import REPO, _journal_count
+
+    run_dir = tmp_path / "vpg"
+    exe = Path(sys.executable).with_name("symrl-robot")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "app.cli"]
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    args = ["train", "block-push", "--method", "vpg-equi", "--steps", "6", "--support-steps"]
+    args += ["6", "--seed", "3", "--run-dir", str(run_dir), "--no-console", "--no-record"]
+    journals = [run_dir / "replay" / f"{policy}.bin" for policy in ("main", "support")]
+    proc = subprocess.Popen(cmd + args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        for _ in range(6000):
+            if proc.poll() is not None or sum(_journal_count(j) for j in journals) >= 8:
+                break
+            threading.Event().wait(0.02)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(30)
+    before = [j.read_bytes() if j.exists() else b"" for j in journals]
+    copies = [tmp_path / f"before-{i}.bin" for i in range(2)]
+    for copy, data in zip(copies, before):
+        copy.write_bytes(data)
+    killed_at = sum(_journal_count(c) for c in copies)
+    assert 8 <= killed_at < 24, "the session ended before it could be killed"
+    resumed = subprocess.run(
+        cmd + args + ["--resume"], env=env, capture_output=True, text=True, timeout=300
+    )
+    assert resumed.returncode == 0, resumed.stderr
+    for journal, copy in zip(journals, copies):  # the intact records before the kill stay
+        good = copy.read_bytes()[: _intact_length(copy)]
+        assert journal.read_bytes()[: len(good)] == good
+    assert sum(_journal_count(j) for j in journals) == 24
+    assert "(resumed)" in resumed.stdout
+
+
+def _intact_length(path) -> int:
+    """Bytes of a journal up to its last whole record (a kill may tear the last one)."""
+    import struct
+    import zlib
+
+    data, offset = path.read_bytes(), 0
+    while offset + 9 <= len(data):
+        _, length, crc = struct.unpack_from("<BII", data, offset)
+        payload = data[offset + 9 : offset + 9 + length]
+        if len(payload) < length or zlib.crc32(payload) != crc:
+            break
+        offset += 9 + length
+    return offset

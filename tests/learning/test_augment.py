@@ -195,3 +195,35 @@ def test_an_augmenting_agent_learns_from_transformed_batches(equivariant):
     again = ASRAgent(config, seed=0)  # the draws are the agent's own, kept in its state
     again.load_state_dict(agent.state_dict())
     assert again.augment_rng.bit_generator.state == agent.augment_rng.bit_generator.state
+
+
+def test_a_6dof_grasp_s_tilts_turn_and_mirror_with_the_scene():
+    """Every transform of (psi, phi, theta) is the same physical grasp as the transformed
+    tool: R' = A R under a turn A, M R M under the mirror y -> -y, up to the jaws' half turn
+    about their own axis (which the wrap of psi into [0, pi) writes as -phi, -theta)."""
+    from learning.augment import transform_pose_bins
+    from learning.six_dof import SixDofConfig
+    from robot.types import tool_rotation
+
+    six, rotations = SixDofConfig(), 16
+    mirror, quarter = np.diag([1.0, -1.0, 1.0]), np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1.0]])
+    half = np.diag([-1.0, -1.0, 1.0])  # Rz(pi): the jaws look the same
+    rng = np.random.default_rng(0)
+
+    def tool(psi, bins):
+        return tool_rotation(psi * np.pi / rotations, six.tilt_rad(bins[1]), six.tilt_rad(bins[2]))
+
+    flipped = 0
+    for _ in range(50):
+        psi = rng.integers(rotations, size=1)
+        bins = np.array([[rng.integers(36), rng.integers(16), rng.integers(16)]])
+        r = tool(psi[0], bins[0])
+        for k, m in TRANSFORMS:
+            want = np.linalg.matrix_power(quarter, k) @ (mirror @ r @ mirror if m else r)
+            psi2 = transform_bins(psi, rotations, k, m)
+            bins2 = transform_pose_bins(bins, psi, rotations, 16, k, m)
+            got = tool(psi2[0], bins2[0])
+            assert np.allclose(got, want) or np.allclose(got @ half, want)
+            assert bins2[0, 0] == bins[0, 0]  # the height stays
+            flipped += not np.array_equal(bins2[0, 1:], bins[0, 1:])
+    assert flipped > 100  # the tilts did change where they had to

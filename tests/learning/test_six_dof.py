@@ -151,14 +151,16 @@ def test_tilt_bins_are_symmetric_about_vertical():
 
 
 def test_q3_learns_the_height_that_holds():
-    """Rewarded at one z bin and not at others, Q3's best bin on that crop becomes it."""
-    agent = ASRAgent(AgentConfig(net=NetConfig(six_dof=SIX), lr=3e-3), seed=0)
+    """Rewarded at one z bin and not at others, Q3's best bin on that crop becomes it
+    (through the agent's update; Q1 and Q2 kept narrow, as they are not what is tested)."""
+    narrow = NetConfig(widths=(2, 2, 2, 2, 2), crop_widths=(2, 2, 2, 2), six_dof=SIX)
+    agent = ASRAgent(AgentConfig(net=narrow, lr=5e-3), seed=0)
     hm = _scene(0)[0].numpy()
     memory = ReplayMemory()
     for z in range(0, 12):
         memory.add(Transition(hm, 0, (52, 66), 4, float(z == 3), hm, 0, True, pose_bins=(z, 7, 8)))
     rng = np.random.default_rng(0)
-    for _ in range(300):
+    for _ in range(80):
         agent.update(memory.sample(12, rng))
     with torch.no_grad():
         q3 = agent.net.z_values(

@@ -7,6 +7,7 @@ import sys
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -311,6 +312,41 @@ def test_nan_and_out_of_box_poses_are_refused_before_anything_moves(bare):
     robot.unsafe_above_z_m = 0.05  # the controller's own limits refuse the approach point
     with pytest.raises(WorkspaceError, match="safety limits"):
         arm.pre_push(Pose(0.5, 0.0, 0.01))
+    assert robot.moves == 0
+
+
+@pytest.mark.parametrize("tilts", [(0.2, -0.25), (-0.5, 0.1), (0.0, 0.6)])
+def test_ur_pose_round_trip_keeps_a_6dof_grasp_s_tilts(tilts):
+    pose = Pose(0.45, -0.1, 0.03, 2.8, *tilts)
+    back = from_ur(to_ur(pose, table_z_m=0.12), 0.12)
+    assert (back.phi_rad, back.theta_rad) == pytest.approx(tilts, abs=1e-9)
+    assert back.rotation() == pytest.approx(pose.rotation(), abs=1e-9)
+    tool_z = cv2.Rodrigues(np.array(to_ur(pose, 0.12)[3:]))[0][:, 2]
+    assert tool_z == pytest.approx(-pose.rotation()[:, 2])  # the UR tool's z points down it
+
+
+def test_a_tilted_pick_goes_in_and_out_along_the_tool_s_axis(bare):
+    arm, robot = bare
+    targets = []
+    move = robot.move
+    robot.move = lambda target, speed: targets.append(list(target)) or move(target, speed)
+    pose = Pose(0.5, 0.0, 0.03, 0.3, 0.25, -0.2)
+    arm.pick(pose)
+    above = to_ur(pose.backed_off(arm.s.approach_m), arm.table_z_m)
+    assert targets[:3] == [
+        pytest.approx(above),
+        pytest.approx(to_ur(pose, arm.table_z_m)),
+        pytest.approx(above),
+    ]
+    offset = np.subtract(above[:3], targets[1][:3])
+    assert offset == pytest.approx(arm.s.approach_m * pose.rotation()[:, 2])  # up the axis
+    assert offset[:2] != pytest.approx([0.0, 0.0], abs=0.01)  # not straight up
+
+
+def test_a_tilt_beyond_45_degrees_is_refused_before_anything_moves(bare):
+    arm, robot = bare
+    with pytest.raises(WorkspaceError, match="tilted by more than 45 degrees"):
+        arm.pick(Pose(0.5, 0.0, 0.05, 0.0, 0.0, 0.9))
     assert robot.moves == 0
 
 

@@ -89,3 +89,32 @@ def test_an_emptied_bin_is_refilled_and_a_cornered_one_only_every_few_episodes(b
         task, bin_cell, np.random.default_rng(0), None, task.scene_every, asked.append
     )
     assert outcome.scene_requested
+
+
+def test_a_pick_that_slips_on_the_way_home_is_not_counted(bin_cell, monkeypatch):
+    """A bin's score counts objects that reach the tray: a grasp that held after the lift
+    but lost its object before home (the gripper's signal at home) drops it back into the
+    bin, to be picked again, and is not counted (else a bin could score over 100 %)."""
+    from app.evaluate import run_bin
+    from app.tasks import agent_config
+    from learning.agent import ASRAgent
+    from learning.selector import ThresholdSelector
+    from sim_backend.cell import SimArm
+
+    task = get_task("drag-pick")
+    grasp, held_after_lift = SimArm._grasp, []
+
+    def slipping(self, pose):
+        contact, held = grasp(self, pose)
+        held_after_lift.append(held)
+        if held:  # it drops out on the way home: the jaws report nothing there
+            self.cell.jaws.set_opening(0.14)
+            self.cell.grasping = False
+        return contact, held
+
+    monkeypatch.setattr(SimArm, "_grasp", slipping)
+    main = ASRAgent(agent_config(task.main), seed=0)
+    rng = np.random.default_rng(0)
+    out = run_bin(task, bin_cell, main, None, ThresholdSelector(0.0), 1, rng)
+    assert sum(held_after_lift) >= 1 and out.picked == 0
+    assert not bin_empty(bin_cell)
