@@ -233,7 +233,7 @@ def execute(
         spec.rotations,
         config.level_heights_m,
         spec.tool,
-        spec.six_dof,
+        config.net.six_dof,  # the run's own agent: a run from before 6-DOF grasps picks upright
     )
     result = arm.execute(primitive, pose, spec.tool)
     after = next_observation(primitive, result, pose, obs, cell, arm)

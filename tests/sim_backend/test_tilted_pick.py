@@ -111,3 +111,33 @@ def test_a_tilt_into_the_wall_meets_the_wall(empty_bin, theta_deg, holds):
     assert result.object_detected is holds
     if not holds:
         assert result.contact and cell.heightmap().max() > 0.025
+
+
+def test_a_drag_pick_run_from_before_6dof_grasps_still_picks_upright(workspace):
+    """The pose follows the run's own agent: an upright main's decision (its config.toml
+    has no six_dof) is posed top-down at the heightmap's grasp height, a 6-DOF one at its
+    z and tilts."""
+    from dataclasses import replace
+
+    from app.acting import execute, observe
+    from app.tasks import agent_config, get_task
+    from learning.agent import ASRAgent
+    from robot.fingers import grasp_z
+
+    spec = get_task("drag-pick").main
+    cell = SimCell(
+        workspace, SimConfig(seed=2, scene="drag-bin", suction=True, main_reach_limited=False)
+    )
+    try:
+        for six_dof in (None, spec.six_dof):
+            config = agent_config(replace(spec, six_dof=six_dof))
+            obs = observe(cell)
+            decision = ASRAgent(config, seed=1).act(obs.heightmap, 0, epsilon=1.0)
+            step = execute(spec.primitives[0], decision, obs, cell, cell.main_arm, spec, config)
+            top = workspace.grasp_height(obs.scene, *decision.pixel)
+            if six_dof is None:
+                assert not step.pose.tilted and step.pose.z_m == pytest.approx(grasp_z(top))
+            else:
+                assert step.pose.tilted and decision.q3 is not None
+    finally:
+        cell.close()
