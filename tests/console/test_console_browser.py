@@ -3,6 +3,7 @@ no downloaded browser): it loads offline, the Q-map follows the steps, confirm a
 prompt, pause stops the steps, stop ends the session."""
 
 import dataclasses
+import math
 import os
 import re
 import shutil
@@ -153,3 +154,53 @@ def test_a_console_with_a_token_refuses_a_browser_without_it():
     finally:
         console.close()
     assert logged and "refused a connection from 127.0.0.1" in logged[0]
+
+
+def test_the_console_states_a_6dof_grasp_s_z_and_tilts():
+    """Drag-Pick's main policy: the Q1 map as for every grasp, and the chosen z and tilts
+    written under the status line."""
+    import numpy as np
+
+    from console.server import Console
+
+    console = Console(lambda command: None, "drag-pick", 0.6, port=8768)
+    hm = np.zeros((128, 128), np.float32)
+    hm[60:70, 60:70] = 0.04
+    event = StepEvent(
+        step=3,
+        episode=2,
+        stage="main",
+        policy="main",
+        primitive="pick",
+        pixel=(64, 64),
+        rotation_bin=5,
+        reward=1.0,
+        success=True,
+        explored=False,
+        epsilon=0.1,
+        value=0.7,
+        main_value=0.7,
+        sigma=0.6,
+        losses={},
+        compute_ms=20.0,
+        motion_ms=900.0,
+        rolling_success=0.5,
+        fault=None,
+        heightmap=hm,
+        q1_map=hm,
+        q2=np.zeros(16, np.float32),
+        grasp_6dof=(0.031, math.radians(5.6), math.radians(-9.4)),
+    )
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_page()
+            page.goto(console.url)
+            page.get_by_text("state: idle").first.wait_for(timeout=30_000)
+            console(event)
+            page.get_by_text(
+                "6-DOF grasp: tips at z 3.1 cm, phi +5.6 deg, theta -9.4 deg"
+            ).first.wait_for(timeout=30_000)
+            browser.close()
+    finally:
+        console.close()
