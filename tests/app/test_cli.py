@@ -35,6 +35,12 @@ def test_tasks_lists_both_block_tasks(capsys):
     for method in ("m-equi", "m-s-equi", "m-s-equi-scene", "m-norm-aug", "m-s-norm-aug"):
         assert method in text
     assert "drawer-pick" in text and "pick [S]" in text and "pick [JP]" in text  # Table III
+    from app.tasks import get_task
+
+    # Table IV's 6-DOF row for Drag-Pick's main policy
+    six = get_task("drag-pick").main.describe()
+    assert "x z 36 (0.02-0.20 m) x phi, theta 16 (+-30 deg)" in six
+    assert "z 36" not in get_task("block-pick").main.describe()
 
 
 def test_stage_1_runs_the_task_s_number_of_picks_unless_told(tmp_path):
