@@ -276,5 +276,5 @@ class QNetwork(nn.Module):
         """Q4, Q5: -> ([B, tilt_bins] over phi, [B, tilt_bins] over theta) at each z."""
         if self.six_dof is None:
             raise ValueError("a top-down policy has no tilt Q-functions")
-        z_m = torch.from_numpy(self.six_dof.config.z_centres()).to(heightmaps.device)[z_bins]
+        z_m = self.six_dof.z_centres_m[z_bins]
         return self.six_dof.tilt_values(self.aligned_crops(heightmaps, pixels, rotation_bins), z_m)

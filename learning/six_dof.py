@@ -37,7 +37,7 @@ class SixDofConfig:
     top edge and along a leaning object's side)."""
 
     z_bins: int = 36
-    z_range_m: tuple[float, float] = (0.02, 0.20)  # fingertips above the table
+    z_range_m: tuple[float, float] = (0.02, 0.20)  # the grasp point above the table
     tilt_bins: int = 16
     tilt_max_rad: float = math.pi / 6
     slices: int = 32  # occupancy layers of Q4 / Q5, one heightmap pixel apart
@@ -102,14 +102,14 @@ class _HeadNet(nn.Module):
 
 
 class SixDofHeads(nn.Module):
-    """Q3 (z), Q4 (phi) and Q5 (theta) on aligned crops of `crop_px` pixels of `pixel_m`."""
+    """Q3 (z), Q4 (phi) and Q5 (theta) on aligned crops of `crop_px` pixels."""
 
     def __init__(self, config: SixDofConfig, crop_px: int, height_scale: float):
         super().__init__()
         self.config = config
-        self.pixel_m = config.pixel_m
         self.height_scale = height_scale
         c = config
+        self.register_buffer("z_centres_m", torch.from_numpy(c.z_centres()), persistent=False)
         self.q3 = _HeadNet((crop_px, crop_px), c.z_bins, c.widths, c.hidden)
         self.q4 = _HeadNet((c.slices, crop_px), c.tilt_bins, c.widths, c.hidden)
         self.q5 = _HeadNet((c.slices, crop_px), c.tilt_bins, c.widths, c.hidden)
@@ -124,9 +124,9 @@ class SixDofHeads(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """-> ([N, tilt_bins] over phi, [N, tilt_bins] over theta) at grasp heights `z_m`;
         the crop's half turn gives the same values with the bins reversed."""
-        slices = self.config.slices
-        rows, cols = occupancy_views(crops_m, z_m, slices, self.pixel_m)
-        rows_t, cols_t = occupancy_views(half_turn(crops_m), z_m, slices, self.pixel_m)
+        slices, pixel_m = self.config.slices, self.config.pixel_m
+        rows, cols = occupancy_views(crops_m, z_m, slices, pixel_m)
+        rows_t, cols_t = occupancy_views(half_turn(crops_m), z_m, slices, pixel_m)
         q4 = (self.q4(rows) + self.q4(rows_t).flip(-1)) / 2
         q5 = (self.q5(cols) + self.q5(cols_t).flip(-1)) / 2
         return q4, q5

@@ -15,8 +15,8 @@ import numpy as np
 from robot.types import Pose, WorkspaceError
 
 GRASP_TOP_RADIUS_PX = 3  # a grasp's top: the highest point this near its pixel
-# A 6-DOF grasp tilts the tool at most this far from vertical about either axis: beyond it
-# the flange and the wrist camera cable come close to the bin walls.
+# No pose tilts the tool further from vertical about either axis: the 6-DOF heads choose
+# +-30 degrees at most (learning.six_dof), so a larger tilt is bad input, refused.
 MAX_TILT_RAD = math.pi / 4
 
 

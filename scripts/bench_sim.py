@@ -226,7 +226,7 @@ def bench_drag_pick(steps: int, seed: int) -> dict:
                 (int(rows[k]), int(cols[k])),
                 int(rng.integers(16)),
                 hm,
-                hm[0],
+                np.zeros(16, np.float32),
                 0.0,
                 True,
                 z_bin=int(rng.choice(z_bins)) if len(z_bins) else 0,
