@@ -143,12 +143,31 @@ def robot_seconds_per_step(runs: list[Finished], task: str, model: MotionModel) 
     return statistics.fmean(rates) if rates else None
 
 
+def method_colours(runs: list[Finished]) -> dict[str, str]:
+    """One colour per method label across every panel of a report: Table V's order, then the
+    paper-mask variants, so a method keeps its colour whichever methods a panel lacks."""
+    order = {m.label: k for k, m in enumerate(METHODS.values())}
+    labels = {label(r.done["run"]) for r in runs}
+    ranked = sorted(labels, key=lambda n: (" (" in n, order.get(n.split(" (")[0], 99), n))
+    return {name: f"C{k % 10}" for k, name in enumerate(ranked)}
+
+
 def plot_fig5(runs: list[Finished], path: Path, model: MotionModel) -> None:
+    fig = fig5_figure(runs, model)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+def fig5_figure(runs: list[Finished], model: MotionModel):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    colour = method_colours(runs)
     tasks = sorted({r.done["run"]["task"] for r in runs if r.kind != "main"})
     fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 5.2), squeeze=False)
     for ax, task in zip(axes[0], tasks):
@@ -175,12 +194,12 @@ def plot_fig5(runs: list[Finished], path: Path, model: MotionModel) -> None:
             sd = [_mean_sd([v for _, v in points[k]])[1] for k in sorted(points)]
             if len(steps) == 1:  # a single-policy method: one value, the same at every step
                 steps, mean, sd = [0, last], mean * 2, sd * 2
-                ax.plot(steps, mean, "--", label=name)
+                ax.plot(steps, mean, "--", color=colour[name], label=name)
             else:
-                ax.plot(steps, mean, marker="o", label=name)
+                ax.plot(steps, mean, marker="o", color=colour[name], label=name)
             lo = [m - s for m, s in zip(mean, sd)]
             hi = [m + s for m, s in zip(mean, sd)]
-            ax.fill_between(steps, lo, hi, alpha=0.15)
+            ax.fill_between(steps, lo, hi, color=colour[name], alpha=0.15)
         for name, values in sorted(finals.items()):
             mean, sd = _mean_sd(values)
             ax.errorbar(
@@ -190,6 +209,7 @@ def plot_fig5(runs: list[Finished], path: Path, model: MotionModel) -> None:
                 fmt="*",
                 markersize=12,
                 capsize=4,
+                color=colour[name],
                 label=f"{name} (final, 2x samples)",
             )
         ax.set_title(task)
@@ -206,9 +226,7 @@ def plot_fig5(runs: list[Finished], path: Path, model: MotionModel) -> None:
             )
             top.set_xlabel("estimated robot time (h)")
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
 def plot_mains(runs: list[Finished], path: Path) -> None:
@@ -217,21 +235,22 @@ def plot_mains(runs: list[Finished], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    colour = method_colours(runs)  # the method's colour of fig5.png, a marker per task
     fig, ax = plt.subplots(figsize=(6, 4))
-    by: dict[str, dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
+    by: dict[tuple[str, str], dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
     for r in runs:
         if r.kind == "main":
-            key = f"{METHODS[r.done['run']['method']].label} ({r.done['run']['task']})"
+            key = (label(r.done["run"]), r.done["run"]["task"])
             for p in r.curve:
                 by[key][int(p["main_step"])].append(float(p["success_rate"]))
-    for key, points in sorted(by.items()):
+    markers = {task: "osD^v"[k % 5] for k, task in enumerate(sorted({t for _, t in by}))}
+    for (name, task), points in sorted(by.items()):
         steps = sorted(points)
         mean = [statistics.fmean(points[s]) for s in steps]
         sd = [_mean_sd(points[s])[1] for s in steps]
-        ax.plot(steps, mean, marker="o", label=key)
-        ax.fill_between(
-            steps, [m - s for m, s in zip(mean, sd)], [m + s for m, s in zip(mean, sd)], alpha=0.15
-        )
+        ax.plot(steps, mean, marker=markers[task], color=colour[name], label=f"{name} ({task})")
+        lo, hi = [m - s for m, s in zip(mean, sd)], [m + s for m, s in zip(mean, sd)]
+        ax.fill_between(steps, lo, hi, color=colour[name], alpha=0.15)
     ax.set_xlabel("main-policy steps (picks)")
     ax.set_ylabel("greedy success, reachable scenes")
     ax.set_ylim(-0.02, 1.02)

@@ -206,3 +206,42 @@ def test_the_shipped_manifests_read_and_expand():
     fig5 = {r.id for r in expand(read_manifest(folder / "fig5.toml"))}
     masks = {r.id for r in expand(read_manifest(folder / "paper-masks.toml"))}
     assert {i for i in masks if i.startswith("mains/")} <= fig5  # the same mains
+
+
+def test_a_method_keeps_its_colour_across_the_report_s_panels(tmp_path):
+    """Block-Pick's panel lacks M-Equi here, so colouring by a panel's own order would give
+    M-S-Equi a different colour in each panel (the bug of the first reports)."""
+    import matplotlib.colors
+
+    from app.report import Finished, fig5_figure, method_colours
+
+    def run(task, method, kind, masks="engineered"):
+        curve = [{"support_step": s, "declutter_rate": 0.1 * s} for s in (0, 4)]
+        done = {"run": {"task": task, "method": method, "kind": kind, "action_masks": masks}}
+        path = tmp_path / task / method / masks
+        path.mkdir(parents=True)
+        (path / "metrics.csv").write_text("primitive,row,col\n")  # no robot time drawn
+        return Finished(path, done, curve if kind == "support" else curve[-1:])
+
+    runs = [
+        run("block-pick", "m-s-equi", "support"),
+        run("block-pick", "vpg-equi", "parallel"),
+        run("block-push", "m-equi", "alone"),
+        run("block-push", "m-s-equi", "support"),
+        run("block-push", "m-s-equi", "support", "paper"),
+        run("block-push", "vpg-equi", "parallel"),
+    ]
+    colour = method_colours(runs)
+    assert len(set(colour.values())) == len(colour) == 4
+    fig = fig5_figure(runs, MotionModel())
+    seen: dict[str, set] = {}
+    for ax in fig.axes:
+        drawn = [(line.get_label(), line) for line in ax.get_lines()]
+        drawn += [(c.get_label(), c.lines[0]) for c in ax.containers]  # VPG's error bars
+        for name, line in drawn:
+            name = name.removesuffix(" (final, 2x samples)")
+            if name in colour:
+                seen.setdefault(name, set()).add(matplotlib.colors.to_hex(line.get_color()))
+    assert seen["M-S-Equi"] == {matplotlib.colors.to_hex(colour["M-S-Equi"])}
+    assert seen["VPG-Equi"] == {matplotlib.colors.to_hex(colour["VPG-Equi"])}
+    assert len(seen) == 4
