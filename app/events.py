@@ -29,6 +29,16 @@ class State(str, enum.Enum):
     STOPPED = "stopped"
 
 
+# An update's losses as charted (key, label, colour); Q3-Q5 only a 6-DOF main has
+LOSSES = (
+    ("loss_q1", "loss Q1", "#9467bd"),
+    ("loss_q2", "loss Q2", "#8c564b"),
+    ("loss_q3", "loss Q3 (z)", "#17becf"),
+    ("loss_q4", "loss Q4 (phi)", "#bcbd22"),
+    ("loss_q5", "loss Q5 (theta)", "#e377c2"),
+)
+
+
 @dataclass(frozen=True)
 class StepEvent:
     """One primitive: what the terminal, metrics.csv, the console and the recording show."""
@@ -94,6 +104,9 @@ class StepEvent:
                     "theta_deg": round(math.degrees(self.grasp_6dof[2]), 2),
                 }
             ),
+            **{  # a 6-DOF main's z and tilt heads (learning.six_dof), the last update's
+                k: round(self.losses[k], 5) for k, _, _ in LOSSES[2:] if k in self.losses
+            },
         }
 
     def grasp_text(self) -> str:

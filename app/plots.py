@@ -9,6 +9,8 @@ import threading
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
+from app.events import LOSSES
+
 
 def _floats(rows: list[dict], key: str) -> list[float]:
     out = []
@@ -96,7 +98,7 @@ def write_stage_plot(run_path: Path, stage: str) -> Path | None:
         ax.scatter(*zip(*support), s=8, color="#ff7f0e", label="support acted", zorder=3)
     ax.set_title("V^M against sigma")
     ax = axes[1][0]
-    for key, colour in (("loss_q1", "#9467bd"), ("loss_q2", "#8c564b")):
+    for key, _, colour in LOSSES:
         values = _floats(rows, key)
         pts = [(s, v) for s, v in zip(steps, values) if math.isfinite(v) and v > 0]
         if pts:

@@ -233,6 +233,9 @@ CSV_FIELDS = (
     "tip_z_m",  # a 6-DOF grasp's (app.events.StepEvent.grasp_6dof); empty for the others
     "phi_deg",
     "theta_deg",
+    "loss_q3",  # a 6-DOF main's z, phi and theta heads (learning.six_dof); empty otherwise
+    "loss_q4",
+    "loss_q5",
 )
 
 

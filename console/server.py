@@ -23,7 +23,15 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
-from app.events import Command, Event, SessionEvent, State, StepEvent, lower_thread_priority
+from app.events import (
+    LOSSES,
+    Command,
+    Event,
+    SessionEvent,
+    State,
+    StepEvent,
+    lower_thread_priority,
+)
 from console.access import ConsoleError, TokenGate, free_port, is_loopback, new_token
 from console.colours import colour_map
 
@@ -263,11 +271,10 @@ class Console:
                 aspect=2.0,
             )
             self.losses = gui.add_uplot(
-                (np.zeros(1), np.full(1, np.nan), np.full(1, np.nan)),
+                (np.zeros(1), *[np.full(1, np.nan)] * len(LOSSES)),
                 (
                     uplot.Series(label="step"),
-                    uplot.Series(label="loss Q1", stroke="#9467bd"),
-                    uplot.Series(label="loss Q2", stroke="#8c564b"),
+                    *[uplot.Series(label=name, stroke=c) for _, name, c in LOSSES],
                 ),
                 title="losses",
                 scales={"x": uplot.Scale(time=False)},
@@ -481,8 +488,7 @@ class Console:
             self.losses,
             (
                 steps,
-                np.array([h.losses.get("loss_q1", np.nan) for h in hist]),
-                np.array([h.losses.get("loss_q2", np.nan) for h in hist]),
+                *[np.array([h.losses.get(k, np.nan) for h in hist]) for k, _, _ in LOSSES],
             ),
         )
         recent = hist[-50:]

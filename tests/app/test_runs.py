@@ -95,3 +95,35 @@ def test_a_typo_or_wrong_type_in_config_toml_is_one_line(tmp_path, edit, needle)
         RunDir.open(tmp_path).config()
     assert needle in str(err.value) and "malformed" in str(err.value)
     assert "\n" not in str(err.value)
+
+
+def test_a_6dof_main_s_z_and_tilt_losses_reach_metrics_csv_and_the_plots(tmp_path):
+    """Q3-Q5's losses are written beside Q1's and Q2's; a top-down grasp leaves them empty."""
+    import csv
+    import math
+
+    from app.events import StepEvent
+    from app.plots import write_stage_plot
+
+    run = RunDir.create(tmp_path / "r", RunConfig(task="drag-pick"))
+    common = dict(episode=0, stage="main", policy="main", primitive="pick", pixel=(64, 64))
+    common |= dict(rotation_bin=3, reward=1.0, success=True, explored=False, epsilon=0.5)
+    common |= dict(value=0.4, main_value=0.4, sigma=0.6, compute_ms=20.0, motion_ms=900.0)
+    common |= dict(rolling_success=0.5, fault=None)
+    losses = {f"loss_q{k}": 0.01 * k for k in range(1, 6)}
+    for step in (1, 2):
+        event = StepEvent(step=step, losses=losses, grasp_6dof=(0.03, 0.1, -0.2), **common)
+        run.append_metrics(event.as_row())
+    top_down = {"loss_q1": 0.5, "loss_q2": 0.2}
+    run.append_metrics(StepEvent(step=3, losses=top_down, **common).as_row())
+    with run.metrics_path.open() as f:
+        rows = list(csv.DictReader(f))
+    assert [float(rows[0][f"loss_q{k}"]) for k in range(1, 6)] == [0.01, 0.02, 0.03, 0.04, 0.05]
+    assert rows[2]["loss_q3"] == rows[2]["loss_q5"] == "" and rows[2]["loss_q1"] == "0.5"
+    assert not math.isnan(float(rows[1]["loss_q4"]))
+    import matplotlib.image
+    import numpy as np
+
+    image = matplotlib.image.imread(write_stage_plot(run.path, "main"))[..., :3]
+    q3_colour = np.array([0x17, 0xBE, 0xCF]) / 255  # loss Q3's line in the losses panel
+    assert (np.abs(image - q3_colour).max(-1) < 0.1).sum() > 100

@@ -181,7 +181,7 @@ def test_the_console_states_a_6dof_grasp_s_z_and_tilts():
         value=0.7,
         main_value=0.7,
         sigma=0.6,
-        losses={},
+        losses={f"loss_q{k}": 0.1 * k for k in range(1, 6)},
         compute_ms=20.0,
         motion_ms=900.0,
         rolling_success=0.5,
@@ -201,6 +201,8 @@ def test_the_console_states_a_6dof_grasp_s_z_and_tilts():
             page.get_by_text(
                 "6-DOF grasp: tips at z 3.1 cm, phi +5.6 deg, theta -9.4 deg"
             ).first.wait_for(timeout=30_000)
+            # the losses chart names the z and tilt heads beside Q1 and Q2
+            page.get_by_text("loss Q5 (theta)").first.wait_for(timeout=30_000)
             browser.close()
     finally:
         console.close()
