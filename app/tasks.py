@@ -265,8 +265,10 @@ PRIMITIVE_MASKS = {
 # `train --action-masks paper`: the paper's action space, without the hand-made rules above
 # (near objects and clear of them, push lines through objects, the jaws' room): the flags'
 # sequencing, and grasps on what stands above the table (the anchor implementations' height
-# threshold, AgentConfig.mask_min_height_m); every other primitive anywhere.
-PAPER_MASKS = {p: ("objects" if p is Primitive.PICK else "all") for p in Primitive}
+# threshold, AgentConfig.mask_min_height_m), the jaws' and the cup's (Pre-Drag seals on what
+# it drags); every other primitive anywhere.
+_GRASPS = (Primitive.PICK, Primitive.PRE_DRAG)
+PAPER_MASKS = {p: ("objects" if p in _GRASPS else "all") for p in Primitive}
 ACTION_MASKS = ("engineered", "paper")
 # the AgentConfig fields the action masks set
 MASK_FIELDS = (

@@ -4,10 +4,12 @@ today's engineered masks."""
 import tomllib
 
 import numpy as np
+import pytest
 
 from app.cli import main
 from app.sweep import Manifest, expand
-from app.tasks import agent_config, get_task, support_agent_config, with_masks
+from app.tasks import TASKS, agent_config, get_task, support_agent_config, with_masks
+from robot.types import Primitive
 from learning.agent import ASRAgent
 
 
@@ -18,7 +20,7 @@ def block_scene():
 
 
 def test_the_paper_masks_keep_only_the_flags_and_grasps_above_the_table():
-    for name in ("block-pick", "block-push", "targeted-pick"):
+    for name in TASKS:
         task = get_task(name)
         main_cfg, support = (
             agent_config(task.main, masks="paper"),
@@ -26,6 +28,9 @@ def test_the_paper_masks_keep_only_the_flags_and_grasps_above_the_table():
         )
         assert main_cfg.flag_masks == ("objects",) and main_cfg.jaw_clearance_m == 0
         assert "near-objects" not in support.flag_masks and not support.push_through_objects
+        # a grasp (the jaws' pick, the cup's Pre-Drag) on what stands above the table only
+        grasps = [p in (Primitive.PICK, Primitive.PRE_DRAG) for p in task.support.primitives]
+        assert [m == "objects" for m in support.flag_masks] == grasps, name
         engineered = support_agent_config(task.support)
         assert support.level_heights_m == engineered.level_heights_m  # a height is an action
         assert support.net == engineered.net
@@ -62,3 +67,19 @@ def test_train_records_the_masks_and_a_sweep_keeps_their_runs_apart(tmp_path, ca
     runs = expand(Manifest(tasks=("block-push",), methods=("m-s-equi",), action_masks="paper"))
     assert runs[-1].id == "runs/block-push/m-s-equi-paper-masks/s2"
     assert runs[0].id == "mains/block-pick/m-equi-1500/s0"  # the main learns the same way
+
+
+@pytest.mark.parametrize(
+    "task, flags", [("drawer-pick", ["all", "all"]), ("drag-pick", ["objects", "all"])]
+)
+def test_the_new_domains_train_in_the_paper_s_action_space(tmp_path, capsys, task, flags):
+    import csv
+
+    run = tmp_path / task
+    argv = ["train", task, "--steps", "2", "--support-steps", "4", "--action-masks", "paper"]
+    assert main([*argv, "--run-dir", str(run), "--no-console", "--no-record"]) == 0
+    config = tomllib.loads((run / "config.toml").read_text())
+    assert config["support_agent"]["flag_masks"] == flags
+    with (run / "metrics.csv").open() as f:
+        support = [r for r in csv.DictReader(f) if r["policy"] == "support"]
+    assert {r["primitive"] for r in support} == set(get_task(task).support.primitives)
