@@ -9,8 +9,8 @@ import pytest
 from app.cli import main
 from app.sweep import Manifest, expand
 from app.tasks import TASKS, agent_config, get_task, support_agent_config, with_masks
-from robot.types import Primitive
 from learning.agent import ASRAgent
+from robot.types import Primitive
 
 
 def block_scene():
