@@ -186,6 +186,7 @@ def execute(run: SweepRun, manifest: Manifest, root: str, *_needs: Any) -> dict[
         "finished": time.time(),
         "wall_s": round(time.time() - started, 1),
         "host": os.uname().nodename,
+        "node": _ray_node(),  # which node of a Ray cluster ran it
         "final": rows[-1],
     }
     from app.plots import plot_writer
@@ -193,6 +194,12 @@ def execute(run: SweepRun, manifest: Manifest, root: str, *_needs: Any) -> dict[
     plot_writer().flush()  # the run's plots/ complete before it is marked done
     atomic_write(path / DONE, (json.dumps(done, indent=1) + "\n").encode())
     return done
+
+
+def _ray_node() -> str | None:
+    import ray
+
+    return ray.get_runtime_context().get_node_id() if ray.is_initialized() else None
 
 
 def _config(run: SweepRun, manifest: Manifest, method: Method, main_agent=None, **fields):

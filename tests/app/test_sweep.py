@@ -2,6 +2,7 @@
 local Ray (its order, its idempotence, a killed run redone), the report built from it, and
 the robot-time estimate."""
 
+import contextlib
 import csv
 import json
 import math
@@ -245,3 +246,84 @@ def test_a_method_keeps_its_colour_across_the_report_s_panels(tmp_path):
     assert seen["M-S-Equi"] == {matplotlib.colors.to_hex(colour["M-S-Equi"])}
     assert seen["VPG-Equi"] == {matplotlib.colors.to_hex(colour["VPG-Equi"])}
     assert len(seen) == 4
+
+
+@pytest.fixture
+def two_node_cluster():
+    """A Ray head and a worker node of one CPU each, started as a user starts a cluster
+    (`ray start`) but on loopback; each in its own process group, stopped by its group so
+    that another Ray on the machine (a sweep running) is left alone."""
+    import os
+    import shutil
+    import signal
+    import socket
+    import subprocess
+    import time
+
+    pytest.importorskip("ray")
+    ray_cli = shutil.which("ray", path=os.path.dirname(sys.executable))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"127.0.0.1:{port}"
+    common = ["--node-ip-address=127.0.0.1", "--num-cpus=1", "--disable-usage-stats", "--block"]
+    nodes = []
+
+    def start(*args):
+        nodes.append(
+            subprocess.Popen(
+                [ray_cli, "start", *args, *common],
+                start_new_session=True,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
+
+    def wait_for(count):
+        for _ in range(120):
+            status = subprocess.run(
+                [ray_cli, "status", f"--address={address}"], capture_output=True, text=True
+            )
+            if status.returncode == 0 and status.stdout.count(" node_") >= count:
+                return
+            time.sleep(0.5)
+        raise RuntimeError(f"the test cluster did not come up with {count} node(s)")
+
+    try:
+        start("--head", f"--port={port}", "--include-dashboard=false")
+        wait_for(1)
+        start(f"--address={address}")
+        wait_for(2)
+        yield address
+    finally:
+        for node in nodes:
+            os.killpg(node.pid, signal.SIGTERM)
+        time.sleep(5)
+        for node in nodes:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(node.pid, signal.SIGKILL)
+            node.wait()
+
+
+def test_the_same_manifest_runs_unchanged_on_a_two_node_ray_cluster(
+    tmp_path, capsys, two_node_cluster
+):
+    """`sweep --address`: the results directory shared by both nodes; the two seeds' mains,
+    which need nothing, run at once, one on each node (one CPU each)."""
+    import ray
+
+    manifest, root = tmp_path / "m.toml", tmp_path / "sweep"
+    manifest.write_text(TINY.replace('"block-pick", "block-push"', '"block-push"'))
+    argv = ["sweep", str(manifest), "--results", str(root), "--methods", "m-equi"]
+    argv += ["--address", two_node_cluster]
+    try:
+        assert main(argv) == 0, capsys.readouterr().err
+        done = _done(root)
+        assert len(done) == 4  # two mains, then M-Equi alone on each
+        mains = [d for d in done.values() if d["run"]["kind"] == "main"]
+        assert len({d["node"] for d in mains}) == 2
+        ray.shutdown()
+        assert main(argv) == 0  # done: nothing rerun
+        assert "(4 already done)" in capsys.readouterr().out
+    finally:
+        ray.shutdown()
