@@ -7,6 +7,7 @@ import csv
 import json
 import math
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -168,7 +169,6 @@ def test_the_robot_time_of_moves_and_primitives():
 
 
 def test_the_cell_file_s_speeds_set_the_robot_time():
-    from pathlib import Path
 
     example = Path(__file__).resolve().parents[2] / "cell.example.toml"  # read, never dialled
     slow = MotionModel.from_cell_file(example)
@@ -196,7 +196,6 @@ def test_a_curve_point_leaves_the_training_rng_where_it_was():
 
 
 def test_the_shipped_manifests_read_and_expand():
-    from pathlib import Path
 
     shipped = sorted((Path(__file__).resolve().parents[2] / "sweeps").glob("*.toml"))
     assert shipped
@@ -289,6 +288,13 @@ def two_node_cluster():
             time.sleep(0.5)
         raise RuntimeError(f"the test cluster did not come up with {count} node(s)")
 
+    # `ray start` writes its address where a plain ray.init() looks first (Ray's private
+    # helper names the file): put back what was there, or a later sweep would try to join
+    # this cluster once it is gone
+    from ray._common.utils import get_ray_address_file
+
+    address_file = Path(get_ray_address_file(None))
+    before = address_file.read_bytes() if address_file.exists() else None
     try:
         start("--head", f"--port={port}", "--include-dashboard=false")
         wait_for(1)
@@ -303,6 +309,10 @@ def two_node_cluster():
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(node.pid, signal.SIGKILL)
             node.wait()
+        if before is None:
+            address_file.unlink(missing_ok=True)
+        else:
+            address_file.write_bytes(before)
 
 
 def test_the_same_manifest_runs_unchanged_on_a_two_node_ray_cluster(
