@@ -8,7 +8,8 @@ and evaluation points. Rates come from runs of the same task, kind and method (a
 task: its main group's), measured as they ran, that is with the machine shared by as many
 runs at once as it had cores. The wall time is the larger of the total over --slots runs at
 once and the longest chain (a main, then its longest dependent run). Prints one JSON object;
-a manifest's run with no measured rate is listed under "unmeasured" and left out.
+a run whose task, kind and method were not measured borrows another task's or method's
+rate (listed, with the source); one with none is listed under "unmeasured" and left out.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import json
 import statistics
 import sys
 from collections import defaultdict
+from dataclasses import replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -73,13 +75,28 @@ def _manifest_fields(root: Path) -> dict:
     return {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
 
 
+def _rate(rates: dict, run: SweepRun) -> tuple[dict | None, tuple | None]:
+    """The run's own rate; else the same kind and method on another task; else another
+    method of the same kind on the same task (M-S-Equi-Scene does M-S-Equi's work)."""
+    own = _key(run.kind, run.task, run.method)
+    candidates = [own]
+    candidates += sorted(k for k in rates if k[0] == run.kind and k[2] == run.method)
+    candidates += sorted(k for k in rates if k[0] == run.kind and k[1] == run.task)
+    for key in candidates:
+        if key in rates:
+            return rates[key], key
+    return None, None
+
+
 def estimate(manifest: Manifest, rates: dict, slots: int) -> dict:
-    runs, seconds, unmeasured = expand(manifest), {}, []
+    runs, seconds, unmeasured, borrowed = expand(manifest), {}, [], []
     for run in runs:
-        rate = rates.get(_key(run.kind, run.task, run.method))
+        rate, source = _rate(rates, run)
         if rate is None:
             unmeasured.append(run.id)
             continue
+        if source != _key(run.kind, run.task, run.method):
+            borrowed.append(f"{run.id} <- {' '.join(source)}")
         steps, points, scenes = _steps_and_points(run, manifest)
         seconds[run.id] = steps * rate.get("step_s", 0.0) + points * scenes * rate.get(
             "scene_s", 0.0
@@ -102,6 +119,7 @@ def estimate(manifest: Manifest, rates: dict, slots: int) -> dict:
         "wall_hours": round(wall / 3600, 2),
         "longest_chain_hours": round(max(chains, default=0.0) / 3600, 2),
         "hours_by_task_kind_method": {k: round(v, 2) for k, v in sorted(by_kind.items())},
+        "priced_from_another_task_or_method": borrowed,
         "unmeasured": unmeasured,
     }
 
@@ -111,9 +129,13 @@ def main() -> None:
     parser.add_argument("manifest", type=Path)
     parser.add_argument("--from", dest="roots", type=Path, nargs="+", required=True)
     parser.add_argument("--slots", type=int, default=2, help="runs at once (default: 2 cores)")
+    parser.add_argument("--tasks", help="comma-separated: the manifest's tasks narrowed to these")
     args = parser.parse_args()
     rates = measured_rates(args.roots)
-    out = estimate(read_manifest(args.manifest), rates, args.slots)
+    manifest = read_manifest(args.manifest)
+    if args.tasks:
+        manifest = replace(manifest, tasks=tuple(args.tasks.split(",")))
+    out = estimate(manifest, rates, args.slots)
     out["rates"] = {" ".join(k): {n: round(v, 3) for n, v in r.items()} for k, r in rates.items()}
     print(json.dumps(out, indent=1))
 
