@@ -197,8 +197,10 @@ def execute(run: SweepRun, manifest: Manifest, root: str, *_needs: Any) -> dict[
 
 
 def _ray_node() -> str | None:
-    import ray
-
+    try:
+        import ray
+    except ImportError:  # `execute` called outside a sweep
+        return None
     return ray.get_runtime_context().get_node_id() if ray.is_initialized() else None
 
 
