@@ -16,6 +16,11 @@ from app.supervisor import MainPolicyTrainer, OnStep, SupportTrainer
 from learning.selector import ValueSelector
 
 
+def budget(steps: int, support_steps: int) -> int:
+    """VPG-Equi's primitives, both policies together: twice the sequential methods'."""
+    return 2 * (steps + support_steps)
+
+
 class ParallelTrainer(SupportTrainer):
     """Both stages in one: the supporting stage's episodes, the main stage's picks."""
 
@@ -25,7 +30,7 @@ class ParallelTrainer(SupportTrainer):
         super().__init__(config, task, cell, main, support, run)
         self.main = main  # the learning policy itself: no frozen view, no jaw-room check
         self.picker = MainPolicyTrainer(config, task, cell, main, run)
-        self.budget = 2 * (config.steps + config.support_steps)
+        self.budget = budget(config.steps, config.support_steps)
 
     @property
     def selector(self) -> ValueSelector:

@@ -25,12 +25,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from app.parallel import budget  # noqa: E402
 from app.sweep import CURVE, DONE, Manifest, SweepRun, expand, read_manifest  # noqa: E402
 from app.tasks import get_task  # noqa: E402
-
-
-def _key(kind: str, task: str, method: str) -> tuple[str, str, str]:
-    return kind, task, method
 
 
 def _steps_and_points(run: SweepRun, manifest: Manifest) -> tuple[int, int, int]:
@@ -42,8 +39,8 @@ def _steps_and_points(run: SweepRun, manifest: Manifest) -> tuple[int, int, int]
     if run.kind == "support":
         steps = manifest.support_steps
         return steps, 1 + -(-steps // manifest.support_eval_every), manifest.eval_episodes
-    if run.kind == "parallel":  # both policies, twice the sequential budget; one evaluation
-        return 2 * (manifest.steps_of(task) + manifest.support_steps), 1, manifest.eval_episodes
+    if run.kind == "parallel":  # both policies learn; one evaluation, of its last weights
+        return budget(manifest.steps_of(task), manifest.support_steps), 1, manifest.eval_episodes
     return 0, 1, manifest.eval_episodes  # alone: one evaluation
 
 
@@ -57,9 +54,9 @@ def measured_rates(roots: list[Path]) -> dict[tuple, dict[str, float]]:
             run = SweepRun(**done["run"])
             with (marker.parent / CURVE).open() as f:
                 curve = list(csv.DictReader(f))
-            steps, points, scenes = _steps_and_points(run, manifest)
-            key = _key(run.kind, run.task, run.method)
-            if run.kind == "parallel":  # its one evaluation: priced at the supports' rate
+            steps, _, scenes = _steps_and_points(run, manifest)
+            key = (run.kind, run.task, run.method)
+            if run.kind == "parallel":  # its one final evaluation counted in its step rate
                 samples[key]["step_s"].append(done["wall_s"] / max(steps, 1))
                 continue
             eval_s = float(curve[0]["wall_s"])
@@ -78,7 +75,7 @@ def _manifest_fields(root: Path) -> dict:
 def _rate(rates: dict, run: SweepRun) -> tuple[dict | None, tuple | None]:
     """The run's own rate; else the same kind and method on another task; else another
     method of the same kind on the same task (M-S-Equi-Scene does M-S-Equi's work)."""
-    own = _key(run.kind, run.task, run.method)
+    own = (run.kind, run.task, run.method)
     candidates = [own]
     candidates += sorted(k for k in rates if k[0] == run.kind and k[2] == run.method)
     candidates += sorted(k for k in rates if k[0] == run.kind and k[1] == run.task)
@@ -95,7 +92,7 @@ def estimate(manifest: Manifest, rates: dict, slots: int) -> dict:
         if rate is None:
             unmeasured.append(run.id)
             continue
-        if source != _key(run.kind, run.task, run.method):
+        if source != (run.kind, run.task, run.method):
             borrowed.append(f"{run.id} <- {' '.join(source)}")
         steps, points, scenes = _steps_and_points(run, manifest)
         seconds[run.id] = steps * rate.get("step_s", 0.0) + points * scenes * rate.get(
