@@ -18,6 +18,7 @@ from app.acting import Step, six_dof_grasp
 from app.evaluate import EvalResult, action_cap, evaluate, run_episode
 from app.events import StepEvent
 from app.resets import RESETS, bin_empty, place_held, scene_instruction
+from app.robot_time import LATERAL, PRE, MotionModel
 from app.tasks import TaskSpec
 from learning.agent import ASRAgent
 from learning.selector import make_selector
@@ -206,6 +207,7 @@ class ProductionStage(_FrozenStage):
         max_failed_picks: int = 5,
         max_episodes: int | None = None,
         report: Callable[[str], None] | None = None,
+        motion: MotionModel | None = None,
         **kw,
     ) -> None:
         super().__init__(**kw)
@@ -214,11 +216,30 @@ class ProductionStage(_FrozenStage):
         self.report = report
         self.picks = self.attempts = self.support_actions = self.faults = 0
         self.started = time.monotonic()
+        self.motion = MotionModel() if motion is None else motion
+        self.robot_s = 0.0  # what the same primitives take on the cell (app.robot_time)
+        self._pre_at: tuple[float, float] | None = None
 
     @property
     def picks_per_hour(self) -> float:
+        """By this process's wall clock: the simulator's speed, on the sim."""
         hours = (time.monotonic() - self.started) / 3600
         return self.picks / hours if hours > 0 else math.nan
+
+    @property
+    def picks_per_robot_hour(self) -> float:
+        """By the robot time the same primitives take on the cell (the motion model)."""
+        return self.picks / (self.robot_s / 3600) if self.robot_s > 0 else math.nan
+
+    def _publish(self, policy: str, step: Step, main_value: float) -> None:
+        name = step.primitive.value
+        x, y = self.cell.workspace.pixel_to_world(*step.decision.pixel)
+        moved = 0.0
+        if name in LATERAL and self._pre_at is not None:
+            moved = math.hypot(x - self._pre_at[0], y - self._pre_at[1])
+        self._pre_at = (x, y) if name in PRE else None
+        self.robot_s += self.motion.primitive_s(name, moved)
+        super()._publish(policy, step, main_value)
 
     def summary(self) -> dict:
         return {
@@ -226,6 +247,8 @@ class ProductionStage(_FrozenStage):
             "attempts": self.attempts,
             "pick_success": self.picks / self.attempts if self.attempts else None,
             "picks_per_hour": round(self.picks_per_hour, 1),
+            "robot_hours_estimated": round(self.robot_s / 3600, 4),
+            "picks_per_robot_hour": round(self.picks_per_robot_hour, 1),
             "support_actions_per_pick": (self.support_actions / self.picks if self.picks else None),
             "hours": round((time.monotonic() - self.started) / 3600, 4),
             "primitives": self.step_count,
@@ -234,8 +257,9 @@ class ProductionStage(_FrozenStage):
     def describe(self) -> str:
         per_pick = f"{self.support_actions / self.picks:.1f}" if self.picks else "-"
         return (
-            f"picks {self.picks}/{self.attempts} attempts · {self.picks_per_hour:.0f} "
-            f"picks/h · {per_pick} supporting actions per pick"
+            f"picks {self.picks}/{self.attempts} attempts · {self.picks_per_robot_hour:.0f} "
+            f"picks per robot-hour (est.), {self.picks_per_hour:.0f} picks/h by the wall clock · "
+            f"{per_pick} supporting actions per pick"
         )
 
     def train(self, on_step: OnStep | None = None) -> None:
@@ -264,6 +288,7 @@ class ProductionStage(_FrozenStage):
             if outcome.success:
                 self.picks += 1
                 self.cell.deliver_held()
+                self.robot_s += self.motion.primitive_s("place")  # to the output tray
             elif outcome.held_z_m is not None:  # a wrong object (not the target): back in the bin
                 place_held(self.task, self.cell, self.rng, outcome.held_z_m)
             failed = 0 if outcome.success else failed + 1

@@ -103,6 +103,20 @@ def stop_session(run_path: Path, final_state: str) -> None:
         _write(path, record)
 
 
+def record_stage(run_path: Path, stage: str, end: dict) -> None:
+    """Why a stage ended, at which step, on what evidence: run.json's `stages` (and the
+    session that ended it)."""
+    path = Path(run_path) / "run.json"
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        record = {}
+    record.setdefault("stages", {})[stage] = end
+    if record.get("sessions"):
+        record["sessions"][-1].setdefault("stages_ended", []).append(stage)
+    _write(path, record)
+
+
 def _write(path: Path, record: dict) -> None:
     tmp = path.with_name(".run.json.tmp")
     tmp.write_text(json.dumps(record, indent=1) + "\n")

@@ -92,3 +92,33 @@ def session_seconds(metrics_csv: Path, model: MotionModel, workspace: Workspace)
             total += model.primitive_s(name, moved)
             out.append(total)
     return out
+
+
+def reset_s(reset: str, picked: bool, model: MotionModel) -> float:
+    """An autonomous reset after an episode's main pick: a block task places the held block
+    at random, or after a failed pick first grasps it again (app.resets.reset_block); the
+    other tasks' resets are the operator's (prompts), not counted as robot time."""
+    if reset != "block-centroid":
+        return 0.0
+    place = model.primitive_s("place")
+    return place if picked else model.primitive_s("pick") + place
+
+
+def stage_seconds(
+    metrics_csv: Path, stage: str, model: MotionModel, workspace: Workspace, reset: str
+) -> float:
+    """A stage's robot time from its rows of metrics.csv: every primitive, and the
+    autonomous reset after each main pick."""
+    total, start = 0.0, None
+    with Path(metrics_csv).open() as f:
+        for row in csv.DictReader(f):
+            if row["stage"] != stage:
+                continue
+            name = row["primitive"]
+            x, y = workspace.pixel_to_world(float(row["row"] or 0), float(row["col"] or 0))
+            moved = math.hypot(x - start[0], y - start[1]) if name in LATERAL and start else 0.0
+            start = (x, y) if name in PRE else None
+            total += model.primitive_s(name, moved)
+            if row["policy"] == "main":
+                total += reset_s(reset, row["success"] in ("1", "True"), model)
+    return total

@@ -73,6 +73,12 @@ class RunConfig:
     checkpoint_every: int = 50  # a resume re-runs the updates since the last one
     keep_checkpoints: int = 3
     rolling_window: int = 50
+    # `steps` and `support_steps` are caps: a stage ends once its evidence says it stopped
+    # improving (app.evidence); False: at its cap only (fixed budgets, the old curves)
+    stop_on_evidence: bool = True
+    # Stage 2 refuses a main policy that has not learnt by stage 1's evidence (the CLI's
+    # default; `train --no-gate` for demos and tests of tiny runs)
+    gate: bool = False
     background_training: bool = True  # updates run while the arm moves (app/learner.py)
     # The networks' size (learning.networks.NET_SIZES; `train --net`): the agents' widths
     # below were drawn from it when the run started. The device is not part of a run: a
@@ -125,8 +131,6 @@ class RunConfig:
     RESUME_KEPT = (
         "backend",
         "seed",
-        "steps",
-        "support_steps",
         "method",
         "action_masks",
         "stage",
@@ -144,8 +148,6 @@ class RunConfig:
         kept = {
             "backend": self.backend,
             "seed": self.seed,
-            "steps": self.steps,
-            "support_steps": self.support_steps,
             "method": self.the_method().name,
             "action_masks": self.action_masks,
             "stage": self.stages,
@@ -318,6 +320,26 @@ class RunDir:
             return max(1, self.config().keep_checkpoints)
         except RunError:
             return 3
+
+    def best_path(self, stage: str) -> Path:
+        """The stage's best weights by its evidence (app.evidence), beside the last N."""
+        return self.checkpoints / f"best-{stage}.pt"
+
+    def save_best(self, stage: str, step: int, state: dict[str, Any], evidence: str) -> Path:
+        buf = io.BytesIO()
+        torch.save({"step": step, "stage": stage, "evidence": evidence, **state}, buf)
+        atomic_write(self.best_path(stage), buf.getvalue())
+        return self.best_path(stage)
+
+    def load_best(self, stage: str) -> tuple[dict[str, Any] | None, list[str]]:
+        """The stage's best checkpoint, or None (none kept, or unreadable: then a warning)."""
+        path = self.best_path(stage)
+        if not path.is_file():
+            return None, []
+        try:
+            return read_checkpoint(path), []
+        except Exception as exc:  # any unreadable file: say which, use the newest instead
+            return None, [unreadable(path, exc) + "; using the newest checkpoint"]
 
     def checkpoint_files(self, stage: str = "main") -> list[Path]:
         return sorted(self.checkpoints.glob(f"{stage}_*.pt"))

@@ -17,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from app.events import Command, EventBus, SessionEvent, State, StepEvent
-from app.supervisor import MainPolicyTrainer, StopRequested, SupportTrainer
+from app.supervisor import MainNotLearnt, MainPolicyTrainer, StopRequested, SupportTrainer
 from robot.interfaces import Cell
 from robot.types import RobotError
 
@@ -47,6 +47,7 @@ class Session:
         self.commands: queue.Queue[Command] = queue.Queue()
         self.state = State.IDLE
         self.current: Trainer | None = None
+        self.refused: str | None = None  # the gate's line, when stage 2 refused its main policy
         for t in trainers:
             t.set_request_scene(self._request_scene)
 
@@ -68,6 +69,9 @@ class Session:
                 self._run_stage(trainer)
         except StopRequested:
             pass
+        except MainNotLearnt as exc:  # the gate: the session ends here, saying why
+            self.refused = str(exc)
+            self._publish(SessionEvent("refused", self.refused, self._step()))
         finally:
             self._shutdown()
         return self.state
@@ -78,6 +82,8 @@ class Session:
         while True:
             try:
                 trainer.train(self._on_step)
+                if hasattr(trainer, "end_report"):  # a learning stage: why it ended
+                    self._publish(SessionEvent("stage", trainer.end_report(), self._step()))
                 return
             except RobotError as exc:
                 self._set(State.FAULTED, f"{exc}", kind="fault")

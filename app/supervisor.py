@@ -34,11 +34,12 @@ from app.acting import (
     transition,
 )
 from app.events import StepEvent
+from app.evidence import Tracker, Verdict, as_record, main_evidence, main_tracker, support_tracker
 from app.journal import Counters, ReplayJournal
 from app.learner import Learner
 from app.plots import plot_writer
 from app.resets import RESETS
-from app.runs import RunConfig, RunDir, sigma_error, valid_sigma
+from app.runs import RunConfig, RunDir, RunError, sigma_error, valid_sigma
 from app.success import pick_succeeded
 from app.support_episode import SupportStep, support_episode
 from app.tasks import TaskSpec
@@ -54,6 +55,24 @@ OnStep = Callable[[StepEvent], None]
 
 class StopRequested(Exception):
     """Raised by an `on_step` hook: end the session after the primitive that just ran."""
+
+
+class MainNotLearnt(RunError):
+    """The gate: stage 2 does not start on this main policy; the message says why and what
+    to do, in one line."""
+
+
+def check_main_learnt(main_run: RunDir) -> Verdict:
+    """Stage 1's evidence, judged again from the main run's metrics.csv (no robot time)."""
+    verdict = main_evidence(main_run.metrics_path)
+    if not verdict.learnt:
+        raise MainNotLearnt(
+            f"the main policy in {main_run.path} has not learnt ({verdict.reason}); stage 2 "
+            f"would train on it: continue its stage 1 with a larger cap (symrl-robot train "
+            f"{main_run.config().task} --run-dir {main_run.path} --resume --steps N) or "
+            "train another --seed"
+        )
+    return verdict
 
 
 @dataclass
@@ -74,6 +93,8 @@ class _Stage:
     recent: deque = field(default_factory=deque)
     request_scene: Callable[[str], None] | None = None  # the session's operator prompt
     sigma: float | None = None  # the selector's live threshold (supporting stage), kept for resume
+    tracker: Tracker | None = None  # the stage's evidence (app.evidence)
+    ended: str | None = None  # why the stage ended before its cap (kept for resume)
     _saved_step: int | None = None  # the step of this session's last checkpoint
 
     def __post_init__(self) -> None:
@@ -106,7 +127,9 @@ class _Stage:
         if self.run is not None:
             self.run.append_metrics(event.as_row())
             due = (
-                self.step_count % self.config.checkpoint_every == 0 or self.step_count == self.total
+                self.step_count % self.config.checkpoint_every == 0
+                or self.step_count == self.total
+                or self.ended is not None
             )
             if event.policy == self.name and due:
                 self.checkpoint()
@@ -129,6 +152,8 @@ class _Stage:
             "agent_rng": self.agent.rng.bit_generator.state,
             "recent": [int(r) for r in self.recent],
             "sigma": self.sigma,
+            "evidence": None if self.tracker is None else self.tracker.state(),
+            "ended": self.ended,
         }
 
     def restore(self) -> list[str]:
@@ -151,6 +176,11 @@ class _Stage:
             self.agent.rng.bit_generator.state = saved["agent_rng"]
             self.recent.extend(bool(r) for r in saved["recent"])
             self.episode = max(self.episode, int(saved["episode"]))
+            if self.tracker is not None:
+                self.tracker = Tracker.from_state(
+                    self.tracker.rule, self.tracker.what, saved.get("evidence")
+                )
+            self.ended = saved.get("ended")
         elif loaded.transitions:
             warnings.append(
                 f"the saved session state does not match step {self.step_count} "
@@ -248,7 +278,33 @@ class _Trainer:
 
     @property
     def done(self) -> bool:
-        return self.s.step_count >= self.s.total
+        return self.s.step_count >= self.s.total or self.s.ended is not None
+
+    def verdict(self) -> Verdict:
+        raise NotImplementedError
+
+    def end_report(self) -> str:
+        """Why the stage ended, in one line; kept in run.json with its evidence."""
+        s, verdict = self.s, self.verdict()
+        why = (
+            f"ended on evidence at step {s.step_count}: {s.ended}"
+            if s.ended is not None
+            else f"reached its cap of {s.total} steps: {verdict.reason}"
+        )
+        if s.run is not None:
+            from app.provenance import record_stage
+            from app.robot_time import MotionModel, stage_seconds
+
+            cell_file = s.config.backend_options.get("cell_file")
+            model = MotionModel() if cell_file is None else MotionModel.from_cell_file(cell_file)
+            hours = (
+                stage_seconds(s.run.metrics_path, s.name, model, s.cell.workspace, s.task.reset)
+                / 3600
+            )
+            why += f" (estimated robot time {hours:.2f} h)"
+            record = as_record(verdict, s.step_count, why) | {"robot_hours": round(hours, 3)}
+            record_stage(s.run.path, s.name, record)
+        return f"{'stage 1 (main)' if s.name == 'main' else 'stage 2 (support)'} {why}"
 
     def set_request_scene(self, request: Callable[[str], None]) -> None:
         self.s.request_scene = request
@@ -280,7 +336,12 @@ class MainPolicyTrainer(_Trainer):
     ) -> None:
         rng = np.random.default_rng(np.random.SeedSequence(config.seed).spawn(2)[1])
         self.s = _Stage("main", config, task, cell, run, rng, agent, config.steps)
+        self.s.tracker = main_tracker()
         self.agent = agent
+
+    def verdict(self) -> Verdict:
+        assert self.s.tracker is not None
+        return self.s.tracker.main_verdict()
 
     @property
     def recent(self) -> deque:
@@ -305,6 +366,12 @@ class MainPolicyTrainer(_Trainer):
         s.episode += 1
         s.learner.store(pick_transition(step, float(success)), s.counters())
         compute_s += time.perf_counter() - t0
+        if not decision.explored:  # an explored pick says nothing of the policy
+            assert s.tracker is not None
+            s.tracker.add(success, decision.value)
+            verdict = s.tracker.main_verdict()
+            if cfg.stop_on_evidence and verdict.learnt and verdict.stalled:
+                s.ended = verdict.reason
         motion_s = step.result.motion_s + s.reset_scene(step.after.held_z_m)
         event = s.event(
             "main",
@@ -357,6 +424,7 @@ class SupportTrainer(_Trainer):
             support,
             config.support_steps,
             sigma=config.selector_sigma(task.sigma),
+            tracker=support_tracker(),
         )
         self.main = main.frozen()
         self.support = support
@@ -365,6 +433,29 @@ class SupportTrainer(_Trainer):
 
     def main_value(self, obs: Observation) -> float:
         return self.main.value(obs.scene, 0)
+
+    def exploring(self) -> bool:
+        cfg = self.s.config
+        return cfg.support_epsilon(self.s.step_count) > cfg.support_epsilon_end + 1e-9
+
+    def verdict(self) -> Verdict:
+        assert self.s.tracker is not None
+        return self.s.tracker.support_verdict(self.exploring())
+
+    def _judge(self, success: bool) -> None:
+        """An episode the supporting policy acted in: the evidence, the best weights so
+        far kept (`eval` and `run` use them), and the stage's end once it stopped rising."""
+        s = self.s
+        assert s.tracker is not None
+        s.tracker.add(success)
+        verdict = self.verdict()
+        if s.tracker.new_best and s.run is not None:
+            s.learner.drain()
+            s.run.save_best(
+                s.name, s.step_count, {"agent": self.support.state_dict()}, verdict.reason
+            )
+        if s.config.stop_on_evidence and verdict.learnt and verdict.stalled:
+            s.ended = verdict.reason
 
     @property
     def selector(self) -> ThresholdSelector:
@@ -415,6 +506,8 @@ class SupportTrainer(_Trainer):
             self._bonus_of[s.episode] = self._last  # an operator may still relabel the pick
             self._bonus_of.pop(s.episode - 20, None)  # recent episodes only
         rolling = s.rolling(success)
+        if support_episodes:
+            self._judge(success)
         motion_s = step.result.motion_s + s.reset_scene(step.after.held_z_m)
         # the frozen main policy's pick: an event and a metrics row, not a supporting step
         s.publish(
@@ -503,10 +596,14 @@ class SupportTrainer(_Trainer):
         )
 
     def prepare(self) -> list[str]:
-        """In a run that trained its main policy too, freeze the checkpoint app.handover
-        chooses (the newest whose V^M holds up), not whatever weights stage 1 ended with;
-        a `--main-from` run's main policy was chosen so when it was loaded."""
+        """The gate (a run's config asks for it): a main policy that has not learnt, by
+        stage 1's own evidence, is not trained on. Then, in a run that trained its main
+        policy too, freeze the checkpoint app.handover chooses (the newest whose V^M holds
+        up), not whatever weights stage 1 ended with; a `--main-from` run's main policy was
+        chosen so when it was loaded."""
         run = self.s.run
+        if run is not None and self.s.config.gate and self.s.step_count == 0:
+            check_main_learnt(run.main_policy_run(self.s.config))
         if run is None or not run.checkpoint_files("main"):
             return []
         from app.handover import choose_main

@@ -202,6 +202,8 @@ class Console:
         gui.configure_theme(control_width="large", dark_mode=False)
         self.status = gui.add_markdown(self._status_text(None))
         self.banner = gui.add_markdown("", visible=False)
+        self._refused = False  # the gate's banner stays up through the stop that follows
+        self.stage_end = gui.add_markdown("", visible=False)  # why the last stage ended
         self.summary = gui.add_markdown("", visible=False)
         with gui.add_folder("Session"):
             self.buttons = {}
@@ -356,7 +358,13 @@ class Console:
                 "press **Resume** to retry, or **Stop** to end the session."
             )
             self.banner.visible = True
-        elif e.state is not None and e.state is not State.FAULTED:
+        elif e.kind == "refused":  # the gate: stage 2 did not start on this main policy
+            self.banner.content = f"**Stage 2 not started:** {e.text}"
+            self.banner.visible = self._refused = True
+        elif e.kind == "stage":
+            self.stage_end.content = f"**Stage ended.** {e.text}"
+            self.stage_end.visible = True
+        elif e.state is not None and e.state is not State.FAULTED and not self._refused:
             self.banner.visible = False
         with self._lock:
             latest = self._latest

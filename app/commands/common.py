@@ -83,9 +83,10 @@ def cell_options(
 def load_agent(
     run: RunDir, stage: str, config: AgentConfig, seed: int, device="cpu", newest: bool = False
 ):
-    """A stage's policy from its checkpoints, on `device`: the supporting policy's newest,
-    the main policy's as app.handover chooses it (the newest whose V^M holds up), or its
-    newest with `newest` (VPG-Equi is judged by its last weights)."""
+    """A stage's policy from its checkpoints, on `device`: the supporting policy's best by
+    stage 2's evidence (its newest in runs that kept none), the main policy's as app.handover
+    chooses it (the newest whose V^M holds up), or the newest with `newest` (VPG-Equi is
+    judged by its last weights)."""
     from app.handover import choose_main
     from learning.agent import ASRAgent
 
@@ -95,7 +96,10 @@ def load_agent(
             handover = choose_main(run, config, seed, device)
             state, warnings = handover.state, list(handover.warnings)
         else:
-            state, warnings = run.load_latest_checkpoint(stage)
+            state, warnings = (None, []) if newest else run.load_best(stage)
+            if state is None:
+                state, more = run.load_latest_checkpoint(stage)
+                warnings += more
         for w in warnings:
             warn(w)
         agent.load_state_dict(state["agent"])
@@ -167,8 +171,17 @@ class TerminalView:
                 eps=event.epsilon,
                 value=event.main_value,
             )
-        elif event.kind in ("prompt", "fault", "operator", "info") or event.state is not None:
-            style = {"fault": "red", "prompt": "yellow", "info": "yellow"}.get(event.kind, "dim")
+        elif (
+            event.kind in ("prompt", "fault", "operator", "info", "stage", "refused")
+            or event.state is not None
+        ):
+            style = {
+                "fault": "red",
+                "refused": "red",
+                "prompt": "yellow",
+                "info": "yellow",
+                "stage": "green",
+            }.get(event.kind, "dim")
             state = f"[{event.state.value}] " if event.state is not None else ""
             self.progress.console.print(
                 f"[{style}]{escape(state + event.text)}[/]", highlight=False

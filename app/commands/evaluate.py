@@ -25,6 +25,7 @@ from app.commands.common import (
     say,
     write_json,
 )
+from app.robot_time import MotionModel
 from app.runs import RunDir, RunError
 from app.tasks import TASKS, get_task
 from learning.device import describe, resolve_device
@@ -244,6 +245,12 @@ def evaluate_cmd(
             summary[label] = described(result)
     if support is not None:
         summary["support_checkpoint_step"] = support_step
+        best, _ = run.load_best("support")
+        summary["support_checkpoint"] = (
+            f"best by stage 2's evidence ({best['evidence']})"
+            if best is not None and int(best["step"]) == support_step
+            else "newest"
+        )
         if method.main_label != method.label:
             base = summary[method.main_label]["declutter_rate"]
             summary["ratio"] = summary[method.label]["declutter_rate"] / base if base else None
@@ -322,14 +329,16 @@ def run_cmd(
     main_agent, _ = load_agent(
         run.main_policy_run(config), "main", config.agent, config.seed, where, newest
     )
-    support, _ = load_agent(run, "support", config.support_agent, config.seed, where)
+    support, support_step = load_agent(run, "support", config.support_agent, config.seed, where)
     one_torch_thread()
     the_cell = make_cell(name, Workspace(), spec, seed, options, speed_scale)
     try:
         target.mkdir(parents=True, exist_ok=True)
         reports: list = []
+        cell_file = options.get("cell_file")
         stage = ProductionStage(
             max_episodes=episodes,
+            motion=None if cell_file is None else MotionModel.from_cell_file(Path(cell_file)),
             report=lambda t: reports.append(t),
             task=spec,
             cell=the_cell,
@@ -368,6 +377,7 @@ def run_cmd(
         "policies": str(run.path),
         "backend": name,
         "sigma": sigma,
+        "support_checkpoint_step": support_step,
     } | stage.summary()
     (target / "production.json").write_text(json.dumps(summary, indent=1) + "\n")
     out.print(

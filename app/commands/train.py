@@ -41,6 +41,8 @@ from learning.device import describe, resolve_device
 from learning.networks import NET_SIZES, sized
 from robot.workspace import Workspace
 
+SUPPORT_CAP = 600  # stage 2's default cap; its evidence ends it earlier (app.evidence)
+
 
 def new_run(
     spec,
@@ -58,6 +60,8 @@ def new_run(
     updates=(1, 2),
     action_masks="engineered",
     object_dir=None,
+    gate=True,
+    stop_on_evidence=True,
 ) -> tuple[Path, RunConfig]:
     """A new run's directory and config, validated; nothing is written yet (that waits until
     the cell answered, so a refused start leaves nothing behind)."""
@@ -92,6 +96,10 @@ def new_run(
                 f"{spec.name} cannot use"
             )
         main_run.load_latest_checkpoint("main")  # fail now, before anything moves
+        if gate:
+            from app.supervisor import check_main_learnt
+
+            check_main_learnt(main_run)
     steps = spec.main_steps if steps is None else steps
     if net not in NET_SIZES:
         raise RunError(f"unknown --net {net!r}; choose one of: {', '.join(NET_SIZES)}")
@@ -105,7 +113,7 @@ def new_run(
         seed=seed,
         stages=stages,
         steps=steps,
-        support_steps=support_steps,
+        support_steps=SUPPORT_CAP if support_steps is None else support_steps,
         support_reward=method.support_reward,
         method=method.name,
         sigma=sigma,
@@ -116,6 +124,8 @@ def new_run(
         support_updates_per_step=updates[1],
         agent=main_config,
         action_masks=action_masks,
+        gate=gate,
+        stop_on_evidence=stop_on_evidence,
         support_agent=method.agent(
             sized_agent(support_agent_config(spec.support, action_masks), net)
         ),
@@ -164,9 +174,25 @@ def train(
     ),
     stage: str = typer.Option("all", help="all (main, then support) | main | support"),
     steps: int | None = typer.Option(
-        None, min=1, help="stage 1: main-policy picks (default: the task's, see `tasks`)"
+        None,
+        min=1,
+        help="stage 1's cap on main-policy picks (default: the task's, see `tasks`); the stage "
+        "ends earlier once the policy has learnt; on --resume, a larger cap continues it",
     ),
-    support_steps: int = typer.Option(300, min=1, help="stage 2: supporting primitives"),
+    support_steps: int | None = typer.Option(
+        None,
+        min=1,
+        help=f"stage 2's cap on supporting primitives (default {SUPPORT_CAP}); it ends earlier "
+        "once the joint success stopped rising",
+    ),
+    fixed_steps: bool = typer.Option(
+        False, "--fixed-steps", help="run each stage to its cap (no stopping on evidence)"
+    ),
+    gate: bool = typer.Option(
+        True,
+        "--gate/--no-gate",
+        help="refuse stage 2 on a main policy that has not learnt (--no-gate: tiny demo runs)",
+    ),
     main_from: Path | None = typer.Option(None, help="stage 2: the frozen main policy's run"),
     method: str = typer.Option(
         DEFAULT_METHOD, help=f"Table V's method: {' | '.join(METHODS)} (see `tasks`)"
@@ -246,8 +272,14 @@ def train(
             )
         run = open_for_resume(spec, run_dir)
         check_resume_matches(ctx, run.config())
-        config = run.config()
+        caps = raised_caps(run.config(), steps, support_steps)
         lock: RunLock | None = RunLock(run.path)  # before anything reads the journal
+        config = run.config()
+        if caps:
+            from app.runs import atomic_write, config_to_toml
+
+            config = replace(config, **caps)
+            atomic_write(run.config_path, config_to_toml(config).encode())
     else:
         new_path, config = new_run(
             spec,
@@ -265,6 +297,8 @@ def train(
             (updates_per_step, support_updates_per_step),
             action_masks,
             object_dir,
+            gate,
+            not fixed_steps,
         )
         lock = None  # taken once the run directory exists
     operator = resolve_operator(operator, config.backend, console)  # the run's, when resumed
@@ -315,15 +349,17 @@ def train(
             {t.stage: (t.step_count, epsilon[t.stage](t.step_count)) for t in trainers},
         )
         final = wiring.run(session, " - press Start there" if wait_for_start else "")
-        say(
-            f"session {final.value} at step(s) "
-            + ", ".join(f"{t.stage} {t.step_count}" for t in trainers)
-            + (
-                f"; evaluate with: symrl-robot eval {run.path}"
-                if all(t.done for t in trainers)
-                else f"; continue with: symrl-robot train {spec.name} --run-dir {run.path} --resume"
+        if session.refused is None:
+            say(
+                f"session {final.value} at step(s) "
+                + ", ".join(f"{t.stage} {t.step_count}" for t in trainers)
+                + (
+                    f"; evaluate with: symrl-robot eval {run.path}"
+                    if all(t.done for t in trainers)
+                    else f"; continue with: symrl-robot train {spec.name} --run-dir "
+                    f"{run.path} --resume"
+                )
             )
-        )
         if console and not exit_when_done and sys.stdin.isatty():  # a person is there
             from app.plots import session_summary
 
@@ -331,6 +367,8 @@ def train(
                 f"**Session {final.value}.**  \n" + session_summary(run.path, config.stages)
             )
             stay_up(wiring.view.url)
+        if session.refused is not None:
+            raise RunError(session.refused)
     finally:
         wiring.close()
         cell.close()
@@ -345,6 +383,22 @@ def train(
                 warn(error)
             stop_session(run.path, "unknown" if final is None else final.value)
             lock.release()
+
+
+def raised_caps(config: RunConfig, steps: int | None, support_steps: int | None) -> dict:
+    """A resumed run's caps may be raised (a stage that reached its cap continues), never
+    lowered below what the run had: the caps to change in config.toml."""
+    changed = {}
+    for name, value in {"steps": steps, "support_steps": support_steps}.items():
+        if value is None or value == getattr(config, name):
+            continue
+        if value < getattr(config, name):
+            raise RunError(
+                f"--{name.replace('_', '-')} {value} is below the run's cap of "
+                f"{getattr(config, name)}: a resumed run's cap can only be raised"
+            )
+        changed[name] = value
+    return changed
 
 
 def sized_agent(config: AgentConfig, net: str) -> AgentConfig:

@@ -55,14 +55,24 @@ def test_a_paper_pre_push_may_start_on_the_block_an_engineered_one_may_not():
 
 def test_train_records_the_masks_and_a_sweep_keeps_their_runs_apart(tmp_path, capsys):
     run = tmp_path / "paper"
-    argv = ["train", "block-push", "--steps", "2", "--support-steps", "2", "--seed", "1"]
+    argv = [
+        "train",
+        "block-push",
+        "--no-gate",
+        "--steps",
+        "2",
+        "--support-steps",
+        "2",
+        "--seed",
+        "1",
+    ]
     argv += ["--action-masks", "paper", "--run-dir", str(run), "--no-console", "--no-record"]
     assert main(argv) == 0, capsys.readouterr().err
     config = tomllib.loads((run / "config.toml").read_text())
     assert config["action_masks"] == "paper"
     assert config["support_agent"]["flag_masks"] == ["all", "all"]
     assert config["support_agent"]["push_through_objects"] is False
-    assert main(["train", "block-push", "--action-masks", "magic"]) == 1
+    assert main(["train", "block-push", "--no-gate", "--action-masks", "magic"]) == 1
     assert "unknown action masks 'magic'" in capsys.readouterr().err
     runs = expand(Manifest(tasks=("block-push",), methods=("m-s-equi",), action_masks="paper"))
     assert runs[-1].id == "runs/block-push/m-s-equi-paper-masks/s2"
@@ -76,7 +86,17 @@ def test_the_new_domains_train_in_the_paper_s_action_space(tmp_path, capsys, tas
     import csv
 
     run = tmp_path / task
-    argv = ["train", task, "--steps", "2", "--support-steps", "4", "--action-masks", "paper"]
+    argv = [
+        "train",
+        task,
+        "--no-gate",
+        "--steps",
+        "2",
+        "--support-steps",
+        "4",
+        "--action-masks",
+        "paper",
+    ]
     assert main([*argv, "--run-dir", str(run), "--no-console", "--no-record"]) == 0
     config = tomllib.loads((run / "config.toml").read_text())
     assert config["support_agent"]["flag_masks"] == flags

@@ -69,6 +69,7 @@ def test_train_then_eval_end_to_end(tmp_path):
     done = run_cli(
         "train",
         "block-pick",
+        "--no-gate",
         "--steps",
         "8",
         "--support-steps",
@@ -95,11 +96,12 @@ def test_train_then_eval_end_to_end(tmp_path):
         r = result[name]
         assert 0.0 <= r["ci95"][0] <= r["declutter_rate"] <= r["ci95"][1] <= 1.0
     # an existing run directory is never overwritten
-    again = run_cli("train", "block-pick", "--steps", "2", "--run-dir", str(run_dir))
+    again = run_cli("train", "block-pick", "--no-gate", "--steps", "2", "--run-dir", str(run_dir))
     # stage 2 alone from that main policy, for the task that shares it, with the ablation
     push = run_cli(
         "train",
         "block-push",
+        "--no-gate",
         "--stage",
         "support",
         "--main-from",
@@ -280,6 +282,7 @@ def test_targeted_pick_two_stages_end_to_end(tmp_path, capsys):
             [
                 "train",
                 "targeted-pick",
+                "--no-gate",
                 "--steps",
                 "4",
                 "--support-steps",
@@ -306,6 +309,7 @@ def test_targeted_pick_two_stages_end_to_end(tmp_path, capsys):
             [
                 "train",
                 "targeted-pick",
+                "--no-gate",
                 "--stage",
                 "support",
                 "--main-from",
@@ -348,7 +352,17 @@ def test_drawer_pick_two_stages_end_to_end_with_a_recording(tmp_path, capsys):
     from app.review import summarise
 
     run = tmp_path / "dp"
-    argv = ["train", "drawer-pick", "--steps", "6", "--support-steps", "6", "--seed", "1"]
+    argv = [
+        "train",
+        "drawer-pick",
+        "--no-gate",
+        "--steps",
+        "6",
+        "--support-steps",
+        "6",
+        "--seed",
+        "1",
+    ]
     assert main([*argv, "--run-dir", str(run), "--no-console"]) == 0
     with (run / "metrics.csv").open() as f:
         rows = list(csv.DictReader(f))
@@ -371,7 +385,16 @@ def test_drag_pick_trains_and_evaluates_whole_bins(tmp_path, capsys):
     from rerun.chunk import RrdReader
 
     run = tmp_path / "dg"
-    argv = ["train", "drag-pick", "--steps", "5", "--support-steps", "6", "--no-console"]
+    argv = [
+        "train",
+        "drag-pick",
+        "--no-gate",
+        "--steps",
+        "5",
+        "--support-steps",
+        "6",
+        "--no-console",
+    ]
     assert main([*argv, "--run-dir", str(run)]) == 0
     with (run / "metrics.csv").open() as f:
         rows = list(csv.DictReader(f))
@@ -430,6 +453,7 @@ def test_review_summarises_the_recording_and_serves_the_web_viewer(tmp_path, cap
     assert main(["review", str(run), "--no-open"]) == 1
     assert "has no session.rrd" in capsys.readouterr().err
     # a resumed run keeps what it started with: an option that says otherwise is refused
+    # (a cap may only be raised)
     assert (
         main(
             [
@@ -438,7 +462,7 @@ def test_review_summarises_the_recording_and_serves_the_web_viewer(tmp_path, cap
                 "--stage",
                 "main",
                 "--steps",
-                "4",
+                "2",
                 "--run-dir",
                 str(run),
                 "--no-console",
@@ -450,8 +474,7 @@ def test_review_summarises_the_recording_and_serves_the_web_viewer(tmp_path, cap
     err = capsys.readouterr().err.strip()
     assert (
         err.endswith(
-            "--steps 4 differs from the run's 3: a resumed run keeps what it "
-            "started with (config.toml)"
+            "--steps 2 is below the run's cap of 3: a resumed run's cap can only be raised"
         )
         and len(err.splitlines()) == 1
     )
@@ -460,6 +483,7 @@ def test_review_summarises_the_recording_and_serves_the_web_viewer(tmp_path, cap
             [
                 "train",
                 "block-pick",
+                "--no-gate",
                 "--stage",
                 "support",
                 "--run-dir",
@@ -579,7 +603,7 @@ def test_the_norm_aug_methods_end_to_end(tmp_path, capsys):
 
     quiet = ["--no-console", "--no-record", "--seed", "2"]
     main_run, support_run, equi = tmp_path / "aug", tmp_path / "s-aug", tmp_path / "equi"
-    argv = ["train", "block-pick", "--method", "m-norm-aug", "--steps", "10"]
+    argv = ["train", "block-pick", "--no-gate", "--method", "m-norm-aug", "--steps", "10"]
     assert main([*argv, "--run-dir", str(main_run), *quiet]) == 0, capsys.readouterr().err
     config = tomllib.loads((main_run / "config.toml").read_text())
     assert config["method"] == "m-norm-aug" and config["stages"] == ["main"]
@@ -589,7 +613,7 @@ def test_the_norm_aug_methods_end_to_end(tmp_path, capsys):
     assert state["agent"]["updates"] == 3  # transitions 8, 9 and 10
     assert "q1.lift.weight" in state["agent"]["net"]  # an nn.Conv2d's [out, in, 3, 3]
     assert state["agent"]["net"]["q1.lift.weight"].dim() == 4
-    argv = ["train", "block-push", "--stage", "support", "--support-steps", "4"]
+    argv = ["train", "block-push", "--no-gate", "--stage", "support", "--support-steps", "4"]
     assert (
         main(
             [
@@ -614,11 +638,46 @@ def test_the_norm_aug_methods_end_to_end(tmp_path, capsys):
     argv = ["train", "block-pick", "--stage", "main", "--steps", "1", "--run-dir", str(equi)]
     assert main([*argv, *quiet]) == 0
     capsys.readouterr()
-    argv = ["train", "block-push", "--stage", "support", "--method", "m-s-norm-aug"]
+    argv = ["train", "block-push", "--no-gate", "--stage", "support", "--method", "m-s-norm-aug"]
     assert main([*argv, "--main-from", str(equi), "--run-dir", str(tmp_path / "x")]) == 1
     err = capsys.readouterr().err.strip()
     assert "trained an M-Equi main policy; m-s-norm-aug freezes an M-Norm-Aug one" in err
     assert len(err.splitlines()) == 1 and not (tmp_path / "x").exists()
-    argv = ["train", "block-push", "--stage", "support", "--main-from", str(main_run)]
+    argv = ["train", "block-push", "--no-gate", "--stage", "support", "--main-from", str(main_run)]
     assert main([*argv, "--run-dir", str(tmp_path / "y")]) == 1
     assert "m-s-equi freezes an M-Equi one" in capsys.readouterr().err
+
+
+def test_the_gate_ends_train_in_one_line_on_a_main_that_has_not_learnt(tmp_path):
+    """Five picks teach nothing: stage 2 does not start, the command says what was measured
+    and what to do, and the run keeps its main policy to continue from."""
+    run_dir = tmp_path / "run"
+    argv = ["train", "block-pick", "--steps", "5", "--support-steps", "4", "--no-console"]
+    refused = run_cli(*argv, "--exit-when-done", "--no-record", "--run-dir", str(run_dir))
+    assert refused.returncode == 1
+    lines = refused.stderr.strip().splitlines()
+    assert len(lines) == 1 and "greedy picks, fewer than the 100 to judge on" in lines[0]
+    assert "has not learnt" in lines[0] and f"--run-dir {run_dir} --resume --steps N" in lines[0]
+    assert "Traceback" not in refused.stderr
+    assert list((run_dir / "checkpoints").glob("main_0000005.pt"))
+    assert not list((run_dir / "checkpoints").glob("support_*.pt"))
+    ended = json.loads((run_dir / "run.json").read_text())["stages"]["main"]
+    assert ended["step"] == 5 and not ended["learnt"] and "cap of 5" in ended["ended"]
+    # the cap can be raised on resume; a lower one is refused
+    lower = run_cli("train", "block-pick", "--resume", "--run-dir", str(run_dir), "--steps", "3")
+    assert lower.returncode == 1 and "can only be raised" in lower.stderr
+    # a --main-from stage 2 on it is refused the same way, before anything moves
+    push = run_cli(
+        "train",
+        "block-push",
+        "--stage",
+        "support",
+        "--main-from",
+        str(run_dir),
+        "--no-console",
+        "--exit-when-done",
+        "--run-dir",
+        str(tmp_path / "push"),
+    )
+    assert push.returncode == 1 and "has not learnt" in push.stderr
+    assert not (tmp_path / "push").exists()

@@ -39,6 +39,7 @@ def test_80_columns_show_a_training_run_whole(tmp_path):
             "app.cli",
             "train",
             "block-push",
+            "--no-gate",
             "--steps",
             "3",
             "--support-steps",
@@ -82,7 +83,7 @@ def test_80_column_help_keeps_every_word(command):
 def test_version_and_a_bad_port_are_one_line(capsys):
     assert main(["--version"]) == 0
     assert capsys.readouterr().out.startswith("symrl-robot 0.")
-    assert main(["train", "block-pick", "--port", "99999"]) == 2
+    assert main(["train", "block-pick", "--no-gate", "--port", "99999"]) == 2
     err = capsys.readouterr().err.strip()
     assert "--port" in err and len(err.splitlines()) == 1
 
@@ -94,6 +95,7 @@ def test_the_run_directory_holds_what_made_it(tmp_path):
             [
                 "train",
                 "block-push",
+                "--no-gate",
                 "--steps",
                 "3",
                 "--support-steps",
@@ -193,6 +195,7 @@ def test_the_console_stays_up_with_the_summary_until_ctrl_c(tmp_path):
             "app.cli",
             "train",
             "block-pick",
+            "--no-gate",
             "--steps",
             "2",
             "--support-steps",
@@ -251,6 +254,7 @@ def test_a_console_that_cannot_start_ends_the_command_in_one_line(tmp_path, caps
             [
                 "train",
                 "block-pick",
+                "--no-gate",
                 "--host",
                 "203.0.113.5",
                 "--steps",

@@ -4,6 +4,7 @@ the bin through the operator; evaluation in a session is the same evaluation as 
 import math
 
 import numpy as np
+import pytest
 
 from app.backends import make_cell
 from app.evaluate import evaluate
@@ -67,6 +68,9 @@ def test_production_delivers_each_pick_and_asks_for_a_refill(workspace):
         assert len(prompts) == 4 and "refill the bin" in prompts[1]
         infos = [e.text for e in seen if isinstance(e, SessionEvent) and e.kind == "info"]
         assert infos[-1].startswith("picks 4/4 attempts") and "picks/h" in infos[-1]
+        # four picks and four deliveries to the tray at the UR5e's default speeds
+        assert summary["picks_per_robot_hour"] == pytest.approx(3600 / (2 * 6.60238), rel=1e-3)
+        assert "picks per robot-hour (est.)" in infos[-1]
         steps = [e for e in seen if isinstance(e, StepEvent)]
         assert [e.stage for e in steps] == ["run"] * 4 and all(e.success for e in steps)
     finally:

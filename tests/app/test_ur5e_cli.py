@@ -64,6 +64,7 @@ def test_train_block_pick_on_the_ur5e_backend_against_fakes(plant_cell, tmp_path
             [
                 "train",
                 "block-pick",
+                "--no-gate",
                 "--backend",
                 "ur5e",
                 "--cell",
@@ -191,6 +192,7 @@ def test_a_bad_cell_file_is_refused_before_anything_connects(tmp_path, monkeypat
             [
                 "train",
                 "block-pick",
+                "--no-gate",
                 "--backend",
                 "ur5e",
                 "--cell",
@@ -217,6 +219,7 @@ def test_a_resumed_real_cell_run_keeps_the_console_operator(plant_cell, tmp_path
             [
                 "train",
                 "block-pick",
+                "--no-gate",
                 "--backend",
                 "ur5e",
                 "--cell",
@@ -269,6 +272,7 @@ def test_commissioning_walkthrough_from_a_cell_file_without_hand_eye(tmp_path, m
                 [
                     "train",
                     "block-pick",
+                    "--no-gate",
                     "--backend",
                     "ur5e",
                     "--cell",
@@ -322,6 +326,7 @@ def test_commissioning_walkthrough_from_a_cell_file_without_hand_eye(tmp_path, m
                 [
                     "train",
                     "block-pick",
+                    "--no-gate",
                     "--backend",
                     "ur5e",
                     "--cell",
@@ -369,6 +374,7 @@ def test_a_refused_real_cell_start_leaves_no_run_directory(tmp_path, monkeypatch
         argv = [
             "train",
             "block-pick",
+            "--no-gate",
             "--backend",
             "ur5e",
             "--cell",
@@ -395,6 +401,7 @@ def test_eval_and_run_a_trained_policy_on_the_ur5e_backend(plant_cell, tmp_path,
             [
                 "train",
                 "block-pick",
+                "--no-gate",
                 "--steps",
                 "3",
                 "--support-steps",
@@ -498,6 +505,7 @@ def test_run_on_the_sim_reports_picks_per_hour(tmp_path, capsys):
             [
                 "train",
                 "block-push",
+                "--no-gate",
                 "--steps",
                 "3",
                 "--support-steps",
@@ -542,7 +550,16 @@ def test_a_suction_task_on_the_real_cell_is_refused_in_one_line(tmp_path, monkey
 
     monkeypatch.setattr("robot.ur5e.cell.CONNECT_RTDE", connect)
     cell = write_cell(tmp_path, **{"robot.ip": '"127.0.0.1"', "gripper.host": '"127.0.0.1"'})
-    argv = ["train", "drawer-pick", "--backend", "ur5e", "--cell", str(cell), "--no-console"]
+    argv = [
+        "train",
+        "drawer-pick",
+        "--no-gate",
+        "--backend",
+        "ur5e",
+        "--cell",
+        str(cell),
+        "--no-console",
+    ]
     argv += ["--operator", "auto", "--run-dir", str(tmp_path / "r")]
     assert main(argv) == 1
     err = capsys.readouterr().err.strip()

@@ -89,7 +89,17 @@ def test_both_policies_learn_together_for_twice_the_primitives(tmp_path):
 
 
 def test_vpg_through_the_cli_and_the_sweep(tmp_path, capsys):
-    argv = ["train", "block-push", "--method", "vpg-equi", "--steps", "3", "--support-steps", "3"]
+    argv = [
+        "train",
+        "block-push",
+        "--no-gate",
+        "--method",
+        "vpg-equi",
+        "--steps",
+        "3",
+        "--support-steps",
+        "3",
+    ]
     run = tmp_path / "vpg"
     assert main([*argv, "--run-dir", str(run), "--no-console", "--no-record"]) == 0
     capsys.readouterr()
@@ -120,7 +130,16 @@ def test_vpg_killed_with_9_resumes_both_policies_and_loses_no_transition(tmp_pat
     exe = Path(sys.executable).with_name("symrl-robot")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "app.cli"]
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    args = ["train", "block-push", "--method", "vpg-equi", "--steps", "6", "--support-steps"]
+    args = [
+        "train",
+        "block-push",
+        "--no-gate",
+        "--method",
+        "vpg-equi",
+        "--steps",
+        "6",
+        "--support-steps",
+    ]
     args += ["6", "--seed", "3", "--run-dir", str(run_dir), "--no-console", "--no-record"]
     journals = [run_dir / "replay" / f"{policy}.bin" for policy in ("main", "support")]
     proc = subprocess.Popen(cmd + args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)

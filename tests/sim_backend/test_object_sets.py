@@ -104,7 +104,16 @@ def test_train_and_eval_targeted_pick_on_the_directory_s_objects(tmp_path, objec
     from app.cli import main
 
     run = tmp_path / "tp"
-    argv = ["train", "targeted-pick", "--steps", "2", "--support-steps", "2", "--no-console"]
+    argv = [
+        "train",
+        "targeted-pick",
+        "--no-gate",
+        "--steps",
+        "2",
+        "--support-steps",
+        "2",
+        "--no-console",
+    ]
     argv += ["--no-record", "--object-dir", str(object_dir), "--run-dir", str(run)]
     assert main(argv) == 0
     assert f'object_dir = "{object_dir.resolve()}"' in (run / "config.toml").read_text()

@@ -1,0 +1,192 @@
+"""When a stage has learnt enough: its stopping rule and the gate between the stages, from
+the stage's own outcomes (no extra robot time).
+
+Stage 1 judges the main policy on its greedy picks (an explored pick says nothing of the
+policy): it has learnt when V^M separates the successful picks from the failed ones (an
+AUC, the chance that a success was valued above a failure), and it may stop once its
+windowed success has also stopped rising. Stage 2 judges the joint success of the episodes
+in which the supporting policy acted, and stops once that has stopped rising with its
+exploration at the floor. "Stopped rising" is early stopping's patience: no new best of the
+windowed rate (by `min_gain`) for `patience` evaluations. Nothing here depends on the task
+or the seed; `--steps` and `--support-steps` stay caps. The numbers behind the defaults are
+in docs/experiments.md ("Training that ends on evidence").
+"""
+
+from __future__ import annotations
+
+import csv
+from collections import deque
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Rule:
+    window: int  # outcomes in one success estimate
+    every: int  # outcomes between two evaluations
+    patience: int  # evaluations without a new best: stopped rising
+    min_gain: float = 0.02  # a new best beats the old one by more than this
+    min_auc: float = 0.8  # V^M separates: a success valued above a failure this often
+    min_each: int = 5  # successes and failures needed to measure the separation
+    all_succeed: float = 0.95  # with fewer failures than min_each: learnt at this success
+
+
+MAIN_RULE = Rule(window=100, every=25, patience=4)  # judged on greedy picks
+SUPPORT_RULE = Rule(window=40, every=10, patience=6)  # on episodes the support acted in
+
+
+def auc(values: np.ndarray, successes: np.ndarray) -> float | None:
+    """P(V of a success > V of a failure), ties counted half; None without both kinds."""
+    values, successes = np.asarray(values, float), np.asarray(successes, bool)
+    good, bad = values[successes], values[~successes]
+    if good.size == 0 or bad.size == 0:
+        return None
+    greater = (good[:, None] > bad[None, :]).mean()
+    ties = (good[:, None] == bad[None, :]).mean()
+    return float(greater + 0.5 * ties)
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """Where a stage stands: `learnt` by the separation (stage 1) or by a rate that rose
+    (stage 2), `stalled` once the rate stopped rising; `reason` says it in one line."""
+
+    outcomes: int  # judged so far (greedy picks, or supported episodes)
+    rate: float | None  # success over the last window
+    best_rate: float | None
+    best_at: int  # outcomes when the best was reached
+    auc: float | None
+    learnt: bool
+    stalled: bool
+    reason: str
+
+
+@dataclass
+class Tracker:
+    """Feeds on one outcome at a time (success, and V^M before it for stage 1); `verdict()`
+    is cheap and `state()` / `from_state()` carry it through a resume."""
+
+    rule: Rule
+    what: str = "greedy picks"  # how the reason names the outcomes
+    recent: deque = field(default_factory=deque)  # (success, value) of the last window
+    count: int = 0
+    best: float | None = None
+    best_at: int = 0
+    new_best: bool = False  # the last outcome made a new best (stage 2 keeps its weights)
+
+    def add(self, success: bool, value: float = float("nan")) -> None:
+        self.recent.append((bool(success), float(value)))
+        while len(self.recent) > self.rule.window:
+            self.recent.popleft()
+        self.count += 1
+        self.new_best = False
+        if self.count >= self.rule.window and self.count % self.rule.every == 0:
+            rate = self.rate()
+            assert rate is not None
+            if self.best is None or rate > self.best + self.rule.min_gain:
+                self.best, self.best_at, self.new_best = rate, self.count, True
+
+    def rate(self) -> float | None:
+        if len(self.recent) < self.rule.window:
+            return None
+        return sum(s for s, _ in self.recent) / len(self.recent)
+
+    def stalled(self) -> bool:
+        return self.best is not None and (
+            self.count - self.best_at >= self.rule.patience * self.rule.every
+        )
+
+    def separation(self) -> float | None:
+        successes = np.array([s for s, _ in self.recent], bool)
+        values = np.array([v for _, v in self.recent], float)
+        if min(successes.sum(), (~successes).sum()) < self.rule.min_each:
+            return None
+        return auc(values, successes)
+
+    def main_verdict(self) -> Verdict:
+        """Stage 1: learnt when V^M separates (or nearly every pick succeeds)."""
+        rate, sep, rule = self.rate(), self.separation(), self.rule
+        if rate is None:
+            learnt = False
+            why = f"{self.count} {self.what}, fewer than the {rule.window} to judge on"
+        elif sep is None:
+            learnt = rate >= rule.all_succeed
+            why = f"success {rate:.2f} over the last {rule.window} {self.what}, " + (
+                "too few failures to separate" if learnt else "too few successes to separate"
+            )
+        else:
+            learnt = sep >= rule.min_auc
+            why = (
+                f"success {rate:.2f} over the last {rule.window} {self.what}, V^M separates "
+                f"successes from failures at AUC {sep:.2f} (needs {rule.min_auc:.2f})"
+            )
+        return self._verdict(learnt, why, sep)
+
+    def support_verdict(self, exploring: bool) -> Verdict:
+        """Stage 2: stopped rising, with its exploration at the floor (`exploring` False)."""
+        rate = self.rate()
+        if rate is None:
+            why = f"{self.count} {self.what}, fewer than the {self.rule.window} to judge on"
+        else:
+            why = f"joint success {rate:.2f} over the last {self.rule.window} {self.what}"
+        verdict = self._verdict(rate is not None and not exploring, why, None)
+        return verdict
+
+    def _verdict(self, learnt: bool, why: str, sep: float | None) -> Verdict:
+        stalled = self.stalled()
+        if self.best is not None:
+            why += f"; best {self.best:.2f} at {self.best_at}" + (
+                ", no longer rising" if stalled else ", still rising"
+            )
+        return Verdict(self.count, self.rate(), self.best, self.best_at, sep, learnt, stalled, why)
+
+    def state(self) -> dict[str, Any]:
+        return {
+            "recent": [list(r) for r in self.recent],
+            "count": self.count,
+            "best": self.best,
+            "best_at": self.best_at,
+        }
+
+    @classmethod
+    def from_state(cls, rule: Rule, what: str, state: dict[str, Any] | None) -> Tracker:
+        tracker = cls(rule, what)
+        if state:
+            tracker.recent.extend((bool(s), float(v)) for s, v in state["recent"])
+            tracker.count = int(state["count"])
+            tracker.best = None if state["best"] is None else float(state["best"])
+            tracker.best_at = int(state["best_at"])
+        return tracker
+
+
+def main_tracker() -> Tracker:
+    return Tracker(MAIN_RULE, "greedy picks")
+
+
+def support_tracker() -> Tracker:
+    return Tracker(SUPPORT_RULE, "supported episodes")
+
+
+def main_evidence(metrics_path: Path) -> Verdict:
+    """A run's main policy judged again from its metrics.csv (the stage-1 picks as they
+    happened): what the gate, `calibrate-sigma` and a `--main-from` stage 2 use."""
+    tracker = main_tracker()
+    try:
+        with Path(metrics_path).open(newline="") as f:
+            for row in csv.DictReader(f):
+                if row.get("stage") != "main" or row.get("policy") != "main":
+                    continue
+                if row.get("explored") in ("1", "True"):
+                    continue
+                tracker.add(row.get("success") in ("1", "True"), float(row.get("value") or "nan"))
+    except FileNotFoundError:
+        pass
+    return tracker.main_verdict()
+
+
+def as_record(verdict: Verdict, step: int, why: str) -> dict[str, Any]:
+    """What run.json keeps of a stage's end: the step, why, and the evidence."""
+    return {"step": step, "ended": why} | asdict(verdict)

@@ -1,0 +1,197 @@
+"""Stages that end on evidence: the stopping rules on scripted outcomes, the gate, the best
+supporting checkpoint, and both carried through a resume."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+import app.supervisor as supervisor
+from app.backends import make_cell
+from app.commands.common import load_agent
+from app.evidence import MAIN_RULE, Rule, Tracker, auc, main_evidence
+from app.runs import CSV_FIELDS, RunConfig, RunDir
+from app.supervisor import MainNotLearnt, MainPolicyTrainer, SupportTrainer, check_main_learnt
+from app.tasks import get_task
+from learning.agent import ASRAgent
+
+TASK = get_task("block-pick")
+RNG = np.random.default_rng(0)
+
+
+def _feed(tracker, outcomes):
+    for success, value in outcomes:
+        tracker.add(success, value)
+    return tracker.main_verdict()
+
+
+def _learnt_picks(n, rate=0.5):
+    """A policy that has learnt: half the scenes are out of reach, and V^M knows which."""
+    out = []
+    for _ in range(n):
+        ok = bool(RNG.random() < rate)
+        out.append((ok, (0.9 if ok else 0.1) + RNG.normal(0, 0.05)))
+    return out
+
+
+def test_auc_counts_a_success_valued_above_a_failure():
+    assert auc(np.array([0.9, 0.8, 0.1]), np.array([True, True, False])) == 1.0
+    assert auc(np.array([0.1, 0.9]), np.array([True, False])) == 0.0
+    assert auc(np.array([0.5, 0.5]), np.array([True, False])) == 0.5
+    assert auc(np.array([0.5]), np.array([True])) is None
+
+
+def test_stage_1_stops_on_a_learnt_plateau_and_not_before_the_window():
+    tracker = Tracker(MAIN_RULE)
+    early = _feed(tracker, _learnt_picks(MAIN_RULE.window - 1))
+    assert not early.learnt and not early.stalled and "fewer than the 100" in early.reason
+    for ok, value in _learnt_picks(400):  # a stationary rate stops making new bests
+        tracker.add(ok, value)
+        if tracker.stalled():
+            break
+    verdict = tracker.main_verdict()
+    assert verdict.learnt and verdict.stalled
+    assert verdict.outcomes >= MAIN_RULE.window + MAIN_RULE.patience * MAIN_RULE.every
+    assert verdict.auc > 0.95 and "no longer rising" in verdict.reason
+
+
+def test_a_policy_still_rising_does_not_stop():
+    tracker = Tracker(MAIN_RULE)
+    for k in range(400):  # success climbs 0.1 -> 0.9, V^M separating all along
+        rate = 0.1 + 0.8 * k / 400
+        ok = bool(RNG.random() < rate)
+        tracker.add(ok, 0.9 if ok else 0.1)
+        assert not tracker.stalled() or k > 380, k
+    assert tracker.main_verdict().learnt
+
+
+def test_an_unlearnt_main_plateaus_without_being_learnt():
+    # success at chance with V^M that says nothing: stopped rising, yet not learnt
+    flat = [(bool(RNG.random() < 0.4), float(RNG.random())) for _ in range(400)]
+    verdict = _feed(Tracker(MAIN_RULE), flat)
+    assert verdict.stalled and not verdict.learnt and "needs 0.80" in verdict.reason
+    # a main that never succeeds cannot separate anything
+    never = _feed(Tracker(MAIN_RULE), [(False, 0.3)] * 300)
+    assert not never.learnt and "too few successes" in never.reason
+    # one that always succeeds has nothing to separate, and has learnt
+    always = _feed(Tracker(MAIN_RULE), [(True, 0.9)] * 300)
+    assert always.learnt and "too few failures" in always.reason
+
+
+def test_tracker_state_round_trips_for_resume():
+    tracker = Tracker(MAIN_RULE)
+    _feed(tracker, _learnt_picks(180))
+    again = Tracker.from_state(MAIN_RULE, tracker.what, json.loads(json.dumps(tracker.state())))
+    assert again.main_verdict() == tracker.main_verdict()
+
+
+def _write_metrics(path, picks, explored_every=0):
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, CSV_FIELDS, extrasaction="ignore")
+        w.writeheader()
+        for k, (ok, value) in enumerate(picks, 1):
+            explored = explored_every and k % explored_every == 0
+            w.writerow(
+                {
+                    "stage": "main",
+                    "step": k,
+                    "policy": "main",
+                    "success": int(ok),
+                    "value": value,
+                    # an explored pick is a failure at a high value: it must be left out
+                    "explored": int(bool(explored)),
+                }
+                | ({"success": 0, "value": 0.99} if explored else {})
+            )
+
+
+def test_main_evidence_judges_greedy_picks_from_metrics(tmp_path):
+    _write_metrics(tmp_path / "m.csv", _learnt_picks(300), explored_every=3)
+    verdict = main_evidence(tmp_path / "m.csv")
+    assert verdict.outcomes == 200 and verdict.learnt
+
+
+def test_the_gate_refuses_an_untrained_main_in_one_line(tmp_path):
+    config = RunConfig(task=TASK.name, steps=10, gate=True)
+    run = RunDir.create(tmp_path / "run", config)
+    _write_metrics(run.metrics_path, [(False, 0.2)] * 150)
+    with pytest.raises(MainNotLearnt) as refused:
+        check_main_learnt(run)
+    line = str(refused.value)
+    assert "\n" not in line and "has not learnt" in line and "--resume --steps N" in line
+    _write_metrics(run.metrics_path, _learnt_picks(150))
+    assert check_main_learnt(run).learnt
+
+
+SMALL = Rule(window=4, every=2, patience=2, min_auc=0.0, min_each=1)
+
+
+def test_stage_1_ends_before_its_cap_on_scripted_outcomes(workspace, tmp_path, monkeypatch):
+    """Picks that succeed every other time (the scripted cell's outcome): the rule ends the
+    stage at its plateau; the end step is checkpointed and run.json says why."""
+    outcomes = iter([True, False] * 100)
+    monkeypatch.setattr(supervisor, "pick_succeeded", lambda *a: next(outcomes))
+    config = RunConfig(task=TASK.name, steps=60, train_start=4, epsilon_start=0.0)
+    run = RunDir.create(tmp_path / "run", config)
+    cell = make_cell("sim", workspace, TASK, 0)
+    trainer = MainPolicyTrainer(config, TASK, cell, ASRAgent(config.agent, seed=0), run)
+    trainer.s.tracker = Tracker(SMALL)
+    try:
+        trainer.train()
+        report = trainer.end_report()
+    finally:
+        trainer.close()
+        cell.close()
+    assert trainer.done and trainer.step_count < 60, trainer.step_count
+    assert report.startswith(f"stage 1 (main) ended on evidence at step {trainer.step_count}")
+    assert run.checkpoint_files()[-1].name == f"main_{trainer.step_count:07d}.pt"
+    ended = json.loads((run.path / "run.json").read_text())["stages"]["main"]
+    assert ended["step"] == trainer.step_count and ended["learnt"] and ended["stalled"]
+
+
+def test_stage_1_without_evidence_runs_to_its_cap(workspace, tmp_path, monkeypatch):
+    monkeypatch.setattr(supervisor, "pick_succeeded", lambda *a: False)
+    config = RunConfig(task=TASK.name, steps=14, train_start=4, epsilon_start=0.0)
+    cell = make_cell("sim", workspace, TASK, 0)
+    trainer = MainPolicyTrainer(config, TASK, cell, ASRAgent(config.agent, seed=0))
+    trainer.s.tracker = Tracker(SMALL)
+    try:
+        trainer.train()
+    finally:
+        trainer.close()
+        cell.close()
+    assert trainer.step_count == 14 and "reached its cap of 14" in trainer.end_report()
+
+
+def test_stage_2_keeps_its_best_weights_and_eval_loads_them(workspace, tmp_path, monkeypatch):
+    """Joint success that rises, then falls: the best checkpoint is the one at the peak, and
+    `load_agent` (eval, run) takes it rather than the last weights."""
+    outcomes = iter([True] * 8 + [False] * 200)
+    monkeypatch.setattr(supervisor, "pick_succeeded", lambda *a: next(outcomes))
+    config = RunConfig(
+        task=TASK.name,
+        stages=("support",),
+        support_steps=40,
+        sigma=0.99,  # the main policy is never confident: every episode is supported
+        max_support_episodes=1,
+        train_start=4,
+        support_epsilon_decay_steps=1,
+        checkpoint_every=10,
+    )
+    run = RunDir.create(tmp_path / "run", config)
+    cell = make_cell("sim", workspace, TASK, 0)
+    main = ASRAgent(config.agent, seed=0)
+    trainer = SupportTrainer(config, TASK, cell, main, ASRAgent(config.support_agent, seed=1), run)
+    trainer.s.tracker = Tracker(SMALL, "supported episodes")
+    try:
+        trainer.train()
+    finally:
+        trainer.close()
+        cell.close()
+    best = run.load_best("support")[0]
+    assert best is not None and "joint success 1.00" in best["evidence"]
+    assert int(best["step"]) < trainer.step_count
+    _, step = load_agent(run, "support", config.support_agent, 0)
+    assert step == int(best["step"])
+    assert trainer.s.ended is not None  # the rate stopped rising: the stage ended
