@@ -6,7 +6,8 @@ policy): it has learnt when V^M separates the successful picks from the failed o
 AUC, the chance that a success was valued above a failure), and it may stop once its
 windowed success has also stopped rising. Stage 2 judges the joint success of the episodes
 in which the supporting policy acted, and stops once that has stopped rising with its
-exploration at the floor. "Stopped rising" is early stopping's patience: no new best of the
+exploration at the floor (or at once when nearly every such episode succeeds). "Stopped
+rising" is early stopping's patience: no new best of the
 windowed rate (by `min_gain`) for `patience` evaluations. Nothing here depends on the task
 or the seed; `--steps` and `--support-steps` stay caps. The numbers behind the defaults are
 in docs/experiments.md ("Training that ends on evidence").
@@ -126,20 +127,23 @@ class Tracker:
         return self._verdict(learnt, why, sep)
 
     def support_verdict(self, exploring: bool) -> Verdict:
-        """Stage 2: stopped rising, with its exploration at the floor (`exploring` False)."""
+        """Stage 2: stopped rising, or as good as it gets (`all_succeed`), with its
+        exploration at the floor (`exploring` False)."""
         rate = self.rate()
         if rate is None:
             why = f"{self.count} {self.what}, fewer than the {self.rule.window} to judge on"
         else:
             why = f"joint success {rate:.2f} over the last {self.rule.window} {self.what}"
-        verdict = self._verdict(rate is not None and not exploring, why, None)
-        return verdict
+        top = rate is not None and rate >= self.rule.all_succeed
+        return self._verdict(rate is not None and not exploring, why, None, top)
 
-    def _verdict(self, learnt: bool, why: str, sep: float | None) -> Verdict:
-        stalled = self.stalled()
+    def _verdict(self, learnt: bool, why: str, sep: float | None, top: bool = False) -> Verdict:
+        stalled = self.stalled() or top
         if self.best is not None:
             why += f"; best {self.best:.2f} at {self.best_at}" + (
-                ", no longer rising" if stalled else ", still rising"
+                ", nothing left to gain"
+                if top
+                else (", no longer rising" if stalled else ", still rising")
             )
         return Verdict(self.count, self.rate(), self.best, self.best_at, sep, learnt, stalled, why)
 

@@ -17,6 +17,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from robot.types import OUT_OF_REACH
 from robot.workspace import Workspace
 
 PRE = ("pre-push", "pre-drag")
@@ -118,7 +119,8 @@ def stage_seconds(
             x, y = workspace.pixel_to_world(float(row["row"] or 0), float(row["col"] or 0))
             moved = math.hypot(x - start[0], y - start[1]) if name in LATERAL and start else 0.0
             start = (x, y) if name in PRE else None
-            total += model.primitive_s(name, moved)
+            refused = row["fault"] == OUT_OF_REACH  # the arm did not move: a capture only
+            total += model.capture_s if refused else model.primitive_s(name, moved)
             if row["policy"] == "main":
                 total += reset_s(reset, row["success"] in ("1", "True"), model)
     return total

@@ -47,12 +47,17 @@ def support_episode(
 ) -> tuple[Observation, float]:
     """Runs the episode from `obs` (V^M = `v`) until it ends or `on_step` returns False (the
     caller's budget is spent); returns the last observation and V^M on it. V^M is recomputed
-    only when the camera saw a new scene (a pre-primitive keeps the last view)."""
+    only when the camera saw a new scene the main policy could pick from (flag 0)."""
     failed = 0
     while True:
         step = act(support, spec, obs, cell, cell.support_arm, epsilon(), learner, guard)
         after = step.after
-        v_after = main.value(after.scene, 0) if after.scene is not obs.scene else v
+        # V^M is the main policy's confidence where it could pick; with the block held or
+        # the fingers down (flag 1) it cannot, so that state keeps the value it came from:
+        # a Pick that holds the block is paid its bonus, not the empty scene's drop to 0,
+        # and the Place that follows is paid what the whole episode changed
+        fresh = after.scene is not obs.scene and after.flag == 0
+        v_after = main.value(after.scene, 0) if fresh else v
         failed += int(after.flag == 0)
         done = ends_episode(step, failed, max_pre_attempts)
         more = on_step(SupportStep(step, v, v_after, done))

@@ -51,6 +51,8 @@ class PolicySpec:
     # Table IV's 6-DOF grasps (Drag-Pick's main): z and two tilts from Q3-Q5 besides
     # (x, y, psi); None: top-down, the grasp's height read off the heightmap.
     six_dof: SixDofConfig | None = None
+    # Q1 also sees each pixel's distance from the workspace's centre (NetConfig.radial_plane)
+    position_input: bool = False
 
     @property
     def planar_only(self) -> bool:
@@ -125,6 +127,7 @@ class TaskSpec:
 
 
 PICK_MAIN = PolicySpec((Primitive.PICK,))
+BLOCK_MAIN = PolicySpec((Primitive.PICK,), position_input=True)
 # Block-Push brings one block into reach: its Pre-Push lands within 3 cm of the block, its
 # Push travels at most 15 cm past it and passes within 1 cm of its centre, so no push crosses
 # the whole bin (on the real cell that throws objects out). Targeted-Pick's pushes separate a
@@ -164,7 +167,7 @@ TASKS: dict[str, TaskSpec] = {
             sigma=0.5,
             beta=0.05,
             bonus="support-pick",
-            main=PICK_MAIN,
+            main=BLOCK_MAIN,
             support=PolicySpec((Primitive.PICK, Primitive.PLACE)),
             scene="single-block",
             reset="block-centroid",
@@ -175,7 +178,7 @@ TASKS: dict[str, TaskSpec] = {
             sigma=0.5,
             beta=0.05,
             bonus="main-pick",
-            main=PICK_MAIN,
+            main=BLOCK_MAIN,
             support=PolicySpec(
                 (Primitive.PRE_PUSH, Primitive.PUSH),
                 rotations=1,
@@ -314,7 +317,12 @@ def agent_config(
         base,
         gamma=gamma,
         flag_masks=tuple(table[p] for p in policy.primitives),
-        net=replace(base.net, rotations=policy.rotations, six_dof=policy.six_dof),
+        net=replace(
+            base.net,
+            rotations=policy.rotations,
+            six_dof=policy.six_dof,
+            radial_plane=base.net.radial_plane or policy.position_input,
+        ),
     )
     if policy.jaw_clearance_m is not None and masks == "engineered":
         px, pads = Workspace().resolution_m, FingerGeometry()

@@ -77,6 +77,11 @@ class StoredTransition:
         return len(self.heightmap) + len(self.next_heightmap) + 64
 
 
+def _as_stored(reward: float) -> float:
+    """A reward as the journal keeps it (float32): a resumed memory is the same to the bit."""
+    return float(np.float32(reward))
+
+
 class ReplayMemory:
     def __init__(self, pixels: int = 128, capacity: int = 100_000) -> None:
         self.pixels = pixels
@@ -94,7 +99,7 @@ class ReplayMemory:
             int(t.flag),
             (int(t.pixel[0]), int(t.pixel[1])),
             int(t.action_bin),
-            float(t.reward),
+            _as_stored(t.reward),
             encode_heightmap(t.next_heightmap),
             int(t.next_flag),
             bool(t.done),
@@ -130,7 +135,7 @@ class ReplayMemory:
         if index < self.added - self.capacity:
             return  # already overwritten by the ring buffer
         pos = index % self.capacity
-        self._items[pos] = replace(self._items[pos], reward=float(reward))
+        self._items[pos] = replace(self._items[pos], reward=_as_stored(reward))
 
     def relabel_last(self, reward: float) -> None:
         """An operator corrected the last success label."""

@@ -105,6 +105,11 @@ class Pose:
         return self.backed_off((z_m - self.z_m) / float(self.rotation()[2, 2]))
 
 
+# An arm that refuses a pose out of its reach moves nothing (the mock's main arm, paper
+# Fig. 4a): the fault it reports, which the robot-time estimate counts as no motion
+OUT_OF_REACH = "target outside the main arm's reach"
+
+
 @dataclass(frozen=True)
 class PrimitiveResult:
     """What the arm reports after a primitive, from signals the real cell has.

@@ -17,7 +17,7 @@ import pybullet as pb
 from robot.fingers import PREGRASP_WIDTH_M
 from robot.interfaces import Arm, Cell, Gripper
 from robot.placement import PLACEMENTS, PlacementRegion
-from robot.types import Pose, Primitive, PrimitiveResult, RobotError, Tool
+from robot.types import OUT_OF_REACH, Pose, Primitive, PrimitiveResult, RobotError, Tool
 from robot.workspace import Workspace
 from sim_backend import scenes
 from sim_backend.cameras import OrthoDepthCamera, SimSideCamera
@@ -89,9 +89,7 @@ class SimArm(Arm):
     def _refusal(self, primitive: Primitive, pose: Pose) -> PrimitiveResult | None:
         region = self.cell.config.region
         if self.limited_reach and not region.in_inner(self.workspace, pose.x_m, pose.y_m):
-            return PrimitiveResult(
-                primitive, completed=False, fault="target outside the main arm's reach"
-            )
+            return PrimitiveResult(primitive, completed=False, fault=OUT_OF_REACH)
         return None
 
     def _descend(self, pose: Pose) -> bool:

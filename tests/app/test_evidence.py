@@ -10,7 +10,7 @@ import pytest
 import app.supervisor as supervisor
 from app.backends import make_cell
 from app.commands.common import load_agent
-from app.evidence import MAIN_RULE, Rule, Tracker, auc, main_evidence
+from app.evidence import MAIN_RULE, SUPPORT_RULE, Rule, Tracker, auc, main_evidence
 from app.runs import CSV_FIELDS, RunConfig, RunDir
 from app.supervisor import MainNotLearnt, MainPolicyTrainer, SupportTrainer, check_main_learnt
 from app.tasks import get_task
@@ -77,6 +77,17 @@ def test_an_unlearnt_main_plateaus_without_being_learnt():
     # one that always succeeds has nothing to separate, and has learnt
     always = _feed(Tracker(MAIN_RULE), [(True, 0.9)] * 300)
     assert always.learnt and "too few failures" in always.reason
+
+
+def test_stage_2_stops_once_nearly_every_supported_episode_succeeds():
+    tracker = Tracker(SUPPORT_RULE, "supported episodes")
+    for _ in range(SUPPORT_RULE.window):
+        tracker.add(True)
+    assert not tracker.support_verdict(exploring=True).learnt  # still exploring: go on
+    verdict = tracker.support_verdict(exploring=False)
+    assert verdict.learnt and verdict.stalled and "nothing left to gain" in verdict.reason
+    tracker.add(False)  # 39 of 40: still at the top
+    assert tracker.support_verdict(exploring=False).stalled
 
 
 def test_tracker_state_round_trips_for_resume():
@@ -167,7 +178,7 @@ def test_stage_1_without_evidence_runs_to_its_cap(workspace, tmp_path, monkeypat
 def test_stage_2_keeps_its_best_weights_and_eval_loads_them(workspace, tmp_path, monkeypatch):
     """Joint success that rises, then falls: the best checkpoint is the one at the peak, and
     `load_agent` (eval, run) takes it rather than the last weights."""
-    outcomes = iter([True] * 8 + [False] * 200)
+    outcomes = iter([False] + [True] * 3 + [False] * 200)
     monkeypatch.setattr(supervisor, "pick_succeeded", lambda *a: next(outcomes))
     config = RunConfig(
         task=TASK.name,
@@ -190,7 +201,7 @@ def test_stage_2_keeps_its_best_weights_and_eval_loads_them(workspace, tmp_path,
         trainer.close()
         cell.close()
     best = run.load_best("support")[0]
-    assert best is not None and "joint success 1.00" in best["evidence"]
+    assert best is not None and "joint success 0.75" in best["evidence"]
     assert int(best["step"]) < trainer.step_count
     _, step = load_agent(run, "support", config.support_agent, 0)
     assert step == int(best["step"])

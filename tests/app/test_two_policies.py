@@ -118,7 +118,10 @@ def test_value_reward_and_bonus_on_the_stored_transitions(block_cell, workspace)
     assert [r.primitive for r in records] == ["pick", "place"]
     stored = trainer.learner.replay.sample(64, np.random.default_rng(0))
     rewards = sorted(set(np.round(stored.rewards, 6)))
-    assert rewards == pytest.approx(sorted([0.0 - 0.1 + 0.05, 0.9 - 0.0]))  # eq. 1-3
+    # eq. 1-3 with V^M kept through the held state (the main policy cannot pick there): the
+    # Pick that held the block earns its bonus, not the empty scene's drop from 0.1 to 0,
+    # and the Place earns what the episode changed, 0.9 - 0.1
+    assert rewards == pytest.approx(sorted([0.05, 0.9 - 0.1]))
     assert set(stored.dones) == {0.0, 1.0}
     assert support.seen_flags == [0, 1]
 

@@ -85,7 +85,8 @@ def test_episode_returns_across_the_ring_buffer_wrap():
     batch = memory.sample(200, np.random.default_rng(1), return_gamma=0.5)
     known = batch.returns[~np.isnan(batch.returns)]
     assert np.allclose(np.unique(known), [0.15, 0.2, 0.3, 0.4]) and len(known) < 200
-    assert np.isnan(memory.episode_return(8, 0.5)) and memory.episode_return(4, 0.5) == 0.15
+    assert np.isnan(memory.episode_return(8, 0.5))
+    assert memory.episode_return(4, 0.5) == pytest.approx(0.15)  # rewards kept as float32
 
 
 def test_items_come_oldest_first_also_once_the_ring_has_wrapped():
