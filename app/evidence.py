@@ -76,19 +76,22 @@ class Tracker:
     count: int = 0
     best: float | None = None
     best_at: int = 0
-    new_best: bool = False  # the last outcome made a new best (stage 2 keeps its weights)
+    # the last evaluation came within min_gain of the best: stage 2 keeps these weights
+    # (the newest of those as good, within the noise, as the best)
+    keep: bool = False
 
     def add(self, success: bool, value: float = float("nan")) -> None:
         self.recent.append((bool(success), float(value)))
         while len(self.recent) > self.rule.window:
             self.recent.popleft()
         self.count += 1
-        self.new_best = False
+        self.keep = False
         if self.count >= self.rule.window and self.count % self.rule.every == 0:
             rate = self.rate()
             assert rate is not None
             if self.best is None or rate > self.best + self.rule.min_gain:
-                self.best, self.best_at, self.new_best = rate, self.count, True
+                self.best, self.best_at = rate, self.count
+            self.keep = rate >= self.best - self.rule.min_gain
 
     def rate(self) -> float | None:
         if len(self.recent) < self.rule.window:

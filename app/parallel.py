@@ -30,7 +30,12 @@ class ParallelTrainer(SupportTrainer):
         super().__init__(config, task, cell, main, support, run)
         self.main = main  # the learning policy itself: no frozen view, no jaw-room check
         self.picker = MainPolicyTrainer(config, task, cell, main, run)
+        self.picker.s.tracker = None  # VPG-Equi runs its budget, as VPG's training does
+        self.s.tracker = None
         self.budget = budget(config.steps, config.support_steps)
+
+    def end_report(self) -> str:
+        return f"VPG-Equi spent its budget of {self.budget} primitives"
 
     @property
     def selector(self) -> ValueSelector:

@@ -97,7 +97,8 @@ class Session:
         self._set(State.STOPPING, "checkpointing and sending the arm home")
         for trainer in self.trainers:
             try:
-                if trainer.step_count:
+                # VPG-Equi's supporting policy may not have acted yet while its main did
+                if trainer.step_count or getattr(trainer, "primitives", 0):
                     trainer.checkpoint()
             finally:
                 trainer.close()

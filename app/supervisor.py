@@ -366,8 +366,7 @@ class MainPolicyTrainer(_Trainer):
         s.episode += 1
         s.learner.store(pick_transition(step, float(success)), s.counters())
         compute_s += time.perf_counter() - t0
-        if not decision.explored:  # an explored pick says nothing of the policy
-            assert s.tracker is not None
+        if not decision.explored and s.tracker is not None:  # explored: says nothing of it
             s.tracker.add(success, decision.value)
             verdict = s.tracker.main_verdict()
             if cfg.stop_on_evidence and verdict.learnt and verdict.stalled:
@@ -444,12 +443,13 @@ class SupportTrainer(_Trainer):
 
     def _judge(self, success: bool) -> None:
         """An episode the supporting policy acted in: the evidence, the best weights so
-        far kept (`eval` and `run` use them), and the stage's end once it stopped rising."""
+        far kept (the newest within min_gain of the best rate; `eval` and `run` use them),
+        and the stage's end once it stopped rising."""
         s = self.s
         assert s.tracker is not None
         s.tracker.add(success)
         verdict = self.verdict()
-        if s.tracker.new_best and s.run is not None:
+        if s.tracker.keep and s.run is not None:
             s.learner.drain()
             s.run.save_best(
                 s.name, s.step_count, {"agent": self.support.state_dict()}, verdict.reason

@@ -344,6 +344,8 @@ def support_agent_config(policy: PolicySpec, masks: str = "engineered") -> Agent
         config = replace(
             config, net=replace(config.net, border_px=PUSH_BORDER_PX, radial_plane=True)
         )
+    if Primitive.PLACE in policy.primitives:  # so does where a Place puts the block down
+        config = replace(config, net=replace(config.net, radial_plane=True))
     if Primitive.PUSH in policy.primitives:
         if policy.skim_height_m is not None:  # a height to choose: part of the action space
             config = replace(

@@ -206,3 +206,30 @@ def test_the_console_states_a_6dof_grasp_s_z_and_tilts():
             browser.close()
     finally:
         console.close()
+
+
+def test_the_console_says_why_a_stage_ended_and_that_stage_2_was_refused():
+    """The stopping rule's line under the status, and the gate's banner, which stays up
+    through the stop that follows."""
+    from app.events import SessionEvent
+    from console.server import Console
+
+    console = Console(lambda command: None, "block-pick", 0.5, port=8769)
+    ended = "stage 1 (main) reached its cap of 5 steps: 3 greedy picks, fewer than the 100"
+    refused = "the main policy in runs/x has not learnt (3 greedy picks); try another --seed"
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_page()
+            page.goto(console.url)
+            page.get_by_text("state: idle").first.wait_for(timeout=30_000)
+            console(SessionEvent("stage", ended, 5))
+            console(SessionEvent("refused", refused, 5))
+            console(SessionEvent("state", "session stopped", 5, State.STOPPED))
+            page.get_by_text(f"Stage ended. {ended}").first.wait_for(timeout=30_000)
+            banner = page.get_by_text(f"Stage 2 not started: {refused}").first
+            banner.wait_for(timeout=30_000)
+            assert banner.is_visible() and console.banner.visible
+            browser.close()
+    finally:
+        console.close()
