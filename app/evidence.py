@@ -79,6 +79,7 @@ class Tracker:
     # the last evaluation came within min_gain of the best: stage 2 keeps these weights
     # (the newest of those as good, within the noise, as the best)
     keep: bool = False
+    last: float | None = None  # the rate at the last evaluation
 
     def add(self, success: bool, value: float = float("nan")) -> None:
         self.recent.append((bool(success), float(value)))
@@ -92,6 +93,7 @@ class Tracker:
             if self.best is None or rate > self.best + self.rule.min_gain:
                 self.best, self.best_at = rate, self.count
             self.keep = rate >= self.best - self.rule.min_gain
+            self.last = rate
 
     def rate(self) -> float | None:
         if len(self.recent) < self.rule.window:
@@ -137,7 +139,8 @@ class Tracker:
             why = f"{self.count} {self.what}, fewer than the {self.rule.window} to judge on"
         else:
             why = f"joint success {rate:.2f} over the last {self.rule.window} {self.what}"
-        top = rate is not None and rate >= self.rule.all_succeed
+        # judged where the rate is evaluated, so the weights kept there are the ones it ends on
+        top = self.last is not None and self.last >= self.rule.all_succeed
         return self._verdict(rate is not None and not exploring, why, None, top)
 
     def _verdict(self, learnt: bool, why: str, sep: float | None, top: bool = False) -> Verdict:
@@ -156,6 +159,7 @@ class Tracker:
             "count": self.count,
             "best": self.best,
             "best_at": self.best_at,
+            "last": self.last,
         }
 
     @classmethod
@@ -166,6 +170,7 @@ class Tracker:
             tracker.count = int(state["count"])
             tracker.best = None if state["best"] is None else float(state["best"])
             tracker.best_at = int(state["best_at"])
+            tracker.last = state.get("last")
         return tracker
 
 

@@ -127,6 +127,11 @@ class TaskSpec:
 
 
 PICK_MAIN = PolicySpec((Primitive.PICK,))
+# Block-Pick's main policy sees where each pixel lies (its arm reaches the centre only), so
+# V^M tells a reachable block from an unreachable one from ~300 picks on instead of 450-750.
+# Block-Push's keeps PICK_MAIN: with the position a V^M that is 0 until the block is in reach
+# paid 8 of 300 exploring pushes, against the smoother one's partial credit
+# (docs/experiments.md, "Training that ends on evidence").
 BLOCK_MAIN = PolicySpec((Primitive.PICK,), position_input=True)
 # Block-Push brings one block into reach: its Pre-Push lands within 3 cm of the block, its
 # Push travels at most 15 cm past it and passes within 1 cm of its centre, so no push crosses
@@ -178,7 +183,7 @@ TASKS: dict[str, TaskSpec] = {
             sigma=0.5,
             beta=0.05,
             bonus="main-pick",
-            main=BLOCK_MAIN,
+            main=PICK_MAIN,
             support=PolicySpec(
                 (Primitive.PRE_PUSH, Primitive.PUSH),
                 rotations=1,
