@@ -4,7 +4,8 @@ directories, run as Ray tasks, each finished run marked so that a rerun skips it
 A sweep's runs are of three kinds:
 - `main`: trains a main policy (M-Equi's or M-Norm-Aug's) and records its learning curve
   (greedy picks on reachable scenes every `main_eval_every` steps). Tasks whose main
-  policies are the same (Block-Pick and Block-Push, as in the paper) share one per seed.
+  policies and scenes are the same share one per seed (none today: Block-Pick's main sees
+  the pixels' positions, Block-Push's does not; app/tasks.py says why).
 - `support`: a supporting method (M-S-*): its main run's policy frozen, the supporting
   policy trained for `support_steps`, the declutter rate every `support_eval_every` steps.
 - `alone`: a single-policy method (M-*) on a task: its main run's policy alone on the
@@ -117,7 +118,7 @@ class SweepRun:
 
 
 def _main_group(task: TaskSpec) -> str:
-    """Tasks with the same main policy and scenes share one (Block-Pick and Block-Push)."""
+    """Tasks with the same main policy and scenes share one."""
     return next(t.name for t in TASKS.values() if (t.main, t.scene) == (task.main, task.scene))
 
 

@@ -68,7 +68,7 @@ def test_train_then_eval_end_to_end(tmp_path):
     run_dir = tmp_path / "run"
     done = run_cli(
         "train",
-        "block-pick",
+        "block-push",
         "--no-gate",
         "--steps",
         "8",
@@ -97,7 +97,7 @@ def test_train_then_eval_end_to_end(tmp_path):
         assert 0.0 <= r["ci95"][0] <= r["declutter_rate"] <= r["ci95"][1] <= 1.0
     # an existing run directory is never overwritten
     again = run_cli("train", "block-pick", "--no-gate", "--steps", "2", "--run-dir", str(run_dir))
-    # stage 2 alone from that main policy, for the task that shares it, with the ablation
+    # stage 2 alone from that main policy, with the ablation
     push = run_cli(
         "train",
         "block-push",
@@ -613,7 +613,7 @@ def test_the_norm_aug_methods_end_to_end(tmp_path, capsys):
     assert state["agent"]["updates"] == 3  # transitions 8, 9 and 10
     assert "q1.lift.weight" in state["agent"]["net"]  # an nn.Conv2d's [out, in, 3, 3]
     assert state["agent"]["net"]["q1.lift.weight"].dim() == 4
-    argv = ["train", "block-push", "--no-gate", "--stage", "support", "--support-steps", "4"]
+    argv = ["train", "block-pick", "--no-gate", "--stage", "support", "--support-steps", "4"]
     assert (
         main(
             [
@@ -669,7 +669,7 @@ def test_the_gate_ends_train_in_one_line_on_a_main_that_has_not_learnt(tmp_path)
     # a --main-from stage 2 on it is refused the same way, before anything moves
     push = run_cli(
         "train",
-        "block-push",
+        "block-pick",
         "--stage",
         "support",
         "--main-from",

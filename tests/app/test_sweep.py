@@ -27,22 +27,26 @@ eval_episodes = 2
 """
 
 
-def test_expansion_shares_a_main_per_seed_and_puts_it_first():
+def test_expansion_gives_a_main_per_task_and_seed_and_puts_it_first():
+    # Block-Pick's main sees the pixels' positions and Block-Push's does not: one each
     runs = expand(
         Manifest(tasks=("block-pick", "block-push"), methods=("m-s-equi", "m-s-norm-aug"))
     )
-    assert len({r.id for r in runs}) == len(runs) == 3 * (2 + 4)
+    assert len({r.id for r in runs}) == len(runs) == 3 * (4 + 4)
     mains = [r for r in runs if r.kind == "main"]
     assert {r.id for r in mains} == {
-        f"mains/block-pick/{m}-1500/s{s}" for m in ("m-equi", "m-norm-aug") for s in range(3)
+        f"mains/{t}/{m}-1500/s{s}"
+        for t in ("block-pick", "block-push")
+        for m in ("m-equi", "m-norm-aug")
+        for s in range(3)
     }
     assert runs[: len(mains)] == mains  # every main before every run that needs one
     by_id = {r.id: r for r in runs}
     push = by_id["runs/block-push/m-s-norm-aug/s2"]
-    assert push.needs == "mains/block-pick/m-norm-aug-1500/s2" and push.kind == "support"
+    assert push.needs == "mains/block-push/m-norm-aug-1500/s2" and push.kind == "support"
     alone = expand(Manifest(tasks=("block-push",), methods=("m-equi",)))
     assert [r.kind for r in alone] == ["main"] * 3 + ["alone"] * 3
-    assert alone[0].task == "block-pick"  # the main policy Block-Push shares with Block-Pick
+    assert alone[0].task == "block-push"
     # stable: the same manifest gives the same ids, in the same order
     assert [r.id for r in runs] == [
         r.id
@@ -111,7 +115,7 @@ def test_a_small_sweep_on_local_ray_is_ordered_idempotent_and_reported(tmp_path,
     assert main(["sweep", str(manifest), "--results", str(root)]) == 0
     capsys.readouterr()
     done = _done(root)
-    assert len(done) == 2 + 2 * 2 * 2  # two mains (shared by both tasks), eight runs
+    assert len(done) == 4 + 2 * 2 * 2  # a main per task and seed, eight runs
     for run_id, d in done.items():  # a run started only after its main had finished
         needs = d["run"]["needs"]
         if needs is not None:
