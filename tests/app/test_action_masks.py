@@ -76,7 +76,7 @@ def test_train_records_the_masks_and_a_sweep_keeps_their_runs_apart(tmp_path, ca
     assert "unknown action masks 'magic'" in capsys.readouterr().err
     runs = expand(Manifest(tasks=("block-push",), methods=("m-s-equi",), action_masks="paper"))
     assert runs[-1].id == "runs/block-push/m-s-equi-paper-masks/s2"
-    assert runs[0].id == "mains/block-pick/m-equi-1500/s0"  # the main learns the same way
+    assert runs[0].id == "mains/block-push/m-equi-1500/s0"  # the main learns the same way
 
 
 @pytest.mark.parametrize(
