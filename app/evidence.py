@@ -30,7 +30,9 @@ class Rule:
     every: int  # outcomes between two evaluations
     patience: int  # evaluations without a new best: stopped rising
     min_gain: float = 0.02  # a new best beats the old one by more than this
-    min_auc: float = 0.8  # V^M separates: a success valued above a failure this often
+    # V^M separates: a success valued above a failure this often (0.8 handed Block-Push's
+    # pushes a V^M too weak to learn from: docs/experiments.md)
+    min_auc: float = 0.9
     min_each: int = 5  # successes and failures needed to measure the separation
     all_succeed: float = 0.95  # with fewer failures than min_each: learnt at this success
 

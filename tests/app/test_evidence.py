@@ -70,7 +70,7 @@ def test_an_unlearnt_main_plateaus_without_being_learnt():
     # success at chance with V^M that says nothing: stopped rising, yet not learnt
     flat = [(bool(RNG.random() < 0.4), float(RNG.random())) for _ in range(400)]
     verdict = _feed(Tracker(MAIN_RULE), flat)
-    assert verdict.stalled and not verdict.learnt and "needs 0.80" in verdict.reason
+    assert verdict.stalled and not verdict.learnt and "needs 0.90" in verdict.reason
     # a main that never succeeds cannot separate anything
     never = _feed(Tracker(MAIN_RULE), [(False, 0.3)] * 300)
     assert not never.learnt and "too few successes" in never.reason
