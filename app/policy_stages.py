@@ -215,6 +215,7 @@ class ProductionStage(_FrozenStage):
         self.max_episodes = max_episodes  # tests and demos; None: until stopped
         self.report = report
         self.picks = self.attempts = self.support_actions = self.faults = 0
+        self.given_up = 0  # scenes handed back to the operator after max_failed_picks
         self.started = time.monotonic()
         self.motion = MotionModel() if motion is None else motion
         self.robot_s = 0.0  # what the same primitives take on the cell (app.robot_time)
@@ -246,6 +247,12 @@ class ProductionStage(_FrozenStage):
             "picks": self.picks,
             "attempts": self.attempts,
             "pick_success": self.picks / self.attempts if self.attempts else None,
+            # per scene, as `eval` counts: a picked target, or a scene given up on (a
+            # scene's failed attempts all count against pick_success)
+            "scene_success": (
+                self.picks / (self.picks + self.given_up) if self.picks + self.given_up else None
+            ),
+            "scenes_given_up": self.given_up,
             "picks_per_hour": round(self.picks_per_hour, 1),
             "robot_hours_estimated": round(self.robot_s / 3600, 4),
             "picks_per_robot_hour": round(self.picks_per_robot_hour, 1),
@@ -305,4 +312,5 @@ class ProductionStage(_FrozenStage):
                     f"{failed} picks in a row failed: rearrange the scene, then confirm"
                 )
                 failed = 0
+                self.given_up += 1
         self.done = True

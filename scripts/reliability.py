@@ -116,6 +116,7 @@ def record(task: str, seed: int, run: Path, ev: dict, production: Path, wall: di
         "support_checkpoint": ev.get("support_checkpoint"),
         "production": {
             "pick_success": prod["pick_success"],
+            "scene_success": prod.get("scene_success"),
             "support_actions_per_pick": prod["support_actions_per_pick"],
             "picks_per_robot_hour": prod.get("picks_per_robot_hour"),
         },

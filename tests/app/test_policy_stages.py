@@ -77,6 +77,34 @@ def test_production_delivers_each_pick_and_asks_for_a_refill(workspace):
         cell.close()
 
 
+def test_production_counts_the_scenes_it_gave_up_on(workspace):
+    """A main policy that always misses: the second failure in a row hands the scene back to
+    the operator (one given up; the run ends after the fourth attempt), scene success 0."""
+    task = get_task("block-pick")
+    cell = make_cell("sim", workspace, task, 3, {"placement": "reachable"})
+    try:
+        stage = ProductionStage(
+            max_failed_picks=2,
+            max_episodes=4,
+            task=task,
+            cell=cell,
+            main=Scripted([((2, 2), 0)] * 4, lambda hm: 0.9),  # a corner with nothing there
+            support=Scripted([]),
+            sigma=0.5,
+            max_support_episodes=3,
+            max_pre_attempts=3,
+            seed=0,
+        )
+        session, bus, _ = _session(cell, [stage])
+        session.run()
+        bus.close()
+    finally:
+        cell.close()
+    summary = stage.summary()
+    assert summary["attempts"] == 4 and summary["picks"] == 0
+    assert summary["scenes_given_up"] == 1 and summary["scene_success"] == 0.0
+
+
 def test_a_delivered_object_leaves_the_camera_box(workspace):
     task = get_task("block-pick")
     cell = make_cell("sim", workspace, task, 3, {"placement": "reachable"})
