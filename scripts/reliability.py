@@ -126,6 +126,7 @@ def record(task: str, seed: int, run: Path, ev: dict, production: Path, wall: di
         },
         "robot_hours": round(sum(s.get("robot_hours") or 0.0 for s in stages.values()), 3),
         "train_wall_h": round(_train_wall_s(run) / 3600, 3),
+        "commit": json.loads((run / "run.json").read_text())["sessions"][0].get("commit"),
         "wall_s": wall,
     }
 
