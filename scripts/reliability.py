@@ -155,6 +155,31 @@ def summary(records: list[dict]) -> dict:
     return by_task
 
 
+def markdown(records: list[dict]) -> str:
+    """The README's table: one row per seed."""
+    rows = [
+        "| task | seed | M-Equi | M-S-Equi (95 % CI) | run: scenes / picks | stage 1 picks "
+        "| stage 2 steps | robot h (1 + 2) | train wall h |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in records:
+        if "refused" in r:
+            rows.append(f"| {r['task']} | {r['seed']} | refused: {r['refused']} ||||||||")
+            continue
+        e, p, st = r["eval"], r["production"], r["stages"]
+        ms = e["M-S-Equi"]
+        scene = p.get("scene_success")
+        rows.append(
+            f"| {r['task']} | {r['seed']} | {e['M-Equi']['rate']:.2f} | **{ms['rate']:.2f}** "
+            f"({ms['ci95'][0]:.2f}-{ms['ci95'][1]:.2f}) | "
+            + ("-" if scene is None else f"{scene:.2f}")
+            + f" / {p['pick_success']:.2f} | {st['main']['step']} | {st['support']['step']} | "
+            f"{st['main']['robot_hours']:.2f} + {st['support']['robot_hours']:.2f} | "
+            f"{r['train_wall_h']:.2f} |"
+        )
+    return "\n".join(rows)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--tasks", default="block-pick")
@@ -162,6 +187,9 @@ def main() -> None:
     p.add_argument("--runs", type=Path, default=Path("runs/reliability"))
     p.add_argument("--records", type=Path, default=Path("docs/results/reliability"))
     p.add_argument("--episodes", type=int, default=100)
+    p.add_argument(
+        "--markdown", action="store_true", help="the README's table of the recorded seeds only"
+    )
     args = p.parse_args()
     args.runs.mkdir(parents=True, exist_ok=True)
     args.records.mkdir(parents=True, exist_ok=True)
@@ -169,9 +197,14 @@ def main() -> None:
     for task in args.tasks.split(","):
         for seed in seeds_of(args.seeds):
             path = args.records / f"{task}-s{seed}.json"
+            if args.markdown and not path.is_file():
+                continue  # the table of what is recorded; nothing runs
             if not path.is_file():
                 path.write_text(json.dumps(one_seed(task, seed, args.runs, args.episodes)) + "\n")
             records.append(json.loads(path.read_text()))
+    if args.markdown:
+        print(markdown(records))
+        return
     print(json.dumps({"tasks": summary(records), "runs": records}, indent=1))
 
 

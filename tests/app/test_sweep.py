@@ -130,7 +130,7 @@ def test_a_small_sweep_on_local_ray_is_ordered_idempotent_and_reported(tmp_path,
     # a rerun runs nothing
     before = {k: d["finished"] for k, d in done.items()}
     assert main(["sweep", str(manifest), "--results", str(root)]) == 0
-    assert "(10 already done)" in capsys.readouterr().out
+    assert "(12 already done)" in capsys.readouterr().out
     assert {k: d["finished"] for k, d in _done(root).items()} == before
     # a run killed before its marker is redone from scratch, and only it
     killed = root / "runs/block-pick/m-s-equi/s1"
@@ -138,7 +138,7 @@ def test_a_small_sweep_on_local_ray_is_ordered_idempotent_and_reported(tmp_path,
     (killed / "metrics.csv").write_text("half a file")
     assert main(["sweep", str(manifest), "--results", str(root)]) == 0
     out = capsys.readouterr().out
-    assert "(9 already done)" in out and "done runs/block-pick/m-s-equi/s1" in out
+    assert "(11 already done)" in out and "done runs/block-pick/m-s-equi/s1" in out
     after = {k: d["finished"] for k, d in _done(root).items()}
     assert [k for k in after if after[k] != before[k]] == ["runs/block-pick/m-s-equi/s1"]
     assert (killed / "metrics.csv").read_text().startswith("stage,step")
