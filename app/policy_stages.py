@@ -18,7 +18,7 @@ from app.acting import Step, six_dof_grasp
 from app.evaluate import EvalResult, action_cap, evaluate, run_episode
 from app.events import StepEvent
 from app.resets import RESETS, bin_empty, place_held, scene_instruction
-from app.robot_time import LATERAL, PRE, MotionModel
+from app.robot_time import MotionClock, MotionModel
 from app.tasks import TaskSpec
 from learning.agent import ASRAgent
 from learning.selector import make_selector
@@ -217,9 +217,8 @@ class ProductionStage(_FrozenStage):
         self.picks = self.attempts = self.support_actions = self.faults = 0
         self.given_up = 0  # scenes handed back to the operator after max_failed_picks
         self.started = time.monotonic()
-        self.motion = MotionModel() if motion is None else motion
-        self.robot_s = 0.0  # what the same primitives take on the cell (app.robot_time)
-        self._pre_at: tuple[float, float] | None = None
+        # what the same primitives take on the cell (app.robot_time)
+        self.clock = MotionClock(MotionModel() if motion is None else motion)
 
     @property
     def picks_per_hour(self) -> float:
@@ -230,16 +229,12 @@ class ProductionStage(_FrozenStage):
     @property
     def picks_per_robot_hour(self) -> float:
         """By the robot time the same primitives take on the cell (the motion model)."""
-        return self.picks / (self.robot_s / 3600) if self.robot_s > 0 else math.nan
+        hours = self.clock.seconds / 3600
+        return self.picks / hours if hours > 0 else math.nan
 
     def _publish(self, policy: str, step: Step, main_value: float) -> None:
-        name = step.primitive.value
         x, y = self.cell.workspace.pixel_to_world(*step.decision.pixel)
-        moved = 0.0
-        if name in LATERAL and self._pre_at is not None:
-            moved = math.hypot(x - self._pre_at[0], y - self._pre_at[1])
-        self._pre_at = (x, y) if name in PRE else None
-        self.robot_s += self.motion.primitive_s(name, moved)
+        self.clock.add(step.primitive.value, x, y, step.result.fault)
         super()._publish(policy, step, main_value)
 
     def summary(self) -> dict:
@@ -254,7 +249,7 @@ class ProductionStage(_FrozenStage):
             ),
             "scenes_given_up": self.given_up,
             "picks_per_hour": round(self.picks_per_hour, 1),
-            "robot_hours_estimated": round(self.robot_s / 3600, 4),
+            "robot_hours_estimated": round(self.clock.seconds / 3600, 4),
             "picks_per_robot_hour": round(self.picks_per_robot_hour, 1),
             "support_actions_per_pick": (self.support_actions / self.picks if self.picks else None),
             "hours": round((time.monotonic() - self.started) / 3600, 4),
@@ -295,7 +290,7 @@ class ProductionStage(_FrozenStage):
             if outcome.success:
                 self.picks += 1
                 self.cell.deliver_held()
-                self.robot_s += self.motion.primitive_s("place")  # to the output tray
+                self.clock.add("place", 0.0, 0.0)  # to the output tray: a place, anywhere
             elif outcome.held_z_m is not None:  # a wrong object (not the target): back in the bin
                 place_held(self.task, self.cell, self.rng, outcome.held_z_m)
             failed = 0 if outcome.success else failed + 1

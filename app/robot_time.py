@@ -79,20 +79,40 @@ class MotionModel:
         return self.capture_s + self.home_s  # home
 
 
-def session_seconds(metrics_csv: Path, model: MotionModel, workspace: Workspace) -> list[float]:
-    """The cumulative robot time after each row of a run's metrics.csv (one per primitive)."""
-    total, out, start = 0.0, [], None
+class MotionClock:
+    """A session's robot time, one primitive at a time: a Push or a Drag is measured from
+    where its pre-primitive left the fingers; a pose the arm refused moved nothing (a capture
+    only). The one count that metrics.csv replays, stage ends and production share."""
+
+    def __init__(self, model: MotionModel) -> None:
+        self.model = model
+        self.seconds = 0.0
+        self._pre_at: tuple[float, float] | None = None
+
+    def add(self, name: str, x_m: float, y_m: float, fault: str | None = None) -> float:
+        moved = 0.0
+        if name in LATERAL and self._pre_at is not None:
+            moved = math.hypot(x_m - self._pre_at[0], y_m - self._pre_at[1])
+        self._pre_at = (x_m, y_m) if name in PRE else None
+        refused = fault == OUT_OF_REACH
+        spent = self.model.capture_s if refused else self.model.primitive_s(name, moved)
+        self.seconds += spent
+        return spent
+
+
+def _replay(metrics_csv: Path, model: MotionModel, workspace: Workspace):
+    """(row, the clock after it) for each row of a run's metrics.csv."""
+    clock = MotionClock(model)
     with Path(metrics_csv).open() as f:
         for row in csv.DictReader(f):
-            name = row["primitive"]
             x, y = workspace.pixel_to_world(float(row["row"] or 0), float(row["col"] or 0))
-            moved = 0.0
-            if name in LATERAL and start is not None:
-                moved = math.hypot(x - start[0], y - start[1])
-            start = (x, y) if name in PRE else None
-            total += model.primitive_s(name, moved)
-            out.append(total)
-    return out
+            clock.add(row["primitive"], x, y, row.get("fault"))
+            yield row, clock
+
+
+def session_seconds(metrics_csv: Path, model: MotionModel, workspace: Workspace) -> list[float]:
+    """The cumulative robot time after each row of a run's metrics.csv (one per primitive)."""
+    return [clock.seconds for _, clock in _replay(metrics_csv, model, workspace)]
 
 
 def reset_s(reset: str, picked: bool, model: MotionModel) -> float:
@@ -108,19 +128,13 @@ def reset_s(reset: str, picked: bool, model: MotionModel) -> float:
 def stage_seconds(
     metrics_csv: Path, stage: str, model: MotionModel, workspace: Workspace, reset: str
 ) -> float:
-    """A stage's robot time from its rows of metrics.csv: every primitive, and the
-    autonomous reset after each main pick."""
-    total, start = 0.0, None
-    with Path(metrics_csv).open() as f:
-        for row in csv.DictReader(f):
-            if row["stage"] != stage:
-                continue
-            name = row["primitive"]
-            x, y = workspace.pixel_to_world(float(row["row"] or 0), float(row["col"] or 0))
-            moved = math.hypot(x - start[0], y - start[1]) if name in LATERAL and start else 0.0
-            start = (x, y) if name in PRE else None
-            refused = row["fault"] == OUT_OF_REACH  # the arm did not move: a capture only
-            total += model.capture_s if refused else model.primitive_s(name, moved)
+    """A stage's robot time from metrics.csv: its primitives, and the autonomous reset after
+    each main pick."""
+    total, before = 0.0, 0.0
+    for row, clock in _replay(metrics_csv, model, workspace):
+        if row["stage"] == stage:
+            total += clock.seconds - before
             if row["policy"] == "main":
                 total += reset_s(reset, row["success"] in ("1", "True"), model)
+        before = clock.seconds
     return total

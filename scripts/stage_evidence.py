@@ -1,6 +1,6 @@
 """Where the stopping rules (app/evidence.py) would end each stage of finished runs, replayed
 from their metrics.csv: one JSON object, per run the step each stage became learnt, stalled
-and would have ended, with the evidence then, and the estimated robot time up to there.
+and would have ended, with the evidence then, and the picks stage 1 took.
 
     python scripts/stage_evidence.py RUN_DIR [RUN_DIR ...]
 
@@ -17,7 +17,6 @@ from pathlib import Path
 
 from app.evidence import main_tracker, support_tracker
 from app.runs import RunDir
-from app.tasks import get_task
 
 
 def replay(run_dir: Path) -> dict:
@@ -27,9 +26,11 @@ def replay(run_dir: Path) -> dict:
     main, support = main_tracker(), support_tracker()
     first: dict[str, dict] = {}
     supported = False  # a supporting primitive ran since the last main pick
+    main_steps = 0
     with run.metrics_path.open(newline="") as f:
         for row in csv.DictReader(f):
             step, stage = int(row["step"]), row["stage"]
+            main_steps += stage == "main"
             ok = row["success"] in ("1", "True")
             if stage == "main" and row["explored"] not in ("1", "True"):
                 main.add(ok, float(row["value"]))
@@ -49,15 +50,7 @@ def replay(run_dir: Path) -> dict:
                     first.setdefault(f"{key}_{what}", {"step": step})
             if verdict.learnt and verdict.stalled and f"{key}_ends" not in first:
                 first[f"{key}_ends"] = {"step": step, "reason": verdict.reason}
-    out |= first
-    out["main_steps"] = sum(1 for _ in _rows(run, "main"))
-    out["task_reset"] = get_task(config.task).reset
-    return out
-
-
-def _rows(run: RunDir, stage: str):
-    with run.metrics_path.open(newline="") as f:
-        yield from (r for r in csv.DictReader(f) if r["stage"] == stage)
+    return out | first | {"main_steps": main_steps}
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ from app.commands.common import (
 )
 from app.methods import DEFAULT_METHOD, METHODS, get_method
 from app.provenance import RunLock, start_session, stop_session
-from app.runs import STAGE_CHOICES, RunConfig, RunDir, RunError
+from app.runs import STAGE_CHOICES, RunConfig, RunDir, RunError, atomic_write, config_to_toml
 from app.session import Session, SessionOptions
 from app.supervisor import MainPolicyTrainer, SupportTrainer
 from app.tasks import (
@@ -276,8 +276,6 @@ def train(
         lock: RunLock | None = RunLock(run.path)  # before anything reads the journal
         config = run.config()
         if caps:
-            from app.runs import atomic_write, config_to_toml
-
             config = replace(config, **caps)
             atomic_write(run.config_path, config_to_toml(config).encode())
     else:
