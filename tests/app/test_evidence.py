@@ -206,3 +206,15 @@ def test_stage_2_keeps_its_best_weights_and_eval_loads_them(workspace, tmp_path,
     _, step = load_agent(run, "support", config.support_agent, 0)
     assert step == int(best["step"])
     assert trainer.s.ended is not None  # the rate stopped rising: the stage ended
+
+
+def test_a_corrupt_best_checkpoint_falls_back_to_the_newest_with_a_warning(tmp_path, capsys):
+    config = RunConfig(task=TASK.name, stages=("support",))
+    run = RunDir.create(tmp_path / "run", config)
+    agent = ASRAgent(config.support_agent, seed=1)
+    run.save_checkpoint(7, {"agent": agent.state_dict()}, "support")
+    run.best_path("support").write_bytes(b"not a checkpoint")
+    _, step = load_agent(run, "support", config.support_agent, 1)
+    assert step == 7
+    said = capsys.readouterr().out.replace("\n", "")  # the terminal wraps it
+    assert "best-support.pt is corrupt or truncated" in said and "using the newest" in said
