@@ -21,10 +21,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.acting import Step, act, observe
+from app.acting import Observation, Step, act, observe
+from app.episode import EpisodeHooks, SupportStep, task_episode
 from app.resets import bin_empty, place_held
 from app.success import pick_succeeded
-from app.support_episode import SupportStep, support_episode
 from app.tasks import TaskSpec
 from learning.agent import ASRAgent
 from learning.selector import RepeatGuard, ThresholdSelector, ValueSelector, make_selector
@@ -105,6 +105,59 @@ class EpisodeOutcome:
     held_z_m: float | None = None  # keep_held: the grasp height of what the gripper holds
 
 
+class _Greedy(EpisodeHooks[EpisodeOutcome]):
+    """Evaluation's and production's episode: greedy, nothing stored, `max_actions`
+    primitives at most (the main pick's kept free)."""
+
+    def __init__(self, task, cell, main, selector, max_actions, rng, on_act, keep_held, main_guard):
+        self.task, self.cell, self.main, self.rng = task, cell, main, rng
+        self._selector, self.budget = selector, max_actions - 1
+        self.on_act, self.keep_held, self.main_guard = on_act, keep_held, main_guard
+        self.guard = RepeatGuard(cell.workspace.resolution_m)
+        self.support_actions = 0
+
+    def selector(self) -> ThresholdSelector | ValueSelector:
+        return self._selector
+
+    def budget_left(self) -> bool:
+        return self.support_actions < self.budget
+
+    def on_support(self, ss: SupportStep) -> None:
+        self.support_actions += 1
+        if self.on_act is not None:
+            self.on_act("support", ss.step, ss.v_before)
+
+    def cut_short(self, obs: Observation) -> Observation:
+        if obs.held_z_m is None and not obs.flag:
+            return obs
+        if obs.held_z_m is not None:  # the cap came mid-sequence: clear it, look again
+            place_held(self.task, self.cell, self.rng, obs.held_z_m)
+        else:
+            self.cell.support_arm.home()
+        return observe(self.cell)
+
+    def main_pick(self, obs: Observation, v: float, support_episodes: int) -> EpisodeOutcome:
+        if self.on_act is not None and math.isnan(v):
+            v = self.main.value(obs.scene, 0)
+        step = act(
+            self.main,
+            self.task.main,
+            obs,
+            self.cell,
+            self.cell.main_arm,
+            0.0,
+            guard=self.main_guard,
+        )
+        success = pick_succeeded(self.task.success, step.result, self.cell)
+        if self.on_act is not None:
+            self.on_act("main", step, v)
+        held_z_m = step.after.held_z_m
+        if held_z_m is not None and not self.keep_held:  # put down before the next scene
+            place_held(self.task, self.cell, self.rng, held_z_m)
+            held_z_m = None
+        return EpisodeOutcome(success, self.support_actions + 1, self.support_actions, held_z_m)
+
+
 def run_episode(
     task: TaskSpec,
     cell: Cell,
@@ -118,50 +171,16 @@ def run_episode(
     keep_held: bool = False,
     main_guard: RepeatGuard | None = None,
 ) -> EpisodeOutcome:
-    """One greedy task episode: supporting episodes while V^M < sigma, then the main pick.
-    `max_actions` caps the supporting primitives plus the main pick (a pre-primitive may be
-    retried). `on_act` sees every primitive; with `keep_held` a picked object stays in the
-    gripper (production delivers it), else it is put back before the next scene;
-    `main_guard` keeps the main pick off spots already tried on the same scene (a bin)."""
-    obs = observe(cell)
-    support_actions = support_episodes = 0
-    guard = RepeatGuard(cell.workspace.resolution_m)
-    budget = max_actions - 1  # the main pick's primitive is kept free
-    v = main.value(obs.scene, 0) if support is not None else float("nan")
-
-    def count(ss: SupportStep) -> bool:  # each supporting primitive, against the budget
-        nonlocal support_actions
-        support_actions += 1
-        if on_act is not None:
-            on_act("support", ss.step, ss.v_before)
-        return support_actions < budget
-
-    while support is not None and support_actions < budget:
-        support_v = support.value(obs.scene, 0) if selector.compares_values else math.nan
-        if selector.choose(v, support_episodes, support_v) != "support":
-            break
-        support_episodes += 1
-        obs, v = support_episode(
-            support, task.support, main, cell, obs, v, max_pre_attempts, count, guard=guard
-        )
-        if obs.held_z_m is not None or obs.flag:  # the cap came mid-sequence
-            if obs.held_z_m is not None:
-                place_held(task, cell, rng, obs.held_z_m)
-            else:
-                cell.support_arm.home()
-            obs = observe(cell)
-            v = main.value(obs.scene, 0)
-    if on_act is not None and math.isnan(v):
-        v = main.value(obs.scene, 0)
-    step = act(main, task.main, obs, cell, cell.main_arm, 0.0, guard=main_guard)
-    success = pick_succeeded(task.success, step.result, cell)
-    if on_act is not None:
-        on_act("main", step, v)
-    held_z_m = step.after.held_z_m
-    if held_z_m is not None and not keep_held:  # put down what was picked before the next scene
-        place_held(task, cell, rng, held_z_m)
-        held_z_m = None
-    return EpisodeOutcome(success, support_actions + 1, support_actions, held_z_m)
+    """One greedy task episode (app.episode): supporting episodes while V^M < sigma, then
+    the main pick. `max_actions` caps the supporting primitives plus the main pick (a
+    pre-primitive may be retried). `on_act` sees every primitive; with `keep_held` a picked
+    object stays in the gripper (production delivers it), else it is put back before the
+    next scene; `main_guard` keeps the main pick off spots already tried on the same scene
+    (a bin)."""
+    hooks = _Greedy(task, cell, main, selector, max_actions, rng, on_act, keep_held, main_guard)
+    end = task_episode(hooks, cell, main, support, task.support, max_pre_attempts)
+    assert end.picked is not None  # greedy episodes always end in the main pick
+    return end.picked
 
 
 @dataclass(frozen=True)

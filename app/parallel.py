@@ -6,12 +6,13 @@ At each decision the policy whose best Q-value on the scene is the higher acts
 scene change: VPG's push reward) or the pick that ends the task episode, which is learnt
 from too (the main policy is not frozen). Its budget is twice the sequential methods'
 primitives, 2 x (steps + support_steps), counted over both policies; it is judged by its
-last weights, as VPG's training reports them.
+last weights, as VPG's training reports them. The episode is app/episode.py's, as every
+method's: this trainer differs from stage 2's only in its selector, budget and main pick.
 """
 
 from __future__ import annotations
 
-from app.acting import observe
+from app.acting import Observation
 from app.supervisor import MainPolicyTrainer, OnStep, SupportTrainer
 from learning.selector import ValueSelector
 
@@ -37,7 +38,6 @@ class ParallelTrainer(SupportTrainer):
     def end_report(self) -> str:
         return f"VPG-Equi spent its budget of {self.budget} primitives"
 
-    @property
     def selector(self) -> ValueSelector:
         return ValueSelector(self.s.config.support_episode_cap(self.s.task.max_support_episodes))
 
@@ -67,25 +67,10 @@ class ParallelTrainer(SupportTrainer):
         self.picker.close()
         super().close()
 
-    def episode(self, on_step: OnStep | None = None) -> None:
-        """Supporting episodes while the supporting policy's best Q-value is the higher,
-        then the main policy's pick (a main-stage step: stored, learnt, the scene reset)."""
-        s = self.s
-        s.episode += 1
-        obs = observe(s.cell)
-        support_episodes = 0
-        self._last = None
-        while not self.done:
-            v = self.main.value(obs.scene, 0)
-            choice = self.selector.choose(v, support_episodes, self.support.value(obs.scene, 0))
-            if choice == "main":
-                break
-            support_episodes += 1
-            obs, _ = self.supporting_episode(obs, v, on_step)
-        if self.done:  # the budget ran out, perhaps mid-sequence: leave the scene clean
-            s.reset_scene(obs.held_z_m)
-            return
-        self.picker.step(on_step)
+    def main_pick(self, obs: Observation, v: float, support_episodes: int) -> bool:
+        """The learning main policy's pick: a main-stage step (explored, stored, learnt
+        from, the scene reset), on the scene the supporting episodes left."""
+        return self.picker.step(self._on_step, obs).success
 
     def train(self, on_step: OnStep | None = None) -> None:
         while not self.done:

@@ -14,7 +14,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from app.acting import Step, six_dof_grasp
+from app.acting import Step
+from app.episode import step_event
 from app.evaluate import EvalResult, action_cap, evaluate, run_episode
 from app.events import StepEvent
 from app.resets import RESETS, bin_empty, place_held, scene_instruction
@@ -25,46 +26,6 @@ from learning.selector import make_selector
 from robot.interfaces import Cell
 
 OnStep = Callable[[StepEvent], None]
-
-
-def step_event(
-    stage: str,
-    step_count: int,
-    episode: int,
-    policy: str,
-    step: Step,
-    main_value: float,
-    sigma: float,
-    success: bool,
-    rolling: float,
-) -> StepEvent:
-    d = step.decision
-    return StepEvent(
-        step=step_count,
-        episode=episode,
-        stage=stage,
-        policy=policy,
-        primitive=step.primitive.value,
-        pixel=d.pixel,
-        rotation_bin=d.rotation_bin,
-        level=d.level,
-        reward=float(success),
-        success=success,
-        explored=d.explored,
-        epsilon=0.0,
-        value=d.value,
-        main_value=main_value,
-        sigma=sigma,
-        losses={},
-        compute_ms=step.compute_s * 1e3,
-        motion_ms=step.result.motion_s * 1e3,
-        rolling_success=rolling,
-        fault=step.result.fault,
-        heightmap=step.before.heightmap,
-        q1_map=d.q1_map,
-        q2=d.q2,
-        grasp_6dof=six_dof_grasp(step),
-    )
 
 
 class _FrozenStage:
@@ -124,15 +85,15 @@ class _FrozenStage:
         if self._on_step is not None:
             self._on_step(
                 step_event(
-                    self.stage,
-                    self.step_count,
-                    self.episode,
-                    policy,
                     step,
-                    main_value,
-                    self.sigma,
-                    success,
-                    self._rolling(),
+                    step_count=self.step_count,
+                    episode=self.episode,
+                    stage=self.stage,
+                    policy=policy,
+                    main_value=main_value,
+                    sigma=self.sigma,
+                    success=success,
+                    rolling=self._rolling(),
                 )
             )
 

@@ -30,9 +30,9 @@ from app.acting import (
     execute,
     observe,
     pick_transition,
-    six_dof_grasp,
     transition,
 )
+from app.episode import EpisodeHooks, SupportStep, step_event, task_episode
 from app.events import StepEvent
 from app.evidence import Tracker, Verdict, as_record, main_evidence, main_tracker, support_tracker
 from app.journal import Counters, ReplayJournal
@@ -41,7 +41,6 @@ from app.plots import plot_writer
 from app.resets import RESETS
 from app.runs import RunConfig, RunDir, RunError, sigma_error, valid_sigma
 from app.success import pick_succeeded
-from app.support_episode import SupportStep, support_episode
 from app.tasks import TaskSpec
 from learning.agent import ASRAgent
 from learning.replay import ReplayMemory
@@ -220,32 +219,21 @@ class _Stage:
         motion_s: float,
         rolling: float,
     ) -> StepEvent:
-        d = step.decision
-        return StepEvent(
-            step=self.step_count,
+        return step_event(
+            step,
+            step_count=self.step_count,
             episode=self.episode,
             stage=self.name,
             policy=policy,
-            primitive=step.primitive.value,
-            pixel=d.pixel,
-            rotation_bin=d.rotation_bin,
-            level=d.level,
-            reward=reward,
-            success=success,
-            explored=d.explored,
-            epsilon=epsilon,
-            value=d.value,
             main_value=main_value,
             sigma=self.live_sigma(),
+            success=success,
+            rolling=rolling,
+            reward=reward,
+            epsilon=epsilon,
             losses=losses,
-            compute_ms=compute_s * 1e3,
-            motion_ms=motion_s * 1e3,
-            rolling_success=rolling,
-            fault=step.result.fault,
-            heightmap=step.before.heightmap,
-            q1_map=d.q1_map,
-            q2=d.q2,
-            grasp_6dof=six_dof_grasp(step),
+            compute_s=compute_s,
+            motion_s=motion_s,
         )
 
     def live_sigma(self) -> float:
@@ -347,13 +335,14 @@ class MainPolicyTrainer(_Trainer):
     def recent(self) -> deque:
         return self.s.recent
 
-    def step(self, on_step: OnStep | None = None) -> StepEvent:
-        """One pick: observe, decide, act on the cell (the learner's owed updates run during
-        the motion), store the outcome, reset the scene, publish."""
+    def step(self, on_step: OnStep | None = None, obs: Observation | None = None) -> StepEvent:
+        """One pick: observe (unless `obs` is the camera's view now), decide, act on the
+        cell (the learner's owed updates run during the motion), store the outcome, reset
+        the scene, publish."""
         s, cfg = self.s, self.s.config
         epsilon = cfg.epsilon(s.step_count)
         cell, arm, spec = s.cell, s.cell.main_arm, s.task.main
-        obs = observe(cell)
+        obs = observe(cell) if obs is None else obs
         t0 = time.perf_counter()
         s.learner.wait()  # decide on weights no update is writing
         primitive, decision = decide(self.agent, spec, obs, cell, arm, epsilon)
@@ -400,7 +389,7 @@ class MainPolicyTrainer(_Trainer):
         self.s.learner.drain()
 
 
-class SupportTrainer(_Trainer):
+class SupportTrainer(_Trainer, EpisodeHooks[bool]):
     """Stage 2: the supporting policy, with the main policy frozen (greedy)."""
 
     def __init__(
@@ -429,6 +418,7 @@ class SupportTrainer(_Trainer):
         self.support = support
         self._last: tuple[int, float] | None = None  # last supporting transition, its base reward
         self._bonus_of: dict[int, tuple[int, float]] = {}  # episode -> its bonus transition
+        self._on_step: OnStep | None = None  # the episode's hook, for the engine's callbacks
 
     def main_value(self, obs: Observation) -> float:
         return self.main.value(obs.scene, 0)
@@ -457,12 +447,6 @@ class SupportTrainer(_Trainer):
         if s.config.stop_on_evidence and verdict.learnt and verdict.stalled:
             s.ended = verdict.reason
 
-    @property
-    def selector(self) -> ThresholdSelector:
-        assert self.s.sigma is not None
-        cap = self.s.config.support_episode_cap(self.s.task.max_support_episodes)
-        return ThresholdSelector(self.s.sigma, cap)
-
     def set_sigma(self, sigma: float) -> None:
         """The operator's change (console slider): it holds from the selector's next decision
         on and is saved with the session state, so a resumed run keeps it."""
@@ -481,22 +465,28 @@ class SupportTrainer(_Trainer):
             )
         return value_reward(v_before, v_after, bonus, self.s.task.beta)
 
-    def episode(self, on_step: OnStep | None = None) -> None:
-        """Supporting episodes while the main policy is not confident, then its pick."""
+    # the episode engine's hooks (app.episode): exploring, every primitive stored and
+    # learnt from, the stage's budget; the frozen main policy picks greedily
+
+    def selector(self) -> ThresholdSelector:
+        assert self.s.sigma is not None  # the operator's live threshold
+        cap = self.s.config.support_episode_cap(self.s.task.max_support_episodes)
+        return ThresholdSelector(self.s.sigma, cap)
+
+    def epsilon(self) -> float:
+        return self.s.config.support_epsilon(self.s.step_count)
+
+    def budget_left(self) -> bool:
+        return not self.done
+
+    def cut_short(self, obs: Observation) -> None:
+        self.s.reset_scene(obs.held_z_m)  # the stage ends here: leave the scene clean
+        return None
+
+    def main_pick(self, obs: Observation, v: float, support_episodes: int) -> bool:
+        """The frozen main policy's pick: the bonus of the supporting episode before it, the
+        evidence, the scene reset, and an event and a metrics row (not a supporting step)."""
         s, cfg, task = self.s, self.s.config, self.s.task
-        s.episode += 1
-        obs = observe(s.cell)
-        v = self.main_value(obs)
-        support_episodes = 0
-        self._last = None
-        while not self.done:
-            if self.selector.choose(v, support_episodes) == "main":
-                break
-            support_episodes += 1
-            obs, v = self.supporting_episode(obs, v, on_step)
-        else:
-            s.reset_scene(obs.held_z_m)
-            return
         step = act(self.main, task.main, obs, s.cell, s.cell.main_arm, 0.0)
         success = pick_succeeded(task.success, step.result, s.cell)
         if self._last is not None and task.bonus == "main-pick" and cfg.support_reward == "value":
@@ -509,7 +499,6 @@ class SupportTrainer(_Trainer):
         if support_episodes:
             self._judge(success)
         motion_s = step.result.motion_s + s.reset_scene(step.after.held_z_m)
-        # the frozen main policy's pick: an event and a metrics row, not a supporting step
         s.publish(
             s.event(
                 "main",
@@ -523,31 +512,26 @@ class SupportTrainer(_Trainer):
                 motion_s=motion_s,
                 rolling=rolling,
             ),
-            on_step,
+            self._on_step,
         )
+        return success
 
-    def supporting_episode(
-        self, obs: Observation, v: float, on_step: OnStep | None
-    ) -> tuple[Observation, float]:
-        """One supporting episode from `obs` (V^M = `v`), exploring, each primitive stored
-        and learnt from (app.support_episode); the last observation and V^M on it."""
-        s, cfg = self.s, self.s.config
-        return support_episode(
-            self.support,
-            s.task.support,
+    def episode(self, on_step: OnStep | None = None) -> None:
+        """Supporting episodes while the main policy is not confident, then its pick."""
+        self.s.episode += 1
+        self._last = None
+        self._on_step = on_step
+        task_episode(
+            self,
+            self.s.cell,
             self.main,
-            s.cell,
-            obs,
-            v,
-            cfg.max_pre_attempts,
-            lambda ss: self._store_support(ss, on_step),
-            epsilon=lambda: cfg.support_epsilon(s.step_count),
-            learner=s.learner,
+            self.support,
+            self.s.task.support,
+            self.s.config.max_pre_attempts,
         )
 
-    def _store_support(self, ss: SupportStep, on_step: OnStep | None) -> bool:
-        """One supporting primitive: its reward, the transition, the event; False once the
-        stage's budget is spent."""
+    def on_support(self, ss: SupportStep) -> None:
+        """One supporting primitive: its reward, the transition, the event."""
         s, task, step = self.s, self.s.task, ss.step
         bonus = (
             task.bonus == "support-pick"
@@ -578,9 +562,8 @@ class SupportTrainer(_Trainer):
                 motion_s=step.result.motion_s,
                 rolling=s.rolling_rate(),
             ),
-            on_step,
+            self._on_step,
         )
-        return not self.done
 
     def relabel(self, step: int, episode: int, success: bool) -> str:
         """A main pick's label, as its bonus on the supporting episode before it."""

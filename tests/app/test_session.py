@@ -181,7 +181,7 @@ def test_the_sigma_slider_changes_the_selector_and_refuses_a_bad_value(workspace
     texts = [e.text for e in seen.events if isinstance(e, SessionEvent)]
     assert any(t.startswith("sigma refused: sigma must lie in (0, 1)") for t in texts)
     assert "sigma set to 0.65" in texts
-    assert trainer.selector.sigma == 0.65 and run.load_session_state("support")["sigma"] == 0.65
+    assert trainer.selector().sigma == 0.65 and run.load_session_state("support")["sigma"] == 0.65
     assert all(e.sigma == 0.65 for e in seen.steps()[1:])
 
 

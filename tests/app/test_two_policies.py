@@ -167,13 +167,13 @@ def test_hand_over_main_when_confident_support_when_not(block_cell, workspace):
     assert unsure.seen_flags == [0]  # ...then the main policy acts regardless
     # without a cap of its own the run takes the task's
     assert (
-        _support_trainer(block_cell, task, unsure, support, 5).selector.max_support_episodes
+        _support_trainer(block_cell, task, unsure, support, 5).selector().max_support_episodes
         == task.max_support_episodes
         == 3
     )
     capped = replace(task, max_support_episodes=1)
     assert (
-        _support_trainer(block_cell, capped, unsure, support, 5).selector.max_support_episodes == 1
+        _support_trainer(block_cell, capped, unsure, support, 5).selector().max_support_episodes == 1
     )
 
 
@@ -200,7 +200,7 @@ def test_a_supporting_stage_restores_from_its_run_directory(workspace, tmp_path)
         return SupportTrainer(config, task, cell, main, ASRAgent(config.support_agent, seed=4), run)
 
     first = trainer()
-    assert first.selector.sigma == task.sigma
+    assert first.selector().sigma == task.sigma
     while first.step_count < 4:  # then the process "dies": no close, no final checkpoint
         first.episode()
         first.set_sigma(0.8)  # the operator moved the console's slider
@@ -211,7 +211,7 @@ def test_a_supporting_stage_restores_from_its_run_directory(workspace, tmp_path)
     assert second.restore() == []
     assert second.step_count == count and second.replay._items == stored
     assert second.s.episode == first.s.episode
-    assert second.selector.sigma == 0.8  # the live change survives the resume
+    assert second.selector().sigma == 0.8  # the live change survives the resume
     with pytest.raises(ValueError, match="sigma must lie in"):
         second.set_sigma(1.0)
     assert second.support.updates == 2 * max(0, count - config.train_start + 1)  # caught up
