@@ -8,6 +8,10 @@
   deviation over seeds, a Wilson 95 % interval over all its final episodes), its ratio to
   the single-policy method whose main it uses, supporting actions per successful pick,
   and each main method's steps to 90 % of its final success.
+
+A product sweep (the reliability run, app/reliability.py) is reported per seed instead:
+final.md's table of every seed (eval, production, stage ends, robot and wall time) and each
+task's means; final.csv one row per seed; reliability.json the records and the summary.
 """
 
 from __future__ import annotations
@@ -277,6 +281,8 @@ def write_report(root: Path, out: Path | None = None, cell_file: Path | None = N
     runs = finished_runs(root)
     out = Path(out or Path(root) / "report")
     out.mkdir(parents=True, exist_ok=True)
+    if all(r.kind == "product" for r in runs):
+        return write_reliability(runs, out)
     model = MotionModel() if cell_file is None else MotionModel.from_cell_file(cell_file)
     finals, mains = final_table(runs), steps_to_90(runs)
     if finals:
@@ -304,5 +310,80 @@ def write_report(root: Path, out: Path | None = None, cell_file: Path | None = N
         "robot_seconds_per_support_step": {
             t: None if s is None or math.isnan(s) else round(s, 1) for t, s in seconds.items()
         },
+        "files": sorted(str(p) for p in out.iterdir()),
+    }
+
+
+def write_reliability(runs: list[Finished], out: Path) -> dict:
+    """A product sweep's tables: every seed, then each task's means and targets' figures."""
+    from app import reliability
+    from app.tasks import TASKS
+
+    order = list(TASKS)
+    records = sorted(
+        (r.done["record"] for r in runs), key=lambda r: (order.index(r["task"]), r["seed"])
+    )
+    by_task = reliability.summary(records)
+    rows = []
+    for r in records:
+        if "refused" in r:
+            rows.append({"task": r["task"], "seed": r["seed"], "refused": r["refused"]})
+            continue
+        ms, me, p = r["eval"]["M-S-Equi"], r["eval"]["M-Equi"], r["production"]
+        rows.append(
+            {
+                "task": r["task"],
+                "seed": r["seed"],
+                "m_equi": me["rate"],
+                "m_s_equi": ms["rate"],
+                "m_s_equi_ci_lo": ms["ci95"][0],
+                "m_s_equi_ci_hi": ms["ci95"][1],
+                "run_scene_success": p.get("scene_success"),
+                "run_pick_success": p["pick_success"],
+                "run_support_actions_per_pick": p["support_actions_per_pick"],
+                "stage1_picks": r["stages"]["main"]["step"],
+                "stage2_steps": r["stages"]["support"]["step"],
+                "robot_h_stage1": r["stages"]["main"]["robot_hours"],
+                "robot_h_stage2": r["stages"]["support"]["robot_hours"],
+                "train_wall_h": r["train_wall_h"],
+                "refused": "",
+            }
+        )
+    fields = list(next((row for row in rows if not row.get("refused")), rows[0]))
+    with (out / "final.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fields, restval="")
+        writer.writeheader()
+        writer.writerows(rows)
+    tasks = [
+        "| task | seeds | M-Equi | M-S-Equi | x M-Equi | lowest seed (M-S-Equi) | run: picks "
+        "| robot h | stage 1 median | refused |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for task, t in by_task.items():
+        ok = [r for r in records if r["task"] == task and "refused" not in r]
+        low = min(ok, key=lambda r: r["eval"]["M-S-Equi"]["rate"]) if ok else None
+        tasks.append(
+            f"| {task} | {len(t['seeds'])} | {t.get('M-Equi', '-')} | {t.get('M-S-Equi', '-')} "
+            f"| {t.get('ratio', '-')} | "
+            + ("-" if low is None else f"{low['eval']['M-S-Equi']['rate']:.2f} (s{low['seed']})")
+            + f" | {t.get('production_pick_success', '-')} | {t.get('robot_hours', '-')} "
+            f"| {t.get('stage1_picks_median', '-')} | "
+            + ", ".join(str(s) for s in t.get("refused", []))
+            + " |"
+        )
+    text = (
+        "## Every seed\n\n"
+        + reliability.markdown(records)
+        + "\n\n## Each task (means over its seeds)\n\n"
+        + "\n".join(tasks)
+        + "\n"
+    )
+    (out / "final.md").write_text(text)
+    summary = {"tasks": by_task, "runs": records}
+    (out / "reliability.json").write_text(json.dumps(summary, indent=1) + "\n")
+    return {
+        "runs": len(runs),
+        "final": rows,
+        "tasks": by_task,
         "files": sorted(str(p) for p in out.iterdir()),
     }

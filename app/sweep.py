@@ -12,6 +12,11 @@ A sweep's runs are of three kinds:
   task's scenes, once (a flat line in the report).
 - `parallel`: VPG-Equi: both policies from scratch, together, for twice the primitives of
   the sequential methods (main_steps + support_steps, twice), judged once at the end.
+- `product` (a manifest with `product = true`): one per task and seed, through the product's
+  own commands as an operator runs them, `train` (stages that end on evidence, the gate),
+  `eval` (M-Equi and M-S-Equi) and `run` (app/reliability.py). Each finished one also writes
+  its compact record into the manifest's `records` directory (committed), and a run whose
+  record is there is done: a sweep continues from what the repository holds.
 Each is an ordinary run directory (config.toml, checkpoints, replay, metrics.csv) with
 curve.csv beside it and done.json written last. A run without done.json was interrupted:
 it is removed and run again. Dependencies are Ray object refs, so a supporting run starts
@@ -28,7 +33,7 @@ import shutil
 import time
 import tomllib
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -52,8 +57,8 @@ class Manifest:
     tasks: tuple[str, ...]
     methods: tuple[str, ...]
     seeds: tuple[int, ...] = (0, 1, 2)
-    main_steps: int | None = None  # None: each task's (`symrl-robot tasks`)
-    support_steps: int = 300
+    main_steps: int | None = None  # None: each task's (`symrl-robot tasks`); product: a cap
+    support_steps: int | None = None  # None: 300; product: a cap, None: train's default
     main_eval_every: int = 250
     support_eval_every: int = 100
     eval_episodes: int = 30  # scenes per curve point
@@ -63,6 +68,9 @@ class Manifest:
     action_masks: str = "engineered"  # or "paper" (app.tasks.PAPER_MASKS)
     cpus_per_run: float = 1.0
     gpus_per_run: float = 0.0  # a fraction of a GPU per run, where the cluster has GPUs
+    product: bool = False  # through train, eval and run (app/reliability.py)
+    records: str | None = None  # product: the compact records' directory (committed)
+    gate: bool = True  # product: train's gate (off only for tiny demo sweeps)
 
     def __post_init__(self) -> None:
         for name in self.tasks:
@@ -77,14 +85,32 @@ class Manifest:
             raise ValueError(f"action_masks must be engineered or paper, not {self.action_masks!r}")
         if self.placement not in ("any", "split"):
             raise ValueError(f"placement must be any or split, got {self.placement!r}")
-        for name in ("support_steps", "main_eval_every", "support_eval_every", "eval_episodes"):
+        for name in ("main_eval_every", "support_eval_every", "eval_episodes"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1")
+        if self.support_steps is not None and self.support_steps < 1:
+            raise ValueError("support_steps must be >= 1")
+        if self.product and set(self.methods) != {"m-equi", "m-s-equi"}:
+            raise ValueError(
+                "a product sweep trains M-S-Equi and evaluates M-Equi beside it: "
+                'methods = ["m-equi", "m-s-equi"]'
+            )
         if self.main_steps is not None and self.main_steps < 1:
             raise ValueError("main_steps must be >= 1")
 
     def steps_of(self, task: TaskSpec) -> int:
         return task.main_steps if self.main_steps is None else self.main_steps
+
+    @property
+    def support_budget(self) -> int:
+        """A curve sweep's supporting steps."""
+        return 300 if self.support_steps is None else self.support_steps
+
+    def record_path(self, run: SweepRun) -> Path | None:
+        """A product run's compact record (None: not a product run, or no records kept)."""
+        if run.kind != "product" or self.records is None:
+            return None
+        return Path(self.records) / f"{run.task}-s{run.seed}.json"
 
 
 _MANIFEST = strict_model(Manifest)
@@ -126,6 +152,12 @@ def expand(manifest: Manifest) -> list[SweepRun]:
     """Every run of the sweep, each main run before the runs that need it."""
     mains: dict[str, SweepRun] = {}
     others: list[SweepRun] = []
+    if manifest.product:
+        return [
+            SweepRun(f"runs/{task}/product/s{seed}", "product", task, "m-s-equi", seed)
+            for task in manifest.tasks
+            for seed in manifest.seeds
+        ]
     for seed in manifest.seeds:
         for task_name in manifest.tasks:
             task = get_task(task_name)
@@ -149,8 +181,10 @@ def expand(manifest: Manifest) -> list[SweepRun]:
     return list(mains.values()) + others
 
 
-def is_done(root: Path, run: SweepRun) -> bool:
-    return (root / run.path / DONE).is_file()
+def is_done(root: Path, run: SweepRun, manifest: Manifest | None = None) -> bool:
+    """Its directory is marked done, or (a product run) its compact record is kept."""
+    record = None if manifest is None else manifest.record_path(run)
+    return (root / run.path / DONE).is_file() or (record is not None and record.is_file())
 
 
 def read_done(root: Path, run: SweepRun) -> dict[str, Any]:
@@ -166,8 +200,10 @@ def execute(run: SweepRun, manifest: Manifest, root: str, *_needs: Any) -> dict[
     torch.set_num_threads(1)  # the simulator beside it (FIELD-NOTES)
     base = Path(root)
     path = base / run.path
-    if is_done(base, run):
+    if (path / DONE).is_file():
         return read_done(base, run)
+    if run.kind == "product":
+        return _product(run, manifest, path)
     if path.exists():
         shutil.rmtree(path)
     started = time.time()
@@ -197,6 +233,52 @@ def execute(run: SweepRun, manifest: Manifest, root: str, *_needs: Any) -> dict[
     return done
 
 
+def _product(run: SweepRun, manifest: Manifest, path: Path) -> dict[str, Any]:
+    """train, eval and run (app/reliability.py); its record kept, or taken from the records
+    directory when an earlier session finished it. An interrupted one continues: `train
+    --resume`, and the commands whose outputs exist are skipped."""
+    from app.reliability import Budgets, one_seed
+
+    kept = manifest.record_path(run)
+    started = time.time()
+    if kept is not None and kept.is_file():
+        record = json.loads(kept.read_text())
+    else:
+        budgets = Budgets(
+            manifest.main_steps, manifest.support_steps, manifest.eval_episodes, manifest.gate
+        )
+        record = one_seed(run.task, run.seed, path, budgets)
+        if kept is not None:
+            kept.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write(kept, (json.dumps(record) + "\n").encode())
+    ms = record.get("eval", {}).get("M-S-Equi", {})
+    row = {
+        "kind": "product",
+        "task": run.task,
+        "method": run.method,
+        "seed": run.seed,
+        "declutter_rate": ms.get("rate", math.nan),
+        "refused": record.get("refused", ""),
+    }
+    path.mkdir(parents=True, exist_ok=True)
+    with (path / CURVE).open("w", newline="") as f:
+        writer = csv.DictWriter(f, list(row))
+        writer.writeheader()
+        writer.writerow(row)
+    done = {
+        "run": asdict(run),
+        "started": started,
+        "finished": time.time(),
+        "wall_s": round(time.time() - started, 1),
+        "host": os.uname().nodename,
+        "node": _ray_node(),
+        "final": row,
+        "record": record,
+    }
+    atomic_write(path / DONE, (json.dumps(done, indent=1) + "\n").encode())
+    return done
+
+
 def _ray_node() -> str | None:
     try:
         import ray
@@ -208,8 +290,6 @@ def _ray_node() -> str | None:
 def _config(run: SweepRun, manifest: Manifest, method: Method, main_agent=None, **fields):
     """The run's config.toml: `train`'s for this method, task and size; `main_agent`: the
     frozen main policy's own agent config (its run's)."""
-    from dataclasses import replace
-
     from app.runs import RunConfig
     from app.tasks import agent_config, support_agent_config
     from learning.networks import sized
@@ -356,7 +436,7 @@ def _train_support(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
         manifest,
         get_method(run.method),
         stages=("support",),
-        support_steps=manifest.support_steps,
+        support_steps=manifest.support_budget,
         main_agent=main.config,
         main_from=str(main_run.path.resolve()),
     )
@@ -378,9 +458,9 @@ def _train_support(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
     try:
         point(0)
         next_point = manifest.support_eval_every
-        while trainer.step_count < manifest.support_steps:
+        while trainer.step_count < manifest.support_budget:
             trainer.episode()  # whole episodes: a curve point never interrupts one
-            if trainer.step_count >= min(next_point, manifest.support_steps):
+            if trainer.step_count >= min(next_point, manifest.support_budget):
                 point(trainer.step_count)
                 next_point += manifest.support_eval_every
         trainer.checkpoint()
@@ -404,7 +484,7 @@ def _train_parallel(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]
         manifest,
         get_method(run.method),
         steps=manifest.steps_of(task),
-        support_steps=manifest.support_steps,
+        support_steps=manifest.support_budget,
     )
     directory = RunDir.create(root / run.path, config)
     cell = make_cell("sim", Workspace(), task, run.seed)
@@ -448,10 +528,12 @@ def run_sweep(
     main's result); returns every run's done.json by id."""
     ray = import_ray()
     root = Path(root).resolve()
+    if manifest.records is not None:  # relative to where the sweep starts, not a worker's cwd
+        manifest = replace(manifest, records=str(Path(manifest.records).resolve()))
     root.mkdir(parents=True, exist_ok=True)
     atomic_write(root / "manifest.json", json.dumps(asdict(manifest), indent=1).encode())
     runs = expand(manifest)
-    results = {r.id: read_done(root, r) for r in runs if is_done(root, r)}
+    results = {r.id: read_done(root, r) for r in runs if (root / r.path / DONE).is_file()}
     todo = [r for r in runs if r.id not in results]
     if not todo:
         return results

@@ -37,10 +37,10 @@ def _steps_and_points(run: SweepRun, manifest: Manifest) -> tuple[int, int, int]
         steps = manifest.steps_of(task)
         return steps, 1 + -(-steps // manifest.main_eval_every), manifest.eval_episodes
     if run.kind == "support":
-        steps = manifest.support_steps
+        steps = manifest.support_budget
         return steps, 1 + -(-steps // manifest.support_eval_every), manifest.eval_episodes
     if run.kind == "parallel":  # both policies learn; one evaluation, of its last weights
-        return budget(manifest.steps_of(task), manifest.support_steps), 1, manifest.eval_episodes
+        return budget(manifest.steps_of(task), manifest.support_budget), 1, manifest.eval_episodes
     return 0, 1, manifest.eval_episodes  # alone: one evaluation
 
 

@@ -62,7 +62,7 @@ def sweep(
             f"a sweep needs --{missing}" if missing else f"bad sweep settings: {exc}"
         ) from None
     runs = expand(manifest)
-    done = [r for r in runs if is_done(results, r)]
+    done = [r for r in runs if is_done(results, r, manifest)]
     say(f"{len(runs)} runs in {results} ({len(done)} already done)")
     if dry_run:
         for r in runs:
@@ -72,6 +72,9 @@ def sweep(
 
     def on_done(run, result) -> None:
         final = result["final"]
+        if final.get("refused"):
+            say(f"done {run.id}: refused by the gate ({final['refused']})")
+            return
         rate = final.get("declutter_rate", final.get("success_rate"))
         say(f"done {run.id}: {float(rate):.2f} at its last point, {result['wall_s']:.0f} s")
 

@@ -341,3 +341,69 @@ def test_the_same_manifest_runs_unchanged_on_a_two_node_ray_cluster(
         assert "(4 already done)" in capsys.readouterr().out
     finally:
         ray.shutdown()
+
+
+PRODUCT = """
+product = true
+tasks = ["block-pick"]
+methods = ["m-equi", "m-s-equi"]
+seeds = [5]
+main_steps = 12
+support_steps = 6
+eval_episodes = 2
+gate = false
+records = "{records}"
+"""
+
+
+@pytest.mark.slow
+def test_a_product_sweep_runs_the_commands_keeps_records_and_continues_from_them(
+    tmp_path, capsys, local_ray
+):
+    """The reliability run's form: train, eval and run through the CLI, one compact record
+    per seed; a later session with only the records (a fresh clone) runs nothing again."""
+    records, root = tmp_path / "records", tmp_path / "sweep"
+    manifest = tmp_path / "m.toml"
+    manifest.write_text(PRODUCT.format(records=records))
+    assert main(["sweep", str(manifest), "--results", str(root)]) == 0
+    assert "done runs/block-pick/product/s5" in capsys.readouterr().out
+    seed = root / "runs/block-pick/product/s5"
+    assert (seed / "train/run.json").is_file() and (seed / "production/production.json").is_file()
+    (record,) = [json.loads(p.read_text()) for p in records.glob("*.json")]
+    assert record["task"] == "block-pick" and record["seed"] == 5
+    assert set(record["eval"]) == {"M-Equi", "M-S-Equi"}
+    assert record["stages"]["main"]["step"] == 12  # the cap: 12 picks cannot show learning
+    assert record["stages"]["support"]["step"] >= 6 and record["robot_hours"] > 0
+    assert set(record["wall_s"]) == {"train_s", "eval_s", "run_s"}  # the three commands ran
+    # the records alone (the sweep directory gone): nothing trains again, the report follows
+    import shutil
+
+    shutil.rmtree(root)
+    assert main(["sweep", str(manifest), "--results", str(root), "--dry-run"]) == 0
+    assert "(1 already done)" in capsys.readouterr().out
+    assert main(["sweep", str(manifest), "--results", str(root)]) == 0
+    capsys.readouterr()
+    assert not (root / "runs/block-pick/product/s5/train").exists()
+    assert main(["report", str(root), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    (row,) = summary["final"]
+    assert row["stage1_picks"] == 12 and row["m_s_equi"] == record["eval"]["M-S-Equi"]["rate"]
+    text = (root / "report" / "final.md").read_text()
+    assert "| block-pick | 5 |" in text and "## Each task" in text
+
+
+def test_the_gate_s_refusal_is_a_seed_s_record(tmp_path):
+    """A main that has not learnt ends the seed's train in the gate's line, kept as its record."""
+    from app.reliability import Budgets, one_seed
+
+    record = one_seed("block-pick", 6, tmp_path / "s6", Budgets(steps=8, episodes=2))
+    assert "has not learnt" in record["refused"] and "--resume --steps" in record["refused"]
+    assert record["stages"]["main"]["step"] == 8 and not record["stages"]["main"]["learnt"]
+    assert not (tmp_path / "s6/production").exists()
+
+
+def test_a_product_sweep_takes_only_the_methods_it_evaluates(tmp_path):
+    bad = tmp_path / "m.toml"
+    bad.write_text(PRODUCT.format(records=tmp_path).replace('"m-equi", ', ""))
+    with pytest.raises(SweepError, match="methods"):
+        read_manifest(bad)

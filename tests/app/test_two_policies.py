@@ -173,7 +173,8 @@ def test_hand_over_main_when_confident_support_when_not(block_cell, workspace):
     )
     capped = replace(task, max_support_episodes=1)
     assert (
-        _support_trainer(block_cell, capped, unsure, support, 5).selector().max_support_episodes == 1
+        _support_trainer(block_cell, capped, unsure, support, 5).selector().max_support_episodes
+        == 1
     )
 
 
