@@ -65,6 +65,57 @@ def propose_sigma(values: np.ndarray, successes: np.ndarray) -> SigmaProposal:
     return SigmaProposal(values, successes, sigma, grid, tpr, fpr)
 
 
+def separation_at(values: np.ndarray, successes: np.ndarray, sigma: float) -> float:
+    """Youden's J of the threshold `sigma`: the share of successes at or above it minus the
+    share of failures."""
+    values, successes = np.asarray(values, float), np.asarray(successes, bool)
+    return float((values[successes] >= sigma).mean() - (values[~successes] >= sigma).mean())
+
+
+# Youden's J the task's sigma may give up to the run's own best threshold before the run's
+# is used: Table III's value stays unless this main policy's values sit clearly elsewhere
+# (Drag-Pick's mains were calibrated to 0.05-0.58 by hand: docs/experiments.md)
+SIGMA_SLACK = 0.1
+
+
+@dataclass(frozen=True)
+class SigmaChoice:
+    sigma: float
+    source: str  # "task" | "run"
+    reason: str  # one line, for the operator and run.json
+    task_separation: float | None  # J of the task's sigma on the picks
+    proposal: SigmaProposal | None
+
+
+def choose_sigma(task_sigma: float, values: np.ndarray, successes: np.ndarray) -> SigmaChoice:
+    """The hand-over's sigma from stage 1's judged greedy picks (no robot time): the task's,
+    unless its J falls more than SIGMA_SLACK short of the proposal's (propose_sigma)."""
+    n = len(values)
+    try:
+        proposal = propose_sigma(values, successes)
+    except ValueError as exc:
+        return SigmaChoice(
+            task_sigma, "task", f"sigma {task_sigma:.2f}, the task's ({n} picks: {exc})", None, None
+        )
+    task_j = separation_at(values, successes, task_sigma)
+    run_j = separation_at(values, successes, proposal.sigma)
+    measured = (
+        f"on stage 1's last {n} greedy picks the task's {task_sigma:.2f} separates successes "
+        f"from failures at J {task_j:.2f}, {proposal.sigma:.2f} at J {run_j:.2f}"
+    )
+    if task_j >= run_j - SIGMA_SLACK:
+        return SigmaChoice(
+            task_sigma, "task", f"sigma {task_sigma:.2f}, the task's: {measured}", task_j, proposal
+        )
+    return SigmaChoice(
+        proposal.sigma,
+        "run",
+        f"sigma {proposal.sigma:.2f}, this run's: {measured}",
+        task_j,
+        proposal,
+    )
+
+
 def rollout_values(
     task: TaskSpec, cell: Cell, main: ASRAgent, episodes: int, seed: int = 0, on_episode=None
 ) -> tuple[np.ndarray, np.ndarray]:

@@ -184,10 +184,9 @@ def support_tracker() -> Tracker:
     return Tracker(SUPPORT_RULE, "supported episodes")
 
 
-def main_evidence(metrics_path: Path) -> Verdict:
-    """A run's main policy judged again from its metrics.csv (the stage-1 picks as they
-    happened): what the gate, `calibrate-sigma` and a `--main-from` stage 2 use."""
-    tracker = main_tracker()
+def greedy_picks(metrics_path: Path) -> list[tuple[bool, float]]:
+    """Stage 1's greedy picks in a run's metrics.csv, in order: (success, V^M before it)."""
+    picks = []
     try:
         with Path(metrics_path).open(newline="") as f:
             for row in csv.DictReader(f):
@@ -195,10 +194,27 @@ def main_evidence(metrics_path: Path) -> Verdict:
                     continue
                 if row.get("explored") in ("1", "True"):
                     continue
-                tracker.add(row.get("success") in ("1", "True"), float(row.get("value") or "nan"))
+                picks.append(
+                    (row.get("success") in ("1", "True"), float(row.get("value") or "nan"))
+                )
     except FileNotFoundError:
         pass
+    return picks
+
+
+def main_evidence(metrics_path: Path) -> Verdict:
+    """A run's main policy judged again from its metrics.csv (the stage-1 picks as they
+    happened): what the gate, the hand-over's sigma and a `--main-from` stage 2 use."""
+    tracker = main_tracker()
+    for success, value in greedy_picks(metrics_path):
+        tracker.add(success, value)
     return tracker.main_verdict()
+
+
+def judged_picks(metrics_path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """V^M and the outcomes of the greedy picks stage 1 was last judged on (its window)."""
+    picks = greedy_picks(metrics_path)[-MAIN_RULE.window :]
+    return np.array([v for _, v in picks], float), np.array([s for s, _ in picks], bool)
 
 
 def as_record(verdict: Verdict, step: int, why: str) -> dict[str, Any]:

@@ -132,8 +132,12 @@ def record(task: str, seed: int, run: Path, ev: dict, production: Path, wall: di
         "stages": {
             name: {k: s.get(k) for k in ("step", "ended", "learnt", "auc", "robot_hours")}
             for name, s in done.items()
+            if name in ("main", "support")
         },
-        "robot_hours": round(sum(s.get("robot_hours") or 0.0 for s in done.values()), 3),
+        "sigma": {k: done.get("handover", {}).get(k) for k in ("sigma", "source", "reason")},
+        "robot_hours": round(
+            sum(done[k].get("robot_hours") or 0.0 for k in done if k in ("main", "support")), 3
+        ),
         "train_wall_h": round(_train_wall_s(run) / 3600, 3),
         "commit": json.loads((run / "run.json").read_text())["sessions"][0].get("commit"),
         "wall_s": wall,
@@ -171,12 +175,12 @@ def markdown(records: list[dict]) -> str:
     """One row per seed."""
     rows = [
         "| task | seed | M-Equi | M-S-Equi (95 % CI) | run: scenes / picks | stage 1 picks "
-        "| stage 2 steps | robot h (1 + 2) | train wall h |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| stage 2 steps | sigma | robot h (1 + 2) | train wall h |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in records:
         if "refused" in r:
-            rows.append(f"| {r['task']} | {r['seed']} | refused: {r['refused']} ||||||||")
+            rows.append(f"| {r['task']} | {r['seed']} | refused: {r['refused']} |||||||||")
             continue
         e, p, st = r["eval"], r["production"], r["stages"]
         ms = e["M-S-Equi"]
@@ -186,7 +190,16 @@ def markdown(records: list[dict]) -> str:
             f"({ms['ci95'][0]:.2f}-{ms['ci95'][1]:.2f}) | "
             + ("-" if scene is None else f"{scene:.2f}")
             + f" / {p['pick_success']:.2f} | {st['main']['step']} | {st['support']['step']} | "
+            f"{_sigma(r)} | "
             f"{st['main']['robot_hours']:.2f} + {st['support']['robot_hours']:.2f} | "
             f"{r['train_wall_h']:.2f} |"
         )
     return "\n".join(rows)
+
+
+def _sigma(record: dict) -> str:
+    """The hand-over's sigma and whose it was ("-" in records from before it was chosen)."""
+    chosen = record.get("sigma") or {}
+    if chosen.get("sigma") is None:
+        return "-"
+    return f"{chosen['sigma']:.2f} ({chosen['source']})"

@@ -79,6 +79,10 @@ class RunConfig:
     # Stage 2 refuses a main policy that has not learnt by stage 1's evidence (the CLI's
     # default; `train --no-gate` for demos and tests of tiny runs)
     gate: bool = False
+    # With no --sigma, stage 2 takes the task's sigma unless stage 1's own greedy picks show
+    # it separating their outcomes clearly worse than the run's best threshold
+    # (app.calibration.choose_sigma; the CLI's default, off for configs built by hand)
+    sigma_from_evidence: bool = False
     background_training: bool = True  # updates run while the arm moves (app/learner.py)
     # The networks' size (learning.networks.NET_SIZES; `train --net`): the agents' widths
     # below were drawn from it when the run started. The device is not part of a run: a
@@ -290,6 +294,16 @@ class RunDir:
 
     def save_session_state(self, stage: str, state: dict[str, Any]) -> None:
         atomic_write(self.path / f"session-{stage}.json", json.dumps(state).encode(), fsync=False)
+
+    def trained_sigma(self, task_sigma: float) -> float:
+        """The threshold the supporting policy trained under (`eval` and `run` use it): the
+        supporting stage's live one (the hand-over's choice, or an operator's change),
+        else the config's."""
+        saved = self.load_session_state("support")
+        live = None if saved is None else saved.get("sigma")
+        if isinstance(live, (int, float)) and not isinstance(live, bool) and valid_sigma(live):
+            return float(live)
+        return self.config().selector_sigma(task_sigma)
 
     def load_session_state(self, stage: str) -> dict[str, Any] | None:
         path = self.path / f"session-{stage}.json"

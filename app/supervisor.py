@@ -584,16 +584,44 @@ class SupportTrainer(_Trainer, EpisodeHooks[bool]):
         policy too, freeze the checkpoint app.handover chooses (the newest whose V^M holds
         up), not whatever weights stage 1 ended with; a `--main-from` run's main policy was
         chosen so when it was loaded."""
-        run = self.s.run
-        if run is not None and self.s.config.gate and self.s.step_count == 0:
-            check_main_learnt(run.main_policy_run(self.s.config))
+        s, run, cfg = self.s, self.s.run, self.s.config
+        if run is not None and cfg.gate and s.step_count == 0:
+            check_main_learnt(run.main_policy_run(cfg))
+        said = []
+        if run is not None and cfg.sigma_from_evidence and cfg.sigma is None and s.step_count == 0:
+            said.append(self._choose_sigma(run))
         if run is None or not run.checkpoint_files("main"):
-            return []
+            return said
         from app.handover import choose_main
 
-        handover = choose_main(run, self.main.config, self.s.config.seed, self.main.device)
+        handover = choose_main(run, self.main.config, cfg.seed, self.main.device)
         self.main.load_state_dict(handover.state["agent"])
-        return list(handover.warnings)
+        return said + list(handover.warnings)
+
+    def _choose_sigma(self, run: RunDir) -> str:
+        """Stage 2's sigma from stage 1's judged picks (app.calibration.choose_sigma), kept
+        in the session state (a resume, `eval` and `run` use it) and in run.json."""
+        from app.calibration import choose_sigma
+        from app.evidence import judged_picks
+        from app.provenance import record_stage
+
+        s = self.s
+        choice = choose_sigma(
+            s.task.sigma, *judged_picks(run.main_policy_run(s.config).metrics_path)
+        )
+        s.sigma = choice.sigma
+        run.save_session_state(s.name, s._session_state())
+        record_stage(
+            run.path,
+            "handover",
+            {
+                "sigma": choice.sigma,
+                "source": choice.source,
+                "task_separation": choice.task_separation,
+                "reason": choice.reason,
+            },
+        )
+        return choice.reason
 
     def train(self, on_step: OnStep | None = None) -> None:
         while not self.done:

@@ -129,7 +129,7 @@ def evaluate_cmd(
     real = get_backend(name).needs_cell_file
     if real and placement is not None:
         raise RunError("--placement is for the sim: on a real cell the operator sets the scenes up")
-    sigma = config.selector_sigma(spec.sigma) if sigma is None else sigma
+    sigma = run.trained_sigma(spec.sigma) if sigma is None else sigma
     method = config.the_method()  # its labels: M-Equi and M-S-Equi, M-Norm-Aug and ...
     main_agent, main_step = load_agent(
         run.main_policy_run(config), "main", config.agent, config.seed, where, method.parallel
@@ -324,7 +324,7 @@ def run_cmd(
     name, options = cell_options(config, backend, cell, production=True)
     target = out_dir or run.path / f"production-{time.strftime('%Y%m%d-%H%M%S')}"
     RunDir.check_new(target)
-    sigma = config.selector_sigma(spec.sigma) if sigma is None else sigma
+    sigma = run.trained_sigma(spec.sigma) if sigma is None else sigma
     newest = config.the_method().parallel
     main_agent, _ = load_agent(
         run.main_policy_run(config), "main", config.agent, config.seed, where, newest
@@ -393,40 +393,30 @@ def calibrate_sigma(
     episodes: int = typer.Option(100, min=2),
     seed: int | None = typer.Option(None, help="scene seed (default: the run's seed + 20000)"),
     device: str = device_option(),
+    from_training: bool = typer.Option(
+        False,
+        "--from-training",
+        help="propose from stage 1's last judged greedy picks (no robot time), as the "
+        "hand-over does, instead of rolling out on fresh scenes",
+    ),
 ) -> None:
     """Roll out the main policy and propose sigma from V^M on successful vs failed picks."""
-    from app.calibration import plot_values, propose_sigma, rollout_values
+    from app.calibration import choose_sigma, plot_values, propose_sigma
+    from app.evidence import judged_picks
 
-    where = resolve_device(device)
+    where = resolve_device(device)  # a bad --device is said before anything is read
     run = RunDir.open(run_dir)
     config = run.config()
     spec = get_task(config.task)
-    main_agent, step = load_agent(
-        run.main_policy_run(config), "main", config.agent, config.seed, where
-    )
-    one_torch_thread()
-    scene_seed = config.seed + 20_000 if seed is None else seed
-    cell = make_cell(config.backend, Workspace(), spec, scene_seed, dict(config.backend_options))
-    try:
-        with Progress(
-            TextColumn("rolling out the main policy"),
-            BarColumn(),
-            TextColumn("{task.completed}/{task.total} picks"),
-            TimeRemainingColumn(),
-            console=out,
-            transient=True,
-        ) as bar:
-            picks = bar.add_task("picks", total=episodes)
-            values, successes = rollout_values(
-                spec,
-                cell,
-                main_agent,
-                episodes,
-                scene_seed,
-                on_episode=lambda n: bar.update(picks, completed=n),
-            )
-    finally:
-        cell.close()
+    main_run = run.main_policy_run(config)
+    if from_training:
+        values, successes = judged_picks(main_run.metrics_path)
+        episodes, step = len(values), _main_stage_step(main_run)
+        if episodes < 2:
+            raise RunError(f"{main_run.path} holds no stage-1 greedy picks to propose sigma from")
+        say(choose_sigma(spec.sigma, values, successes).reason)
+    else:
+        values, successes, step = _rolled_out(main_run, config, spec, episodes, seed, where)
     try:
         proposal = propose_sigma(values, successes)
     except ValueError as exc:
@@ -457,3 +447,40 @@ def calibrate_sigma(
         highlight=False,
         markup=False,
     )
+
+
+def _main_stage_step(main_run: RunDir) -> int:
+    """The main stage's last step (where its judged picks end)."""
+    saved = main_run.load_session_state("main")
+    return int(saved["step"]) if saved else 0
+
+
+def _rolled_out(main_run: RunDir, config, spec, episodes: int, seed: int | None, where):
+    """One greedy pick on each of `episodes` fresh scenes: V^M before it and the outcome."""
+    from app.calibration import rollout_values
+
+    main_agent, step = load_agent(main_run, "main", config.agent, config.seed, where)
+    one_torch_thread()
+    scene_seed = config.seed + 20_000 if seed is None else seed
+    cell = make_cell(config.backend, Workspace(), spec, scene_seed, dict(config.backend_options))
+    try:
+        with Progress(
+            TextColumn("rolling out the main policy"),
+            BarColumn(),
+            TextColumn("{task.completed}/{task.total} picks"),
+            TimeRemainingColumn(),
+            console=out,
+            transient=True,
+        ) as bar:
+            picks = bar.add_task("picks", total=episodes)
+            values, successes = rollout_values(
+                spec,
+                cell,
+                main_agent,
+                episodes,
+                scene_seed,
+                on_episode=lambda n: bar.update(picks, completed=n),
+            )
+    finally:
+        cell.close()
+    return values, successes, step

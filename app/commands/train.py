@@ -125,6 +125,7 @@ def new_run(
         agent=main_config,
         action_masks=action_masks,
         gate=gate,
+        sigma_from_evidence=True,
         stop_on_evidence=stop_on_evidence,
         support_agent=method.agent(
             sized_agent(support_agent_config(spec.support, action_masks), net)

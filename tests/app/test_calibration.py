@@ -88,3 +88,28 @@ def test_a_bin_clearing_rollout_picks_on_in_each_bin_until_it_is_empty(workspace
         cell.close()
     assert len(values) == len(successes) == 40
     assert len(scenes) == 2  # 30 primitives in the first bin (its cap), 10 in the second
+
+
+def test_calibrate_sigma_from_training_reads_stage_1_s_picks_without_rolling_out(
+    tmp_path, capsys, monkeypatch
+):
+    """The hand-over's evidence: the run's own judged greedy picks, no scene rolled out."""
+    import app.calibration
+    from tests.app.test_evidence import _write_metrics
+
+    run = tmp_path / "r"
+    assert (
+        main(["train", "block-pick", "--stage", "main", "--steps", "2", "--run-dir", str(run)]) == 0
+    )
+    capsys.readouterr()
+    values = np.r_[np.linspace(0.25, 0.35, 60), np.linspace(0.0, 0.1, 40)]
+    _write_metrics(run / "metrics.csv", list(zip(values > 0.2, values, strict=True)))
+
+    def no_rollout(*a, **k):
+        raise AssertionError("--from-training rolls nothing out")
+
+    monkeypatch.setattr(app.calibration, "rollout_values", no_rollout)
+    assert main(["calibrate-sigma", str(run), "--from-training"]) == 0
+    text = capsys.readouterr().out.replace("\n", " ")
+    assert "this run's" in text and "last 100 greedy picks" in text
+    assert "proposed sigma 0.175" in text

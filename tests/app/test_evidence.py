@@ -218,3 +218,56 @@ def test_a_corrupt_best_checkpoint_falls_back_to_the_newest_with_a_warning(tmp_p
     assert step == 7
     said = capsys.readouterr().out.replace("\n", "")  # the terminal wraps it
     assert "best-support.pt is corrupt or truncated" in said and "using the newest" in said
+
+
+def test_the_hand_over_keeps_the_task_s_sigma_where_it_separates():
+    from app.calibration import choose_sigma
+
+    picks = _learnt_picks(100)  # successes near 0.9, failures near 0.1: 0.5 splits them
+    values = np.array([v for _, v in picks])
+    successes = np.array([s for s, _ in picks])
+    kept = choose_sigma(0.5, values, successes)
+    assert kept.source == "task" and kept.sigma == 0.5 and kept.task_separation > 0.9
+    # a main whose successes are valued 0.3 and its failures 0.05: 0.5 hands every scene
+    # to the supporting policy, so the run's own threshold is taken
+    low = np.where(successes, 0.3, 0.05) + RNG.normal(0, 0.02, len(values))
+    taken = choose_sigma(0.5, low, successes)
+    assert taken.source == "run" and 0.05 < taken.sigma < 0.3
+    assert "J 0.00" in taken.reason and "this run's" in taken.reason
+    # values that say nothing: no proposal, the task's stays
+    noise = choose_sigma(0.5, RNG.random(len(values)), successes)
+    assert noise.source == "task" and noise.proposal is None and "does not separate" in noise.reason
+
+
+def test_stage_2_trains_eval_and_run_under_the_hand_over_s_sigma(workspace, tmp_path):
+    """Stage 1's picks (metrics.csv) value its successes at 0.3: stage 2 starts at the run's
+    own sigma, says why, and keeps it where `eval` and `run` read it (RunDir.trained_sigma)."""
+    config = RunConfig(task=TASK.name, steps=100, support_steps=5, sigma_from_evidence=True)
+    run = RunDir.create(tmp_path / "run", config)
+    picks = [(ok, (0.3 if ok else 0.05) + RNG.normal(0, 0.02)) for ok, _ in _learnt_picks(150)]
+    _write_metrics(run.metrics_path, picks)
+    cell = make_cell("sim", workspace, TASK, 0)
+    try:
+        main = ASRAgent(config.agent, seed=0)
+        trainer = SupportTrainer(config, TASK, cell, main, ASRAgent(config.support_agent), run)
+        said = trainer.prepare()
+    finally:
+        cell.close()
+    chosen = trainer.selector().sigma
+    assert 0.05 < chosen < 0.3 and any("this run's" in line for line in said)
+    handover = json.loads((run.path / "run.json").read_text())["stages"]["handover"]
+    assert handover["sigma"] == chosen and handover["source"] == "run"
+    assert RunDir.open(run.path).trained_sigma(TASK.sigma) == chosen
+    # an operator's --sigma is theirs: no choice made
+    mine = RunDir.create(
+        tmp_path / "mine", RunConfig(task=TASK.name, sigma=0.6, sigma_from_evidence=True)
+    )
+    _write_metrics(mine.metrics_path, picks)
+    cell = make_cell("sim", workspace, TASK, 0)
+    try:
+        config = mine.config()
+        trainer = SupportTrainer(config, TASK, cell, main, ASRAgent(config.support_agent), mine)
+        assert trainer.prepare() == [] and trainer.selector().sigma == 0.6
+    finally:
+        cell.close()
+    assert mine.trained_sigma(TASK.sigma) == 0.6
