@@ -11,16 +11,24 @@ anything moves (robot/interfaces.py), a z floor above the table, then the contro
 `isPoseWithinSafetyLimits` / `isJointsWithinSafetyLimits`. The force/torque reading is
 zeroed before every force-guarded descent (its bias depends on payload and pose). A
 protective stop is waited out (> 5 s: the dashboard refuses an earlier unlock), unlocked
-through the dashboard, the control script re-uploaded and the move retried; more than
-`max_protective_stops` in the window faults. `speed_scale` slows every move (first sessions).
+through the dashboard (its refusal raises: retried, then one line), waited on until the
+safety mode leaves 3, the control script re-uploaded and the move retried; more than
+`max_protective_stops` in the window faults. The TCP and payload are commands to the
+running control script, so after every new script (a re-upload, a reconnect) they are set
+again and read back before the next move. A lost RTDE link (ur_rtde raises, or the receive
+side goes stale) is reconnected a bounded number of times per move, then the fault is one
+line for the operator. Force-guarded descents run at `contact_speed_mps`. `speed_scale`
+slows every move (first sessions).
 """
 
 from __future__ import annotations
 
+import functools
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import replace
 from typing import Any
 
@@ -39,6 +47,11 @@ Z_FLOOR_M = 0.002  # fingertips never commanded below 2 mm above the table
 CONTACT_FORCE_N = 15.0  # |Fz| that ends a guarded descent
 AT_TARGET_M = 0.003
 AT_JOINTS_RAD = 0.01
+UNLOCK_TRIES = 3  # dashboard refusals before the operator is asked
+UNLOCK_RETRY_S = 1.0
+RELEASE_TIMEOUT_S = 10.0  # "Protective stop releasing" until the safety mode leaves 3
+RELINKS = 3  # reconnects of a lost RTDE link within one move, then the operator
+RELINK_WAIT_S = 2.0
 
 
 class ProtectiveStop(RobotError):
@@ -47,6 +60,26 @@ class ProtectiveStop(RobotError):
 
 class MotionAborted(RobotError):
     """A stop was requested while the arm moved."""
+
+
+class LinkLost(RobotError):
+    """ur_rtde's link to the controller is gone and did not come back."""
+
+
+class _Relink(Exception):
+    """Inside a move: the RTDE link failed (its cause attached); reconnect and retry."""
+
+
+def _one_line(method):
+    """A motion hook whose ur_rtde error outside a move (a safety-limit query, a TCP read)
+    surfaces as LinkLost's one line instead of a traceback."""
+
+    @functools.wraps(method)
+    def wrapped(self, *args, **kwargs):
+        with self._link():
+            return method(self, *args, **kwargs)
+
+    return wrapped
 
 
 class UR5eArm(Arm):
@@ -74,8 +107,56 @@ class UR5eArm(Arm):
         self.clock, self.sleep = clock, sleep
         self.stops: deque[float] = deque()
         self._abort = threading.Event()
-        self.control.setTcp(list(settings.tcp))
-        self.control.setPayload(settings.payload_kg, list(settings.payload_cog_m))
+        self.relinks = 0  # reconnects of the RTDE link so far (the session's count)
+        with self._link():
+            self._set_tool()
+
+    # -- the controller's state -------------------------------------------------------------------
+    def _set_tool(self) -> None:
+        """The cell file's TCP and payload into the running control script, read back: a new
+        script (re-upload, reconnect) starts with the installation's."""
+        self.control.setTcp(list(self.s.tcp))
+        self.control.setPayload(self.s.payload_kg, list(self.s.payload_cog_m))
+        tcp = list(self.control.getTCPOffset())
+        payload = float(self.receive.getPayload())
+        if not np.allclose(tcp, self.s.tcp, atol=1e-4) or abs(payload - self.s.payload_kg) > 1e-3:
+            raise RobotError(
+                f"the UR controller runs with TCP {np.round(tcp, 4).tolist()} and payload "
+                f"{payload:.3f} kg after setting the cell file's {list(self.s.tcp)} and "
+                f"{self.s.payload_kg:.3f} kg; check the installation on the teach pendant"
+            )
+
+    @contextmanager
+    def _link(self) -> Iterator[None]:
+        """ur_rtde's errors (RuntimeError from the C++ side) as one line, not a traceback."""
+        try:
+            yield
+        except RuntimeError as exc:
+            raise LinkLost(
+                f"the UR controller's RTDE link failed ({str(exc).splitlines()[0]}); check the "
+                "robot's network cable and that it is in remote control, then resume"
+            ) from None
+
+    def _relink(self, cause: BaseException, attempt: int) -> None:
+        """Reconnect what is down, start a new control script, set the tool again."""
+        if attempt > RELINKS:
+            raise LinkLost(
+                f"the UR controller's RTDE link is lost ({cause}) and {RELINKS} reconnects "
+                "failed; check the robot's network cable and that it is in remote control, "
+                "then resume"
+            )
+        self.sleep(RELINK_WAIT_S)
+        try:
+            if not self.receive.isConnected():
+                self.receive.reconnect()
+            if not self.control.isConnected():
+                self.control.reconnect()  # it uploads a new control script
+            elif not self.control.reuploadScript():
+                return
+            self._set_tool()
+            self.relinks += 1
+        except RuntimeError:
+            return  # still down: the next attempt waits again
 
     # -- motion ---------------------------------------------------------------------------------
     def abort(self) -> None:
@@ -97,36 +178,56 @@ class UR5eArm(Arm):
     ) -> bool:
         """A watched moveL to a UR pose (moveJ to joint angles with `joints`); True when a
         force guard ended it early (contact)."""
+        failures = 0
         while True:
             if self._abort.is_set():
                 raise MotionAborted("stop requested: the arm was not moved")
-            if guard_force_n is not None:
-                self.control.zeroFtSensor()  # the arm is still: the bias is what it reads now
-            before = self.control.getAsyncOperationProgress()
-            if joints:
-                started = self.control.moveJ(
-                    target,
-                    self.s.joint_speed_rps * self.speed_scale,
-                    self.s.joint_accel_rps2 * self.speed_scale,
-                    True,
-                )
-            else:
-                started = self.control.moveL(
-                    target,
-                    self.s.speed_mps * self.speed_scale,
-                    self.s.accel_mps2 * self.speed_scale,
-                    True,
-                )
-            outcome = self._watch(target, guard_force_n, before, joints) if started else "refused"
-            if outcome in ("arrived", "contact"):
-                return outcome == "contact"
-            if self._protective_stopped():
-                self._recover()
-                continue  # retry the move
-            mode = self.receive.getSafetyMode()
+            try:
+                with self._rtde_errors():
+                    outcome = self._start_and_watch(target, guard_force_n, joints)
+                    if outcome in ("arrived", "contact"):
+                        return outcome == "contact"
+                    if self._protective_stopped():
+                        self._recover()
+                        continue  # retry the move
+                    mode = self.receive.getSafetyMode()
+            except _Relink as lost:
+                failures += 1
+                self._relink(lost.__cause__ or lost, failures)
+                continue  # retry the move from where the arm stopped
             raise RobotError(
                 f"the controller did not run the move (safety mode {mode}); check the teach pendant"
             )
+
+    @contextmanager
+    def _rtde_errors(self) -> Iterator[None]:
+        """Within a move, a RuntimeError from ur_rtde means the link: reconnect and retry."""
+        try:
+            yield
+        except RuntimeError as exc:
+            raise _Relink() from exc
+
+    def _start_and_watch(
+        self, target: list[float], guard_force_n: float | None, joints: bool
+    ) -> str:
+        if guard_force_n is not None:
+            self.control.zeroFtSensor()  # the arm is still: the bias is what it reads now
+        before = self.control.getAsyncOperationProgress()
+        if joints:
+            started = self.control.moveJ(
+                target,
+                self.s.joint_speed_rps * self.speed_scale,
+                self.s.joint_accel_rps2 * self.speed_scale,
+                True,
+            )
+        else:
+            # a guarded descent at the contact speed: at transport speed the table would
+            # trip a protective stop before the 8 ms poll saw the force
+            speed = self.s.speed_mps if guard_force_n is None else self.s.contact_speed_mps
+            started = self.control.moveL(
+                target, speed * self.speed_scale, self.s.accel_mps2 * self.speed_scale, True
+            )
+        return self._watch(target, guard_force_n, before, joints) if started else "refused"
 
     def _watch(
         self, target: list[float], guard_force_n: float | None, before: int, joints: bool
@@ -138,6 +239,9 @@ class UR5eArm(Arm):
                 raise MotionAborted("stop requested: motion aborted")
             if self._protective_stopped():
                 return "stopped"
+            if not self.receive.isConnected():  # its getters now return a stale state
+                self._stop(joints)
+                raise RuntimeError("the receive interface lost the controller")
             if (
                 guard_force_n is not None
                 and abs(self.receive.getActualTCPForce()[2]) > guard_force_n
@@ -190,19 +294,42 @@ class UR5eArm(Arm):
                 "collisions and the payload setting, then resume"
             )
         self.sleep(self.s.protective_stop_wait_s)  # the dashboard refuses an unlock < 5 s
-        self.dashboard.closeSafetyPopup()
-        self.dashboard.unlockProtectiveStop()
-        if self._protective_stopped():
-            raise ProtectiveStop(
-                "the protective stop could not be unlocked from the "
-                "dashboard; clear it on the teach pendant, then resume"
-            )
+        self._unlock()
         if not self.control.reuploadScript():
             raise RobotError(
                 "could not re-upload the RTDE control script after a protective "
                 "stop; is the robot in remote control?"
             )
+        self._set_tool()  # the new script runs with the installation's TCP and payload
 
+    def _unlock(self) -> None:
+        """The dashboard's unlock (it raises on any reply but "Protective stop releasing"),
+        retried; then the release itself, which takes a while, waited out."""
+        reply = ""
+        for attempt in range(UNLOCK_TRIES):
+            try:
+                self.dashboard.closeSafetyPopup()
+                self.dashboard.unlockProtectiveStop()
+                break
+            except RuntimeError as exc:
+                reply = str(exc).splitlines()[0]
+                if attempt + 1 < UNLOCK_TRIES:
+                    self.sleep(UNLOCK_RETRY_S)
+        else:
+            raise ProtectiveStop(
+                f"the dashboard refused to unlock the protective stop {UNLOCK_TRIES} times "
+                f"({reply}); clear it on the teach pendant, then resume"
+            )
+        deadline = self.clock() + RELEASE_TIMEOUT_S
+        while self._protective_stopped():
+            if self.clock() > deadline:
+                raise ProtectiveStop(
+                    f"the protective stop was still not released {RELEASE_TIMEOUT_S:.0f} s "
+                    "after the dashboard's unlock; clear it on the teach pendant, then resume"
+                )
+            self.sleep(0.05)
+
+    @_one_line
     def move_ur(self, ur_pose: list[float]) -> None:
         """A watched moveL to a UR pose (calibration poses), inside the safety limits."""
         if not all(np.isfinite(ur_pose)) or len(ur_pose) != 6:
@@ -211,6 +338,7 @@ class UR5eArm(Arm):
             raise WorkspaceError(f"refused UR pose outside the robot's safety limits: {ur_pose}")
         self._move(list(ur_pose))
 
+    @_one_line
     def move_to(self, pose: Pose) -> None:
         """A watched moveL to a HAL pose (commissioning), inside the box and the limits."""
         self._move(self._target(self.workspace.check_pose(pose)))
@@ -220,6 +348,7 @@ class UR5eArm(Arm):
         return pose.backed_off(self.s.approach_m)
 
     # -- the motions ----------------------------------------------------------------------------
+    @_one_line
     def _go_home(self) -> None:
         """Straight up at the tool's orientation, clear of the objects, then a moveJ to the
         cell file's home joints."""
@@ -229,6 +358,7 @@ class UR5eArm(Arm):
             self._move(self._target(replace(tcp, z_m=self.s.approach_m)))
         self.move_joints(list(self.s.home_joints))
 
+    @_one_line
     def move_joints(self, q: list[float]) -> None:
         """A watched moveJ, inside the controller's joint and safety limits."""
         if len(q) != 6 or not all(np.isfinite(q)):
@@ -240,6 +370,7 @@ class UR5eArm(Arm):
     def gripper_width_m(self) -> float:
         return 0.0 if self.gripper is None else self.gripper.width_m()
 
+    @_one_line
     def tcp_pose(self) -> Pose:
         return from_ur(self.receive.getActualTCPPose(), self.table_z_m)
 
@@ -251,6 +382,7 @@ class UR5eArm(Arm):
             )
         return self.gripper
 
+    @_one_line
     def _grasp(self, pose: Pose) -> tuple[bool, bool]:
         target, above = self._target(pose), self._target(self._above(pose))
         self._jaws().move(PREGRASP_WIDTH_M)
@@ -260,6 +392,7 @@ class UR5eArm(Arm):
         self._move(above)
         return contact, closed_on_object and self._jaws().object_detected()  # after lifting
 
+    @_one_line
     def _release(self, pose: Pose) -> bool:
         target, above = self._target(pose), self._target(self._above(pose))
         self._move(above)
@@ -268,12 +401,14 @@ class UR5eArm(Arm):
         self._move(above)
         return contact
 
+    @_one_line
     def _descend_closed(self, pose: Pose) -> bool:
         target, above = self._target(pose), self._target(self._above(pose))
         self._jaws().close_jaws()
         self._move(above)
         return self._move(target, CONTACT_FORCE_N)
 
+    @_one_line
     def _slide(self, pose: Pose, press_m: float) -> None:
         tcp = self.tcp_pose()
         self._move(self._target(Pose(pose.x_m, pose.y_m, max(tcp.z_m - press_m, 0.0), tcp.yaw_rad)))

@@ -348,8 +348,9 @@ def test_commissioning_walkthrough_from_a_cell_file_without_hand_eye(tmp_path, m
             == 0
         ), capsys.readouterr().err
         assert (tmp_path / "run" / "checkpoints" / "support_0000002.pt").is_file()
-        linear, joint = 0.3 * 0.10, 0.3 * 0.5  # the cell file's moveL and moveJ speeds, scaled
-        assert set(np.round(robot.speeds[before:], 9)) == {linear, joint}
+        # the cell file's moveL, guarded-descent and moveJ speeds, scaled
+        linear, contact, joint = 0.3 * 0.10, 0.3 * 0.02, 0.3 * 0.5
+        assert set(np.round(robot.speeds[before:], 9)) == {linear, contact, joint}
     finally:
         server.close()
         plant.close()

@@ -13,9 +13,26 @@ FakeControl / FakeReceive / FakeDashboard behave as ur_rtde 1.6 documents its in
   still reads the previous move's end.
 - getActualTCPForce reads the sensor with a payload-dependent `ft_bias_n` until zeroFtSensor
   "subtracts the current measurement from the subsequent" ones.
-- A protective stop makes moves return False (no exception); the dashboard refuses to unlock
-  within 5 s of the stop; isPoseWithinSafetyLimits / isJointsWithinSafetyLimits answer for
-  the controller's limits; getForwardKinematics uses the UR5e's nominal DH parameters.
+- A protective stop makes moves return False (no exception); isPoseWithinSafetyLimits /
+  isJointsWithinSafetyLimits answer for the controller's limits; getForwardKinematics uses
+  the UR5e's nominal DH parameters.
+- The dashboard refuses to unlock within 5 s of the stop, and DashboardClient
+  .unlockProtectiveStop returns nothing but *raises* on any reply other than "Protective
+  stop releasing" (ur_rtde's src/dashboard_client.cpp: `throw std::logic_error("Unlock
+  protective stop failure: " + result)`, a RuntimeError in Python). After that reply the
+  stop is still being released: the safety mode reads 3 for `release_s` more.
+- setTcp / setPayload are commands to the running control script (src/rtde_control_interface
+  .cpp: SET_TCP through sendCommand), so a new script — reuploadScript, or the script a
+  control reconnect uploads (RTDEControlInterface::reconnect -> sendScript) — runs with the
+  installation's TCP and payload until they are set again. getTCPOffset and
+  RTDEReceiveInterface.getPayload read what is in force.
+- An RTDE link can drop (`link_drops`: as that move is sent): the move stops where the arm
+  is; the receive interface's thread ends and its getters keep returning the last state
+  (src/rtde_receive_interface.cpp receiveCallback: disconnect, stop the thread; the getters
+  read robot_state_), isConnected() turns False, and reconnect() raises while the
+  controller cannot be reached; a control command raises while it cannot be reached
+  (sendCommand's automatic reconnect() throws) and, once it can, reconnects with a new
+  script (the TCP and payload lost). `link_down_s` is how long the controller is gone.
 A fake clock makes the controller's waits cost no wall time.
 
 fake_zivid_module: a `zivid` module whose camera returns H x W x 3 millimetre clouds with
@@ -55,6 +72,8 @@ _DH_D = (0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996)
 _DH_A = (0.0, -0.425, -0.3922, 0.0, 0.0, 0.0)
 _DH_ALPHA = (math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0)
 DEFAULT_TCP = (0.0, 0.0, 0.232, 0.0, 0.0, 0.0)
+INSTALLATION_TCP = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # PolyScope's default: the bare flange
+INSTALLATION_PAYLOAD = (0.0, (0.0, 0.0, 0.0))
 
 
 def forward_kinematics(q, tcp=DEFAULT_TCP) -> list[float]:
@@ -111,6 +130,15 @@ class Robot:
         default_factory=lambda: [2.3077, -2.3639, 1.7656, -0.9725, -1.5708, -2.4047]
     )
     tcp_offset: tuple = DEFAULT_TCP
+    payload: tuple = INSTALLATION_PAYLOAD  # (mass, cog) in force
+    release_s: float = 0.5  # an unlocked stop reads 3 this long ("Protective stop releasing")
+    released_at: float | None = None
+    link_drops: set[int] = field(default_factory=set)  # the RTDE link drops as these go out
+    link_down_s: float = 3.0
+    link_down_until: float | None = None
+    receive_stale: list[float] | None = None  # what the receive getters return while cut off
+    tcp_at_moves: list[tuple] = field(default_factory=list)  # the TCP offset in force per move
+    payload_at_moves: list[float] = field(default_factory=list)
     tcp: list[float] = field(default_factory=list)
     safety_checks: int = 0
     unsafe_above_z_m: float = 0.9  # isPoseWithinSafetyLimits says no above this
@@ -179,8 +207,34 @@ class Robot:
         """Every move is counted; none runs while protectively stopped (it returns False)."""
         self.moves += 1
         self.speeds.append(speed)
+        self.tcp_at_moves.append(tuple(self.tcp_offset))
+        self.payload_at_moves.append(self.payload[0])
         self._settle()
-        return not self.protective_stop
+        if self.moves in self.link_drops:
+            self.drop_link()
+            raise RuntimeError("RTDEControlInterface: Lost connection to robot (Broken pipe)")
+        return not self.protective_stop and not self.releasing()
+
+    def releasing(self) -> bool:
+        """Still being released after an accepted unlock: the safety mode reads 3."""
+        return self.released_at is not None and self.clock() - self.released_at < self.release_s
+
+    def safety_mode(self) -> int:
+        return 3 if self.protective_stop or self.releasing() else 1
+
+    # -- the link -------------------------------------------------------------------------------
+    def drop_link(self) -> None:
+        self.stop()  # the control script loses its RTDE input and halts the arm where it is
+        self.receive_stale = list(self.tcp)
+        self.link_down_until = self.clock() + self.link_down_s
+
+    def reachable(self) -> bool:
+        return self.link_down_until is None or self.clock() >= self.link_down_until
+
+    def new_script(self) -> None:
+        """A control script starts: the installation's TCP and payload are in force."""
+        self.reuploads += 1
+        self.tcp_offset, self.payload = INSTALLATION_TCP, INSTALLATION_PAYLOAD
 
     def move(self, target: list[float], speed: float) -> bool:
         if not self._accepts(speed):
@@ -236,21 +290,56 @@ class FakeControl:
         self.r = robot
         self.calls: list[str] = []
         self.tcp_set = self.payload = None
+        self.reconnects = 0
+
+    def _command(self) -> None:
+        """sendCommand: an unreachable controller raises (its automatic reconnect throws); a
+        reachable one after a drop is reconnected, with a new control script."""
+        if not self.r.reachable():
+            raise RuntimeError(
+                "RTDEControlInterface: Robot is disconnected, reconnecting... failed"
+            )
+        if self.r.link_down_until is not None and not self._connected:
+            self._connected = True
+            self.reconnects += 1
+            self.r.new_script()
+
+    _connected = True
+
+    def isConnected(self):
+        return self._connected and self.r.reachable()
+
+    def reconnect(self):
+        if not self.r.reachable():
+            raise RuntimeError("Connection refused")
+        self._connected = True
+        self.reconnects += 1
+        self.r.new_script()  # RTDEControlInterface::reconnect uploads the script anew
+        return True
 
     def setTcp(self, tcp):
+        self._command()
         self.tcp_set = tcp
         self.r.tcp_offset = tuple(tcp)
         return True
 
+    def getTCPOffset(self):
+        self._command()
+        return list(self.r.tcp_offset)
+
     def setPayload(self, mass, cog):
+        self._command()
         self.payload = (mass, cog)
+        self.r.payload = (float(mass), tuple(cog))
         return True
 
     def isPoseWithinSafetyLimits(self, pose):
+        self._command()
         self.r.safety_checks += 1
         return pose[2] < self.r.unsafe_above_z_m
 
     def isJointsWithinSafetyLimits(self, q):
+        self._command()
         self.r.safety_checks += 1
         return all(abs(v) <= 2 * math.pi for v in q)
 
@@ -258,34 +347,48 @@ class FakeControl:
         return forward_kinematics(q or self.r.q, tcp_offset or self.r.tcp_offset)
 
     def moveL(self, pose, speed, acc, asynchronous=False):
+        self._command()
         self.calls.append("moveL")
-        return self.r.move(list(pose), speed)
+        return self._sent(lambda: self.r.move(list(pose), speed))
 
     def moveJ(self, q, speed, acc, asynchronous=False):
+        self._command()
         self.calls.append("moveJ")
-        return self.r.move_joints(list(q), speed)
+        return self._sent(lambda: self.r.move_joints(list(q), speed))
+
+    def _sent(self, move):
+        try:
+            return move()
+        except RuntimeError:
+            self._connected = False  # the link dropped as the move went out
+            raise
 
     def getAsyncOperationProgress(self):
+        self._command()
         return self.r.progress()
 
     def zeroFtSensor(self):
+        self._command()
         self.calls.append("zeroFtSensor")
         self.r.zeroings += 1
         self.r.ft_offset_n = self.r.ft_bias_n + (0.0 if self.r._op else self.r.contact_force_n)
         return True
 
     def stopL(self, acc=10.0):
+        self._command()
         self.calls.append("stopL")
         self.r.stop()
         return True
 
     def stopJ(self, acc=2.0):
+        self._command()
         self.calls.append("stopJ")
         self.r.stop()
         return True
 
     def reuploadScript(self):
-        self.r.reuploads += 1
+        self._command()
+        self.r.new_script()  # a new script: setTcp / setPayload from before are gone
         return True
 
     def disconnect(self):
@@ -295,22 +398,43 @@ class FakeControl:
 class FakeReceive:
     def __init__(self, robot: Robot) -> None:
         self.r = robot
+        self._connected = True
+        self.reconnects = 0
+
+    def _fresh(self) -> bool:
+        """The receive thread ended at a drop: until reconnect() the state is stale."""
+        if self.r.receive_stale is not None and self._connected:
+            self._connected = False
+        return self._connected
+
+    def isConnected(self):
+        return self._fresh()
+
+    def reconnect(self):
+        if not self.r.reachable():
+            raise RuntimeError("Connection refused")
+        self._connected, self.r.receive_stale = True, None
+        self.reconnects += 1
+        return True
 
     def getActualTCPPose(self):
-        return self.r.actual_tcp()
+        return self.r.actual_tcp() if self._fresh() else list(self.r.receive_stale)
 
     def getActualQ(self):
         self.r._settle()
         return list(self.r.q)
 
     def getActualTCPForce(self):
-        return [0.0, 0.0, self.r.force_z(), 0.0, 0.0, 0.0]
+        return [0.0, 0.0, self.r.force_z() if self._fresh() else 0.0, 0.0, 0.0, 0.0]
+
+    def getPayload(self):
+        return self.r.payload[0]
 
     def isProtectiveStopped(self):
-        return self.r.protective_stop
+        return self.r.safety_mode() == 3
 
     def getSafetyMode(self):
-        return 3 if self.r.protective_stop else 1
+        return self.r.safety_mode()
 
     def disconnect(self):
         pass
@@ -327,12 +451,20 @@ class FakeDashboard:
         pass
 
     def unlockProtectiveStop(self):
+        """Returns None; raises on any reply but "Protective stop releasing" (the real
+        client's std::logic_error, a RuntimeError in Python)."""
         if self.r.stopped_at is not None and self.r.clock() - self.r.stopped_at < 5.0:
             self.r.refused_unlocks += 1  # as the real dashboard: not within 5 s of the stop
-            return "Cannot unlock protective stop until 5s after occurrence."
+            raise RuntimeError(
+                "Unlock protective stop failure: "
+                "Cannot unlock protective stop until 5s after occurrence. Always inspect cause "
+                "of protective stop before unlocking"
+            )
+        if not self.r.protective_stop:
+            raise RuntimeError("Unlock protective stop failure: Robot is not protective stopped")
         self.r.unlocks += 1
         self.r.protective_stop = False
-        return "Protective stop releasing"
+        self.r.released_at = self.r.clock()
 
     def disconnect(self):
         pass

@@ -13,7 +13,7 @@ import pytest
 
 from robot.cell_file import CellFileError, load_cell_file
 from robot.types import Pose, RobotError, WorkspaceError
-from robot.ur5e.arm import MotionAborted, ProtectiveStop, UR5eArm
+from robot.ur5e.arm import LinkLost, MotionAborted, ProtectiveStop, UR5eArm
 from robot.ur5e.cameras import CameraError, OpenCVSideCamera, ZividCamera, cloud_to_base
 from robot.ur5e.poses import from_ur, to_ur
 from robot.ur5e.robotiq import GripperError, RobotiqGripper
@@ -372,6 +372,110 @@ def test_a_protective_stop_mid_push_is_waited_out_unlocked_and_retried(bare):
     assert robot.tcp[:3] == pytest.approx([0.18, 0.0, 0.35], abs=2e-3)
 
 
+def _tool_in_force(robot, arm):
+    """Every move ran with the cell file's TCP and payload."""
+    tcp, kg = tuple(arm.s.tcp), arm.s.payload_kg
+    wrong = [
+        k
+        for k, (t, p) in enumerate(zip(robot.tcp_at_moves, robot.payload_at_moves, strict=True))
+        if not np.allclose(t, tcp) or abs(p - kg) > 1e-9
+    ]
+    return wrong
+
+
+def test_after_a_protective_stop_every_move_runs_with_the_cell_file_s_tcp_and_payload(bare):
+    """The stop's re-uploaded script starts with the installation's TCP (the bare flange, 232
+    mm short of the fingertips) and payload: they are set again and read back first."""
+    arm, robot = bare
+    robot.stop_on_moves = {2}
+    assert arm.pick(Pose(0.5, 0.0, 0.02)).completed
+    assert robot.reuploads == 1 and len(robot.tcp_at_moves) > 3
+    assert _tool_in_force(robot, arm) == []
+
+
+def test_a_tool_the_controller_does_not_keep_is_one_line(bare, monkeypatch):
+    arm, robot = bare
+    robot.stop_on_moves = {1}
+    monkeypatch.setattr(type(arm.control), "setTcp", lambda self, tcp: True)  # ignored
+    with pytest.raises(RobotError, match=r"runs with TCP \[0.0, 0.0, 0.0.*check the installation"):
+        arm.pre_push(Pose(0.5, 0.0, 0.01))
+
+
+def test_a_refused_unlock_is_retried_then_said_in_one_line(bare, monkeypatch):
+    arm, robot = bare
+    dashboard = type(arm.dashboard)
+    original = dashboard.unlockProtectiveStop
+    refusals = iter([True])  # the first try is refused, as within 5 s of the stop
+
+    def once_refused(self):
+        if next(refusals, False):
+            raise RuntimeError("Unlock protective stop failure: Cannot unlock protective stop")
+        return original(self)
+
+    monkeypatch.setattr(dashboard, "unlockProtectiveStop", once_refused)
+    robot.stop_on_moves = {1}
+    assert arm.pre_push(Pose(0.5, 0.0, 0.01)).completed and robot.unlocks == 1
+
+    def always_refused(self):
+        raise RuntimeError("Unlock protective stop failure: Robot is in emergency stop")
+
+    monkeypatch.setattr(dashboard, "unlockProtectiveStop", always_refused)
+    robot.stop_on_moves = {robot.moves + 1}
+    with pytest.raises(ProtectiveStop, match="refused to unlock the protective stop 3 times"):
+        arm.push(Pose(0.55, 0.0, 0.01))
+
+
+def test_the_release_after_an_unlock_is_waited_for(bare):
+    """ "Protective stop releasing": the safety mode reads 3 for a while after the reply."""
+    arm, robot = bare
+    robot.release_s = 1.5
+    robot.stop_on_moves = {1}
+    assert arm.pre_push(Pose(0.5, 0.0, 0.01)).completed
+    assert robot.unlocks == 1 and robot.moves == 3  # the stopped one, its retry, and down
+    robot.release_s, robot.released_at = 60.0, None  # the next stop is slow to release
+    robot.stop_on_moves = {robot.moves + 1}
+    with pytest.raises(ProtectiveStop, match="still not released 10 s after"):
+        arm.push(Pose(0.55, 0.0, 0.01))
+
+
+def test_guarded_descents_run_at_the_contact_speed(bare):
+    arm, robot = bare
+    arm.pick(Pose(0.5, 0.0, 0.02))
+    # above, down (guarded), up, home: only the descent is slow
+    assert robot.speeds[1] == pytest.approx(arm.s.contact_speed_mps)
+    assert robot.speeds[0] == robot.speeds[2] == pytest.approx(arm.s.speed_mps)
+
+
+def test_a_dropped_rtde_link_is_reconnected_and_the_tool_set_again(bare):
+    arm, robot = bare
+    robot.link_drops = {2}  # as the descent goes out; the controller back after 3 s
+    assert arm.pick(Pose(0.5, 0.0, 0.02)).completed
+    assert arm.relinks == 1 and arm.receive.reconnects == 1
+    assert robot.reuploads == 1  # the control reconnect's new script
+    assert _tool_in_force(robot, arm) == []
+    assert robot.tcp[:3] == pytest.approx([0.18, 0.0, 0.35], abs=2e-3)  # home, as asked
+
+
+def test_a_link_that_stays_down_is_one_line_for_the_operator(bare):
+    arm, robot = bare
+    robot.link_drops, robot.link_down_s = {1}, 1e6
+    with pytest.raises(LinkLost, match="3 reconnects failed; check the robot's network cable"):
+        arm.pre_push(Pose(0.5, 0.0, 0.01))
+    robot.link_down_until = robot.clock()  # the cable back: the next primitive reconnects
+    assert arm.pre_push(Pose(0.5, 0.0, 0.01)).completed and arm.relinks == 1
+
+
+def test_a_ur_rtde_error_outside_a_move_is_one_line(bare, monkeypatch):
+    arm, _ = bare
+
+    def broken(self, pose):
+        raise RuntimeError("getTCPOffset() function did not succeed!\nmore")
+
+    monkeypatch.setattr(type(arm.control), "isPoseWithinSafetyLimits", broken)
+    with pytest.raises(LinkLost, match=r"RTDE link failed \(getTCPOffset\(\) function did not"):
+        arm.pick(Pose(0.5, 0.0, 0.02))
+
+
 def test_a_stop_storm_faults_the_session(bare):
     arm, robot = bare
     robot.stop_on_moves = set(range(1, 1000))
@@ -434,7 +538,8 @@ def test_the_speed_scale_slows_every_move(tmp_path, robotiq):
     arm, _ = _arm(tmp_path, robot, robotiq, speed_scale=0.3)
     arm.pick(Pose(0.5, 0.0, 0.02))
     cell = load_cell_file(write_cell(tmp_path))
-    allowed = (0.3 * cell.arm.speed_mps, 0.3 * cell.arm.joint_speed_rps)
+    allowed = [0.3 * v for v in (cell.arm.speed_mps, cell.arm.joint_speed_rps)]
+    allowed.append(0.3 * cell.arm.contact_speed_mps)  # the guarded descent
     assert robot.speeds and all(min(abs(v - a) for a in allowed) < 1e-9 for v in robot.speeds)
     with pytest.raises(RobotError, match="speed scale must lie in"):
         _arm(tmp_path, robot, robotiq, speed_scale=1.5)
