@@ -10,13 +10,15 @@ it); only what turns a capture into robot-frame heights needs it.
 
 from __future__ import annotations
 
+import ipaddress
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
 import numpy as np
-from pydantic import BaseModel, Field
+from pydantic import AfterValidator, BaseModel, Field
 
 from robot.strict_config import STRICT, validate
 from robot.types import RobotError
@@ -28,11 +30,30 @@ class CellFileError(RobotError):
 
 Six = tuple[float, float, float, float, float, float]
 Text = Annotated[str, Field(min_length=1)]
+_LABEL = re.compile(r"^(?!-)[A-Za-z0-9-]{1,63}(?<!-)$")
+
+
+def _host(value: str) -> str:
+    """An IP address or a hostname, nothing else: no port, scheme or path ("localhost:80"
+    would otherwise be looked up as a name and fail only when the cell connects)."""
+    try:
+        ipaddress.ip_address(value)
+        return value
+    except ValueError:
+        pass
+    labels = value.rstrip(".").split(".")
+    if len(value) <= 253 and all(_LABEL.match(label) for label in labels):
+        if not all(label.isdigit() for label in labels):  # "192.168.1" is no address
+            return value
+    raise ValueError(f"{value!r} is neither an IP address nor a hostname (no port, no scheme)")
+
+
+Host = Annotated[str, AfterValidator(_host)]
 
 
 class ArmSettings(BaseModel):
     model_config = STRICT
-    ip: Text
+    ip: Host
     home_joints: Six  # rad, base to wrist 3: clear of the top-down camera (`check` prints them)
     speed_mps: Annotated[float, Field(ge=0.005, le=0.5)] = 0.10
     accel_mps2: Annotated[float, Field(ge=0.01, le=1.5)] = 0.30
@@ -52,7 +73,7 @@ class ArmSettings(BaseModel):
 
 class GripperSettings(BaseModel):
     model_config = STRICT
-    host: Text | None = None  # default: the robot's IP (the Robotiq URCap serves the socket)
+    host: Host | None = None  # default: the robot's IP (the Robotiq URCap serves the socket)
     port: Annotated[int, Field(ge=1, le=65535)] = 63352
     speed: Annotated[int, Field(ge=0, le=255)] = 255
     force: Annotated[int, Field(ge=0, le=255)] = 100

@@ -189,6 +189,8 @@ def _describe(model: type[BaseModel], raw: dict, error: dict, tables: set[str]) 
         return f"{where} is missing"
     if field is None:
         return f"{where}: {error['msg']}"
+    if error["type"] == "value_error":  # a validator's own sentence says what is wrong
+        return f"{where}: {str(error['ctx']['error'])}"
     return (
         f"{where} must be {_expect(field.annotation, field.metadata)} (got {_raw_at(raw, keys)!r})"
     )

@@ -21,6 +21,8 @@ from robot.cell_file import DepthCameraSettings, SideCameraSettings
 from robot.interfaces import DepthCamera, SideCamera
 from robot.types import RobotError
 
+RECONNECTS = 2  # a failed Zivid capture: reconnect and capture again this many times
+
 
 class CameraError(RobotError):
     """A camera that is missing, not answering or returning nothing usable."""
@@ -61,15 +63,26 @@ class ZividCamera(DepthCamera):
                 "power, network and serial number"
             ) from None
         self.capture_settings = zivid.Settings.load(str(settings.settings_file))
+        self.reconnects = 0
 
     def capture_xyz_mm(self) -> np.ndarray:
-        try:
-            frame = self.camera.capture_2d_3d(self.capture_settings)
-        except RuntimeError as exc:
-            raise CameraError(
-                f"the Zivid capture failed ({exc}); camera timeout or disconnected"
-            ) from None
-        return frame.point_cloud().copy_data("xyz")
+        """A 3D capture (the heightmap needs no colour; `capture_2d_3d` would also throw on
+        a 3D-only settings file), the camera reconnected up to RECONNECTS times when it
+        fails, then one line for the operator."""
+        for attempt in range(RECONNECTS + 1):
+            try:
+                if self.camera is None:
+                    self.camera = self.app.connect_camera(serial_number=self.settings.serial)
+                frame = self.camera.capture_3d(self.capture_settings)
+                return frame.point_cloud().copy_data("xyz")
+            except RuntimeError as exc:
+                failure = str(exc).splitlines()[0]
+                self._disconnect()
+                self.reconnects += attempt < RECONNECTS
+        raise CameraError(
+            f"the Zivid capture failed {RECONNECTS + 1} times, the camera reconnected between "
+            f"them ({failure}); check its power and network cable, then resume"
+        )
 
     def capture_points(self) -> np.ndarray:
         hand_eye = self.settings.require_hand_eye()
@@ -81,9 +94,19 @@ class ZividCamera(DepthCamera):
             )
         return points
 
+    def _disconnect(self) -> None:
+        camera, self.camera = self.camera, None
+        try:
+            if camera is not None:
+                camera.disconnect()
+        except RuntimeError:
+            pass  # already gone
+
     def close(self) -> None:
-        self.camera = None
-        self.app = None
+        self._disconnect()
+        if self.app is not None:
+            self.app.release()
+            self.app = None
 
 
 class OpenCVSideCamera(SideCamera):

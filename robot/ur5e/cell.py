@@ -32,26 +32,43 @@ def connect_rtde(ip: str) -> RTDE:
         raise RobotError(
             "the UR5e backend needs ur_rtde: pip install 'symrl-robot[hardware]'"
         ) from None
+    opened: list[Any] = []  # closed again when a later one fails: nothing left connected
     try:
         receive = rtde_receive.RTDEReceiveInterface(ip)
+        opened.append(receive)
         control = rtde_control.RTDEControlInterface(ip)
+        opened.append(control)
         dashboard = dashboard_client.DashboardClient(ip)
         dashboard.connect()
+        opened.append(dashboard)
     except RuntimeError as exc:
+        for part in opened:
+            _quietly_disconnect(part)
+        why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if opened:  # the controller answers, but would not run the control script
+            raise RobotError(
+                f"the UR controller at {ip} answers but refused the RTDE control interface "
+                f"({why}); put the robot in remote control on the teach pendant (PolyScope "
+                "> 5.5: Settings > System > Remote Control), then start again"
+            ) from None
         raise RobotError(
-            f"no UR controller answered at {ip} ({exc}); check the cable, the IP "
+            f"no UR controller answered at {ip} ({why}); check the cable, the IP "
             "in the cell file and that the robot is in remote control"
         ) from None
     return RTDE(control, receive, dashboard)
 
 
+def _quietly_disconnect(part: Any) -> None:
+    try:
+        part.disconnect()
+    except Exception:
+        pass  # already gone
+
+
 def disconnect_rtde(rtde: RTDE) -> None:
     """Close the three interfaces; one that is already gone is no reason to stop."""
     for part in (rtde.control, rtde.receive, rtde.dashboard):
-        try:
-            part.disconnect()
-        except Exception:
-            pass
+        _quietly_disconnect(part)
 
 
 # Seams for tests: fakes that speak like the real interfaces replace these.

@@ -241,7 +241,13 @@ def calibrate_hand_eye(
     try:
         for i, pose in enumerate(ur_poses, 1):
             arm_move(pose)
-            frame = camera.camera.capture_2d_3d(camera.capture_settings)
+            try:  # the board is found in the colour image: a 2D + 3D capture
+                frame = camera.camera.capture_2d_3d(camera.capture_settings)
+            except RuntimeError as exc:
+                raise CameraError(
+                    f"pose {i}: the Zivid 2D + 3D capture failed ({str(exc).splitlines()[0]}); "
+                    "hand-eye calibration needs a settings file with a colour section"
+                ) from None
             detection = zivid.calibration.detect_calibration_board(frame)
             if not detection.valid():
                 raise CameraError(

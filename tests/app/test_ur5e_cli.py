@@ -25,7 +25,7 @@ def _fakes_over_a_plant(monkeypatch, seed: int):
     plant = make_cell("sim", Workspace(), get_task("block-pick"), seed)
     robot = Robot(plant=plant, clock=WallClock(), time_scale=200.0)
     server = FakeRobotiqServer(plant=plant, latency_s=0.01, stroke_s=0.03)
-    zivid = fake_zivid_module(lambda: plant_cloud_mm(plant, HAND_EYE, 0.0))
+    zivid = fake_zivid_module(lambda: plant_cloud_mm(plant, HAND_EYE, 0.0), color=True)
     monkeypatch.setitem(sys.modules, "zivid", zivid)
     monkeypatch.setattr("robot.ur5e.cell.CONNECT_RTDE", lambda ip: rtde_fakes(robot))
     monkeypatch.setattr(

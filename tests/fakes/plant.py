@@ -477,9 +477,18 @@ def rtde_fakes(robot: Robot):
 
 
 # -- zivid ---------------------------------------------------------------------------------------
-def fake_zivid_module(capture_mm, fail_connect: bool = False) -> types.ModuleType:
-    """A stand-in for the `zivid` package; `capture_mm()` returns the H x W x 3 mm cloud."""
+def fake_zivid_module(
+    capture_mm, fail_connect: bool = False, failing_captures: int = 0, color: bool = False
+) -> types.ModuleType:
+    """A stand-in for the `zivid` package; `capture_mm()` returns the H x W x 3 mm cloud.
+    As zivid-python documents it (FIELD-NOTES "Turn-3"): `capture_2d_3d` throws when the
+    settings carry no `color` (a 3D-only settings file, what `Settings.load` gives here),
+    `capture_3d` is the point-cloud call; a timed-out capture throws RuntimeError; a
+    disconnected camera captures nothing until connected again; `Camera.disconnect()` and
+    `Application.release()` free them. `failing_captures`: that many captures time out;
+    `color`: the settings file has a colour section (the hand-eye board needs it)."""
     zivid = types.ModuleType("zivid")
+    state = {"failing": failing_captures, "cameras": [], "released": 0}
 
     class PointCloud:
         def __init__(self, xyz):
@@ -500,24 +509,50 @@ def fake_zivid_module(capture_mm, fail_connect: bool = False) -> types.ModuleTyp
         def __init__(self, serial):
             self.serial = serial
             self.captures = 0
+            self.connected = True
 
-        def capture_2d_3d(self, settings):
+        def _capture(self):
+            if not self.connected:
+                raise RuntimeError("The camera is not connected")
+            if state["failing"] > 0:
+                state["failing"] -= 1
+                raise RuntimeError("Camera acquisition timeout")
             self.captures += 1
             return Frame(capture_mm())
 
+        def capture_3d(self, settings):
+            return self._capture()
+
+        def capture_2d_3d(self, settings):
+            if settings.color is None:
+                raise RuntimeError("Settings.color is not set: a 2D+3D capture needs it")
+            return self._capture()
+
+        def disconnect(self):
+            self.connected = False
+
     class Settings:
+        def __init__(self, path):
+            self.path, self.color = path, ({"exposure": "auto"} if color else None)
+
         @staticmethod
         def load(path):
-            return {"path": path}
+            return Settings(path)
 
     class Application:
         def connect_camera(self, serial_number=None):
             if fail_connect:
                 raise RuntimeError(f"No camera found with serial number {serial_number}")
-            return Camera(serial_number)
+            camera = Camera(serial_number)
+            state["cameras"].append(camera)
+            return camera
+
+        def release(self):
+            state["released"] += 1
 
     zivid.Application, zivid.Settings = Application, Settings
     zivid.calibration = _fake_calibration()
+    zivid.state = state
     return zivid
 
 

@@ -104,6 +104,14 @@ def test_the_example_cell_file_loads(tmp_path):
             ["[side_camera] device must be an integer >= 0 or a non-empty string (got True)"],
         ),
         (
+            {"robot.ip": '"localhost:80"', "gripper.host": '"http://10.0.0.2"'},
+            [
+                "[robot] ip: 'localhost:80' is neither an IP address nor a hostname",
+                "[gripper] host: 'http://10.0.0.2' is neither an IP address nor a hostname",
+            ],
+        ),
+        ({"robot.ip": '"192.168.1"'}, ["[robot] ip: '192.168.1' is neither an IP address"]),
+        (
             {"workspace.table_z_m": None, "robot.max_protective_stops": 0.5},
             ["[workspace] table_z_m is missing", "[robot] max_protective_stops must be an integer"],
         ),
@@ -585,6 +593,23 @@ def test_zivid_clouds_go_through_the_hand_eye_and_the_one_projection(tmp_path, m
     assert raised[:, 2].max() == pytest.approx(0.04)
 
 
+def test_zivid_captures_3d_reconnects_a_failed_capture_and_releases_on_close(tmp_path, monkeypatch):
+    """A 3D-only settings file (capture_2d_3d would throw), two timeouts in a row recovered by
+    reconnecting, three more said in one line; close disconnects and releases."""
+    cloud = _box_cloud_mm(HAND_EYE)
+    zivid = fake_zivid_module(lambda: cloud, failing_captures=2)
+    monkeypatch.setitem(sys.modules, "zivid", zivid)
+    camera = ZividCamera(load_cell_file(write_cell(tmp_path)).depth_camera, table_z_m=0.0)
+    assert len(camera.capture_points()) > 0 and camera.reconnects == 2
+    assert len(zivid.state["cameras"]) == 3  # connected again after each failure
+    zivid.state["failing"] = 3
+    with pytest.raises(CameraError, match="failed 3 times, the camera reconnected between them"):
+        camera.capture_points()
+    assert len(camera.capture_points()) > 0  # the next capture connects again
+    camera.close()
+    assert not zivid.state["cameras"][-1].connected and zivid.state["released"] == 1
+
+
 def test_zivid_without_its_sdk_says_what_to_install(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "zivid", None)  # import zivid -> ImportError
     settings = load_cell_file(write_cell(tmp_path)).depth_camera
@@ -636,3 +661,36 @@ def test_the_console_shows_a_reduced_speed():
         assert "arm at **30% speed**" in console._status_text(None)
     finally:
         console.close()
+
+
+def test_a_controller_that_refuses_control_leaves_nothing_connected(monkeypatch):
+    """The receive interface connects, the control interface raises (ur_rtde's constructor
+    throws when the script cannot start, e.g. in Local mode): the receive one is closed
+    again and the line says remote control, not "no controller answered"."""
+    import types
+
+    opened = []
+
+    class Receive:
+        def __init__(self, ip):
+            opened.append(self)
+            self.closed = False
+
+        def disconnect(self):
+            self.closed = True
+
+    def refused(ip):
+        raise RuntimeError("Failed to start control script, is the robot in remote control?")
+
+    modules = {
+        "rtde_receive": types.SimpleNamespace(RTDEReceiveInterface=Receive),
+        "rtde_control": types.SimpleNamespace(RTDEControlInterface=refused),
+        "dashboard_client": types.SimpleNamespace(DashboardClient=None),
+    }
+    for name, module in modules.items():
+        monkeypatch.setitem(sys.modules, name, module)
+    from robot.ur5e.cell import connect_rtde
+
+    with pytest.raises(RobotError, match="answers but refused the RTDE control interface"):
+        connect_rtde("127.0.0.1")
+    assert len(opened) == 1 and opened[0].closed
