@@ -44,7 +44,9 @@ def _root(
 @cli.command()
 def tasks() -> None:
     """List the tasks and their policies (paper Tables II-IV)."""
-    table = Table("task", "sigma", "beta", "main policy", "picks", "supporting policy")
+    table = Table(
+        "task", "sigma", "beta", "main policy", "picks (cap)", "supporting policy", "steps (cap)"
+    )
     for t in TASKS.values():
         table.add_row(
             t.name,
@@ -53,6 +55,7 @@ def tasks() -> None:
             t.main.describe(),
             str(t.main_steps),
             t.support.describe(),
+            str(t.support_steps),
         )
     out.print(table)
     for t in TASKS.values():

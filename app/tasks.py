@@ -108,6 +108,10 @@ class TaskSpec:
     # Stage 1's picks: Targeted-Pick's V^M needs more of them before it tells a free target
     # from a buried one (docs/experiments.md, "Targeted-Pick").
     main_steps: int = 1500
+    # Stage 2's cap on supporting primitives (its evidence ends it earlier): room for the
+    # 40 supported episodes its rule judges on; a Targeted-Pick episode takes about 17
+    # (up to 12 supporting episodes), so 600 judged only 34 of them (docs/experiments.md)
+    support_steps: int = 600
     # Supporting episodes (pre -> act) in one task episode before the main policy acts
     # regardless; the paper caps none, the cap keeps a policy that cannot raise V^M from
     # pushing forever.
@@ -213,6 +217,7 @@ TASKS: dict[str, TaskSpec] = {
             scene_every=6,
             eval_objects="test",
             main_steps=5000,
+            support_steps=1500,
             max_support_episodes=TARGET_MAX_SUPPORT_EPISODES,
         ),
         TaskSpec(

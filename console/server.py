@@ -18,6 +18,7 @@ import time
 import wave
 from collections import deque
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 import viser
@@ -35,7 +36,36 @@ from app.events import (
 from console.access import ConsoleError, TokenGate, free_port, is_loopback, new_token
 from console.colours import colour_map
 
-HISTORY = 2000  # steps kept for the time-series plots
+HISTORY = 2000  # steps kept for the time-series plots (their scalars only)
+
+
+class _Point(NamedTuple):
+    """What the charts draw of one step: a StepEvent without its maps (about 130 KB of
+    heightmap and Q-maps each, 260 MB over the history)."""
+
+    n: int
+    policy: str
+    main_value: float
+    sigma: float
+    rolling_success: float
+    epsilon: float
+    losses: dict
+    compute_ms: float
+    motion_ms: float
+
+    @classmethod
+    def of(cls, n: int, e: StepEvent) -> _Point:
+        return cls(
+            n,
+            e.policy,
+            e.main_value,
+            e.sigma,
+            e.rolling_success,
+            e.epsilon,
+            dict(e.losses),
+            e.compute_ms,
+            e.motion_ms,
+        )
 
 
 def overlay(
@@ -150,7 +180,7 @@ class Console:
         self._latest: StepEvent | None = None
         self._latest_support: StepEvent | None = None
         self._latest_main: StepEvent | None = None
-        self._history: deque[tuple[int, StepEvent]] = deque(maxlen=HISTORY)
+        self._history: deque[_Point] = deque(maxlen=HISTORY)
         self._dirty = threading.Event()
         self._closed = threading.Event()
         self.renders = 0
@@ -339,7 +369,7 @@ class Console:
                 else:
                     self._latest_main = event
                 self._published += 1
-                self._history.append((self._published, event))
+                self._history.append(_Point.of(self._published, event))
             self._dirty.set()
         else:
             self._on_session_event(event)
@@ -477,9 +507,8 @@ class Console:
             }
         plot.data = data
 
-    def _plots(self, hist: list[tuple[int, StepEvent]]) -> None:
-        steps = np.array([n for n, _ in hist], dtype=np.float64)
-        hist = [h for _, h in hist]
+    def _plots(self, hist: list[_Point]) -> None:
+        steps = np.array([h.n for h in hist], dtype=np.float64)
         e = hist[-1]
         v = np.array([h.main_value for h in hist])
         acted = np.array([h.main_value if h.policy == "support" else np.nan for h in hist])

@@ -41,8 +41,6 @@ from learning.device import describe, resolve_device
 from learning.networks import NET_SIZES, sized
 from robot.workspace import Workspace
 
-SUPPORT_CAP = 600  # stage 2's default cap; its evidence ends it earlier (app.evidence)
-
 
 def new_run(
     spec,
@@ -113,7 +111,7 @@ def new_run(
         seed=seed,
         stages=stages,
         steps=steps,
-        support_steps=SUPPORT_CAP if support_steps is None else support_steps,
+        support_steps=spec.support_steps if support_steps is None else support_steps,
         support_reward=method.support_reward,
         method=method.name,
         sigma=sigma,
@@ -183,8 +181,8 @@ def train(
     support_steps: int | None = typer.Option(
         None,
         min=1,
-        help=f"stage 2's cap on supporting primitives (default {SUPPORT_CAP}); it ends earlier "
-        "once the joint success stopped rising",
+        help="stage 2's cap on supporting primitives (default: the task's, see `tasks`); it "
+        "ends earlier once the joint success stopped rising",
     ),
     fixed_steps: bool = typer.Option(
         False, "--fixed-steps", help="run each stage to its cap (no stopping on evidence)"

@@ -138,6 +138,9 @@ class Robot:
     link_down_until: float | None = None
     receive_stale: list[float] | None = None  # what the receive getters return while cut off
     tcp_at_moves: list[tuple] = field(default_factory=list)  # the TCP offset in force per move
+    # a fault injector (the soak): inject(kind, move, speed) -> True makes it happen at this
+    # move; kinds "stop" (a protective stop halfway) and "drop" (the RTDE link)
+    inject: object | None = None
     payload_at_moves: list[float] = field(default_factory=list)
     tcp: list[float] = field(default_factory=list)
     safety_checks: int = 0
@@ -210,10 +213,13 @@ class Robot:
         self.tcp_at_moves.append(tuple(self.tcp_offset))
         self.payload_at_moves.append(self.payload[0])
         self._settle()
-        if self.moves in self.link_drops:
+        if self.moves in self.link_drops or self._injected("drop", speed):
             self.drop_link()
             raise RuntimeError("RTDEControlInterface: Lost connection to robot (Broken pipe)")
         return not self.protective_stop and not self.releasing()
+
+    def _injected(self, kind: str, speed: float) -> bool:
+        return self.inject is not None and bool(self.inject(kind, self.moves, speed))
 
     def releasing(self) -> bool:
         """Still being released after an accepted unlock: the safety mode reads 3."""
@@ -240,7 +246,7 @@ class Robot:
         if not self._accepts(speed):
             return False
         before = list(self.tcp)
-        if self.moves in self.stop_on_moves:  # a collision halfway: the arm stops there
+        if self.moves in self.stop_on_moves or self._injected("stop", speed):  # a collision
             self.protective_stop, self.stopped_at = True, self.clock()
             self.tcp = [(a + b) / 2 for a, b in zip(before[:3], target[:3])] + list(target[3:])
             return True  # asynchronous start succeeded; the watcher sees the stop

@@ -1,0 +1,121 @@
+"""Memory through one session: RSS at the start and every `--every` steps of a Block-Pick
+main stage with the console and the recording on (as `train` runs them), and with
+`--trace` what holds the growth (tracemalloc: the top allocation sites between the first
+sample after `--from-step` and the end). Prints one JSON object.
+
+    python scripts/bench_memory.py --steps 2000 --every 250 --trace
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+
+import torch
+
+
+def rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        pages = int(f.read().split()[1])
+    return pages * os.sysconf("SC_PAGE_SIZE") / 1e6
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--every", type=int, default=250)
+    ap.add_argument("--from-step", type=int, default=500, help="growth measured from here")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--port", type=int, default=8795)
+    ap.add_argument("--no-console", action="store_true")
+    ap.add_argument("--no-record", action="store_true")
+    ap.add_argument("--trace", action="store_true", help="tracemalloc (slower)")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+
+    from app.backends import make_cell
+    from app.events import EventBus, StepEvent
+    from app.recording import Recorder
+    from app.runs import RunConfig, RunDir
+    from app.session import Session
+    from app.supervisor import MainPolicyTrainer
+    from app.tasks import get_task
+    from learning.agent import ASRAgent
+    from robot.workspace import Workspace
+
+    spec = get_task("block-pick")
+    config = RunConfig(
+        task=spec.name, seed=args.seed, steps=args.steps, stages=("main",), stop_on_evidence=False
+    )
+    samples: dict[int, float] = {0: rss_mb()}
+    snapshots: dict[str, tracemalloc.Snapshot] = {}
+    if args.trace:
+        tracemalloc.start(8)
+    with tempfile.TemporaryDirectory() as tmp:
+        run = RunDir.create(Path(tmp) / "run", config)
+        cell = make_cell("sim", Workspace(), spec, args.seed)
+        agent = ASRAgent(config.agent, seed=args.seed)
+        trainer = MainPolicyTrainer(config, spec, cell, agent, run)
+        bus = EventBus()
+        session = Session(cell, [trainer], bus)
+
+        def sample(event) -> None:
+            if not isinstance(event, StepEvent):
+                return
+            if event.step % args.every == 0 or event.step == args.steps:
+                samples[event.step] = rss_mb()
+            if args.trace and event.step == args.from_step:
+                snapshots["from"] = tracemalloc.take_snapshot()
+
+        bus.subscribe(sample, "memory")
+        recorder = console = None
+        if not args.no_record:
+            recorder = Recorder(run.recording_path, run.path.name, spec.name)
+            bus.subscribe(recorder, "recorder")
+        if not args.no_console:
+            from console.server import Console
+
+            console = Console(session.send, spec.name, spec.sigma, port=args.port)
+            bus.subscribe(console, "console", maxsize=256)
+        t0 = time.monotonic()
+        session.run()
+        wall = time.monotonic() - t0
+        bus.close()  # every subscriber has seen every event
+        if args.trace:
+            snapshots["end"] = tracemalloc.take_snapshot()
+        if recorder is not None:
+            recorder.close()
+        if console is not None:
+            console.close()
+        cell.close()
+    out = {
+        "steps": args.steps,
+        "console": not args.no_console,
+        "recording": not args.no_record,
+        "wall_s": round(wall, 1),
+        "rss_mb": {str(k): round(v, 1) for k, v in sorted(samples.items())},
+        "peak_rss_mb": round(max(samples.values()), 1),
+    }
+    start = min((k for k in samples if k >= args.from_step), default=None)
+    if start is not None:
+        out[f"growth_mb_from_step_{start}"] = round(samples[max(samples)] - samples[start], 1)
+    if args.trace and "from" in snapshots:
+        stats = snapshots["end"].compare_to(snapshots["from"], "traceback")
+        grown = [s for s in stats if s.size_diff > 0][:10]
+        out["growth_sites"] = [  # the innermost frames first
+            {
+                "kib": round(s.size_diff / 1024, 1),
+                "where": [f"{f.filename.split('/')[-1]}:{f.lineno}" for f in s.traceback][::-1][:4],
+            }
+            for s in grown
+        ]
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
