@@ -202,17 +202,25 @@ def execute(run: SweepRun, manifest: Manifest, root: str, *_needs: Any) -> dict[
     path = base / run.path
     if (path / DONE).is_file():
         return read_done(base, run)
-    if run.kind == "product":
-        return _product(run, manifest, path)
-    if path.exists():
-        shutil.rmtree(path)
     started = time.time()
-    rows = {
-        "main": _train_main,
-        "support": _train_support,
-        "alone": _main_alone,
-        "parallel": _train_parallel,
-    }[run.kind](run, manifest, base)
+    if run.kind == "product":
+        rows, extra = _product(run, manifest, path)
+    else:
+        if path.exists():
+            shutil.rmtree(path)
+        kinds = {
+            "main": _train_main,
+            "support": _train_support,
+            "alone": _main_alone,
+            "parallel": _train_parallel,
+        }
+        rows, extra = kinds[run.kind](run, manifest, base), {}
+    return _mark_done(run, path, started, rows, extra)
+
+
+def _mark_done(run: SweepRun, path: Path, started: float, rows: list[dict], extra: dict) -> dict:
+    """curve.csv, the plots complete, then done.json: the run is finished."""
+    path.mkdir(parents=True, exist_ok=True)
     with (path / CURVE).open("w", newline="") as f:
         writer = csv.DictWriter(f, list(rows[0]))
         writer.writeheader()
@@ -225,6 +233,7 @@ def execute(run: SweepRun, manifest: Manifest, root: str, *_needs: Any) -> dict[
         "host": os.uname().nodename,
         "node": _ray_node(),  # which node of a Ray cluster ran it
         "final": rows[-1],
+        **extra,
     }
     from app.plots import plot_writer
 
@@ -233,14 +242,13 @@ def execute(run: SweepRun, manifest: Manifest, root: str, *_needs: Any) -> dict[
     return done
 
 
-def _product(run: SweepRun, manifest: Manifest, path: Path) -> dict[str, Any]:
+def _product(run: SweepRun, manifest: Manifest, path: Path) -> tuple[list[dict], dict]:
     """train, eval and run (app/reliability.py); its record kept, or taken from the records
     directory when an earlier session finished it. An interrupted one continues: `train
     --resume`, and the commands whose outputs exist are skipped."""
     from app.reliability import Budgets, one_seed
 
     kept = manifest.record_path(run)
-    started = time.time()
     if kept is not None and kept.is_file():
         record = json.loads(kept.read_text())
     else:
@@ -260,23 +268,7 @@ def _product(run: SweepRun, manifest: Manifest, path: Path) -> dict[str, Any]:
         "declutter_rate": ms.get("rate", math.nan),
         "refused": record.get("refused", ""),
     }
-    path.mkdir(parents=True, exist_ok=True)
-    with (path / CURVE).open("w", newline="") as f:
-        writer = csv.DictWriter(f, list(row))
-        writer.writeheader()
-        writer.writerow(row)
-    done = {
-        "run": asdict(run),
-        "started": started,
-        "finished": time.time(),
-        "wall_s": round(time.time() - started, 1),
-        "host": os.uname().nodename,
-        "node": _ray_node(),
-        "final": row,
-        "record": record,
-    }
-    atomic_write(path / DONE, (json.dumps(done, indent=1) + "\n").encode())
-    return done
+    return [row], {"record": record}
 
 
 def _ray_node() -> str | None:
