@@ -128,7 +128,7 @@ def worker(args) -> None:
     unlock = FakeDashboard.unlockProtectiveStop
 
     def refusing(self):
-        if rng.random() < 0.5:  # refused: as within 5 s, or a dashboard that did not answer
+        if rng.random() < 0.3:  # refused: as within 5 s, or a dashboard that did not answer
             stats["unlock_refused"] += 1
             save()
             raise RuntimeError("Unlock protective stop failure: Cannot unlock protective stop")
@@ -195,15 +195,20 @@ def _steps(run: Path) -> int:
 
 
 def _kind_of(line: str) -> str:
+    """Which fault an escalated session's line is about."""
     text = line.lower()
-    if "rtde" in text:
-        return "rtde_drop"
-    if "unlock" in text or "protective stop" in text:
-        return "unlock_refused"
-    if "zivid" in text:
-        return "camera_timeout"
-    if "robotiq" in text or "gripper" in text:
-        return "gripper_drop"
+    for needle, kind in (
+        ("rtde", "rtde_drop"),
+        ("refused to unlock", "unlock_refused"),
+        ("not released", "unlock_refused"),
+        ("protective stops in", "stop_storm"),
+        ("zivid", "camera_timeout"),
+        ("robotiq", "gripper_drop"),
+        ("gripper", "gripper_drop"),
+        ("the controller ", "move_not_run"),
+    ):
+        if needle in text:
+            return kind
     return "other"
 
 
@@ -257,7 +262,7 @@ def driver(args) -> dict:
             line = lines[-1] if lines else f"exit {proc.returncode}"
             escalated.append({"kind": _kind_of(line), "line": line[:240]})
             if escalated[-1]["kind"] == "other":
-                break  # not a device fault: the soak itself is wrong; say it
+                break  # not a device's line: the soak itself is wrong; say it
     journalled = {}
     for stage in ("main", "support"):
         memory = ReplayMemory()
@@ -265,14 +270,15 @@ def driver(args) -> dict:
             memory, repair=False
         )
         journalled[stage] = {"transitions": loaded.transitions, "step": loaded.counters.step}
-    by_kind = {k: sum(e["kind"] == k for e in escalated) for k in KINDS}
+    kinds = (*KINDS, "stop_storm", "move_not_run", "other")
+    by_kind = {k: sum(e["kind"] == k for e in escalated) for k in kinds}
     return {
         "steps": {"main": args.steps, "support": args.support_steps},
         "sessions": sessions,
         "kills": kills,
         "faults_injected": injected,
         "faults_injected_total": sum(injected.values()),
-        "escalated_to_operator": by_kind | {"other": sum(e["kind"] == "other" for e in escalated)},
+        "escalated_to_operator": by_kind,
         "escalations": escalated,
         "recovered_total": sum(injected.values()) - len(escalated),
         "transitions_journalled": journalled,

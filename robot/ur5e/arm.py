@@ -126,6 +126,16 @@ class UR5eArm(Arm):
                 f"{self.s.payload_kg:.3f} kg; check the installation on the teach pendant"
             )
 
+    def _check_tool(self) -> None:
+        """Before every move: ur_rtde reconnects a dropped control link by itself inside the
+        next command (sendCommand -> reconnect, which uploads a new script), so a move may
+        otherwise run with the installation's TCP without any error having been seen."""
+        tcp = list(self.control.getTCPOffset())
+        if not np.allclose(tcp, self.s.tcp, atol=1e-4) or (
+            abs(float(self.receive.getPayload()) - self.s.payload_kg) > 1e-3
+        ):
+            self._set_tool()
+
     @contextmanager
     def _link(self) -> Iterator[None]:
         """ur_rtde's errors (RuntimeError from the C++ side) as one line, not a traceback."""
@@ -195,9 +205,18 @@ class UR5eArm(Arm):
                 failures += 1
                 self._relink(lost.__cause__ or lost, failures)
                 continue  # retry the move from where the arm stopped
+            what = "refused the move" if outcome == "refused" else "ended the move short of it"
             raise RobotError(
-                f"the controller did not run the move (safety mode {mode}); check the teach pendant"
+                f"the controller {what} ({self._off_target(target, joints)}, safety mode "
+                f"{mode}); check the teach pendant"
             )
+
+    def _off_target(self, target: list[float], joints: bool) -> str:
+        if joints:
+            off = np.max(np.abs(np.subtract(self.receive.getActualQ(), target)))
+            return f"{np.degrees(off):.1f} degrees from the target joints"
+        off = np.linalg.norm(np.subtract(self.receive.getActualTCPPose()[:3], target[:3]))
+        return f"{off * 1000:.0f} mm from the target"
 
     @contextmanager
     def _rtde_errors(self) -> Iterator[None]:
@@ -210,6 +229,7 @@ class UR5eArm(Arm):
     def _start_and_watch(
         self, target: list[float], guard_force_n: float | None, joints: bool
     ) -> str:
+        self._check_tool()
         if guard_force_n is not None:
             self.control.zeroFtSensor()  # the arm is still: the bias is what it reads now
         before = self.control.getAsyncOperationProgress()

@@ -464,6 +464,19 @@ def test_a_dropped_rtde_link_is_reconnected_and_the_tool_set_again(bare):
     assert robot.tcp[:3] == pytest.approx([0.18, 0.0, 0.35], abs=2e-3)  # home, as asked
 
 
+def test_a_link_that_dropped_between_moves_gets_the_tool_before_the_next_move(bare):
+    """ur_rtde's sendCommand reconnects a lost control link by itself, uploading a new
+    script: no error is seen, and the next move would run with the installation's TCP."""
+    arm, robot = bare
+    arm.pre_push(Pose(0.5, 0.0, 0.01))
+    robot.link_down_s = 0.0  # down and back between two primitives
+    robot.drop_link()
+    arm.control._connected = False
+    assert arm.push(Pose(0.55, 0.0, 0.01)).completed
+    assert arm.control.reconnects == 1 and robot.reuploads >= 1
+    assert _tool_in_force(robot, arm) == []
+
+
 def test_a_link_that_stays_down_is_one_line_for_the_operator(bare):
     arm, robot = bare
     robot.link_drops, robot.link_down_s = {1}, 1e6
