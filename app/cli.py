@@ -44,9 +44,7 @@ def _root(
 @cli.command()
 def tasks() -> None:
     """List the tasks and their policies (paper Tables II-IV)."""
-    table = Table(
-        "task", "sigma", "beta", "main policy", "picks (cap)", "supporting policy", "steps (cap)"
-    )
+    table = Table("task", "sigma", "beta", "main policy", "picks", "supporting policy")
     for t in TASKS.values():
         table.add_row(
             t.name,
@@ -55,13 +53,13 @@ def tasks() -> None:
             t.main.describe(),
             str(t.main_steps),
             t.support.describe(),
-            str(t.support_steps),
         )
     out.print(table)
     for t in TASKS.values():
         out.print(
             f"[bold]{t.name}[/]: {escape(t.summary)} (at most {t.max_support_episodes} "
-            "supporting episodes, then the main policy picks)"
+            "supporting episodes, then the main policy picks; caps: "
+            f"{t.main_steps} picks, {t.support_steps} supporting steps)"
         )
     methods = Table("method (train --method)", "Table V", "policies", "networks")
     for m in METHODS.values():
