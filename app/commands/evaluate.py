@@ -262,7 +262,10 @@ def evaluate_cmd(
     for label in agents:
         r = summary[label]
         parts = r.get("by_placement", {})
-        count = "an even mix" if parts else f"{r['successes']}/{episodes}"
+        # a bin-clearing task counts objects (EvalResult.episodes), not bins
+        count = "an even mix" if parts else f"{r['successes']}/{r['episodes']}"
+        if r.get("bins"):
+            count += f" objects in {r['bins']} bins"
         out.print(
             f"{spec.name} {label:8s}: declutter {count} = {r['declutter_rate']:.2f} "
             f"(95 % CI {r['ci95'][0]:.2f}-{r['ci95'][1]:.2f}), "

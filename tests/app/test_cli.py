@@ -419,6 +419,9 @@ def test_drag_pick_trains_and_evaluates_whole_bins(tmp_path, capsys):
     for method in ("M-Equi", "M-S-Equi"):
         assert result[method]["bins"] == 1 and result[method]["objects"] == 9
         assert result[method]["declutter_rate"] == result[method]["successes"] / 9
+    assert main(["eval", str(run), "--episodes", "1"]) == 0
+    text = capsys.readouterr().out  # the objects, not the bins, are the count
+    assert "/9 objects in 1 bins =" in text.replace("\n", " ")
 
 
 def test_review_summarises_the_recording_and_serves_the_web_viewer(tmp_path, capsys):
