@@ -128,6 +128,11 @@ def task_episode(
     obs = observe(cell) if obs is None else obs
     v = main.value(obs.scene, 0) if support is not None else math.nan
     episodes = 0
+
+    def each(ss: SupportStep) -> bool:  # a supporting primitive ran: is there budget for more
+        hooks.on_support(ss)
+        return hooks.budget_left()
+
     while support is not None:
         if not hooks.budget_left():
             shown = hooks.cut_short(obs)
@@ -142,11 +147,6 @@ def task_episode(
             break
         episodes += 1
         assert spec is not None
-
-        def each(ss: SupportStep) -> bool:
-            hooks.on_support(ss)
-            return hooks.budget_left()
-
         obs, v = support_episode(
             support,
             spec,

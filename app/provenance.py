@@ -106,14 +106,27 @@ def stop_session(run_path: Path, final_state: str) -> None:
 def record_stage(run_path: Path, stage: str, end: dict) -> None:
     """Why a stage ended, at which step, on what evidence: run.json's `stages` (and the
     session that ended it)."""
+
+    def add(record: dict) -> None:
+        record.setdefault("stages", {})[stage] = end
+        if record.get("sessions"):
+            record["sessions"][-1].setdefault("stages_ended", []).append(stage)
+
+    _update(run_path, add)
+
+
+def record_handover(run_path: Path, handover: dict) -> None:
+    """What stage 2 started with (its sigma, and why): run.json's `handover`."""
+    _update(run_path, lambda record: record.__setitem__("handover", handover))
+
+
+def _update(run_path: Path, change) -> None:
     path = Path(run_path) / "run.json"
     try:
         record = json.loads(path.read_text())
     except (OSError, ValueError):
         record = {}
-    record.setdefault("stages", {})[stage] = end
-    if record.get("sessions"):
-        record["sessions"][-1].setdefault("stages_ended", []).append(stage)
+    change(record)
     _write(path, record)
 
 

@@ -58,8 +58,12 @@ def _command(args: list[str], log: Path) -> float:
     return time.monotonic() - t0
 
 
+def _run_json(run: Path) -> dict:
+    return json.loads((run / "run.json").read_text())
+
+
 def stages(run: Path) -> dict:
-    return json.loads((run / "run.json").read_text()).get("stages", {})
+    return _run_json(run).get("stages", {})
 
 
 def one_seed(task: str, seed: int, root: Path, budgets: Budgets = Budgets()) -> dict:
@@ -94,10 +98,10 @@ def one_seed(task: str, seed: int, root: Path, budgets: Budgets = Budgets()) -> 
     return record(task, seed, run, json.loads(evals[0].read_text()), production, wall)
 
 
-def _train_wall_s(run: Path) -> float:
+def _train_wall_s(sessions: list[dict]) -> float:
     """The wall time of the run's `train` sessions (run.json's start and stop stamps)."""
     total = 0.0
-    for session in json.loads((run / "run.json").read_text()).get("sessions", []):
+    for session in sessions:
         if session.get("command") == "train" and session.get("stopped"):
             start, stop = (
                 datetime.strptime(session[k], "%Y-%m-%dT%H:%M:%S%z") for k in ("started", "stopped")
@@ -108,7 +112,8 @@ def _train_wall_s(run: Path) -> float:
 
 def record(task: str, seed: int, run: Path, ev: dict, production: Path, wall: dict) -> dict:
     """The compact record of a finished seed."""
-    done = stages(run)
+    kept = _run_json(run)
+    done = kept.get("stages", {})
     prod = json.loads((production / "production.json").read_text())
     methods = {k: v for k, v in ev.items() if isinstance(v, dict) and "declutter_rate" in v}
     return {
@@ -132,14 +137,11 @@ def record(task: str, seed: int, run: Path, ev: dict, production: Path, wall: di
         "stages": {
             name: {k: s.get(k) for k in ("step", "ended", "learnt", "auc", "robot_hours")}
             for name, s in done.items()
-            if name in ("main", "support")
         },
-        "sigma": {k: done.get("handover", {}).get(k) for k in ("sigma", "source", "reason")},
-        "robot_hours": round(
-            sum(done[k].get("robot_hours") or 0.0 for k in done if k in ("main", "support")), 3
-        ),
-        "train_wall_h": round(_train_wall_s(run) / 3600, 3),
-        "commit": json.loads((run / "run.json").read_text())["sessions"][0].get("commit"),
+        "sigma": {k: kept.get("handover", {}).get(k) for k in ("sigma", "source", "reason")},
+        "robot_hours": round(sum(s.get("robot_hours") or 0.0 for s in done.values()), 3),
+        "train_wall_h": round(_train_wall_s(kept.get("sessions", [])) / 3600, 3),
+        "commit": kept["sessions"][0].get("commit"),
         "wall_s": wall,
     }
 

@@ -420,9 +420,6 @@ class SupportTrainer(_Trainer, EpisodeHooks[bool]):
         self._bonus_of: dict[int, tuple[int, float]] = {}  # episode -> its bonus transition
         self._on_step: OnStep | None = None  # the episode's hook, for the engine's callbacks
 
-    def main_value(self, obs: Observation) -> float:
-        return self.main.value(obs.scene, 0)
-
     def exploring(self) -> bool:
         cfg = self.s.config
         return cfg.support_epsilon(self.s.step_count) > cfg.support_epsilon_end + 1e-9
@@ -600,10 +597,10 @@ class SupportTrainer(_Trainer, EpisodeHooks[bool]):
 
     def _choose_sigma(self, run: RunDir) -> str:
         """Stage 2's sigma from stage 1's judged picks (app.calibration.choose_sigma), kept
-        in the session state (a resume, `eval` and `run` use it) and in run.json."""
+        in the session state (a resume, `eval` and `run` use it) and in run.json's handover."""
         from app.calibration import choose_sigma
         from app.evidence import judged_picks
-        from app.provenance import record_stage
+        from app.provenance import record_handover
 
         s = self.s
         choice = choose_sigma(
@@ -611,9 +608,8 @@ class SupportTrainer(_Trainer, EpisodeHooks[bool]):
         )
         s.sigma = choice.sigma
         run.save_session_state(s.name, s._session_state())
-        record_stage(
+        record_handover(
             run.path,
-            "handover",
             {
                 "sigma": choice.sigma,
                 "source": choice.source,

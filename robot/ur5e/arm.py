@@ -67,7 +67,8 @@ class LinkLost(RobotError):
 
 
 class _Relink(Exception):
-    """Inside a move: the RTDE link failed (its cause attached); reconnect and retry."""
+    """Inside a move: the RTDE link failed (ur_rtde's error as its cause, or the stale
+    receive side as its message); reconnect and retry."""
 
 
 def _one_line(method):
@@ -117,24 +118,28 @@ class UR5eArm(Arm):
         script (re-upload, reconnect) starts with the installation's."""
         self.control.setTcp(list(self.s.tcp))
         self.control.setPayload(self.s.payload_kg, list(self.s.payload_cog_m))
-        tcp = list(self.control.getTCPOffset())
-        payload = float(self.receive.getPayload())
-        if not np.allclose(tcp, self.s.tcp, atol=1e-4) or abs(payload - self.s.payload_kg) > 1e-3:
+        wrong = self._tool_not_in_force()
+        if wrong is not None:
             raise RobotError(
-                f"the UR controller runs with TCP {np.round(tcp, 4).tolist()} and payload "
-                f"{payload:.3f} kg after setting the cell file's {list(self.s.tcp)} and "
-                f"{self.s.payload_kg:.3f} kg; check the installation on the teach pendant"
+                f"the UR controller runs with {wrong} after setting the cell file's TCP "
+                f"{list(self.s.tcp)} and payload {self.s.payload_kg:.3f} kg; check the "
+                "installation on the teach pendant"
             )
 
     def _check_tool(self) -> None:
         """Before every move: ur_rtde reconnects a dropped control link by itself inside the
         next command (sendCommand -> reconnect, which uploads a new script), so a move may
         otherwise run with the installation's TCP without any error having been seen."""
-        tcp = list(self.control.getTCPOffset())
-        if not np.allclose(tcp, self.s.tcp, atol=1e-4) or (
-            abs(float(self.receive.getPayload()) - self.s.payload_kg) > 1e-3
-        ):
+        if self._tool_not_in_force() is not None:
             self._set_tool()
+
+    def _tool_not_in_force(self) -> str | None:
+        """What the controller runs with, when it is not the cell file's TCP and payload."""
+        tcp = list(self.control.getTCPOffset())
+        payload = float(self.receive.getPayload())
+        if np.allclose(tcp, self.s.tcp, atol=1e-4) and abs(payload - self.s.payload_kg) <= 1e-3:
+            return None
+        return f"TCP {np.round(tcp, 4).tolist()} and payload {payload:.3f} kg"
 
     @contextmanager
     def _link(self) -> Iterator[None]:
@@ -261,7 +266,7 @@ class UR5eArm(Arm):
                 return "stopped"
             if not self.receive.isConnected():  # its getters now return a stale state
                 self._stop(joints)
-                raise RuntimeError("the receive interface lost the controller")
+                raise _Relink("the receive interface lost the controller")
             if (
                 guard_force_n is not None
                 and abs(self.receive.getActualTCPForce()[2]) > guard_force_n

@@ -78,7 +78,8 @@ class ZividCamera(DepthCamera):
             except RuntimeError as exc:
                 failure = str(exc).splitlines()[0]
                 self._disconnect()
-                self.reconnects += attempt < RECONNECTS
+                if attempt < RECONNECTS:  # the next attempt connects again
+                    self.reconnects += 1
         raise CameraError(
             f"the Zivid capture failed {RECONNECTS + 1} times, the camera reconnected between "
             f"them ({failure}); check its power and network cable, then resume"

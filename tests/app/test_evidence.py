@@ -255,7 +255,7 @@ def test_stage_2_trains_eval_and_run_under_the_hand_over_s_sigma(workspace, tmp_
         cell.close()
     chosen = trainer.selector().sigma
     assert 0.05 < chosen < 0.3 and any("this run's" in line for line in said)
-    handover = json.loads((run.path / "run.json").read_text())["stages"]["handover"]
+    handover = json.loads((run.path / "run.json").read_text())["handover"]
     assert handover["sigma"] == chosen and handover["source"] == "run"
     assert RunDir.open(run.path).trained_sigma(TASK.sigma) == chosen
     # an operator's --sigma is theirs: no choice made
