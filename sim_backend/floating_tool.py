@@ -55,6 +55,7 @@ class FloatingTool:
         self.max_force_n = 120.0
         self._target_base = tuple(pos)
         self._target_rot: Orientation = (yaw_rad, 0.0, 0.0)
+        self._oriented_as: tuple[Orientation, np.ndarray, tuple] | None = None
 
     # -- state ---------------------------------------------------------------------------------
     def _axes(self) -> tuple[tuple[float, ...], np.ndarray]:
@@ -73,8 +74,16 @@ class FloatingTool:
         tip = np.asarray(pos) - self.tcp_below_m * m[:, 2]
         return (float(tip[0]), float(tip[1]), float(tip[2]), *angles_of(m))
 
+    def _oriented(self, rotation: Orientation) -> tuple[np.ndarray, tuple]:
+        """The tool's axis and quaternion at `rotation`, kept while it stays the same: a
+        linear move holds one orientation over hundreds of physics steps, and recomputing
+        both at each step cost a sixth of a pick's time (issue 36)."""
+        if self._oriented_as is None or self._oriented_as[0] != rotation:
+            self._oriented_as = (rotation, tool_rotation(*rotation)[:, 2], quaternion(rotation))
+        return self._oriented_as[1], self._oriented_as[2]
+
     def _base_for(self, tcp_xyz: tuple[float, float, float], rotation: Orientation) -> tuple:
-        axis = tool_rotation(*rotation)[:, 2]
+        axis, _ = self._oriented(rotation)
         return tuple(float(t + self.tcp_below_m * a) for t, a in zip(tcp_xyz, axis))
 
     # -- motion --------------------------------------------------------------------------------
@@ -89,7 +98,7 @@ class FloatingTool:
         rotation = (yaw_rad, *tilts)
         base = self._base_for(tcp_xyz, rotation)
         pb.resetBasePositionAndOrientation(
-            self.body, base, quaternion(rotation), physicsClientId=self.client
+            self.body, base, self._oriented(rotation)[1], physicsClientId=self.client
         )
         pb.resetBaseVelocity(self.body, (0, 0, 0), (0, 0, 0), physicsClientId=self.client)
         self._hold(base, rotation)
@@ -109,7 +118,7 @@ class FloatingTool:
         """Move the TCP target along a straight line (turning to `yaw_rad` and `tilts` on
         the way, else at a constant orientation), stepping physics."""
         start, (yaw0, phi0, theta0) = self._target_base, self._target_rot
-        start_tcp = np.asarray(start) - self.tcp_below_m * tool_rotation(*self._target_rot)[:, 2]
+        start_tcp = np.asarray(start) - self.tcp_below_m * self._oriented(self._target_rot)[0]
         turn = 0.0 if yaw_rad is None else (yaw_rad - yaw0 + math.pi) % (2 * math.pi) - math.pi
         phi1, theta1 = (phi0, theta0) if tilts is None else tilts
         tilt = max(abs(phi1 - phi0), abs(theta1 - theta0))
@@ -133,7 +142,7 @@ class FloatingTool:
         pb.changeConstraint(
             self.anchor,
             base,
-            jointChildFrameOrientation=quaternion(rotation),
+            jointChildFrameOrientation=self._oriented(rotation)[1],
             maxForce=self.max_force_n,
             physicsClientId=self.client,
         )
