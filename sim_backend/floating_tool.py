@@ -55,7 +55,7 @@ class FloatingTool:
         self.max_force_n = 120.0
         self._target_base = tuple(pos)
         self._target_rot: Orientation = (yaw_rad, 0.0, 0.0)
-        self._oriented_as: tuple[Orientation, np.ndarray, tuple] | None = None
+        self._oriented_as: tuple[Orientation, tuple, tuple] | None = None
 
     # -- state ---------------------------------------------------------------------------------
     def _axes(self) -> tuple[tuple[float, ...], np.ndarray]:
@@ -74,17 +74,20 @@ class FloatingTool:
         tip = np.asarray(pos) - self.tcp_below_m * m[:, 2]
         return (float(tip[0]), float(tip[1]), float(tip[2]), *angles_of(m))
 
-    def _oriented(self, rotation: Orientation) -> tuple[np.ndarray, tuple]:
+    def _oriented(self, rotation: Orientation) -> tuple[tuple, tuple]:
         """The tool's axis and quaternion at `rotation`, kept while it stays the same: a
         linear move holds one orientation over hundreds of physics steps, and recomputing
         both at each step cost a sixth of a pick's time (issue 36)."""
         if self._oriented_as is None or self._oriented_as[0] != rotation:
-            self._oriented_as = (rotation, tool_rotation(*rotation)[:, 2], quaternion(rotation))
+            axis = tuple(float(a) for a in tool_rotation(*rotation)[:, 2])
+            self._oriented_as = (rotation, axis, quaternion(rotation))
         return self._oriented_as[1], self._oriented_as[2]
 
     def _base_for(self, tcp_xyz: tuple[float, float, float], rotation: Orientation) -> tuple:
-        axis, _ = self._oriented(rotation)
-        return tuple(float(t + self.tcp_below_m * a) for t, a in zip(tcp_xyz, axis))
+        (ax, ay, az), _ = self._oriented(rotation)
+        x, y, z = tcp_xyz
+        below = self.tcp_below_m
+        return (float(x + below * ax), float(y + below * ay), float(z + below * az))
 
     # -- motion --------------------------------------------------------------------------------
     def teleport(
@@ -118,16 +121,18 @@ class FloatingTool:
         """Move the TCP target along a straight line (turning to `yaw_rad` and `tilts` on
         the way, else at a constant orientation), stepping physics."""
         start, (yaw0, phi0, theta0) = self._target_base, self._target_rot
-        start_tcp = np.asarray(start) - self.tcp_below_m * self._oriented(self._target_rot)[0]
+        (ax, ay, az), _ = self._oriented(self._target_rot)
+        below = self.tcp_below_m  # in Python floats: numpy scalars cost at every step
+        start_xyz = (start[0] - below * ax, start[1] - below * ay, start[2] - below * az)
         turn = 0.0 if yaw_rad is None else (yaw_rad - yaw0 + math.pi) % (2 * math.pi) - math.pi
         phi1, theta1 = (phi0, theta0) if tilts is None else tilts
         tilt = max(abs(phi1 - phi0), abs(theta1 - theta0))
-        dist = max(math.dist(start_tcp, tcp_xyz), (abs(turn) + tilt) * 0.05)  # 1 rad: 5 cm
+        dist = max(math.dist(start_xyz, tcp_xyz), (abs(turn) + tilt) * 0.05)  # 1 rad: 5 cm
         steps = max(1, math.ceil(dist / (speed_mps / SIM_HZ)))
         for i in range(1, steps + 1):
             f = i / steps
             rot = (yaw0 + f * turn, phi0 + f * (phi1 - phi0), theta0 + f * (theta1 - theta0))
-            tip = tuple(s + f * (g - s) for s, g in zip(start_tcp, tcp_xyz))
+            tip = tuple(s + f * (g - s) for s, g in zip(start_xyz, tcp_xyz))
             self._hold(self._base_for(tip, rot), rot)
             self.step()
         for _ in range(settle_steps):
