@@ -2,22 +2,25 @@
 the stage's own outcomes (no extra robot time).
 
 Stage 1 judges the main policy on its greedy picks (an explored pick says nothing of the
-policy): it has learnt when V^M separates the successful picks from the failed ones (an
-AUC, the chance that a success was valued above a failure), and it may stop once its
-windowed success has also stopped rising. Stage 2 judges the joint success of the episodes
-in which the supporting policy acted, and stops once that has stopped rising with its
-exploration at the floor (or at once when nearly every such episode succeeds). "Stopped
-rising" is early stopping's patience: no new best of the
-windowed rate (by `min_gain`) for `patience` evaluations. Nothing here depends on the task
-or the seed; `--steps` and `--support-steps` stay caps. The numbers behind the defaults are
-in docs/experiments.md ("Training that ends on evidence").
+policy): it has learnt when its picks beat chance (the success of its own random, explored
+picks) and V^M separates the successful picks from the failed ones (an AUC, the chance that
+a success was valued above a failure), and it may stop once its windowed success has also
+stopped rising. A main that has stopped rising without beating chance never got off the
+ground (`lost`): at its exploration's floor it explores again. Stage 2 judges the joint
+success of the episodes in which the supporting policy acted, and stops once that has
+stopped rising with its exploration at the floor (or at once when nearly every such episode
+succeeds). "Stopped rising" is early stopping's patience: no new best of the windowed rate
+(by `min_gain`) for `patience` evaluations. Nothing here depends on the task or the seed;
+`--steps` and `--support-steps` stay caps. The numbers behind the defaults are in
+docs/experiments.md ("Training that ends on evidence").
 """
 
 from __future__ import annotations
 
 import csv
+import math
 from collections import deque
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,10 +38,24 @@ class Rule:
     min_auc: float = 0.9
     min_each: int = 5  # successes and failures needed to measure the separation
     all_succeed: float = 0.95  # with fewer failures than min_each: learnt at this success
+    # beats chance: the window's success has its Wilson lower bound at this z above the
+    # random picks' rate (Drawer-Pick 41's 5 in 100 against chance's 0.036 did not, but
+    # separated at AUC 0.92 and went to stage 2)
+    chance_z: float = 1.96
 
 
 MAIN_RULE = Rule(window=100, every=25, patience=4)  # judged on greedy picks
 SUPPORT_RULE = Rule(window=40, every=10, patience=6)  # on episodes the support acted in
+
+
+def wilson_low(successes: int, n: int, z: float) -> float:
+    """The lower end of the Wilson score interval of `successes` in `n`."""
+    if n == 0:
+        return 0.0
+    p, z2 = successes / n, z * z
+    centre = p + z2 / (2 * n)
+    spread = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
+    return (centre - spread) / (1 + z2 / n)
 
 
 def auc(values: np.ndarray, successes: np.ndarray) -> float | None:
@@ -65,6 +82,8 @@ class Verdict:
     learnt: bool
     stalled: bool
     reason: str
+    chance: float | None = None  # stage 1: the success of its random picks
+    lost: bool = False  # stage 1: stopped rising without beating chance
 
 
 @dataclass
@@ -82,6 +101,8 @@ class Tracker:
     # (the newest of those as good, within the noise, as the best)
     keep: bool = False
     last: float | None = None  # the rate at the last evaluation
+    chance_hits: int = 0  # stage 1's explored (random) picks: successes, and how many
+    chance_tries: int = 0
 
     def add(self, success: bool, value: float = float("nan")) -> None:
         self.recent.append((bool(success), float(value)))
@@ -96,6 +117,21 @@ class Tracker:
                 self.best, self.best_at = rate, self.count
             self.keep = rate >= self.best - self.rule.min_gain
             self.last = rate
+
+    def add_chance(self, success: bool) -> None:
+        """An explored pick: what a random pick achieves on these scenes."""
+        self.chance_hits += bool(success)
+        self.chance_tries += 1
+
+    def chance(self) -> float | None:
+        return self.chance_hits / self.chance_tries if self.chance_tries else None
+
+    def beats_chance(self) -> bool:
+        """The window's success is above the random picks' beyond its own noise."""
+        if len(self.recent) < self.rule.window:
+            return False
+        hits = sum(s for s, _ in self.recent)
+        return wilson_low(hits, len(self.recent), self.rule.chance_z) > (self.chance() or 0.0)
 
     def rate(self) -> float | None:
         if len(self.recent) < self.rule.window:
@@ -116,10 +152,15 @@ class Tracker:
 
     def main_verdict(self) -> Verdict:
         """Stage 1: learnt when V^M separates (or nearly every pick succeeds)."""
-        rate, sep, rule = self.rate(), self.separation(), self.rule
+        rate, sep, rule, chance = self.rate(), self.separation(), self.rule, self.chance()
         if rate is None:
             learnt = False
             why = f"{self.count} {self.what}, fewer than the {rule.window} to judge on"
+        elif not self.beats_chance():
+            learnt = False
+            versus = "chance" if chance is None else f"its random picks' {chance:.2f}"
+            why = f"success {rate:.2f} over the last {rule.window} {self.what}, "
+            why += f"no better than {versus}"
         elif sep is None:
             learnt = rate >= rule.all_succeed
             why = f"success {rate:.2f} over the last {rule.window} {self.what}, " + (
@@ -131,7 +172,9 @@ class Tracker:
                 f"success {rate:.2f} over the last {rule.window} {self.what}, V^M separates "
                 f"successes from failures at AUC {sep:.2f} (needs {rule.min_auc:.2f})"
             )
-        return self._verdict(learnt, why, sep)
+        verdict = self._verdict(learnt, why, sep)
+        lost = rate is not None and verdict.stalled and not self.beats_chance()
+        return replace(verdict, chance=chance, lost=lost)
 
     def support_verdict(self, exploring: bool) -> Verdict:
         """Stage 2: stopped rising, or as good as it gets (`all_succeed`), with its
@@ -162,6 +205,7 @@ class Tracker:
             "best": self.best,
             "best_at": self.best_at,
             "last": self.last,
+            "chance": [self.chance_hits, self.chance_tries],
         }
 
     @classmethod
@@ -173,6 +217,7 @@ class Tracker:
             tracker.best = None if state["best"] is None else float(state["best"])
             tracker.best_at = int(state["best_at"])
             tracker.last = state.get("last")
+            tracker.chance_hits, tracker.chance_tries = state.get("chance", (0, 0))
         return tracker
 
 
@@ -184,30 +229,40 @@ def support_tracker() -> Tracker:
     return Tracker(SUPPORT_RULE, "supported episodes")
 
 
-def greedy_picks(metrics_path: Path) -> list[tuple[bool, float]]:
-    """Stage 1's greedy picks in a run's metrics.csv, in order: (success, V^M before it)."""
+def stage1_picks(metrics_path: Path) -> list[tuple[bool, float, bool]]:
+    """Stage 1's picks in a run's metrics.csv, in order: (success, V^M before it, explored)."""
     picks = []
     try:
         with Path(metrics_path).open(newline="") as f:
             for row in csv.DictReader(f):
                 if row.get("stage") != "main" or row.get("policy") != "main":
                     continue
-                if row.get("explored") in ("1", "True"):
-                    continue
                 picks.append(
-                    (row.get("success") in ("1", "True"), float(row.get("value") or "nan"))
+                    (
+                        row.get("success") in ("1", "True"),
+                        float(row.get("value") or "nan"),
+                        row.get("explored") in ("1", "True"),
+                    )
                 )
     except FileNotFoundError:
         pass
     return picks
 
 
+def greedy_picks(metrics_path: Path) -> list[tuple[bool, float]]:
+    """Stage 1's greedy picks in a run's metrics.csv, in order: (success, V^M before it)."""
+    return [(s, v) for s, v, explored in stage1_picks(metrics_path) if not explored]
+
+
 def main_evidence(metrics_path: Path) -> Verdict:
     """A run's main policy judged again from its metrics.csv (the stage-1 picks as they
     happened): what the gate, the hand-over's sigma and a `--main-from` stage 2 use."""
     tracker = main_tracker()
-    for success, value in greedy_picks(metrics_path):
-        tracker.add(success, value)
+    for success, value, explored in stage1_picks(metrics_path):
+        if explored:
+            tracker.add_chance(success)
+        else:
+            tracker.add(success, value)
     return tracker.main_verdict()
 
 

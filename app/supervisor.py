@@ -94,6 +94,9 @@ class _Stage:
     sigma: float | None = None  # the selector's live threshold (supporting stage), kept for resume
     tracker: Tracker | None = None  # the stage's evidence (app.evidence)
     ended: str | None = None  # why the stage ended before its cap (kept for resume)
+    # stage 1: the steps at which a main that never beat chance began exploring again
+    explored_again: list[int] = field(default_factory=list)
+    notices: list[str] = field(default_factory=list)  # for the operator, as they happen
     _saved_step: int | None = None  # the step of this session's last checkpoint
 
     def __post_init__(self) -> None:
@@ -153,6 +156,7 @@ class _Stage:
             "sigma": self.sigma,
             "evidence": None if self.tracker is None else self.tracker.state(),
             "ended": self.ended,
+            "explored_again": self.explored_again,
         }
 
     def restore(self) -> list[str]:
@@ -180,6 +184,7 @@ class _Stage:
                     self.tracker.rule, self.tracker.what, saved.get("evidence")
                 )
             self.ended = saved.get("ended")
+            self.explored_again = [int(n) for n in saved.get("explored_again", [])]
         elif loaded.transitions:
             warnings.append(
                 f"the saved session state does not match step {self.step_count} "
@@ -271,6 +276,11 @@ class _Trainer:
     def verdict(self) -> Verdict:
         raise NotImplementedError
 
+    def take_notices(self) -> list[str]:
+        """What happened in the stage that the operator should see now (then forgotten)."""
+        notices, self.s.notices = self.s.notices, []
+        return notices
+
     def end_report(self) -> str:
         """Why the stage ended, in one line; kept in run.json with its evidence."""
         s, verdict = self.s, self.verdict()
@@ -291,6 +301,8 @@ class _Trainer:
             )
             why += f" (estimated robot time {hours:.2f} h)"
             record = as_record(verdict, s.step_count, why) | {"robot_hours": round(hours, 3)}
+            if s.explored_again:
+                record["explored_again_at"] = s.explored_again
             record_stage(s.run.path, s.name, record)
         return f"{'stage 1 (main)' if s.name == 'main' else 'stage 2 (support)'} {why}"
 
@@ -340,7 +352,8 @@ class MainPolicyTrainer(_Trainer):
         cell (the learner's owed updates run during the motion), store the outcome, reset
         the scene, publish."""
         s, cfg = self.s, self.s.config
-        epsilon = cfg.epsilon(s.step_count)
+        explored_for = s.step_count - (s.explored_again or [0])[-1]  # since it last began
+        epsilon = cfg.epsilon(explored_for)
         cell, arm, spec = s.cell, s.cell.main_arm, s.task.main
         obs = observe(cell) if obs is None else obs
         t0 = time.perf_counter()
@@ -355,11 +368,15 @@ class MainPolicyTrainer(_Trainer):
         s.episode += 1
         s.learner.store(pick_transition(step, float(success)), s.counters())
         compute_s += time.perf_counter() - t0
-        if not decision.explored and s.tracker is not None:  # explored: says nothing of it
+        if decision.explored and s.tracker is not None:  # says nothing of the policy,
+            s.tracker.add_chance(success)  # but what chance achieves here
+        elif s.tracker is not None:
             s.tracker.add(success, decision.value)
             verdict = s.tracker.main_verdict()
             if cfg.stop_on_evidence and verdict.learnt and verdict.stalled:
                 s.ended = verdict.reason
+            elif cfg.stop_on_evidence and verdict.lost and explored_for >= cfg.epsilon_decay_steps:
+                self._explore_again(verdict)
         motion_s = step.result.motion_s + s.reset_scene(step.after.held_z_m)
         event = s.event(
             "main",
@@ -375,6 +392,16 @@ class MainPolicyTrainer(_Trainer):
         )
         s.publish(event, on_step)
         return event
+
+    def _explore_again(self, verdict: Verdict) -> None:
+        """Exploration decays by step count; a main whose greedy picks never beat its random
+        ones by then (too few successes to learn from) gets the whole decay again."""
+        s = self.s
+        s.explored_again.append(s.step_count)
+        s.notices.append(
+            f"stage 1 explores again from step {s.step_count} (epsilon "
+            f"{s.config.epsilon_start:.2f}): {verdict.reason}"
+        )
 
     def relabel(self, step: int, episode: int, success: bool) -> str:
         """An operator corrected a pick's label: its reward in replay changes."""

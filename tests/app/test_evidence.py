@@ -73,7 +73,7 @@ def test_an_unlearnt_main_plateaus_without_being_learnt():
     assert verdict.stalled and not verdict.learnt and "needs 0.90" in verdict.reason
     # a main that never succeeds cannot separate anything
     never = _feed(Tracker(MAIN_RULE), [(False, 0.3)] * 300)
-    assert not never.learnt and "too few successes" in never.reason
+    assert not never.learnt and "no better than chance" in never.reason
     # one that always succeeds has nothing to separate, and has learnt
     always = _feed(Tracker(MAIN_RULE), [(True, 0.9)] * 300)
     assert always.learnt and "too few failures" in always.reason
@@ -101,7 +101,19 @@ def _write_metrics(path, picks, explored_every=0):
     with path.open("w", newline="") as f:
         w = csv.DictWriter(f, CSV_FIELDS, extrasaction="ignore")
         w.writeheader()
-        for k, (ok, value) in enumerate(picks, 1):
+        for k, (ok, value, *flag) in enumerate(picks, 1):
+            if flag:  # (success, value, explored) as given
+                w.writerow(
+                    {
+                        "stage": "main",
+                        "step": k,
+                        "policy": "main",
+                        "success": int(ok),
+                        "value": value,
+                        "explored": int(flag[0]),
+                    }
+                )
+                continue
             explored = explored_every and k % explored_every == 0
             w.writerow(
                 {
@@ -271,3 +283,74 @@ def test_stage_2_trains_eval_and_run_under_the_hand_over_s_sigma(workspace, tmp_
     finally:
         cell.close()
     assert mine.trained_sigma(TASK.sigma) == 0.6
+
+
+def test_a_main_no_better_than_its_random_picks_has_not_learnt():
+    """Drawer-Pick 41: 5 greedy successes in 100 against random picks' 0.036, V^M ranking
+    those few at AUC 0.92. Separating a handful of lucky picks is not learning to pick."""
+    tracker = Tracker(MAIN_RULE)
+    for k in range(200):
+        tracker.add_chance(k % 25 == 0)  # random picks: 8 of 200 succeed
+    lucky = [(k % 20 == 0, 0.9 if k % 20 == 0 else 0.1) for k in range(300)]  # 0.05
+    verdict = _feed(tracker, lucky)
+    assert verdict.auc == 1.0 and verdict.stalled
+    assert not verdict.learnt and verdict.lost and verdict.chance == pytest.approx(0.04)
+    assert "no better than its random picks' 0.04" in verdict.reason
+    # the same picks beat a chance of nothing: learnt, as before this rule
+    assert _feed(Tracker(MAIN_RULE), lucky).learnt
+    # and a policy well above chance is learnt and not lost
+    good = Tracker(MAIN_RULE)
+    for k in range(200):
+        good.add_chance(k % 25 == 0)
+    assert _feed(good, _learnt_picks(300, rate=0.3)).learnt
+
+
+def test_chance_survives_a_resume_and_the_gate_counts_it(tmp_path):
+    tracker = Tracker(MAIN_RULE)
+    for k in range(50):
+        tracker.add_chance(k % 10 == 0)
+    again = Tracker.from_state(MAIN_RULE, tracker.what, json.loads(json.dumps(tracker.state())))
+    assert again.chance() == tracker.chance() == 0.1
+    # the gate judges from metrics.csv: explored picks as chance, greedy ones as the policy
+    config = RunConfig(task=TASK.name, steps=10, gate=True)
+    run = RunDir.create(tmp_path / "run", config)
+    lucky = [(k % 20 == 0, 0.9 if k % 20 == 0 else 0.1) for k in range(200)]
+    explored = [(k % 4 == 0, 0.5, True) for k in range(100)]  # random picks at 0.25
+    _write_metrics(run.metrics_path, [p for pair in zip(lucky, explored) for p in pair])
+    with pytest.raises(MainNotLearnt) as refused:
+        check_main_learnt(run)
+    assert "no better than its random picks' 0.25" in str(refused.value)
+
+
+def test_a_lost_main_explores_again_at_its_floor(workspace, tmp_path, monkeypatch):
+    """No pick ever succeeds: at the exploration's floor and stalled, stage 1 takes the whole
+    decay again, says so once per decay, and a resume keeps where it restarted."""
+    monkeypatch.setattr(supervisor, "pick_succeeded", lambda *a: False)
+    config = RunConfig(
+        task=TASK.name,
+        steps=40,
+        train_start=4,
+        epsilon_start=0.5,
+        epsilon_end=0.05,
+        epsilon_decay_steps=8,
+    )
+    run = RunDir.create(tmp_path / "run", config)
+    cell = make_cell("sim", workspace, TASK, 0)
+    trainer = MainPolicyTrainer(config, TASK, cell, ASRAgent(config.agent, seed=0), run)
+    trainer.s.tracker = Tracker(SMALL)
+    notices, epsilons = [], []
+    try:
+        for _ in range(30):
+            epsilons.append(trainer.step().epsilon)
+            notices += trainer.take_notices()
+    finally:
+        trainer.close()
+        cell.close()
+    again = trainer.s.explored_again
+    assert again and all(b - a >= 8 for a, b in zip(again, again[1:])), again
+    assert len(notices) == len(again) and "explores again from step" in notices[0]
+    assert "no better than its random picks'" in notices[0]
+    first = again[0]
+    assert epsilons[first - 1] == pytest.approx(0.05) and epsilons[first] == 0.5
+    saved = run.load_session_state("main")
+    assert saved["explored_again"] == again
