@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from app.acting import act, observe
+from app.evidence import MIN_SEPARATION, SIGMA_RANGE
 from app.resets import is_empty, place_held
 from app.success import pick_succeeded
 from app.tasks import TaskSpec
@@ -16,7 +17,6 @@ from learning.selector import RepeatGuard
 from robot.interfaces import Cell
 
 SIGMA_GRID = (0.5, 0.6, 0.7)  # Table III's choices
-SIGMA_RANGE = (0.05, 0.95)  # a proposal stays inside (0, 1), where RunConfig.sigma must lie
 
 
 @dataclass(frozen=True)
@@ -27,9 +27,6 @@ class SigmaProposal:
     grid_sigma: float  # the nearest of Table III's values
     true_positive_rate: float  # of successes at or above sigma
     false_positive_rate: float  # of failures at or above sigma
-
-
-MIN_SEPARATION = 0.2  # Youden's J below this: V^M says next to nothing about a pick
 
 
 class NotSeparating(ValueError):

@@ -26,6 +26,12 @@ from typing import Any
 
 import numpy as np
 
+# The selector's sigma lies in this range (RunConfig.sigma in (0, 1)), and a threshold there
+# that separates by less than MIN_SEPARATION (Youden's J) says next to nothing about a pick:
+# Drawer-Pick 42's V^M ranked its picks at AUC 0.91, all of them between 0.03 and 0.045.
+SIGMA_RANGE = (0.05, 0.95)
+MIN_SEPARATION = 0.2
+
 
 @dataclass(frozen=True)
 class Rule:
@@ -42,6 +48,7 @@ class Rule:
     # random picks' rate (Drawer-Pick 41's 5 in 100 against chance's 0.036 did not, but
     # separated at AUC 0.92 and went to stage 2)
     chance_z: float = 1.96
+    min_separation: float = MIN_SEPARATION  # J of the best sigma inside SIGMA_RANGE
 
 
 MAIN_RULE = Rule(window=100, every=25, patience=4)  # judged on greedy picks
@@ -150,6 +157,18 @@ class Tracker:
             return None
         return auc(values, successes)
 
+    def threshold_separation(self) -> float:
+        """Youden's J of the best threshold the selector could use (inside SIGMA_RANGE) on
+        the window: the share of successes at or above it minus the share of failures."""
+        successes = np.array([s for s, _ in self.recent], bool)
+        values = np.array([v for _, v in self.recent], float)
+        if successes.all() or not successes.any():
+            return 0.0
+        return max(
+            float((values[successes] >= t).mean() - (values[~successes] >= t).mean())
+            for t in np.unique(np.clip(values, *SIGMA_RANGE))
+        )
+
     def main_verdict(self) -> Verdict:
         """Stage 1: learnt when V^M separates (or nearly every pick succeeds)."""
         rate, sep, rule, chance = self.rate(), self.separation(), self.rule, self.chance()
@@ -167,11 +186,17 @@ class Tracker:
                 "too few failures to separate" if learnt else "too few successes to separate"
             )
         else:
-            learnt = sep >= rule.min_auc
+            j = self.threshold_separation()
+            learnt = sep >= rule.min_auc and j >= rule.min_separation
             why = (
                 f"success {rate:.2f} over the last {rule.window} {self.what}, V^M separates "
                 f"successes from failures at AUC {sep:.2f} (needs {rule.min_auc:.2f})"
             )
+            if sep >= rule.min_auc and not learnt:
+                why += (
+                    f" but no sigma from {SIGMA_RANGE[0]:.2f} up does (J {j:.2f}, needs "
+                    f"{rule.min_separation:.2f})"
+                )
         verdict = self._verdict(learnt, why, sep)
         lost = rate is not None and verdict.stalled and not self.beats_chance()
         return replace(verdict, chance=chance, lost=lost)

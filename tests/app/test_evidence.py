@@ -147,7 +147,7 @@ def test_the_gate_refuses_an_untrained_main_in_one_line(tmp_path):
     assert check_main_learnt(run).learnt
 
 
-SMALL = Rule(window=4, every=2, patience=2, min_auc=0.0, min_each=1)
+SMALL = Rule(window=4, every=2, patience=2, min_auc=0.0, min_each=1, min_separation=0.0)
 
 
 def test_stage_1_ends_before_its_cap_on_scripted_outcomes(workspace, tmp_path, monkeypatch):
@@ -354,3 +354,15 @@ def test_a_lost_main_explores_again_at_its_floor(workspace, tmp_path, monkeypatc
     assert epsilons[first - 1] == pytest.approx(0.05) and epsilons[first] == 0.5
     saved = run.load_session_state("main")
     assert saved["explored_again"] == again
+
+
+def test_a_main_whose_values_sit_below_any_sigma_has_not_learnt():
+    """Drawer-Pick 42: V^M ranked its picks at AUC 0.91, every value between 0.03 and 0.045,
+    under the selector's range: no sigma could hand its scenes over, so it has not learnt."""
+    tracker = Tracker(MAIN_RULE)
+    low = [(k % 5 == 0, 0.04 if k % 5 == 0 else 0.03) for k in range(300)]
+    verdict = _feed(tracker, low)
+    assert verdict.auc == 1.0 and not verdict.learnt and not verdict.lost
+    assert "but no sigma from 0.05 up does (J 0.00, needs 0.20)" in verdict.reason
+    # the same ranking at values a sigma can sit between: learnt
+    assert _feed(Tracker(MAIN_RULE), [(ok, v * 10) for ok, v in low]).learnt
