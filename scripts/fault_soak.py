@@ -74,11 +74,13 @@ def worker(args) -> None:
     from tests.robot.test_ur5e_backend import HAND_EYE
 
     stats_path = Path(args.stats)
-    stats = {k: 0 for k in KINDS} | {"moves": 0, "wrong_tool_moves": 0}
+    stats = {k: 0 for k in KINDS} | {"moves": 0, "wrong_tool_moves": 0, "collisions": 0}
     rng = np.random.default_rng(args.seed + os.getpid())
     plant = make_cell("sim", Workspace(), get_task("block-push"), args.seed)
     clock = FastClock(args.speedup)
-    robot = Robot(plant=plant, clock=clock, time_scale=4.0)
+    # the fast clock turns the arm's few real milliseconds per force poll into `speedup` times
+    # as much controller time: the contact may be pushed on that long before a guard sees it
+    robot = Robot(plant=plant, clock=clock, time_scale=4.0, blocked_s=0.02 * args.speedup)
     server = FakeRobotiqServer(plant=plant, latency_s=0.01, stroke_s=0.03)
     zivid = fake_zivid_module(lambda: plant_cloud_mm(plant, HAND_EYE, 0.0))
     sys.modules["zivid"] = zivid
@@ -90,6 +92,8 @@ def worker(args) -> None:
     rate = args.rate / 8  # per move: about eight moves a primitive
 
     def save() -> None:
+        stats["collisions"] = len(robot.collisions)  # unguarded moves that met something
+        stats["collided"] = [[round(v, 3) for v in (sp, *a, *b)] for sp, a, b in robot.collisions]
         tmp = stats_path.with_suffix(".tmp")
         tmp.write_text(json.dumps(stats))
         tmp.replace(stats_path)
@@ -225,7 +229,8 @@ def driver(args) -> dict:
     kill_at = [int(total * (k + 1) / (args.kills + 1)) for k in range(args.kills)]
     sessions, kills, escalated, tracebacks = 0, 0, [], 0
     injected = {k: 0 for k in KINDS}
-    moves = wrong = 0
+    moves = wrong = collisions = 0
+    collided: list = []
     t0 = time.monotonic()
     while sessions < args.max_sessions:
         sessions += 1
@@ -255,6 +260,8 @@ def driver(args) -> dict:
                 injected[k] += s[k]
             moves += s["moves"]
             wrong += s["wrong_tool_moves"]
+            collisions += s.get("collisions", 0)
+            collided += s.get("collided", [])
         if proc.returncode == 0 and not killed:
             break
         if not killed:  # the session escalated a fault: its last line is what the operator read
@@ -288,6 +295,9 @@ def driver(args) -> dict:
         ),
         "moves": moves,
         "moves_with_a_wrong_tcp_or_payload": wrong,
+        # not injected: protective stops of moves that met something without a force guard
+        "collision_stops": collisions,
+        "collided_moves": collided[:20],  # speed, from xyz, to xyz (the UR frame)
         "tracebacks": tracebacks,
         "wall_s": round(time.monotonic() - t0, 1),
         "run": str(run),

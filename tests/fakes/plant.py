@@ -33,6 +33,12 @@ FakeControl / FakeReceive / FakeDashboard behave as ur_rtde 1.6 documents its in
   controller cannot be reached; a control command raises while it cannot be reached
   (sendCommand's automatic reconnect() throws) and, once it can, reconnects with a new
   script (the TCP and payload lost). `link_down_s` is how long the controller is gone.
+- A move that meets something keeps pushing: the TCP force reads the contact from then on
+  while the move still runs (getAsyncOperationProgress >= 0); stopped within `blocked_s`
+  (a force guard's stopL) it ends there, else the force exceeds the safety limits and the
+  controller protective-stops (UR e-Series user manual, "Safety Configuration / Robot
+  Limits": exceeding the Force limit triggers a protective stop; ur_rtde's own answer for
+  motions that are meant to touch is a force-watched move, moveUntilContact).
 A fake clock makes the controller's waits cost no wall time.
 
 fake_zivid_module: a `zivid` module whose camera returns H x W x 3 millimetre clouds with
@@ -124,7 +130,9 @@ class Robot:
     refused_unlocks: int = 0
     reuploads: int = 0
     zeroings: int = 0
-    contact_force_n: float = 0.0
+    contact_force_n: float = 0.0  # what the F/T sensor reads once the move meets something
+    blocked_s: float = 0.1  # pushing on after contact this long trips the force limit
+    collisions: list = field(default_factory=list)  # (speed, from, to) of moves the limit stopped
     ft_offset_n: float = 0.0
     q: list[float] = field(
         default_factory=lambda: [2.3077, -2.3639, 1.7656, -0.9725, -1.5708, -2.4047]
@@ -149,6 +157,7 @@ class Robot:
     # the current operation: (starts at, ends at, tcp before, tcp after, q after)
     _op: tuple | None = None
     _end_value: int = -1  # getAsyncOperationProgress's value once the last operation ended
+    _op_speed: float = 0.0  # the current operation's commanded speed
 
     def __post_init__(self) -> None:
         if not self.tcp:
@@ -169,8 +178,19 @@ class Robot:
         else:
             duration = float(np.max(np.abs(np.subtract(q_after, self.q)))) / max(speed, 1e-6)
         self._op = (start, start + duration / self.time_scale, list(before), list(after), q_after)
+        self._op_speed = speed
 
     def _settle(self) -> None:
+        if self._op is not None and self.clock() >= self._op[1] and self.contact_force_n:
+            if self.clock() < self._op[1] + self.blocked_s:
+                return  # at the obstacle and still pushing: the move has not ended
+            _, _, before, after, _ = self._op
+            self.collisions.append((self._op_speed, before[:3], after[:3]))
+            self.tcp = list(after)  # nobody stopped it: the force limit does
+            self._op = None
+            self._end_value = -2 if self._end_value == -1 else -1
+            self.protective_stop, self.stopped_at = True, self.clock()
+            return
         if self._op is not None and self.clock() >= self._op[1]:
             _, _, _, after, q_after = self._op
             self.tcp = list(after)
@@ -190,12 +210,12 @@ class Robot:
         if self._op is None or self.clock() < self._op[0]:
             return list(self.tcp)
         start, end, before, after, _ = self._op
-        f = (self.clock() - start) / max(end - start, 1e-9)
+        f = min((self.clock() - start) / max(end - start, 1e-9), 1.0)  # 1: pushing
         return [b + f * (a - b) for a, b in zip(after[:3], before[:3])] + list(after[3:])
 
     def force_z(self) -> float:
         self._settle()
-        touching = self._op is None and self.contact_force_n
+        touching = (self._op is None or self.clock() >= self._op[1]) and self.contact_force_n
         return self.ft_bias_n + (touching or 0.0) - self.ft_offset_n
 
     def stop(self) -> None:

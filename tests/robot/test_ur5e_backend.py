@@ -541,6 +541,23 @@ def test_the_force_sensor_is_zeroed_before_every_guarded_descent(tmp_path, robot
     assert robot.tcp[:3] == pytest.approx([0.5, 0.0, 0.01])  # it went all the way down
 
 
+def test_a_guarded_descent_stops_at_contact_and_an_unguarded_move_trips_the_limit(
+    tmp_path, robotiq
+):
+    """The controller protective-stops a move that pushes on into something (the fake: as
+    the UR manual's force limit says); the arm's force guard is what keeps a descent that
+    meets an object from doing so. An unguarded move into it stops, is unlocked and
+    retried, and once the stops repeat the operator gets one line."""
+    robot = Robot(plant=None, obstacle_z_m=0.03)
+    arm, _ = _arm(tmp_path, robot, robotiq)
+    assert arm.pick(Pose(0.5, 0.0, 0.01)).contact
+    assert robot.collisions == [] and robot.unlocks == 0
+    with pytest.raises(RobotError, match="protective stops in"):
+        arm.move_to(Pose(0.5, 0.0, 0.01))  # commissioning's plain moveL, into the object
+    assert robot.collisions and robot.unlocks >= 1
+    assert all(speed > 0.05 for speed, _, _ in robot.collisions)  # transport speed, no guard
+
+
 def test_home_lifts_straight_up_then_moves_the_joints_home(tmp_path, robotiq):
     robot = Robot(plant=None)
     arm, rtde = _arm(tmp_path, robot, robotiq)
