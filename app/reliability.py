@@ -182,7 +182,11 @@ def markdown(records: list[dict]) -> str:
     ]
     for r in records:
         if "refused" in r:
-            rows.append(f"| {r['task']} | {r['seed']} | refused: {r['refused']} |||||||||")
+            main = r.get("stages", {}).get("main", {})
+            why = main.get("ended") or r["refused"]  # the verdict, without the run's paths
+            rows.append(
+                f"| {r['task']} | {r['seed']} | refused by the gate: stage 1 {why} |||||||||"
+            )
             continue
         e, p, st = r["eval"], r["production"], r["stages"]
         ms = e["M-S-Equi"]
