@@ -124,7 +124,9 @@ class StepEvent:
 class SessionEvent:
     """Everything that is not a step: state changes, resets, prompts, faults, operator acts."""
 
-    kind: str  # "state" | "prompt" | "prompt-answered" | "reset" | "fault" | "operator" | "info"
+    # "state" | "prompt" | "prompt-answered" | "reset" | "fault" | "operator" | "info" |
+    # "stage" (why a stage ended) | "evidence" (what a stage did on it, mid-stage) | "refused"
+    kind: str
     text: str
     step: int
     state: State | None = None

@@ -112,7 +112,7 @@ class Session:
     def _on_step(self, event: StepEvent) -> None:
         self.bus.publish(event)
         for notice in getattr(self.current, "take_notices", list)():
-            self._publish(SessionEvent("info", notice, self._step()))
+            self._publish(SessionEvent("evidence", notice, self._step()))
         self._poll()
 
     def _poll(self) -> None:

@@ -394,6 +394,9 @@ class Console:
         elif e.kind == "stage":
             self.stage_end.content = f"**Stage ended.** {e.text}"
             self.stage_end.visible = True
+        elif e.kind == "evidence":  # mid-stage: e.g. a main at chance exploring again
+            self.stage_end.content = f"**Evidence.** {e.text}"
+            self.stage_end.visible = True
         elif e.state is not None and e.state is not State.FAULTED and not self._refused:
             self.banner.visible = False
         with self._lock:

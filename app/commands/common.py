@@ -172,7 +172,7 @@ class TerminalView:
                 value=event.main_value,
             )
         elif (
-            event.kind in ("prompt", "fault", "operator", "info", "stage", "refused")
+            event.kind in ("prompt", "fault", "operator", "info", "stage", "evidence", "refused")
             or event.state is not None
         ):
             style = {
@@ -181,6 +181,7 @@ class TerminalView:
                 "prompt": "yellow",
                 "info": "yellow",
                 "stage": "green",
+                "evidence": "yellow",
             }.get(event.kind, "dim")
             state = f"[{event.state.value}] " if event.state is not None else ""
             self.progress.console.print(

@@ -324,11 +324,16 @@ def test_chance_survives_a_resume_and_the_gate_counts_it(tmp_path):
 
 def test_a_lost_main_explores_again_at_its_floor(workspace, tmp_path, monkeypatch):
     """No pick ever succeeds: at the exploration's floor and stalled, stage 1 takes the whole
-    decay again, says so once per decay, and a resume keeps where it restarted."""
+    decay again, says so once per decay (an "evidence" event: the terminal and the console
+    show it), and a resume keeps where it restarted."""
+    from app.events import EventBus, SessionEvent, StepEvent
+    from app.session import Session
+
     monkeypatch.setattr(supervisor, "pick_succeeded", lambda *a: False)
     config = RunConfig(
         task=TASK.name,
-        steps=40,
+        steps=30,
+        stages=("main",),
         train_start=4,
         epsilon_start=0.5,
         epsilon_end=0.05,
@@ -338,22 +343,24 @@ def test_a_lost_main_explores_again_at_its_floor(workspace, tmp_path, monkeypatc
     cell = make_cell("sim", workspace, TASK, 0)
     trainer = MainPolicyTrainer(config, TASK, cell, ASRAgent(config.agent, seed=0), run)
     trainer.s.tracker = Tracker(SMALL)
-    notices, epsilons = [], []
+    events, bus = [], EventBus()
+    bus.subscribe(events.append, "test")
     try:
-        for _ in range(30):
-            epsilons.append(trainer.step().epsilon)
-            notices += trainer.take_notices()
+        Session(cell, [trainer], bus).run()
     finally:
-        trainer.close()
+        bus.close()
         cell.close()
     again = trainer.s.explored_again
     assert again and all(b - a >= 8 for a, b in zip(again, again[1:])), again
+    notices = [e.text for e in events if isinstance(e, SessionEvent) and e.kind == "evidence"]
     assert len(notices) == len(again) and "explores again from step" in notices[0]
     assert "no better than its random picks'" in notices[0]
+    epsilons = [e.epsilon for e in events if isinstance(e, StepEvent)]
     first = again[0]
     assert epsilons[first - 1] == pytest.approx(0.05) and epsilons[first] == 0.5
-    saved = run.load_session_state("main")
-    assert saved["explored_again"] == again
+    assert run.load_session_state("main")["explored_again"] == again
+    stage = json.loads((run.path / "run.json").read_text())["stages"]["main"]
+    assert stage["explored_again_at"] == again and stage["lost"]
 
 
 def test_a_main_whose_values_sit_below_any_sigma_has_not_learnt():

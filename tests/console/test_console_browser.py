@@ -202,7 +202,9 @@ def test_the_console_states_a_6dof_grasp_s_z_and_tilts():
                 "6-DOF grasp: tips at z 3.1 cm, phi +5.6 deg, theta -9.4 deg"
             ).first.wait_for(timeout=30_000)
             # the losses chart names the z and tilt heads beside Q1 and Q2
-            page.get_by_text("loss Q5 (theta)").first.wait_for(timeout=30_000)
+            losses = page.get_by_text("loss Q5 (theta)").first
+            losses.wait_for(timeout=30_000)
+            assert losses.is_visible() and "phi +5.6 deg" in page.content()
             browser.close()
     finally:
         console.close()
@@ -217,12 +219,17 @@ def test_the_console_says_why_a_stage_ended_and_that_stage_2_was_refused():
     console = Console(lambda command: None, "block-pick", 0.5, port=8769)
     ended = "stage 1 (main) reached its cap of 5 steps: 3 greedy picks, fewer than the 100"
     refused = "the main policy in runs/x has not learnt (3 greedy picks); try another --seed"
+    again = "stage 1 explores again from step 3 (epsilon 0.50): no better than chance"
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             page = browser.new_page()
             page.goto(console.url)
             page.get_by_text("state: idle").first.wait_for(timeout=30_000)
+            console(SessionEvent("evidence", again, 3))
+            note = page.get_by_text(f"Evidence. {again}").first
+            note.wait_for(timeout=30_000)
+            assert note.is_visible()
             console(SessionEvent("stage", ended, 5))
             console(SessionEvent("refused", refused, 5))
             console(SessionEvent("state", "session stopped", 5, State.STOPPED))
