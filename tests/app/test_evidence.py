@@ -98,35 +98,18 @@ def test_tracker_state_round_trips_for_resume():
 
 
 def _write_metrics(path, picks, explored_every=0):
+    """Stage-1 rows: (success, value) picks, every `explored_every`-th one explored (as a
+    failure at a high value, which the judging must leave out), or (success, value,
+    explored) picks as given."""
     with path.open("w", newline="") as f:
         w = csv.DictWriter(f, CSV_FIELDS, extrasaction="ignore")
         w.writeheader()
         for k, (ok, value, *flag) in enumerate(picks, 1):
-            if flag:  # (success, value, explored) as given
-                w.writerow(
-                    {
-                        "stage": "main",
-                        "step": k,
-                        "policy": "main",
-                        "success": int(ok),
-                        "value": value,
-                        "explored": int(flag[0]),
-                    }
-                )
-                continue
-            explored = explored_every and k % explored_every == 0
-            w.writerow(
-                {
-                    "stage": "main",
-                    "step": k,
-                    "policy": "main",
-                    "success": int(ok),
-                    "value": value,
-                    # an explored pick is a failure at a high value: it must be left out
-                    "explored": int(bool(explored)),
-                }
-                | ({"success": 0, "value": 0.99} if explored else {})
-            )
+            explored = flag[0] if flag else bool(explored_every and k % explored_every == 0)
+            if explored and not flag:
+                ok, value = False, 0.99
+            row = {"stage": "main", "step": k, "policy": "main", "success": int(ok)}
+            w.writerow(row | {"value": value, "explored": int(explored)})
 
 
 def test_main_evidence_judges_greedy_picks_from_metrics(tmp_path):
