@@ -164,10 +164,12 @@ class Tracker:
         values = np.array([v for _, v in self.recent], float)
         if successes.all() or not successes.any():
             return 0.0
-        return max(
-            float((values[successes] >= t).mean() - (values[~successes] >= t).mean())
-            for t in np.unique(np.clip(values, *SIGMA_RANGE))
-        )
+        good, bad = np.sort(values[successes]), np.sort(values[~successes])
+        thresholds = np.unique(np.clip(values, *SIGMA_RANGE))
+        # the shares at or above each threshold by bisection (this runs at every greedy pick)
+        tpr = 1.0 - np.searchsorted(good, thresholds, "left") / good.size
+        fpr = 1.0 - np.searchsorted(bad, thresholds, "left") / bad.size
+        return float(np.max(tpr - fpr))
 
     def main_verdict(self) -> Verdict:
         """Stage 1: learnt when V^M separates (or nearly every pick succeeds)."""
