@@ -23,6 +23,7 @@ import numpy as np
 
 from app.acting import Observation, Step, act, observe
 from app.episode import EpisodeHooks, SupportStep, task_episode
+from app.evidence import wilson
 from app.resets import bin_empty, place_held
 from app.success import pick_succeeded
 from app.tasks import TaskSpec
@@ -47,12 +48,7 @@ class EvalResult:
         return self.successes / self.episodes if self.episodes else float("nan")
 
     def wilson(self, z: float = 1.96) -> tuple[float, float]:
-        n, p = self.episodes, self.rate
-        if n == 0:
-            return (float("nan"), float("nan"))
-        centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-        half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-        return max(0.0, centre - half), min(1.0, centre + half)
+        return wilson(self.successes, self.episodes, z)
 
 
 # The hard and the easy scenes of a task that makes a scene hard half of the time (Targeted-

@@ -55,14 +55,14 @@ MAIN_RULE = Rule(window=100, every=25, patience=4)  # judged on greedy picks
 SUPPORT_RULE = Rule(window=40, every=10, patience=6)  # on episodes the support acted in
 
 
-def wilson_low(successes: int, n: int, z: float) -> float:
-    """The lower end of the Wilson score interval of `successes` in `n`."""
+def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval of `successes` in `n` (NaN without any)."""
     if n == 0:
-        return 0.0
+        return (float("nan"), float("nan"))
     p, z2 = successes / n, z * z
-    centre = p + z2 / (2 * n)
-    spread = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
-    return (centre - spread) / (1 + z2 / n)
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def auc(values: np.ndarray, successes: np.ndarray) -> float | None:
@@ -138,7 +138,8 @@ class Tracker:
         if len(self.recent) < self.rule.window:
             return False
         hits = sum(s for s, _ in self.recent)
-        return wilson_low(hits, len(self.recent), self.rule.chance_z) > (self.chance() or 0.0)
+        low, _ = wilson(hits, len(self.recent), self.rule.chance_z)
+        return low > (self.chance() or 0.0)
 
     def rate(self) -> float | None:
         if len(self.recent) < self.rule.window:
@@ -174,10 +175,11 @@ class Tracker:
     def main_verdict(self) -> Verdict:
         """Stage 1: learnt when V^M separates (or nearly every pick succeeds)."""
         rate, sep, rule, chance = self.rate(), self.separation(), self.rule, self.chance()
+        beats = self.beats_chance()
         if rate is None:
             learnt = False
             why = f"{self.count} {self.what}, fewer than the {rule.window} to judge on"
-        elif not self.beats_chance():
+        elif not beats:
             learnt = False
             versus = "chance" if chance is None else f"its random picks' {chance:.2f}"
             why = f"success {rate:.2f} over the last {rule.window} {self.what}, "
@@ -200,7 +202,7 @@ class Tracker:
                     f"{rule.min_separation:.2f})"
                 )
         verdict = self._verdict(learnt, why, sep)
-        lost = rate is not None and verdict.stalled and not self.beats_chance()
+        lost = rate is not None and verdict.stalled and not beats
         return replace(verdict, chance=chance, lost=lost)
 
     def support_verdict(self, exploring: bool) -> Verdict:

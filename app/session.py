@@ -111,6 +111,7 @@ class Session:
 
     def _on_step(self, event: StepEvent) -> None:
         self.bus.publish(event)
+        # learning stages say what they did on their evidence; eval and production stages don't
         for notice in getattr(self.current, "take_notices", list)():
             self._publish(SessionEvent("evidence", notice, self._step()))
         self._poll()

@@ -181,23 +181,19 @@ class Robot:
         self._op_speed = speed
 
     def _settle(self) -> None:
-        if self._op is not None and self.clock() >= self._op[1] and self.contact_force_n:
-            if self.clock() < self._op[1] + self.blocked_s:
-                return  # at the obstacle and still pushing: the move has not ended
-            _, _, before, after, _ = self._op
-            self.collisions.append((self._op_speed, before[:3], after[:3]))
-            self.tcp = list(after)  # nobody stopped it: the force limit does
-            self._op = None
-            self._end_value = -2 if self._end_value == -1 else -1
-            self.protective_stop, self.stopped_at = True, self.clock()
+        if self._op is None or self.clock() < self._op[1]:
             return
-        if self._op is not None and self.clock() >= self._op[1]:
-            _, _, _, after, q_after = self._op
-            self.tcp = list(after)
-            if q_after is not None:
-                self.q = list(q_after)
-            self._op = None
-            self._end_value = -2 if self._end_value == -1 else -1
+        _, end, before, after, q_after = self._op
+        if self.contact_force_n:  # at the obstacle
+            if self.clock() < end + self.blocked_s:
+                return  # still pushing: the move has not ended
+            self.collisions.append((self._op_speed, before[:3], after[:3]))
+            self.protective_stop, self.stopped_at = True, self.clock()  # the force limit
+        self.tcp = list(after)
+        if q_after is not None:
+            self.q = list(q_after)
+        self._op = None
+        self._end_value = -2 if self._end_value == -1 else -1
 
     def progress(self) -> int:
         self._settle()
