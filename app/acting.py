@@ -118,6 +118,12 @@ class Step:
         """Place, Push and Drag clear the flag; a Pick either holds (flag 1) or failed."""
         return self.primitive in (Primitive.PLACE, Primitive.PUSH, Primitive.DRAG)
 
+    @property
+    def missed(self) -> bool:
+        """A pre-primitive that left the flag at 0 (a Pre-Drag that touched nothing): it
+        changed nothing, and the retry that follows is a new supporting episode."""
+        return self.primitive in (Primitive.PRE_PUSH, Primitive.PRE_DRAG) and self.after.flag == 0
+
 
 def next_observation(
     primitive: Primitive,

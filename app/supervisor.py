@@ -570,7 +570,11 @@ class SupportTrainer(_Trainer, EpisodeHooks[bool]):
         epsilon = s.config.support_epsilon(s.step_count)  # what the primitive explored at
         t0 = time.perf_counter()
         s.step_count += 1
-        index = s.learner.store(transition(step, reward, ss.ends_episode), s.counters())
+        # a missed pre-primitive is a transition's end: bootstrapped from its own retry (the
+        # same scene) it would be worth 0.9 of the best spot, wherever it missed, and the
+        # supporting map could not tell a spot that seals from one that never does
+        done = ss.ends_episode or step.missed
+        index = s.learner.store(transition(step, reward, done), s.counters())
         # the last transition of the episode gets the main pick's bonus when it lands
         self._last = (index, reward) if ss.ends_episode else None
         s.publish(

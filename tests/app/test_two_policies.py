@@ -421,3 +421,32 @@ def test_object_centres_are_one_pixel_per_blob_and_ignore_specks():
     objects[120:122, 5:7] = True  # 4 px: a speck on the heightmap
     assert sorted(map(tuple, np.argwhere(object_centres(objects)))) == [(15, 105), (65, 56)]
     assert not object_centres(np.zeros((128, 128), bool)).any()
+
+
+def test_a_missed_pre_drag_ends_its_transition_and_a_sealed_one_does_not(workspace):
+    """Drag-Pick: a Pre-Drag over the bare table touches nothing (flag 0) and is retried; its
+    transition is stored as an end, paid nothing, so that spot is not worth 0.9 of the retry
+    (the same scene). The Pre-Drag that seals on a corner block bootstraps from its Drag."""
+    task = get_task("drag-pick")
+    cell = make_cell("sim", workspace, task, 0)
+    try:
+        corner = workspace.size_m / 2 - 0.0225  # a corner block's centre, from the bin's
+        block = _pixel(workspace, workspace.center_x_m + corner, workspace.center_y_m + corner)
+        bare = _pixel(workspace, workspace.center_x_m + 0.17, workspace.center_y_m)
+        out = _pixel(workspace, workspace.center_x_m + 0.05, workspace.center_y_m + 0.05)
+        main = Scripted([(out, 0)], lambda hm: 0.0)  # V^M under sigma: the support acts
+        support = Scripted([(bare, 0), (block, 0), (out, 0)])
+        trainer = _support_trainer(cell, task, main, support, 3)
+        records = []
+        trainer.episode(records.append)
+        assert [(r.primitive, r.success) for r in records[:3]] == [
+            ("pre-drag", False),
+            ("pre-drag", True),
+            ("drag", False),
+        ]
+        trainer.learner.wait()
+        items = trainer.learner.replay._items[:3]
+        assert [(t.next_flag, t.done) for t in items] == [(0, True), (1, False), (0, True)]
+        assert items[0].reward == 0.0
+    finally:
+        cell.close()
