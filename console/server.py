@@ -327,7 +327,9 @@ class Console:
             wxyz=(math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)),
             position=(0.0, 0.0, -0.001),
         )
-        self.server.initial_camera.position = (-1.6 * half, 0.0, 4.2 * half)
+        # near enough that the plane spans ~3/4 of the view's height (viser's 75-degree
+        # field of view), tilted 20 degrees so the objects' points show their height
+        self.server.initial_camera.position = (-0.6 * half, 0.0, 1.6 * half)
         self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
         self.server.initial_camera.up = (0.0, 0.0, 1.0)
         self._enable_for(State.IDLE)

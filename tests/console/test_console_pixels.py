@@ -21,6 +21,7 @@ try:
 except ImportError:  # pragma: no cover
     sync_playwright = None
 
+PLANE_LOW_RGB = (24, 45, 78)  # the plane's empty table in the 3D view (headless chromium)
 SERIES = {
     "V^M against sigma": ["#1f77b4", "#d62728"],
     "success rate, epsilon": ["#2ca02c"],
@@ -48,6 +49,16 @@ def _shot(page, locator) -> bytes:
             return page.screenshot(clip=box)
         page.wait_for_timeout(100)
     raise AssertionError("element not laid out")
+
+
+def _plane_extent(png: bytes) -> float:
+    """The share of the image's height that the Q-map plane spans: rows holding its empty
+    table's colour (the colour map's low end, as lit), left of the GUI panel."""
+    rgb = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[..., ::-1].astype(int)
+    left = rgb[:, : int(rgb.shape[1] * 0.6)]
+    table = np.abs(left - np.array(PLANE_LOW_RGB)).max(axis=-1) < 20
+    rows = np.flatnonzero(table.any(axis=1))
+    return 0.0 if rows.size == 0 else (rows[-1] - rows[0] + 1) / rgb.shape[0]
 
 
 def _std(png: bytes) -> float:
@@ -108,6 +119,11 @@ def test_every_chart_and_image_draws(workspace, tmp_path):
                 if (b := canvases.nth(i).bounding_box())
             ]
             assert _std(_shot(page, canvases.nth(max(sizes)[1]))) > 10
+            # read from across the cell: at 1600 x 1000 the plane spans most of the height
+            page.set_viewport_size({"width": 1600, "height": 1000})
+            page.wait_for_timeout(1500)
+            view = _shot(page, canvases.nth(max(sizes)[1]))
+            assert _plane_extent(view) > 0.6
             page.get_by_role("button", name="Stop").click()
             thread.join(60)
             assert session.state is State.STOPPED
