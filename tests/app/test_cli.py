@@ -64,6 +64,7 @@ def test_stage_1_runs_the_task_s_number_of_picks_unless_told(tmp_path):
     assert steps("targeted-pick", 20) == 20
 
 
+@pytest.mark.slow
 def test_train_then_eval_end_to_end(tmp_path):
     run_dir = tmp_path / "run"
     done = run_cli(
@@ -275,6 +276,7 @@ def test_eval_split_reports_the_hard_and_the_easy_half_and_their_even_mix(tmp_pa
     assert result["M-Equi"]["successes"] == parts["reachable"]["successes"]
 
 
+@pytest.mark.slow
 def test_targeted_pick_two_stages_end_to_end(tmp_path, capsys):
     run = tmp_path / "tp"
     assert (
@@ -346,6 +348,7 @@ def test_targeted_pick_two_stages_end_to_end(tmp_path, capsys):
     assert 0 < result["M-S-Equi"]["support_actions_per_episode"] <= 4
 
 
+@pytest.mark.slow
 def test_drawer_pick_two_stages_end_to_end_with_a_recording(tmp_path, capsys):
     """The suction main policy, then the jaws' supporting policy, recorded and evaluated;
     every scene asked of the (automatic) operator, each episode."""
@@ -379,6 +382,7 @@ def test_drawer_pick_two_stages_end_to_end_with_a_recording(tmp_path, capsys):
     assert result["sigma"] == 0.5  # Table III's
 
 
+@pytest.mark.slow
 def test_drag_pick_trains_and_evaluates_whole_bins(tmp_path, capsys):
     """The jaws' main policy, the cup's Pre-Drag -> Drag; evaluation clears bins and scores
     objects picked over objects present."""
@@ -424,6 +428,7 @@ def test_drag_pick_trains_and_evaluates_whole_bins(tmp_path, capsys):
     assert "/9 objects in 1 bins =" in text.replace("\n", " ")
 
 
+@pytest.mark.slow
 def test_review_summarises_the_recording_and_serves_the_web_viewer(tmp_path, capsys):
     import socket
     import time
@@ -581,6 +586,7 @@ def test_a_paper_sized_run_on_a_named_device_evaluates_anywhere(tmp_path, capsys
     assert tomllib.loads((default / "config.toml").read_text())["net"] == expected
 
 
+@pytest.mark.slow
 def test_updates_per_transition_are_the_run_s(tmp_path, capsys):
     """From the 8th stored transition (train_start) each one owes --updates-per-step
     gradient steps: 3 transitions x 3 by step 10; a resume keeps the number."""
@@ -597,6 +603,7 @@ def test_updates_per_transition_are_the_run_s(tmp_path, capsys):
     assert "--updates-per-step 1 differs from the run's 3" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_the_norm_aug_methods_end_to_end(tmp_path, capsys):
     """M-Norm-Aug trains a plain, augmenting main policy alone; M-S-Norm-Aug freezes that one
     (not an M-Equi main) under its supporting policy; eval names them as Table V does."""
@@ -651,6 +658,7 @@ def test_the_norm_aug_methods_end_to_end(tmp_path, capsys):
     assert "m-s-equi freezes an M-Equi one" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_the_gate_ends_train_in_one_line_on_a_main_that_has_not_learnt(tmp_path):
     """Five picks teach nothing: stage 2 does not start, the command says what was measured
     and what to do, and the run keeps its main policy to continue from."""

@@ -156,6 +156,7 @@ def test_stage_1_ends_before_its_cap_on_scripted_outcomes(workspace, tmp_path, m
     assert ended["step"] == trainer.step_count and ended["learnt"] and ended["stalled"]
 
 
+@pytest.mark.slow
 def test_stage_1_without_evidence_runs_to_its_cap(workspace, tmp_path, monkeypatch):
     monkeypatch.setattr(supervisor, "pick_succeeded", lambda *a: False)
     config = RunConfig(task=TASK.name, steps=14, train_start=4, epsilon_start=0.0)
@@ -170,6 +171,7 @@ def test_stage_1_without_evidence_runs_to_its_cap(workspace, tmp_path, monkeypat
     assert trainer.step_count == 14 and "reached its cap of 14" in trainer.end_report()
 
 
+@pytest.mark.slow
 def test_stage_2_keeps_its_best_weights_and_eval_loads_them(workspace, tmp_path, monkeypatch):
     """Joint success that rises, then falls: the best checkpoint is the one at the peak, and
     `load_agent` (eval, run) takes it rather than the last weights."""
@@ -305,6 +307,7 @@ def test_chance_survives_a_resume_and_the_gate_counts_it(tmp_path):
     assert "no better than its random picks' 0.25" in str(refused.value)
 
 
+@pytest.mark.slow
 def test_a_lost_main_explores_again_at_its_floor(workspace, tmp_path, monkeypatch):
     """No pick ever succeeds: at the exploration's floor and stalled, stage 1 takes the whole
     decay again, says so once per decay (an "evidence" event: the terminal and the console

@@ -30,6 +30,7 @@ COMMANDS = [
 ]
 
 
+@pytest.mark.slow
 def test_80_columns_show_a_training_run_whole(tmp_path):
     env = {**os.environ, "COLUMNS": "80", "PYTHONPATH": str(REPO)}
     done = subprocess.run(
@@ -63,6 +64,7 @@ def test_80_columns_show_a_training_run_whole(tmp_path):
     assert f"symrl-robot eval {tmp_path / 'run'}" in out.replace("\n", "")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", COMMANDS)
 def test_80_column_help_keeps_every_word(command):
     env = {**os.environ, "COLUMNS": "80", "PYTHONPATH": str(REPO)}
@@ -122,6 +124,7 @@ def test_the_run_directory_holds_what_made_it(tmp_path):
     assert session["started"] and session["stopped"] and session["final_state"] == "stopped"
 
 
+@pytest.mark.slow
 def test_a_second_process_on_a_run_directory_is_refused(tmp_path, capsys):
     from app.provenance import RunLock
 
@@ -185,6 +188,7 @@ def test_a_checkpoint_that_would_run_code_is_not_loaded(tmp_path):
     assert not marker.exists()
 
 
+@pytest.mark.slow
 def test_the_console_stays_up_with_the_summary_until_ctrl_c(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     terminal, _ = os.openpty()  # from a terminal: a person is there to read the summary

@@ -342,6 +342,7 @@ def _journal_count(path):
     return ReplayJournal(path).load_into(memory).transitions if path.exists() else 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", ["block-pick", "drag-pick"])
 def test_kill_9_then_resume_loses_no_transition(tmp_path, task):
     """Drag-Pick's main policy too: its 6-DOF grasps' (z, phi, theta) bins survive."""

@@ -45,6 +45,7 @@ def test_the_skim_starts_clear_of_what_stands_above_the_block_and_near_it():
     assert not skim_flat.any() and np.array_equal(low_flat, agent.action_mask(flat, 0))
 
 
+@pytest.mark.slow
 def test_the_policy_chooses_among_both_levels_only_where_each_is_allowed():
     agent = _agent()
     hm = _covered_block()

@@ -23,6 +23,7 @@ def _trainer(workspace, seed, steps, run=None):
     return MainPolicyTrainer(config, TASK, cell, ASRAgent(config.agent, seed=seed), run), config
 
 
+@pytest.mark.slow
 def test_short_training_session_end_to_end(workspace, tmp_path):
     config = RunConfig(task=TASK.name, seed=5, steps=12, train_start=4, checkpoint_every=5)
     run = RunDir.create(tmp_path / "run", config)

@@ -109,6 +109,7 @@ def _done(root):
     }
 
 
+@pytest.mark.slow
 def test_a_small_sweep_on_local_ray_is_ordered_idempotent_and_reported(tmp_path, capsys, local_ray):
     manifest, root = tmp_path / "m.toml", tmp_path / "sweep"
     manifest.write_text(TINY)
@@ -319,6 +320,7 @@ def two_node_cluster():
             address_file.write_bytes(before)
 
 
+@pytest.mark.slow
 def test_the_same_manifest_runs_unchanged_on_a_two_node_ray_cluster(
     tmp_path, capsys, two_node_cluster
 ):
@@ -392,6 +394,7 @@ def test_a_product_sweep_runs_the_commands_keeps_records_and_continues_from_them
     assert "| block-pick | 5 |" in text and "## Each task" in text
 
 
+@pytest.mark.slow
 def test_the_gate_s_refusal_is_a_seed_s_record(tmp_path):
     """A main that has not learnt ends the seed's train in the gate's line, kept as its record."""
     from app.reliability import Budgets, one_seed

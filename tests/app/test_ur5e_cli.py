@@ -393,6 +393,7 @@ def test_a_refused_real_cell_start_leaves_no_run_directory(tmp_path, monkeypatch
         server.close()
 
 
+@pytest.mark.slow
 def test_eval_and_run_a_trained_policy_on_the_ur5e_backend(plant_cell, tmp_path, capsys):
     """A policy trained in the sim, evaluated and put to work on the (fake) real cell."""
     cell, plant, robot, server, zivid = plant_cell

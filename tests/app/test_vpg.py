@@ -54,6 +54,7 @@ def test_evaluation_under_vpg_s_selector_lets_the_higher_value_act(compare_value
     assert (result.support_actions > 0) == supported
 
 
+@pytest.mark.slow
 def test_both_policies_learn_together_for_twice_the_primitives(tmp_path):
     task = get_task("block-push")
     config = RunConfig(
@@ -88,6 +89,7 @@ def test_both_policies_learn_together_for_twice_the_primitives(tmp_path):
     assert {r.split(",")[0] for r in rows} == {"main", "support"}
 
 
+@pytest.mark.slow
 def test_vpg_through_the_cli_and_the_sweep(tmp_path, capsys):
     argv = [
         "train",
@@ -114,6 +116,7 @@ def test_vpg_through_the_cli_and_the_sweep(tmp_path, capsys):
     assert vpg.kind == "parallel" and vpg.needs is None
 
 
+@pytest.mark.slow
 def test_vpg_killed_with_9_resumes_both_policies_and_loses_no_transition(tmp_path):
     """Both journals keep every transition stored before the kill, and the resumed run
     ends on the method's budget, 2 x (steps + support steps) primitives in all."""

@@ -26,10 +26,13 @@ try:
 except ImportError:  # pragma: no cover
     sync_playwright = None
 
-pytestmark = pytest.mark.skipif(
-    not REQUIRED and (sync_playwright is None or not os.path.exists(CHROMIUM)),
-    reason="needs playwright and Debian's chromium (apt install chromium)",
-)
+pytestmark = [
+    pytest.mark.skipif(
+        not REQUIRED and (sync_playwright is None or not os.path.exists(CHROMIUM)),
+        reason="needs playwright and Debian's chromium (apt install chromium)",
+    ),
+    pytest.mark.slow,  # a real browser: left out of the quick loop (-m "not slow")
+]
 
 ARGS = [
     "--headless=new",

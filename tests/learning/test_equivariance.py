@@ -65,6 +65,7 @@ def test_q_networks_equivariant_at_random_init():
     _check_network(QNetwork(), hm, torch.tensor([0.0, 1.0, 0.0]), pixels)
 
 
+@pytest.mark.slow
 def test_q_networks_equivariant_after_training():
     agent = ASRAgent(AgentConfig(lr=1e-3), seed=2)
     rng = np.random.default_rng(0)
@@ -117,6 +118,7 @@ def test_sub_rotation_crop_j_sees_the_scene_in_the_frame_of_yaw_j(j):
     assert errors[j] < 0.25 * sorted(errors)[1]
 
 
+@pytest.mark.slow
 def test_supporting_networks_stay_equivariant_after_dqn_training():
     """Both supporting variants: planar (Pre-Push -> Push, Q1 only) and grasping
     (Pick -> Place, Q1 + Q2), trained with a target network (gamma > 0)."""

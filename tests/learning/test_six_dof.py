@@ -150,6 +150,7 @@ def test_tilt_bins_are_symmetric_about_vertical():
     assert np.isclose(tilts.max(), math.pi / 6 - math.pi / 6 / 16)
 
 
+@pytest.mark.slow
 def test_q3_learns_the_height_that_holds():
     """Rewarded at one z bin and not at others, Q3's best bin on that crop becomes it
     (through the agent's update; Q1 and Q2 kept narrow, as they are not what is tested)."""
