@@ -37,6 +37,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from app.memory import give_back_large_blocks
 from app.methods import METHODS, Method, get_method
 from app.runs import atomic_write
 from app.tasks import TASKS, TaskSpec, get_task
@@ -198,6 +199,7 @@ def execute(run: SweepRun, manifest: Manifest, root: str, *_needs: Any) -> dict[
     import torch
 
     torch.set_num_threads(1)  # the simulator beside it (FIELD-NOTES)
+    give_back_large_blocks()
     base = Path(root)
     path = base / run.path
     if (path / DONE).is_file():

@@ -3,7 +3,7 @@ main stage with the console and the recording on (as `train` runs them), and wit
 `--trace` what holds the growth (tracemalloc: the top allocation sites between the first
 sample after `--from-step` and the end). Prints one JSON object.
 
-    python scripts/bench_memory.py --steps 2000 --every 250 --trace
+    python scripts/bench_memory.py --steps 2000 --every 250 [--trace] [--glibc-default]
 """
 
 from __future__ import annotations
@@ -35,8 +35,15 @@ def main() -> None:
     ap.add_argument("--no-console", action="store_true")
     ap.add_argument("--no-record", action="store_true")
     ap.add_argument("--trace", action="store_true", help="tracemalloc (slower)")
+    ap.add_argument(
+        "--glibc-default", action="store_true", help="without app.memory's allocator setting"
+    )
     args = ap.parse_args()
     torch.set_num_threads(1)
+    if not args.glibc_default:  # as `train` runs (app.commands.common.one_torch_thread)
+        from app.memory import give_back_large_blocks
+
+        give_back_large_blocks()
 
     from app.backends import make_cell
     from app.events import EventBus, StepEvent
@@ -53,6 +60,8 @@ def main() -> None:
         task=spec.name, seed=args.seed, steps=args.steps, stages=("main",), stop_on_evidence=False
     )
     samples: dict[int, float] = {0: rss_mb()}
+    backlog: dict[int, dict[str, int]] = {}  # events queued per subscriber at each sample
+    subs = []
     snapshots: dict[str, tracemalloc.Snapshot] = {}
     if args.trace:
         tracemalloc.start(8)
@@ -69,6 +78,7 @@ def main() -> None:
                 return
             if event.step % args.every == 0 or event.step == args.steps:
                 samples[event.step] = rss_mb()
+                backlog[event.step] = {s.name[len("events-") :]: s.queue.qsize() for s in subs}
             if args.trace and event.step == args.from_step:
                 snapshots["from"] = tracemalloc.take_snapshot()
 
@@ -76,12 +86,12 @@ def main() -> None:
         recorder = console = None
         if not args.no_record:
             recorder = Recorder(run.recording_path, run.path.name, spec.name)
-            bus.subscribe(recorder, "recorder")
+            subs.append(bus.subscribe(recorder, "recorder"))
         if not args.no_console:
             from console.server import Console
 
             console = Console(session.send, spec.name, spec.sigma, port=args.port)
-            bus.subscribe(console, "console", maxsize=256)
+            subs.append(bus.subscribe(console, "console", maxsize=256))
         t0 = time.monotonic()
         session.run()
         wall = time.monotonic() - t0
@@ -97,9 +107,12 @@ def main() -> None:
         "steps": args.steps,
         "console": not args.no_console,
         "recording": not args.no_record,
+        "glibc_default": args.glibc_default,
         "wall_s": round(wall, 1),
         "rss_mb": {str(k): round(v, 1) for k, v in sorted(samples.items())},
         "peak_rss_mb": round(max(samples.values()), 1),
+        "backlog": {str(k): v for k, v in sorted(backlog.items())},
+        "dropped": {s.name[len("events-") :]: s.dropped for s in subs},
     }
     start = min((k for k in samples if k >= args.from_step), default=None)
     if start is not None:

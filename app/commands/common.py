@@ -12,6 +12,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 
 from app.backends import backend_options, get_backend
 from app.journal import JournalError
+from app.memory import give_back_large_blocks
 from app.methods import MethodError
 from app.runs import RunConfig, RunDir, RunError, sigma_error, valid_sigma
 from app.sweep import SweepError
@@ -35,11 +36,13 @@ USER_ERRORS = (
 
 
 def one_torch_thread() -> None:
+    """The process of a session: one torch thread, and freed large blocks given back."""
     # The simulator and torch share two cores: 2 torch threads beside a busy simulator ran
     # 9-11x slower (FIELD-NOTES); one thread is unaffected.
     import torch
 
     torch.set_num_threads(1)
+    give_back_large_blocks()
 
 
 def device_option():
