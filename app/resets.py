@@ -20,6 +20,11 @@ from robot.interfaces import Cell
 from robot.types import Pose
 
 OBJECT_MIN_HEIGHT_M = 0.01
+# A block stands on its end where it rises higher than this many times the width of what it
+# covers (lying: 1; Block-Pick's block on end: 2.9). A top-down grasp lifts it by its top and
+# sets it down standing again, so without an operator it never lies down: stage 2 of
+# Block-Pick 40 saw it standing in 99 % of 7,600 scenes and its main picked on (experiments).
+STANDING_RATIO = 1.5
 
 
 @dataclass(frozen=True)
@@ -44,6 +49,18 @@ def blob_grasp(heightmap: np.ndarray, cell: Cell) -> Pose | None:
     return Pose(x, y, grasp_z(top), yaw % math.pi)
 
 
+def stands_on_end(heightmap: np.ndarray, cell: Cell) -> bool:
+    """What lies above the table is higher than STANDING_RATIO times its narrow width (the
+    minor axis of its image moments, as a uniform rectangle's)."""
+    mask = heightmap > OBJECT_MIN_HEIGHT_M
+    if mask.sum() < 4:
+        return False
+    rows, cols = np.nonzero(mask)
+    minor_var = float(np.linalg.eigvalsh(np.cov(np.stack([rows, cols])))[0])
+    width_m = math.sqrt(12.0 * max(minor_var, 0.0)) * cell.workspace.resolution_m
+    return float(heightmap[mask].max()) > STANDING_RATIO * width_m
+
+
 def random_place_pose(
     task: TaskSpec, cell: Cell, rng: np.random.Generator, release_z_m: float
 ) -> Pose:
@@ -66,10 +83,12 @@ def reset_block(
     attempts: int = 3,
     request_scene: Callable[[str], None] | None = None,
 ) -> ResetOutcome:
-    """`held_at_z_m`: the TCP height of the grasp that holds the block now, if any."""
+    """`held_at_z_m`: the TCP height of the grasp that holds the block now, if any. A block
+    left standing on its end is the operator's to lay down (a fresh scene)."""
+    ask = request_scene or cell.request_scene
     if cell.gripper.object_detected():  # held (also if the pick's own report said no)
         place_held(task, cell, rng, DEFAULT_HELD_Z_M if held_at_z_m is None else held_at_z_m)
-        return ResetOutcome(placed=True, regrasps=0, scene_requested=False)
+        return _lying(cell, ResetOutcome(placed=True, regrasps=0, scene_requested=False), ask)
     tried = 0
     for _ in range(attempts):
         pose = blob_grasp(cell.heightmap(), cell)
@@ -78,9 +97,17 @@ def reset_block(
         tried += 1
         if cell.support_arm.pick(pose).object_detected:
             place_held(task, cell, rng, pose.z_m)
-            return ResetOutcome(placed=True, regrasps=tried, scene_requested=False)
-    (request_scene or cell.request_scene)("put one block in the bin, clear of the walls")
+            placed = ResetOutcome(placed=True, regrasps=tried, scene_requested=False)
+            return _lying(cell, placed, ask)
+    ask("put one block in the bin, clear of the walls")
     return ResetOutcome(placed=False, regrasps=tried, scene_requested=True)
+
+
+def _lying(cell: Cell, outcome: ResetOutcome, ask: Callable[[str], None]) -> ResetOutcome:
+    if not stands_on_end(cell.heightmap(), cell):
+        return outcome
+    ask("lay the block flat in the bin, clear of the walls: it stands on its end")
+    return ResetOutcome(placed=False, regrasps=outcome.regrasps, scene_requested=True)
 
 
 def reset_place_held(

@@ -129,6 +129,37 @@ def test_reset_places_whatever_the_gripper_holds(workspace):
     cell.close()
 
 
+def _stand_on_end(cell, x_m, y_m):
+    import pybullet as pb
+
+    body = cell.objects[0]  # the 10 cm block on its end, 3.5 cm square on the table
+    z = cell.workspace.table_z_m + 0.05 + 1e-3
+    orn = pb.getQuaternionFromEuler((0, np.pi / 2, 0))
+    pb.resetBasePositionAndOrientation(body, (x_m, y_m, z), orn, physicsClientId=cell.client)
+    for _ in range(30):
+        pb.stepSimulation(physicsClientId=cell.client)
+
+
+def test_a_block_standing_on_its_end_is_the_operator_s_to_lay_down(workspace):
+    from app.resets import stands_on_end
+
+    cell = make_cell("sim", workspace, TASK, 4)
+    cell.set_object_pose(0, PlanarPose(0.5, 0.0, 0.7))
+    assert not stands_on_end(cell.heightmap(), cell)  # lying: as high as it is wide
+    _stand_on_end(cell, 0.5, 0.0)
+    assert cell.heightmap().max() > 0.09 and stands_on_end(cell.heightmap(), cell)
+    asked = []
+    outcome = reset_block(TASK, cell, np.random.default_rng(0), None, request_scene=asked.append)
+    # the top-down regrasp lifted it by its top and set it down standing again
+    assert outcome.regrasps == 1 and outcome.scene_requested and not outcome.placed
+    assert asked and "stands on its end" in asked[-1]
+    # the sim's automatic operator lays it down: the reset is done with a lying block
+    outcome = reset_block(TASK, cell, np.random.default_rng(0), None)
+    assert outcome.scene_requested and not stands_on_end(cell.heightmap(), cell)
+    assert cell.heightmap().max() < 0.045
+    cell.close()
+
+
 def test_a_checkpoint_s_plot_is_drawn_off_the_control_thread(workspace, tmp_path, monkeypatch):
     import threading
 
