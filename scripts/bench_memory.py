@@ -47,6 +47,7 @@ def main() -> None:
 
     from app.backends import make_cell
     from app.events import EventBus, StepEvent
+    from app.plots import plot_writer
     from app.recording import Recorder
     from app.runs import RunConfig, RunDir
     from app.session import Session
@@ -96,6 +97,7 @@ def main() -> None:
         session.run()
         wall = time.monotonic() - t0
         bus.close()  # every subscriber has seen every event
+        plot_writer().flush()  # its thread writes into the run directory
         if args.trace:
             snapshots["end"] = tracemalloc.take_snapshot()
         if recorder is not None:
