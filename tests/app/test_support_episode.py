@@ -57,7 +57,8 @@ def test_training_and_evaluation_stop_a_supporting_episode_after_max_pre_attempt
     assert len(supporting) == len(tries) == episodes * max_pre_attempts
     stored = trainer.learner.replay.items()
     dones = [t.done for t in stored]
-    assert dones == ([False] * (max_pre_attempts - 1) + [True]) * episodes  # the last try ends it
+    # every try held nothing: a missed pre-primitive ends its transition (app.acting.Step.missed)
+    assert dones == [True] * (episodes * max_pre_attempts)
     assert {t.primitive for t in stored} == {primitive_code(Primitive.PRE_PUSH)}
     assert events[-1].policy == "main"
 

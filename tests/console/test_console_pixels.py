@@ -121,9 +121,13 @@ def test_every_chart_and_image_draws(workspace, tmp_path):
             assert _std(_shot(page, canvases.nth(max(sizes)[1]))) > 10
             # read from across the cell: at 1600 x 1000 the plane spans most of the height
             page.set_viewport_size({"width": 1600, "height": 1000})
-            page.wait_for_timeout(1500)
-            view = _shot(page, canvases.nth(max(sizes)[1]))
-            assert _plane_extent(view) > 0.6
+            extent = 0.0
+            for _ in range(40):  # the canvas re-renders at the new size when the page can
+                page.wait_for_timeout(500)
+                extent = _plane_extent(_shot(page, canvases.nth(max(sizes)[1])))
+                if extent > 0.6:
+                    break
+            assert extent > 0.6
             page.get_by_role("button", name="Stop").click()
             thread.join(60)
             assert session.state is State.STOPPED
