@@ -36,12 +36,10 @@ class ResetOutcome:
 
 def blob_grasp(heightmap: np.ndarray, cell: Cell) -> Pose | None:
     """Centroid and principal axis of everything above the table (image moments)."""
-    mask = heightmap > OBJECT_MIN_HEIGHT_M
-    if mask.sum() < 4:
+    blob = _blob(heightmap)
+    if blob is None:
         return None
-    rows, cols = np.nonzero(mask)
-    r0, c0 = rows.mean(), cols.mean()
-    cov = np.cov(np.stack([rows - r0, cols - c0]))
+    (r0, c0), cov = blob
     yaw = 0.5 * math.atan2(2 * cov[0, 1], cov[0, 0] - cov[1, 1])  # long axis in (x, y)
     ws = cell.workspace
     x, y = ws.pixel_to_world(r0, c0)
@@ -52,13 +50,21 @@ def blob_grasp(heightmap: np.ndarray, cell: Cell) -> Pose | None:
 def stands_on_end(heightmap: np.ndarray, cell: Cell) -> bool:
     """What lies above the table is higher than STANDING_RATIO times its narrow width (the
     minor axis of its image moments, as a uniform rectangle's)."""
+    blob = _blob(heightmap)
+    if blob is None:
+        return False
+    minor_var = float(np.linalg.eigvalsh(blob[1])[0])
+    width_m = math.sqrt(12.0 * max(minor_var, 0.0)) * cell.workspace.resolution_m
+    return float(heightmap.max()) > STANDING_RATIO * width_m
+
+
+def _blob(heightmap: np.ndarray) -> tuple[tuple[float, float], np.ndarray] | None:
+    """The centroid (row, col) and pixel covariance of everything above the table."""
     mask = heightmap > OBJECT_MIN_HEIGHT_M
     if mask.sum() < 4:
-        return False
+        return None
     rows, cols = np.nonzero(mask)
-    minor_var = float(np.linalg.eigvalsh(np.cov(np.stack([rows, cols])))[0])
-    width_m = math.sqrt(12.0 * max(minor_var, 0.0)) * cell.workspace.resolution_m
-    return float(heightmap[mask].max()) > STANDING_RATIO * width_m
+    return (rows.mean(), cols.mean()), np.cov(np.stack([rows, cols]))
 
 
 def random_place_pose(
