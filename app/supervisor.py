@@ -96,6 +96,7 @@ class _Stage:
     ended: str | None = None  # why the stage ended before its cap (kept for resume)
     # stage 1: the steps at which a main that never beat chance began exploring again
     explored_again: list[int] = field(default_factory=list)
+    unsupported: int = 0  # stage 2: task episodes in a row the supporting policy did not act in
     notices: list[str] = field(default_factory=list)  # for the operator, as they happen
     _saved_step: int | None = None  # the step of this session's last checkpoint
 
@@ -157,6 +158,7 @@ class _Stage:
             "evidence": None if self.tracker is None else self.tracker.state(),
             "ended": self.ended,
             "explored_again": self.explored_again,
+            "unsupported": self.unsupported,
         }
 
     def restore(self) -> list[str]:
@@ -185,6 +187,7 @@ class _Stage:
                 )
             self.ended = saved.get("ended")
             self.explored_again = [int(n) for n in saved.get("explored_again", [])]
+            self.unsupported = int(saved.get("unsupported", 0))
         elif loaded.transitions:
             warnings.append(
                 f"the saved session state does not match step {self.step_count} "
@@ -419,6 +422,11 @@ class MainPolicyTrainer(_Trainer):
 class SupportTrainer(_Trainer, EpisodeHooks[bool]):
     """Stage 2: the supporting policy, with the main policy frozen (greedy)."""
 
+    # Stage 2's cap and evidence count supporting steps, so a main policy that is confident
+    # on every scene would keep the stage running forever; this many task episodes in a row
+    # without a supporting step end it (a healthy run's longest such run was 5 on Drag-Pick)
+    unsupported_limit = 50
+
     def __init__(
         self,
         config: RunConfig,
@@ -471,6 +479,19 @@ class SupportTrainer(_Trainer, EpisodeHooks[bool]):
         if s.config.stop_on_evidence and verdict.learnt and verdict.stalled:
             s.ended = verdict.reason
 
+    def _idle(self, v: float) -> None:
+        """A task episode the main policy was confident in from the start: count it, and end
+        the stage when the supporting policy has had nothing to act on for too long."""
+        s = self.s
+        s.unsupported += 1
+        if s.unsupported >= self.unsupported_limit and s.ended is None:
+            s.ended = (
+                f"the main policy was confident (V^M >= sigma {s.live_sigma():.2f}, last "
+                f"{v:.2f}) in each of the last {s.unsupported} task episodes: nothing left "
+                "for the supporting policy to act on"
+            )
+            s.checkpoint()  # a main pick ends it: its event is not a checkpointing step
+
     def set_sigma(self, sigma: float) -> None:
         """The operator's change (console slider): it holds from the selector's next decision
         on and is saved with the session state, so a resumed run keeps it."""
@@ -522,6 +543,9 @@ class SupportTrainer(_Trainer, EpisodeHooks[bool]):
         rolling = s.rolling(success)
         if support_episodes:
             self._judge(success)
+            s.unsupported = 0
+        else:
+            self._idle(v)
         motion_s = step.result.motion_s + s.reset_scene(step.after.held_z_m)
         s.publish(
             s.event(

@@ -205,6 +205,32 @@ def test_stage_2_keeps_its_best_weights_and_eval_loads_them(workspace, tmp_path,
     assert trainer.s.ended is not None  # the rate stopped rising: the stage ended
 
 
+def test_stage_2_ends_when_the_supporting_policy_gets_nothing_to_act_on(
+    workspace, tmp_path, monkeypatch
+):
+    """A main policy confident on every scene (here: no supporting episode allowed) never
+    spends a supporting step, so the step cap alone would never end the stage: the run of
+    unsupported task episodes does, says why, and survives in the session state."""
+    monkeypatch.setattr(SupportTrainer, "unsupported_limit", 4)
+    config = RunConfig(
+        task=TASK.name, stages=("support",), support_steps=40, max_support_episodes=0
+    )
+    run = RunDir.create(tmp_path / "run", config)
+    cell = make_cell("sim", workspace, TASK, 0)
+    main = ASRAgent(config.agent, seed=0)
+    trainer = SupportTrainer(config, TASK, cell, main, ASRAgent(config.support_agent, seed=1), run)
+    try:
+        trainer.train()
+        report = trainer.end_report()
+    finally:
+        trainer.close()
+        cell.close()
+    assert trainer.done and trainer.step_count == 0 and trainer.s.episode == 4
+    assert "in each of the last 4 task episodes" in report, report
+    saved = run.load_session_state("support")
+    assert saved["unsupported"] == 4 and saved["ended"] == trainer.s.ended
+
+
 def test_a_corrupt_best_checkpoint_falls_back_to_the_newest_with_a_warning(tmp_path, capsys):
     config = RunConfig(task=TASK.name, stages=("support",))
     run = RunDir.create(tmp_path / "run", config)
