@@ -12,8 +12,8 @@ from typer.exceptions import TyperException
 
 from app.commands import cell, evaluate, experiments, review, train
 from app.commands.common import USER_ERRORS, out
-from app.methods import DEFAULT_METHOD, METHODS
-from app.tasks import TASKS
+from app.domains.methods import DEFAULT_METHOD, METHODS
+from app.domains.tasks import TASKS
 
 cli = typer.Typer(
     add_completion=False,

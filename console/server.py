@@ -334,7 +334,7 @@ class Console:
         self.server.initial_camera.up = (0.0, 0.0, 1.0)
         self._enable_for(State.IDLE)
 
-    # which command each state accepts (app/session.py acts on the others only later)
+    # which command each state accepts (app/session/runner.py acts on the others only later)
     ENABLED = {
         State.IDLE: {"start", "stop"},
         State.RUNNING: {"pause", "stop", "relabel"},

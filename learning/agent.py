@@ -47,7 +47,7 @@ class AgentConfig:
     # pre-push onto the block's edge, or onto the wall behind it, and pushed nothing.
     finger_clearance_px: int = 4
     # A Push may only end on a line from the fingers through an object (learning.push_lines;
-    # app.acting applies it, where the fingers' pixel is known), greedy or exploring.
+    # app.training.acting applies it, where the fingers' pixel is known), greedy or exploring.
     push_through_objects: bool = False
     push_inside_px: int = 0  # ... through the objects' cores: eroded by this many pixels
     push_max_px: int = 0  # ... at most this far past the object's near face (0: anywhere)
@@ -63,7 +63,8 @@ class AgentConfig:
     # rotation) only where both open jaw pads come down at least `jaw_clearance_m` below the
     # grasp's top, clear of neighbours and of the bin walls (learning.jaw_clearance; 0: off).
     # While it learns it tries every grasp: its V^M must learn that clutter is hard (see
-    # app.tasks). The jaws in pixels: app.tasks sets them from the gripper's opening and pads.
+    # app.domains.tasks). The jaws in pixels: app.domains.tasks sets them from the gripper's
+    # opening and pads.
     jaw_clearance_m: float = 0.0
     jaw_opening_px: float = 27.2  # 8.5 cm
     jaw_pad_length_px: float = 7.04  # 2.2 cm

@@ -1,5 +1,5 @@
 """Where a push can end and still move something: on a straight line from the fingers that
-runs through an object, past the object's near face (the Push action mask, app.acting).
+runs through an object, past the object's near face (the Push action mask, app.training.acting).
 
 A push is a straight planar move from where the Pre-Push left the fingers. One whose line
 misses every object leaves the scene as it was; the supporting policy's Q-map cannot tell

@@ -41,7 +41,7 @@ class SixDofConfig:
     tilt_bins: int = 16
     tilt_max_rad: float = math.pi / 6
     slices: int = 32  # occupancy layers of Q4 / Q5, one heightmap pixel apart
-    pixel_m: float = 0.4 / 128  # the heightmap's pixel (app.tasks sets the workspace's)
+    pixel_m: float = 0.4 / 128  # the heightmap's pixel (app.domains.tasks sets the workspace's)
     widths: tuple[int, ...] = (8, 16, 16, 16)
     hidden: int = 64
 

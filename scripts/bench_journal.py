@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.journal import Counters, ReplayJournal
+from app.storage.journal import Counters, ReplayJournal
 from learning.replay import ReplayMemory, Transition
 
 

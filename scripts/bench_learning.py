@@ -90,7 +90,7 @@ def bench(net: str, device, threads: int, args, config: AgentConfig | None = Non
 
 def bench_support(net: str, device, threads: int, args) -> dict:
     """Pre-Push -> Push episodes in replay; the same batches for both kinds of target."""
-    from app.tasks import SUPPORT_GAMMA, get_task, support_agent_config
+    from app.domains.tasks import SUPPORT_GAMMA, get_task, support_agent_config
 
     torch.set_num_threads(threads)
     rng = np.random.default_rng(0)
@@ -124,7 +124,7 @@ def bench_support(net: str, device, threads: int, args) -> dict:
 def bench_jaws(net: str, device, args) -> dict:
     """Targeted-Pick's Pick mask (16 yaws, learning.jaw_clearance) on scenes of 8 objects, and
     its main policy's selection with it (1 thread): the mask is computed once per scene."""
-    from app.tasks import agent_config, get_task
+    from app.domains.tasks import agent_config, get_task
 
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
@@ -169,7 +169,7 @@ def main() -> None:
     gpu = device.type == "cuda"
     args.batches = args.batches or ([8, 16, 32] if gpu else [8, 16])
     out: dict = {"torch": torch.__version__, "device": describe(device)}
-    from app.tasks import agent_config, get_task
+    from app.domains.tasks import agent_config, get_task
 
     six = agent_config(get_task("drag-pick").main)  # Q1-Q5 of Drag-Pick's main policy
     for net in args.nets:

@@ -36,23 +36,25 @@ def main() -> None:
     ap.add_argument("--no-record", action="store_true")
     ap.add_argument("--trace", action="store_true", help="tracemalloc (slower)")
     ap.add_argument(
-        "--glibc-default", action="store_true", help="without app.memory's allocator setting"
+        "--glibc-default",
+        action="store_true",
+        help="without app.session.memory's allocator setting",
     )
     args = ap.parse_args()
     torch.set_num_threads(1)
     if not args.glibc_default:  # as `train` runs (app.commands.common.one_torch_thread)
-        from app.memory import give_back_large_blocks
+        from app.session.memory import give_back_large_blocks
 
         give_back_large_blocks()
 
-    from app.backends import make_cell
+    from app.domains.backends import make_cell
+    from app.domains.tasks import get_task
     from app.events import EventBus, StepEvent
-    from app.plots import plot_writer
-    from app.recording import Recorder
-    from app.runs import RunConfig, RunDir
-    from app.session import Session
-    from app.supervisor import MainPolicyTrainer
-    from app.tasks import get_task
+    from app.session.recording import Recorder
+    from app.session.runner import Session
+    from app.storage.plots import plot_writer
+    from app.storage.runs import RunConfig, RunDir
+    from app.training.supervisor import MainPolicyTrainer
     from learning.agent import ASRAgent
     from robot.workspace import Workspace
 

@@ -21,13 +21,13 @@ import torch
 
 
 def one_session(steps: int, seed: int, on: bool, root: Path, port: int, browser: bool) -> dict:
-    from app.backends import make_cell
+    from app.domains.backends import make_cell
+    from app.domains.tasks import get_task
     from app.events import EventBus, StepEvent
-    from app.recording import Recorder
-    from app.runs import RunConfig, RunDir
-    from app.session import Session
-    from app.supervisor import MainPolicyTrainer
-    from app.tasks import get_task
+    from app.session.recording import Recorder
+    from app.session.runner import Session
+    from app.storage.runs import RunConfig, RunDir
+    from app.training.supervisor import MainPolicyTrainer
     from learning.agent import ASRAgent
     from robot.workspace import Workspace
 

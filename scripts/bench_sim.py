@@ -15,9 +15,9 @@ import time
 
 import numpy as np
 
-from app.backends import make_cell
-from app.resets import blob_grasp, reset_block
-from app.tasks import get_task
+from app.domains.backends import make_cell
+from app.domains.resets import blob_grasp, reset_block
+from app.domains.tasks import get_task
 from learning.replay import ReplayMemory, Transition
 from robot.types import Pose
 from robot.workspace import Workspace
@@ -194,9 +194,9 @@ def bench_drawer_pick(steps: int, seed: int) -> dict:
 def bench_drag_pick(steps: int, seed: int) -> dict:
     """A full bin (9 objects), refilled every 15 episodes as the task's reset does: 6-DOF
     picks at random object pixels (random rotation and tilts, a random height bin at or
-    below the top, posed by app.acting's rule) alternating with a suction Pre-Drag on a
+    below the top, posed by app.training.acting's rule) alternating with a suction Pre-Drag on a
     random object pixel and a Drag towards the centre; rebuild cost reported apart."""
-    from app.acting import Observation, pose_for
+    from app.training.acting import Observation, pose_for
     from learning.agent import Decision
     from robot.types import Primitive, Tool
 

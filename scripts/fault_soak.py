@@ -58,9 +58,9 @@ def worker(args) -> None:
     import numpy as np
 
     import robot.ur5e.cell as ur5e_cell
-    from app.backends import make_cell
     from app.cli import main
-    from app.tasks import get_task
+    from app.domains.backends import make_cell
+    from app.domains.tasks import get_task
     from robot.ur5e.arm import UR5eArm
     from robot.workspace import Workspace
     from tests.fakes.plant import (
@@ -219,7 +219,7 @@ def _kind_of(line: str) -> str:
 def driver(args) -> dict:
     import tempfile
 
-    from app.journal import ReplayJournal
+    from app.storage.journal import ReplayJournal
     from learning.replay import ReplayMemory
 
     tmp = Path(args.out or tempfile.mkdtemp(prefix="soak-"))

@@ -33,10 +33,10 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
-    from app.acting import act, observe
-    from app.backends import make_cell
-    from app.runs import RunDir
-    from app.tasks import get_task
+    from app.domains.backends import make_cell
+    from app.domains.tasks import get_task
+    from app.storage.runs import RunDir
+    from app.training.acting import act, observe
     from learning.agent import ASRAgent
     from robot.types import Primitive
     from robot.workspace import Workspace

@@ -18,7 +18,7 @@ import math
 import numpy as np
 import torch
 
-from app.tasks import get_task, support_agent_config
+from app.domains.tasks import get_task, support_agent_config
 from learning.c4 import GroupConv, LiftConv
 from learning.networks import QNetwork
 from robot.fingers import draw_fingers

@@ -1,5 +1,5 @@
-"""Where the stopping rules (app/evidence.py) would end each stage of finished runs, replayed
-from their metrics.csv: one JSON object, per run the step each stage became learnt, stalled
+"""Where the stopping rules (app/training/evidence.py) would end each stage of finished runs,
+replayed from their metrics.csv: one JSON object, per run the step each stage became learnt, stalled
 and would have ended, with the evidence then, and the picks stage 1 took.
 
     python scripts/stage_evidence.py RUN_DIR [RUN_DIR ...]
@@ -15,8 +15,8 @@ import json
 import sys
 from pathlib import Path
 
-from app.evidence import main_tracker, support_tracker
-from app.runs import RunDir
+from app.storage.runs import RunDir
+from app.training.evidence import main_tracker, support_tracker
 
 
 def replay(run_dir: Path) -> dict:

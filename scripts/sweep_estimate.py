@@ -25,9 +25,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from app.parallel import budget  # noqa: E402
-from app.sweep import CURVE, DONE, Manifest, SweepRun, expand, read_manifest  # noqa: E402
-from app.tasks import get_task  # noqa: E402
+from app.domains.tasks import get_task  # noqa: E402
+from app.experiments.sweep import CURVE, DONE, Manifest, SweepRun, expand, read_manifest  # noqa: E402
+from app.training.parallel import budget  # noqa: E402
 
 
 def _steps_and_points(run: SweepRun, manifest: Manifest) -> tuple[int, int, int]:

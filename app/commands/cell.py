@@ -10,7 +10,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from app.commands.common import out, read_cell_file
-from app.runs import RunError
+from app.storage.runs import RunError
 
 
 def check(

@@ -10,13 +10,13 @@ from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from app.backends import backend_options, get_backend
-from app.journal import JournalError
-from app.memory import give_back_large_blocks
-from app.methods import MethodError
-from app.runs import RunConfig, RunDir, RunError, sigma_error, valid_sigma
-from app.sweep import SweepError
-from app.tasks import TaskError
+from app.domains.backends import backend_options, get_backend
+from app.domains.methods import MethodError
+from app.domains.tasks import TaskError
+from app.experiments.sweep import SweepError
+from app.session.memory import give_back_large_blocks
+from app.storage.journal import JournalError
+from app.storage.runs import RunConfig, RunDir, RunError, sigma_error, valid_sigma
 from console.access import ConsoleError
 from learning.agent import AgentConfig
 from learning.device import DeviceError
@@ -87,10 +87,10 @@ def load_agent(
     run: RunDir, stage: str, config: AgentConfig, seed: int, device="cpu", newest: bool = False
 ):
     """A stage's policy from its checkpoints, on `device`: the supporting policy's best by
-    stage 2's evidence (its newest in runs that kept none), the main policy's as app.handover
-    chooses it (the newest whose V^M holds up), or the newest with `newest` (VPG-Equi is
-    judged by its last weights)."""
-    from app.handover import choose_main
+    stage 2's evidence (its newest in runs that kept none), the main policy's as
+    app.training.handover chooses it (the newest whose V^M holds up), or the newest with
+    `newest` (VPG-Equi is judged by its last weights)."""
+    from app.training.handover import choose_main
     from learning.agent import ASRAgent
 
     agent = ASRAgent(config, seed=seed, device=device)
@@ -289,7 +289,7 @@ class Wiring:
         return self.view
 
     def record(self, run_path: Path, run_name: str, task: str) -> None:
-        from app.recording import Recorder, next_recording_path
+        from app.session.recording import Recorder, next_recording_path
 
         recorder = Recorder(next_recording_path(run_path), run_name, task)
         self.bus.subscribe(recorder, "recorder")
@@ -310,7 +310,7 @@ class Wiring:
         """The session until it ends (Ctrl-C asks it to stop cleanly); its final state."""
         import signal
 
-        from app.session import send_stop_on_interrupt
+        from app.session.runner import send_stop_on_interrupt
 
         self._send = session.send
         if self.view is not None:

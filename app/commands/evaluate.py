@@ -12,7 +12,6 @@ import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from app.backends import BACKENDS, get_backend, make_cell
 from app.commands.common import (
     Wiring,
     cell_options,
@@ -25,9 +24,10 @@ from app.commands.common import (
     say,
     write_json,
 )
-from app.robot_time import MotionModel
-from app.runs import RunDir, RunError
-from app.tasks import TASKS, get_task
+from app.domains.backends import BACKENDS, get_backend, make_cell
+from app.domains.robot_time import MotionModel
+from app.domains.tasks import TASKS, get_task
+from app.storage.runs import RunDir, RunError
 from learning.device import describe, resolve_device
 from robot.placement import PLACEMENTS
 from robot.workspace import Workspace
@@ -52,7 +52,7 @@ def run_session(
     """`stages` as one session (no learning) with the console, the recording and the
     terminal; `report`: a stage whose reports become the session's info events."""
     from app.events import SessionEvent
-    from app.session import Session, SessionOptions
+    from app.session.runner import Session, SessionOptions
 
     operator = resolve_operator(operator, backend, console)
     wiring = Wiring()
@@ -113,8 +113,8 @@ def evaluate_cmd(
 ) -> None:
     """Declutter rate of M-Equi (main only) and, once trained, M-S-Equi (main + support),
     in the sim or on the real cell; the results go to RUN_DIR/eval-*.json."""
-    from app.evaluate import EvalResult, action_cap, evaluate, evaluate_split
-    from app.policy_stages import EvalStage
+    from app.session.policy_stages import EvalStage
+    from app.training.declutter import EvalResult, action_cap, evaluate, evaluate_split
 
     check_sigma(sigma)
     where = resolve_device(device)
@@ -309,7 +309,7 @@ def run_cmd(
     """Production picking: the trained main and supporting policies act greedily with the
     selector, nothing learns, until stopped; picks, picks per hour and supporting actions per
     pick in the terminal and the console; a summary in OUT/production.json."""
-    from app.policy_stages import ProductionStage
+    from app.session.policy_stages import ProductionStage
 
     spec = get_task(task)
     check_sigma(sigma)
@@ -404,8 +404,8 @@ def calibrate_sigma(
     ),
 ) -> None:
     """Roll out the main policy and propose sigma from V^M on successful vs failed picks."""
-    from app.calibration import choose_sigma, plot_values, propose_sigma
-    from app.evidence import judged_picks
+    from app.training.calibration import choose_sigma, plot_values, propose_sigma
+    from app.training.evidence import judged_picks
 
     where = resolve_device(device)  # a bad --device is said before anything is read
     run = RunDir.open(run_dir)
@@ -460,7 +460,7 @@ def _main_stage_step(main_run: RunDir) -> int:
 
 def _rolled_out(main_run: RunDir, config, spec, episodes: int, seed: int | None, where):
     """One greedy pick on each of `episodes` fresh scenes: V^M before it and the outcome."""
-    from app.calibration import rollout_values
+    from app.training.calibration import rollout_values
 
     main_agent, step = load_agent(main_run, "main", config.agent, config.seed, where)
     one_torch_thread()

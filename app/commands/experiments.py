@@ -10,7 +10,7 @@ from pathlib import Path
 import typer
 
 from app.commands.common import out, say
-from app.sweep import Manifest, SweepError, expand, is_done, read_manifest, run_sweep
+from app.experiments.sweep import Manifest, SweepError, expand, is_done, read_manifest, run_sweep
 
 
 def _names(text: str | None) -> tuple[str, ...] | None:
@@ -19,7 +19,8 @@ def _names(text: str | None) -> tuple[str, ...] | None:
 
 def sweep(
     manifest_file: Path | None = typer.Argument(
-        None, help="MANIFEST.toml (its keys: app/sweep.py's Manifest); flags override it"
+        None,
+        help="MANIFEST.toml (its keys: app/experiments/sweep.py's Manifest); flags override it",
     ),
     results: Path = typer.Option(
         ..., help="the sweep's directory (on a cluster: a filesystem every node shares)"
@@ -93,7 +94,7 @@ def report(
     """The paper's Figure 5 from a sweep: declutter rate against supporting steps per task
     (robot time on a second axis), the main policies' curves, the final rates as CSV and
     markdown."""
-    from app.report import write_report
+    from app.experiments.report import write_report
 
     if not sweep_dir.is_dir():
         raise SweepError(f"{sweep_dir} is not a sweep directory")

@@ -10,7 +10,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from app.commands.common import out
-from app.runs import RunDir, RunError
+from app.storage.runs import RunDir, RunError
 
 
 def review(
@@ -25,7 +25,7 @@ def review(
     import os
     import subprocess
 
-    from app.review import summarise
+    from app.session.playback import summarise
 
     run = RunDir.open(run_dir)
     summary = summarise(run.path)

@@ -10,7 +10,6 @@ from pathlib import Path
 import torch
 import typer
 
-from app.backends import BACKENDS, backend_options, make_cell
 from app.commands.common import (
     Wiring,
     check_sigma,
@@ -22,12 +21,9 @@ from app.commands.common import (
     stay_up,
     warn,
 )
-from app.methods import DEFAULT_METHOD, METHODS, get_method
-from app.provenance import RunLock, start_session, stop_session
-from app.runs import STAGE_CHOICES, RunConfig, RunDir, RunError, atomic_write, config_to_toml
-from app.session import Session, SessionOptions
-from app.supervisor import MainPolicyTrainer, SupportTrainer
-from app.tasks import (
+from app.domains.backends import BACKENDS, backend_options, make_cell
+from app.domains.methods import DEFAULT_METHOD, METHODS, get_method
+from app.domains.tasks import (
     TASKS,
     TaskSpec,
     agent_config,
@@ -36,6 +32,17 @@ from app.tasks import (
     support_agent_config,
     with_masks,
 )
+from app.session.runner import Session, SessionOptions
+from app.storage.provenance import RunLock, start_session, stop_session
+from app.storage.runs import (
+    STAGE_CHOICES,
+    RunConfig,
+    RunDir,
+    RunError,
+    atomic_write,
+    config_to_toml,
+)
+from app.training.supervisor import MainPolicyTrainer, SupportTrainer
 from learning.agent import AgentConfig
 from learning.device import describe, resolve_device
 from learning.networks import NET_SIZES, sized
@@ -95,7 +102,7 @@ def new_run(
             )
         main_run.load_latest_checkpoint("main")  # fail now, before anything moves
         if gate:
-            from app.supervisor import check_main_learnt
+            from app.training.evidence import check_main_learnt
 
             check_main_learnt(main_run)
     steps = spec.main_steps if steps is None else steps
@@ -358,7 +365,7 @@ def train(
                 )
             )
         if console and not exit_when_done and sys.stdin.isatty():  # a person is there
-            from app.plots import session_summary
+            from app.storage.plots import session_summary
 
             wiring.view.show_summary(
                 f"**Session {final.value}.**  \n" + session_summary(run.path, config.stages)
@@ -370,7 +377,7 @@ def train(
         wiring.close()
         cell.close()
         if lock is not None:
-            from app.plots import plot_writer
+            from app.storage.plots import plot_writer
 
             plots = plot_writer()
             for stage_name in config.stages:
@@ -418,7 +425,7 @@ def build_trainers(
     device = device or torch.device("cpu")
     trainers: list = []
     if config.the_method().parallel:  # VPG-Equi: both policies from scratch, together
-        from app.parallel import ParallelTrainer
+        from app.training.parallel import ParallelTrainer
 
         main_agent = ASRAgent(config.agent, seed=config.seed, device=device)
         support = ASRAgent(config.support_agent, seed=config.seed + 1, device=device)

@@ -135,7 +135,7 @@ class UR5eCell(Cell):
         arm.home()
 
     def request_scene(self, instruction: str) -> None:
-        # A person set the scene up and confirmed in the console (app/session.py).
+        # A person set the scene up and confirmed in the console (app/session/runner.py).
         if self.scene_hook is not None:
             self.scene_hook(instruction)
 

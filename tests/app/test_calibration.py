@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from app.calibration import propose_sigma
 from app.cli import main
+from app.training.calibration import propose_sigma
 
 
 def test_sigma_separates_successes_from_failures():
@@ -23,7 +23,7 @@ def test_a_proposal_stays_inside_0_1_where_v_m_does_not():
 
 
 def test_no_sigma_is_proposed_when_v_m_does_not_separate_the_picks():
-    from app.calibration import NotSeparating
+    from app.training.calibration import NotSeparating
 
     rng = np.random.default_rng(1)
     ok = rng.random(200) < 0.5
@@ -38,9 +38,9 @@ def test_sigma_needs_both_outcomes():
 
 
 def test_rollout_values_on_the_sim(workspace):
-    from app.backends import make_cell
-    from app.calibration import rollout_values
-    from app.tasks import agent_config, get_task
+    from app.domains.backends import make_cell
+    from app.domains.tasks import agent_config, get_task
+    from app.training.calibration import rollout_values
     from learning.agent import ASRAgent
 
     task = get_task("block-pick")
@@ -51,7 +51,7 @@ def test_rollout_values_on_the_sim(workspace):
 
 
 def test_calibrate_sigma_cli_prints_and_plots(tmp_path, capsys, monkeypatch):
-    import app.calibration
+    import app.training.calibration
 
     run = tmp_path / "r"
     assert (
@@ -59,12 +59,16 @@ def test_calibrate_sigma_cli_prints_and_plots(tmp_path, capsys, monkeypatch):
     )
     capsys.readouterr()
     values = np.r_[np.linspace(0.6, 0.9, 8), np.linspace(0.05, 0.4, 6)]
-    monkeypatch.setattr(app.calibration, "rollout_values", lambda *a, **k: (values, values > 0.5))
+    monkeypatch.setattr(
+        app.training.calibration, "rollout_values", lambda *a, **k: (values, values > 0.5)
+    )
     assert main(["calibrate-sigma", str(run), "--episodes", "14"]) == 0
     text = capsys.readouterr().out
     assert "proposed sigma 0.500" in text and (run / "plots" / "sigma.png").is_file()
     assert f"--main-from {run} --sigma 0.50" in text.replace("\n", "")
-    monkeypatch.setattr(app.calibration, "rollout_values", lambda *a, **k: (values, values > -1))
+    monkeypatch.setattr(
+        app.training.calibration, "rollout_values", lambda *a, **k: (values, values > -1)
+    )
     assert main(["calibrate-sigma", str(run)]) == 1
     assert "cannot calibrate sigma" in capsys.readouterr().err
 
@@ -72,9 +76,9 @@ def test_calibrate_sigma_cli_prints_and_plots(tmp_path, capsys, monkeypatch):
 def test_a_bin_clearing_rollout_picks_on_in_each_bin_until_it_is_empty(workspace):
     """Drag-Pick: the picks go on in one bin (each one off the spots already tried), so
     the rollout reaches the states late in a bin; a new scene only once a bin is done."""
-    from app.backends import make_cell
-    from app.calibration import rollout_values
-    from app.tasks import agent_config, get_task
+    from app.domains.backends import make_cell
+    from app.domains.tasks import agent_config, get_task
+    from app.training.calibration import rollout_values
     from learning.agent import ASRAgent
 
     task = get_task("drag-pick")
@@ -94,7 +98,7 @@ def test_calibrate_sigma_from_training_reads_stage_1_s_picks_without_rolling_out
     tmp_path, capsys, monkeypatch
 ):
     """The hand-over's evidence: the run's own judged greedy picks, no scene rolled out."""
-    import app.calibration
+    import app.training.calibration
     from tests.app.test_evidence import _write_metrics
 
     run = tmp_path / "r"
@@ -108,7 +112,7 @@ def test_calibrate_sigma_from_training_reads_stage_1_s_picks_without_rolling_out
     def no_rollout(*a, **k):
         raise AssertionError("--from-training rolls nothing out")
 
-    monkeypatch.setattr(app.calibration, "rollout_values", no_rollout)
+    monkeypatch.setattr(app.training.calibration, "rollout_values", no_rollout)
     assert main(["calibrate-sigma", str(run), "--from-training"]) == 0
     text = capsys.readouterr().out.replace("\n", " ")
     assert "this run's" in text and "last 100 greedy picks" in text

@@ -35,7 +35,7 @@ def test_tasks_lists_both_block_tasks(capsys):
     for method in ("m-equi", "m-s-equi", "m-s-equi-scene", "m-norm-aug", "m-s-norm-aug"):
         assert method in text
     assert "drawer-pick" in text and "pick [S]" in text and "pick [JP]" in text  # Table III
-    from app.tasks import get_task
+    from app.domains.tasks import get_task
 
     # Table IV's 6-DOF row for Drag-Pick's main policy
     six = get_task("drag-pick").main.describe()
@@ -45,7 +45,7 @@ def test_tasks_lists_both_block_tasks(capsys):
 
 def test_stage_1_runs_the_task_s_number_of_picks_unless_told(tmp_path):
     from app.commands.train import new_run as _new_run
-    from app.tasks import get_task
+    from app.domains.tasks import get_task
 
     def steps(task, given):
         return _new_run(
@@ -205,7 +205,7 @@ def test_bad_input_is_one_line_and_non_zero(capsys, argv, code, needle):
 
 
 def test_eval_names_a_corrupt_checkpoint_and_a_malformed_config(tmp_path, capsys):
-    from app.runs import RunConfig, RunDir
+    from app.storage.runs import RunConfig, RunDir
 
     run = RunDir.create(tmp_path / "r", RunConfig(task="block-pick"))
     (run.checkpoints / "main_0000005.pt").write_bytes(b"not a checkpoint")
@@ -352,7 +352,7 @@ def test_targeted_pick_two_stages_end_to_end(tmp_path, capsys):
 def test_drawer_pick_two_stages_end_to_end_with_a_recording(tmp_path, capsys):
     """The suction main policy, then the jaws' supporting policy, recorded and evaluated;
     every scene asked of the (automatic) operator, each episode."""
-    from app.review import summarise
+    from app.session.playback import summarise
 
     run = tmp_path / "dp"
     argv = [
@@ -590,7 +590,7 @@ def test_a_paper_sized_run_on_a_named_device_evaluates_anywhere(tmp_path, capsys
 def test_updates_per_transition_are_the_run_s(tmp_path, capsys):
     """From the 8th stored transition (train_start) each one owes --updates-per-step
     gradient steps: 3 transitions x 3 by step 10; a resume keeps the number."""
-    from app.runs import RunDir, read_checkpoint
+    from app.storage.runs import RunDir, read_checkpoint
 
     run = tmp_path / "u3"
     argv = ["train", "block-pick", "--stage", "main", "--steps", "10", "--run-dir", str(run)]
@@ -609,7 +609,7 @@ def test_the_norm_aug_methods_end_to_end(tmp_path, capsys):
     (not an M-Equi main) under its supporting policy; eval names them as Table V does."""
     import tomllib
 
-    from app.runs import RunDir, read_checkpoint
+    from app.storage.runs import RunDir, read_checkpoint
 
     quiet = ["--no-console", "--no-record", "--seed", "2"]
     main_run, support_run, equi = tmp_path / "aug", tmp_path / "s-aug", tmp_path / "equi"

@@ -1,18 +1,18 @@
-"""One episode engine (app.episode) serves stage-2 training, evaluation, production and
+"""One episode engine (app.training.episode) serves stage-2 training, evaluation, production and
 VPG-Equi: on the same scripted cell each caller runs the same supporting episode and main
 pick through it, and does its own thing with them."""
 
 import numpy as np
 import pytest
 
-import app.episode
-from app.acting import observe
-from app.evaluate import evaluate
-from app.parallel import ParallelTrainer
-from app.policy_stages import ProductionStage
-from app.runs import RunConfig
-from app.supervisor import SupportTrainer
-from app.tasks import get_task
+import app.training.episode
+from app.domains.tasks import get_task
+from app.session.policy_stages import ProductionStage
+from app.storage.runs import RunConfig
+from app.training.acting import observe
+from app.training.declutter import evaluate
+from app.training.parallel import ParallelTrainer
+from app.training.supervisor import SupportTrainer
 from sim_backend.scenes import PlanarPose
 from tests.app.test_two_policies import Scripted, block_cell  # noqa: F401 (a fixture)
 
@@ -24,13 +24,13 @@ PLAYED = [("support", "pick"), ("support", "place"), ("main", "pick")]
 def engine_calls(monkeypatch):
     """Every supporting episode any caller runs, as the engine starts it."""
     calls = []
-    inner = app.episode.support_episode
+    inner = app.training.episode.support_episode
 
     def spy(*args, **kw):
         calls.append(args[4].scene)  # the observation it starts from
         return inner(*args, **kw)
 
-    monkeypatch.setattr(app.episode, "support_episode", spy)
+    monkeypatch.setattr(app.training.episode, "support_episode", spy)
     return calls
 
 

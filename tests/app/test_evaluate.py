@@ -1,6 +1,6 @@
 """Evaluation's arithmetic: the primitive cap and the split into hard and easy halves."""
 
-from app.evaluate import EvalResult, SplitResult, action_cap
+from app.training.declutter import EvalResult, SplitResult, action_cap
 
 
 def test_the_primitive_cap_leaves_room_for_every_supporting_episode():

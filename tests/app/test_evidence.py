@@ -7,13 +7,22 @@ import json
 import numpy as np
 import pytest
 
-import app.supervisor as supervisor
-from app.backends import make_cell
+import app.training.supervisor as supervisor
 from app.commands.common import load_agent
-from app.evidence import MAIN_RULE, SUPPORT_RULE, Rule, Tracker, auc, main_evidence
-from app.runs import CSV_FIELDS, RunConfig, RunDir
-from app.supervisor import MainNotLearnt, MainPolicyTrainer, SupportTrainer, check_main_learnt
-from app.tasks import get_task
+from app.domains.backends import make_cell
+from app.domains.tasks import get_task
+from app.storage.runs import CSV_FIELDS, RunConfig, RunDir
+from app.training.evidence import (
+    MAIN_RULE,
+    SUPPORT_RULE,
+    MainNotLearnt,
+    Rule,
+    Tracker,
+    auc,
+    check_main_learnt,
+    main_evidence,
+)
+from app.training.supervisor import MainPolicyTrainer, SupportTrainer
 from learning.agent import ASRAgent
 
 TASK = get_task("block-pick")
@@ -244,7 +253,7 @@ def test_a_corrupt_best_checkpoint_falls_back_to_the_newest_with_a_warning(tmp_p
 
 
 def test_the_hand_over_keeps_the_task_s_sigma_where_it_separates():
-    from app.calibration import choose_sigma
+    from app.training.calibration import choose_sigma
 
     picks = _learnt_picks(100)  # successes near 0.9, failures near 0.1: 0.5 splits them
     values = np.array([v for _, v in picks])
@@ -339,7 +348,7 @@ def test_a_lost_main_explores_again_at_its_floor(workspace, tmp_path, monkeypatc
     decay again, says so once per decay (an "evidence" event: the terminal and the console
     show it), and a resume keeps where it restarted."""
     from app.events import EventBus, SessionEvent, StepEvent
-    from app.session import Session
+    from app.session.runner import Session
 
     monkeypatch.setattr(supervisor, "pick_succeeded", lambda *a: False)
     config = RunConfig(

@@ -1,19 +1,19 @@
 """Which main checkpoint stage 2, eval and calibrate-sigma use: the newest whose V^M on the
-main stage's last successful picks holds up (app.handover)."""
+main stage's last successful picks holds up (app.training.handover)."""
 
 import numpy as np
 import pytest
 import torch
 
-from app.backends import make_cell
 from app.cli import main as cli
+from app.domains.backends import make_cell
+from app.domains.tasks import agent_config, get_task, support_agent_config
 from app.events import EventBus, SessionEvent, State
-from app.handover import choose_main
-from app.journal import Counters, ReplayJournal
-from app.runs import RunConfig, RunDir
-from app.session import Session, SessionOptions
-from app.supervisor import SupportTrainer
-from app.tasks import agent_config, get_task, support_agent_config
+from app.session.runner import Session, SessionOptions
+from app.storage.journal import Counters, ReplayJournal
+from app.storage.runs import RunConfig, RunDir
+from app.training.handover import choose_main
+from app.training.supervisor import SupportTrainer
 from learning.agent import ASRAgent
 from learning.replay import ReplayMemory, Transition
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from app.journal import Counters, JournalError, ReplayJournal
+from app.storage.journal import Counters, JournalError, ReplayJournal
 from learning.replay import ReplayMemory, Transition
 
 
@@ -83,7 +83,7 @@ def test_a_6dof_grasp_s_bins_come_back_and_older_records_still_read(tmp_path):
     import struct
     import zlib
 
-    from app import journal as jr
+    from app.storage import journal as jr
 
     path = tmp_path / "main.bin"
     journal, memory = ReplayJournal(path), ReplayMemory()

@@ -1,4 +1,4 @@
-"""The session's allocator setting: freed large blocks leave RSS (app.memory)."""
+"""The session's allocator setting: freed large blocks leave RSS (app.session.memory)."""
 
 import platform
 import subprocess
@@ -10,7 +10,7 @@ import pytest
 # heap, and freeing all but the newest leaves them resident behind it (glibc's mallopt(3)).
 SCRIPT = """
 import sys, numpy as np
-from app.memory import give_back_large_blocks
+from app.session.memory import give_back_large_blocks
 def rss_mb():
     return int(open('/proc/self/statm').read().split()[1]) * 4096 / 1e6
 if sys.argv[1] == 'fixed':

@@ -126,7 +126,7 @@ def test_the_run_directory_holds_what_made_it(tmp_path):
 
 @pytest.mark.slow
 def test_a_second_process_on_a_run_directory_is_refused(tmp_path, capsys):
-    from app.provenance import RunLock
+    from app.storage.provenance import RunLock
 
     run = tmp_path / "run"
     assert (
@@ -151,7 +151,7 @@ def test_a_second_process_on_a_run_directory_is_refused(tmp_path, capsys):
             sys.executable,
             "-c",
             "import sys, time; sys.path.insert(0, "
-            f"{str(REPO)!r}); from app.provenance import RunLock; "
+            f"{str(REPO)!r}); from app.storage.provenance import RunLock; "
             f"RunLock({str(run)!r}); print('held', flush=True); "
             "time.sleep(60)",
         ],
@@ -173,7 +173,7 @@ def test_a_second_process_on_a_run_directory_is_refused(tmp_path, capsys):
 
 
 def test_a_checkpoint_that_would_run_code_is_not_loaded(tmp_path):
-    from app.runs import RunConfig, RunDir
+    from app.storage.runs import RunConfig, RunDir
 
     run = RunDir.create(tmp_path / "run", RunConfig(task="block-pick"))
     marker = tmp_path / "ran"

@@ -6,12 +6,12 @@ import math
 import numpy as np
 import pytest
 
-from app.backends import make_cell
-from app.evaluate import evaluate
+from app.domains.backends import make_cell
+from app.domains.tasks import get_task
 from app.events import EventBus, SessionEvent, StepEvent
-from app.policy_stages import EvalStage, ProductionStage
-from app.session import Session, SessionOptions
-from app.tasks import get_task
+from app.session.policy_stages import EvalStage, ProductionStage
+from app.session.runner import Session, SessionOptions
+from app.training.declutter import evaluate
 from tests.app.test_two_policies import Scripted
 
 

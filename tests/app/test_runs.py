@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from app.runs import RunConfig, RunDir, RunError, config_from_toml, config_to_toml
+from app.storage.runs import RunConfig, RunDir, RunError, config_from_toml, config_to_toml
 from learning.agent import AgentConfig
 
 
@@ -25,7 +25,7 @@ def test_a_chosen_sigma_round_trips_and_one_outside_0_1_is_refused():
 
 
 def test_the_cap_on_supporting_episodes_is_the_tasks_unless_the_run_sets_one():
-    from app.tasks import TASKS
+    from app.domains.tasks import TASKS
 
     assert {t.name: t.max_support_episodes for t in TASKS.values()} == {
         "block-pick": 3,
@@ -43,7 +43,7 @@ def test_the_cap_on_supporting_episodes_is_the_tasks_unless_the_run_sets_one():
 
 
 def test_a_support_agent_with_levels_round_trips_and_mismatched_levels_are_refused():
-    from app.tasks import get_task, support_agent_config
+    from app.domains.tasks import get_task, support_agent_config
 
     config = RunConfig(
         task="targeted-pick", support_agent=support_agent_config(get_task("targeted-pick").support)
@@ -87,7 +87,7 @@ def test_existing_run_dir_refused(tmp_path):
     ],
 )
 def test_a_typo_or_wrong_type_in_config_toml_is_one_line(tmp_path, edit, needle):
-    from app.runs import config_to_toml
+    from app.storage.runs import config_to_toml
 
     text = config_to_toml(RunConfig(task="block-pick")).replace(*edit, 1)
     (tmp_path / "config.toml").write_text(text)
@@ -103,7 +103,7 @@ def test_a_6dof_main_s_z_and_tilt_losses_reach_metrics_csv_and_the_plots(tmp_pat
     import math
 
     from app.events import StepEvent
-    from app.plots import write_stage_plot
+    from app.storage.plots import write_stage_plot
 
     run = RunDir.create(tmp_path / "r", RunConfig(task="drag-pick"))
     common = dict(episode=0, stage="main", policy="main", primitive="pick", pixel=(64, 64))

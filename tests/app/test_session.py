@@ -12,13 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.backends import make_cell
+from app.domains.backends import make_cell
+from app.domains.tasks import get_task
 from app.events import Command, EventBus, SessionEvent, State, StepEvent
-from app.journal import ReplayJournal
-from app.runs import RunConfig, RunDir
-from app.session import Session, SessionOptions
-from app.supervisor import MainPolicyTrainer
-from app.tasks import get_task
+from app.session.runner import Session, SessionOptions
+from app.storage.journal import ReplayJournal
+from app.storage.runs import RunConfig, RunDir
+from app.training.supervisor import MainPolicyTrainer
 from learning.agent import ASRAgent
 from learning.replay import ReplayMemory
 from robot.types import RobotError
@@ -147,8 +147,8 @@ def test_a_finished_main_stage_restores_without_warnings(workspace, tmp_path):
 
 
 def test_the_sigma_slider_changes_the_selector_and_refuses_a_bad_value(workspace, tmp_path):
-    from app.supervisor import SupportTrainer
-    from app.tasks import agent_config, support_agent_config
+    from app.domains.tasks import agent_config, support_agent_config
+    from app.training.supervisor import SupportTrainer
 
     spec = get_task("block-push")
     config = RunConfig(
@@ -214,7 +214,7 @@ def test_reset_prompts_block_until_answered(workspace, tmp_path, operator):
     bus.close()
     prompts = [e for e in seen.events if isinstance(e, SessionEvent) and e.kind == "prompt"]
     done = [e for e in seen.events if isinstance(e, SessionEvent) and e.kind == "prompt-answered"]
-    from app.resets import targeted_scene
+    from app.domains.resets import targeted_scene
 
     assert len(prompts) == 1 and prompts[0].text == targeted_scene(2) and len(done) == 1
     source = "auto-operator" if operator == "auto" else "test"
@@ -227,7 +227,7 @@ def test_reset_prompts_block_until_answered(workspace, tmp_path, operator):
 
 
 def test_targeted_pick_prompts_draw_buried_and_free_scenes_evenly():
-    from app.resets import targeted_scene
+    from app.domains.resets import targeted_scene
 
     scenes = [targeted_scene(e) for e in range(1, 401)]
     buried = sum(s.startswith("bury") for s in scenes)
@@ -299,7 +299,7 @@ def test_a_fault_checkpoints_and_waits_or_ends(workspace, tmp_path, interactive)
 def test_recording_holds_one_entry_per_step_and_the_events(workspace, tmp_path):
     from rerun.chunk import RrdReader
 
-    from app.recording import Recorder
+    from app.session.recording import Recorder
 
     session, bus, run, trainer = _session(workspace, tmp_path, steps=5)
     recorder = Recorder(run.recording_path, "test", "block-pick")
@@ -323,7 +323,7 @@ def test_recording_holds_one_entry_per_step_and_the_events(workspace, tmp_path):
 def test_the_recorded_q_map_is_blue_where_low_and_red_where_high_as_in_the_console():
     import cv2
 
-    from app.recording import q_map_png
+    from app.session.recording import q_map_png
     from console.colours import colour_map
 
     q = np.zeros((8, 8), np.float32)

@@ -1,13 +1,18 @@
 """Targeted-Pick's skim: a second Pre-Push level, 8 mm above the target's top, that pushes
-what lies on the target off it (app.tasks.TARGET_SKIM_HEIGHT_M)."""
+what lies on the target off it (app.domains.tasks.TARGET_SKIM_HEIGHT_M)."""
 
 import numpy as np
 import pybullet as pb
 import pytest
 
-from app.acting import Observation, pose_for
-from app.backends import make_cell
-from app.tasks import PRE_PRIMITIVE_Z_M, TARGET_SKIM_HEIGHT_M, get_task, support_agent_config
+from app.domains.backends import make_cell
+from app.domains.tasks import (
+    PRE_PRIMITIVE_Z_M,
+    TARGET_SKIM_HEIGHT_M,
+    get_task,
+    support_agent_config,
+)
+from app.training.acting import Observation, pose_for
 from learning.agent import ASRAgent, Decision, push_ends
 from learning.push_lines import through_objects
 from robot.types import Pose, Primitive

@@ -5,11 +5,11 @@ import csv
 import numpy as np
 import pytest
 
-from app.backends import make_cell
-from app.resets import blob_grasp, reset_block
-from app.runs import RunConfig, RunDir
-from app.supervisor import MainPolicyTrainer
-from app.tasks import get_task
+from app.domains.backends import make_cell
+from app.domains.resets import blob_grasp, reset_block
+from app.domains.tasks import get_task
+from app.storage.runs import RunConfig, RunDir
+from app.training.supervisor import MainPolicyTrainer
 from learning.agent import ASRAgent
 from robot.placement import PlacementRegion
 from sim_backend.scenes import PlanarPose
@@ -141,7 +141,7 @@ def _stand_on_end(cell, x_m, y_m):
 
 
 def test_a_block_standing_on_its_end_is_the_operator_s_to_lay_down(workspace):
-    from app.resets import stands_on_end
+    from app.domains.resets import stands_on_end
 
     cell = make_cell("sim", workspace, TASK, 4)
     cell.set_object_pose(0, PlanarPose(0.5, 0.0, 0.7))
@@ -163,7 +163,7 @@ def test_a_block_standing_on_its_end_is_the_operator_s_to_lay_down(workspace):
 def test_a_checkpoint_s_plot_is_drawn_off_the_control_thread(workspace, tmp_path, monkeypatch):
     import threading
 
-    from app import plots
+    from app.storage import plots
 
     drawn = []
     real = plots.write_stage_plot

@@ -2,12 +2,12 @@
 
 import pytest
 
-from app.acting import primitive_code
-from app.backends import make_cell
-from app.evaluate import evaluate
-from app.runs import RunConfig
-from app.supervisor import SupportTrainer
-from app.tasks import get_task
+from app.domains.backends import make_cell
+from app.domains.tasks import get_task
+from app.storage.runs import RunConfig
+from app.training.acting import primitive_code
+from app.training.declutter import evaluate
+from app.training.supervisor import SupportTrainer
 from robot.types import Primitive, PrimitiveResult
 from sim_backend.scenes import PlanarPose
 from tests.app.test_two_policies import Scripted
@@ -57,7 +57,8 @@ def test_training_and_evaluation_stop_a_supporting_episode_after_max_pre_attempt
     assert len(supporting) == len(tries) == episodes * max_pre_attempts
     stored = trainer.learner.replay.items()
     dones = [t.done for t in stored]
-    # every try held nothing: a missed pre-primitive ends its transition (app.acting.Step.missed)
+    # every try held nothing: a missed pre-primitive ends its transition
+    # (app.training.acting.Step.missed)
     assert dones == [True] * (episodes * max_pre_attempts)
     assert {t.primitive for t in stored} == {primitive_code(Primitive.PRE_PUSH)}
     assert events[-1].policy == "main"

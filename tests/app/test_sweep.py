@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 
 from app.cli import main
-from app.robot_time import MotionModel
-from app.sweep import Manifest, SweepError, expand, read_manifest
+from app.domains.robot_time import MotionModel
+from app.experiments.sweep import Manifest, SweepError, expand, read_manifest
 
 TINY = """
 tasks = ["block-pick", "block-push"]
@@ -182,10 +182,10 @@ def test_the_cell_file_s_speeds_set_the_robot_time():
 
 
 def test_a_curve_point_leaves_the_training_rng_where_it_was():
-    from app.backends import make_cell
-    from app.curves import main_point
-    from app.evaluate import evaluate_main
-    from app.tasks import agent_config, get_task
+    from app.domains.backends import make_cell
+    from app.domains.tasks import agent_config, get_task
+    from app.experiments.curves import main_point
+    from app.training.declutter import evaluate_main
     from learning.agent import ASRAgent
     from robot.workspace import Workspace
 
@@ -218,7 +218,7 @@ def test_a_method_keeps_its_colour_across_the_report_s_panels(tmp_path):
     M-S-Equi a different colour in each panel (the bug of the first reports)."""
     import matplotlib.colors
 
-    from app.report import Finished, fig5_figure, method_colours
+    from app.experiments.report import Finished, fig5_figure, method_colours
 
     def run(task, method, kind, masks="engineered"):
         curve = [{"support_step": s, "declutter_rate": 0.1 * s} for s in (0, 4)]
@@ -397,7 +397,7 @@ def test_a_product_sweep_runs_the_commands_keeps_records_and_continues_from_them
 @pytest.mark.slow
 def test_the_gate_s_refusal_is_a_seed_s_record(tmp_path):
     """A main that has not learnt ends the seed's train in the gate's line, kept as its record."""
-    from app.reliability import Budgets, one_seed
+    from app.experiments.reliability import Budgets, one_seed
 
     record = one_seed("block-pick", 6, tmp_path / "s6", Budgets(steps=8, episodes=2))
     assert "has not learnt" in record["refused"] and "--resume --steps" in record["refused"]

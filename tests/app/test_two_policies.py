@@ -5,12 +5,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from app.acting import act, observe
-from app.backends import make_cell
-from app.evaluate import run_episode
-from app.runs import RunConfig
-from app.supervisor import SupportTrainer
-from app.tasks import get_task
+from app.domains.backends import make_cell
+from app.domains.tasks import get_task
+from app.storage.runs import RunConfig
+from app.training.acting import act, observe
+from app.training.declutter import run_episode
+from app.training.supervisor import SupportTrainer
 from learning.agent import AgentConfig, Decision
 from learning.push_lines import through_objects
 from learning.selector import ThresholdSelector
@@ -179,9 +179,9 @@ def test_hand_over_main_when_confident_support_when_not(block_cell, workspace):
 
 
 def test_a_supporting_stage_restores_from_its_run_directory(workspace, tmp_path):
-    from app.backends import make_cell
-    from app.runs import RunDir
-    from app.tasks import agent_config, support_agent_config
+    from app.domains.backends import make_cell
+    from app.domains.tasks import agent_config, support_agent_config
+    from app.storage.runs import RunDir
     from learning.agent import ASRAgent
 
     task = get_task("block-push")
@@ -226,7 +226,7 @@ def test_an_evaluation_episode_is_decided_by_the_main_policy_s_one_pick(workspac
     the supporting episodes come first while V^M < sigma, at most three."""
     import math
 
-    from app.evaluate import run_episode
+    from app.training.declutter import run_episode
     from learning.selector import ThresholdSelector
 
     task = get_task("targeted-pick")
@@ -254,7 +254,7 @@ def test_an_evaluation_episode_is_decided_by_the_main_policy_s_one_pick(workspac
 def test_the_pre_push_mask_keeps_the_fingers_off_the_object(block_cell, workspace):
     """Pre-pushes at the allowed pixels nearest the block reach the table beside it; inside
     the fingers' clearance they land on the block's edge."""
-    from app.tasks import support_agent_config
+    from app.domains.tasks import support_agent_config
     from learning.agent import ASRAgent
 
     task = get_task("block-push")
@@ -279,7 +279,7 @@ def test_the_pre_push_mask_keeps_the_fingers_off_the_object(block_cell, workspac
 def test_evaluation_hands_over_at_the_sigma_it_is_given(block_cell, workspace):
     """A main policy at V^M 0.8 acts at once under Block-Pick's sigma (0.5); with sigma 0.9
     (a calibrated one) the supporting policy runs its three episodes first."""
-    from app.evaluate import evaluate
+    from app.training.declutter import evaluate
 
     class OnTheBlock(Scripted):  # picks the block where it lies and puts it back there
         def act(self, heightmap, flag, epsilon, avoid=None):
@@ -372,7 +372,7 @@ def test_a_push_may_only_end_on_a_line_from_the_fingers_through_an_object(block_
 def test_the_supporting_policy_s_pushes_end_past_the_block_greedy_or_exploring(
     block_cell, workspace, epsilon
 ):
-    from app.tasks import (
+    from app.domains.tasks import (
         BLOCK_PRE_PUSH_NEAR_PX,
         BLOCK_PUSH_MAX_PX,
         PUSH_INSIDE_PX,
@@ -402,7 +402,7 @@ def test_the_supporting_policy_s_pushes_end_past_the_block_greedy_or_exploring(
 
 
 def test_only_block_push_limits_its_pushes_targeted_pick_s_separate_a_pile():
-    from app.tasks import BLOCK_PRE_PUSH_NEAR_PX, BLOCK_PUSH_MAX_PX, support_agent_config
+    from app.domains.tasks import BLOCK_PRE_PUSH_NEAR_PX, BLOCK_PUSH_MAX_PX, support_agent_config
 
     block = support_agent_config(get_task("block-push").support)
     pile = support_agent_config(get_task("targeted-pick").support)

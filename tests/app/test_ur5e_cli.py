@@ -10,9 +10,9 @@ import cv2
 import numpy as np
 import pytest
 
-from app.backends import make_cell
 from app.cli import main
-from app.tasks import get_task
+from app.domains.backends import make_cell
+from app.domains.tasks import get_task
 from robot.types import RobotError
 from robot.workspace import Workspace
 from tests.fakes.plant import Robot, WallClock, fake_zivid_module, plant_cloud_mm, rtde_fakes

@@ -5,13 +5,13 @@ import json
 
 import pytest
 
-from app.backends import make_cell
 from app.cli import main
-from app.evaluate import evaluate
-from app.parallel import ParallelTrainer
-from app.runs import RunConfig, RunDir
-from app.sweep import Manifest, expand
-from app.tasks import agent_config, get_task, support_agent_config
+from app.domains.backends import make_cell
+from app.domains.tasks import agent_config, get_task, support_agent_config
+from app.experiments.sweep import Manifest, expand
+from app.storage.runs import RunConfig, RunDir
+from app.training.declutter import evaluate
+from app.training.parallel import ParallelTrainer
 from learning.agent import ASRAgent
 from learning.selector import ThresholdSelector, ValueSelector
 from robot.workspace import Workspace

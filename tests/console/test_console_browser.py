@@ -11,12 +11,12 @@ import threading
 
 import pytest
 
-from app.backends import make_cell
+from app.domains.backends import make_cell
+from app.domains.tasks import get_task
 from app.events import EventBus, State, StepEvent
-from app.runs import RunConfig, RunDir
-from app.session import Session, SessionOptions
-from app.supervisor import MainPolicyTrainer
-from app.tasks import get_task
+from app.session.runner import Session, SessionOptions
+from app.storage.runs import RunConfig, RunDir
+from app.training.supervisor import MainPolicyTrainer
 from learning.agent import ASRAgent
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"

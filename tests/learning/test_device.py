@@ -103,8 +103,8 @@ def test_checkpoints_hold_cpu_tensors_and_resume_the_same_learning():
 
 def test_a_checkpoint_written_on_a_gpu_loads_on_the_cpu(tmp_path):
     """The file a CUDA run of an older layout could hold: storages tagged cuda:0. The run
-    directory's reader maps them to the CPU (app.runs.read_checkpoint)."""
-    from app.runs import read_checkpoint
+    directory's reader maps them to the CPU (app.storage.runs.read_checkpoint)."""
+    from app.storage.runs import read_checkpoint
 
     def tagged(storage):  # every CPU storage saved as if it lived on the first GPU
         return "cuda:0" if getattr(storage, "device", None) == torch.device("cpu") else None

@@ -9,8 +9,8 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from app.backends import make_cell
-from app.tasks import PICK_MAIN, TARGET_JAW_CLEARANCE_M, agent_config, get_task
+from app.domains.backends import make_cell
+from app.domains.tasks import PICK_MAIN, TARGET_JAW_CLEARANCE_M, agent_config, get_task
 from learning.agent import ASRAgent
 from learning.jaw_clearance import JawGeometry, clear_grasps, pad_runs
 from robot.fingers import PREGRASP_WIDTH_M, FingerGeometry, draw_fingers, grasp_z
@@ -123,9 +123,9 @@ def test_a_main_policy_tries_every_grasp_while_it_learns_and_checks_once_frozen(
 
 
 def test_stage_2_and_evaluation_use_the_frozen_main(workspace):
-    from app.runs import RunConfig
-    from app.supervisor import SupportTrainer
-    from app.tasks import support_agent_config
+    from app.domains.tasks import support_agent_config
+    from app.storage.runs import RunConfig
+    from app.training.supervisor import SupportTrainer
 
     task = get_task("targeted-pick")
     config = RunConfig(
@@ -138,7 +138,7 @@ def test_stage_2_and_evaluation_use_the_frozen_main(workspace):
         main = ASRAgent(config.agent, seed=0)
         trainer = SupportTrainer(config, task, cell, main, ASRAgent(config.support_agent, seed=1))
         assert trainer.main.checks_jaws and trainer.main.net is main.net
-        from app.evaluate import evaluate
+        from app.training.declutter import evaluate
 
         used = []
         freeze = main.frozen

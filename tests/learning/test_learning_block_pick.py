@@ -6,11 +6,11 @@ well above the untrained network's. A broken update, target, mask or replay fail
 
 import pytest
 
-from app.backends import make_cell
-from app.evaluate import evaluate_main
-from app.runs import RunConfig
-from app.supervisor import MainPolicyTrainer
-from app.tasks import agent_config, get_task
+from app.domains.backends import make_cell
+from app.domains.tasks import agent_config, get_task
+from app.storage.runs import RunConfig
+from app.training.declutter import evaluate_main
+from app.training.supervisor import MainPolicyTrainer
 from learning.agent import ASRAgent
 
 STEPS, EPISODES = 250, 30

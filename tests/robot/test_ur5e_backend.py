@@ -653,7 +653,7 @@ def test_zivid_without_its_sdk_says_what_to_install(tmp_path, monkeypatch):
 def test_side_camera_through_opencv_and_the_cell_colour(tmp_path):
     import cv2
 
-    from app.success import pick_succeeded
+    from app.domains.success import pick_succeeded
     from robot.types import Primitive, PrimitiveResult
 
     red = np.zeros((48, 64, 3), np.uint8)

@@ -8,9 +8,9 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from app.acting import next_observation, observe
-from app.resets import bin_empty, reset_clear_bin
-from app.tasks import get_task
+from app.domains.resets import bin_empty, reset_clear_bin
+from app.domains.tasks import get_task
+from app.training.acting import next_observation, observe
 from robot.fingers import grasp_z
 from robot.types import Pose, Primitive, Tool
 from sim_backend.cell import SimCell, SimConfig
@@ -95,8 +95,8 @@ def test_a_pick_that_slips_on_the_way_home_is_not_counted(bin_cell, monkeypatch)
     """A bin's score counts objects that reach the tray: a grasp that held after the lift
     but lost its object before home (the gripper's signal at home) drops it back into the
     bin, to be picked again, and is not counted (else a bin could score over 100 %)."""
-    from app.evaluate import run_bin
-    from app.tasks import agent_config
+    from app.domains.tasks import agent_config
+    from app.training.declutter import run_bin
     from learning.agent import ASRAgent
     from learning.selector import ThresholdSelector
     from sim_backend.cell import SimArm

@@ -8,8 +8,8 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from app.backends import make_cell
-from app.tasks import get_task
+from app.domains.backends import make_cell
+from app.domains.tasks import get_task
 from robot.suction import suction_z
 from robot.types import Pose, Primitive, RobotError, Tool
 from sim_backend.cell import SimCell, SimConfig

@@ -5,7 +5,7 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from app.backends import backend_options
+from app.domains.backends import backend_options
 from robot.types import RobotError
 from sim_backend.cell import SimCell, SimConfig
 from sim_backend.object_sets import MAX_EXTENT_M, ObjectSetError, graspnet_objects

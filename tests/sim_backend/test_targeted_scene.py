@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from app.success import ColourFilter, pick_succeeded
+from app.domains.success import ColourFilter, pick_succeeded
 from robot.types import Pose
 from sim_backend.cell import SimCell, SimConfig
 from sim_backend.object_sets import TEST_OBJECTS, TRAIN_OBJECTS

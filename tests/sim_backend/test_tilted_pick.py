@@ -43,7 +43,7 @@ def _wall_x(ws) -> float:
 
 
 def _grasp(cell, grasp_point, yaw, phi, theta) -> Pose:
-    """The fingertips' pose of a grasp whose grasp point is `grasp_point` (app.acting's
+    """The fingertips' pose of a grasp whose grasp point is `grasp_point` (app.training.acting's
     6-DOF rule: the tips GRASP_POINT_ABOVE_TIP_M down the tool's axis)."""
     x, y, z = grasp_point
     return Pose(x, y, z - cell.workspace.table_z_m, yaw, phi, theta).backed_off(
@@ -119,8 +119,8 @@ def test_a_drag_pick_run_from_before_6dof_grasps_still_picks_upright(workspace):
     z and tilts."""
     from dataclasses import replace
 
-    from app.acting import execute, observe
-    from app.tasks import agent_config, get_task
+    from app.domains.tasks import agent_config, get_task
+    from app.training.acting import execute, observe
     from learning.agent import ASRAgent
     from robot.fingers import grasp_z
 

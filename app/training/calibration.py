@@ -7,11 +7,11 @@ from pathlib import Path
 
 import numpy as np
 
-from app.acting import act, observe
-from app.evidence import MIN_SEPARATION, SIGMA_RANGE
-from app.resets import is_empty, place_held
-from app.success import pick_succeeded
-from app.tasks import TaskSpec
+from app.domains.resets import is_empty, place_held
+from app.domains.success import pick_succeeded
+from app.domains.tasks import TaskSpec
+from app.training.acting import act, observe
+from app.training.evidence import MIN_SEPARATION, SIGMA_RANGE
 from learning.agent import ASRAgent
 from learning.selector import RepeatGuard
 from robot.interfaces import Cell

@@ -1,8 +1,9 @@
 """Frozen policies at work inside a Session (console, recording, prompts, stop, faults):
-`EvalStage` evaluates them (the declutter rate, as in app/evaluate.py) and `ProductionStage`
-picks with them until stopped. Nothing learns; each primitive is published as a StepEvent.
+`EvalStage` evaluates them (the declutter rate, as in app/training/declutter.py) and
+`ProductionStage` picks with them until stopped. Nothing learns; each primitive is published
+as a StepEvent.
 
-A stage offers what app/session.py drives: `train(on_step)` runs it, `done`, `step_count`,
+A stage offers what app/session/runner.py drives: `train(on_step)` runs it, `done`, `step_count`,
 `checkpoint()`, `close()`, `prepare()`, `relabel()` and `set_request_scene()`.
 """
 
@@ -14,13 +15,13 @@ from collections.abc import Callable
 
 import numpy as np
 
-from app.acting import Step
-from app.episode import step_event
-from app.evaluate import EvalResult, action_cap, evaluate, run_episode
+from app.domains.resets import RESETS, bin_empty, place_held, scene_instruction
+from app.domains.robot_time import MotionClock, MotionModel
+from app.domains.tasks import TaskSpec
 from app.events import StepEvent
-from app.resets import RESETS, bin_empty, place_held, scene_instruction
-from app.robot_time import MotionClock, MotionModel
-from app.tasks import TaskSpec
+from app.training.acting import Step
+from app.training.declutter import EvalResult, action_cap, evaluate, run_episode
+from app.training.episode import step_event
 from learning.agent import ASRAgent
 from learning.selector import make_selector
 from robot.interfaces import Cell
@@ -178,7 +179,7 @@ class ProductionStage(_FrozenStage):
         self.picks = self.attempts = self.support_actions = self.faults = 0
         self.given_up = 0  # scenes handed back to the operator after max_failed_picks
         self.started = time.monotonic()
-        # what the same primitives take on the cell (app.robot_time)
+        # what the same primitives take on the cell (app.domains.robot_time)
         self.clock = MotionClock(MotionModel() if motion is None else motion)
 
     @property

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.tasks import TaskSpec
+from app.domains.tasks import TaskSpec
 from robot.fingers import DEFAULT_HELD_Z_M, RELEASE_CLEARANCE_M, grasp_z
 from robot.interfaces import Cell
 from robot.types import Pose

@@ -1,6 +1,6 @@
 """Greedy evaluation: declutter rate of M-Equi (main only) and M-S-Equi (main + support).
 
-An evaluation episode is what a training episode is (app/supervisor.py): while the main
+An evaluation episode is what a training episode is (app/training/supervisor.py): while the main
 policy is not confident (V^M(s) < sigma) the supporting policy runs its episodes, at most
 `max_support_episodes`, then the main policy picks once and that pick decides the episode.
 M-Equi is the main policy's one pick on the same scene. Each episode asks the cell for a
@@ -21,12 +21,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.acting import Observation, Step, act, observe
-from app.episode import EpisodeHooks, SupportStep, task_episode
-from app.evidence import wilson
-from app.resets import bin_empty, place_held
-from app.success import pick_succeeded
-from app.tasks import TaskSpec
+from app.domains.resets import bin_empty, place_held
+from app.domains.success import pick_succeeded
+from app.domains.tasks import TaskSpec
+from app.training.acting import Observation, Step, act, observe
+from app.training.episode import EpisodeHooks, SupportStep, task_episode
+from app.training.evidence import wilson
 from learning.agent import ASRAgent
 from learning.selector import RepeatGuard, ThresholdSelector, ValueSelector, make_selector
 from robot.interfaces import Cell
@@ -167,7 +167,7 @@ def run_episode(
     keep_held: bool = False,
     main_guard: RepeatGuard | None = None,
 ) -> EpisodeOutcome:
-    """One greedy task episode (app.episode): supporting episodes while V^M < sigma, then
+    """One greedy task episode (app.training.episode): supporting episodes while V^M < sigma, then
     the main pick. `max_actions` caps the supporting primitives plus the main pick (a
     pre-primitive may be retried). `on_act` sees every primitive; with `keep_held` a picked
     object stays in the gripper (production delivers it), else it is put back before the

@@ -17,7 +17,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from app.events import Command, EventBus, SessionEvent, State, StepEvent
-from app.supervisor import MainNotLearnt, MainPolicyTrainer, StopRequested, SupportTrainer
+from app.training.evidence import MainNotLearnt
+from app.training.stage import StopRequested
+from app.training.supervisor import MainPolicyTrainer, SupportTrainer
 from robot.interfaces import Cell
 from robot.types import RobotError
 

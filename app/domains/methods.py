@@ -27,7 +27,7 @@ class Method:
     support: bool  # a supporting policy after the main one
     support_reward: str = "value"  # "value" (eq. 1-3) or "scene"
     summary: str = ""
-    # VPG: both policies from scratch, trained together (app.parallel), the one whose best
+    # VPG: both policies from scratch, trained together (app.training.parallel), the one whose best
     # Q-value is higher acting (learning.selector.ValueSelector), judged by its last weights
     parallel: bool = False
 

@@ -117,7 +117,7 @@ def session_seconds(metrics_csv: Path, model: MotionModel, workspace: Workspace)
 
 def reset_s(reset: str, picked: bool, model: MotionModel) -> float:
     """An autonomous reset after an episode's main pick: a block task places the held block
-    at random, or after a failed pick first grasps it again (app.resets.reset_block); the
+    at random, or after a failed pick first grasps it again (app.domains.resets.reset_block); the
     other tasks' resets are the operator's (prompts), not counted as robot time."""
     if reset != "block-centroid":
         return 0.0

@@ -6,14 +6,15 @@ At each decision the policy whose best Q-value on the scene is the higher acts
 scene change: VPG's push reward) or the pick that ends the task episode, which is learnt
 from too (the main policy is not frozen). Its budget is twice the sequential methods'
 primitives, 2 x (steps + support_steps), counted over both policies; it is judged by its
-last weights, as VPG's training reports them. The episode is app/episode.py's, as every
+last weights, as VPG's training reports them. The episode is app/training/episode.py's, as every
 method's: this trainer differs from stage 2's only in its selector, budget and main pick.
 """
 
 from __future__ import annotations
 
-from app.acting import Observation
-from app.supervisor import MainPolicyTrainer, OnStep, SupportTrainer
+from app.training.acting import Observation
+from app.training.stage import OnStep
+from app.training.supervisor import MainPolicyTrainer, SupportTrainer
 from learning.selector import ValueSelector
 
 

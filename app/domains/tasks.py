@@ -96,7 +96,7 @@ class TaskSpec:
     main: PolicySpec
     support: PolicySpec
     scene: str  # scene generator of the sim backend
-    reset: str  # autonomous reset routine (app.resets)
+    reset: str  # autonomous reset routine (app.domains.resets)
     region: PlacementRegion = PlacementRegion()  # where scenes and resets put objects
     success: str = "gripper"  # or "target-colour": side-camera colour filter on the held object
     bonus: str | None = None  # "support-pick": the supporting Pick held an object;
@@ -266,7 +266,7 @@ TASKS: dict[str, TaskSpec] = {
 
 
 # Which pixels each primitive may target (learning.agent.AgentConfig.flag_masks). Where a Push
-# may end is narrowed in app.acting, which knows the fingers: on a line through an object.
+# may end is narrowed in app.training.acting, which knows the fingers: on a line through an object.
 PRIMITIVE_MASKS = {
     Primitive.PICK: "objects",
     Primitive.PLACE: "all",

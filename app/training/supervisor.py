@@ -8,7 +8,7 @@ V^M(s') - V^M(s) + beta * 1{success}; then the main policy picks and the scene i
 
 Every transition is journalled to the run directory as it is stored, with the counters, so
 `resume` continues a killed session at the same step with every transition. The session
-around this loop (states, commands, console, recording) is app/session.py; it sees each
+around this loop (states, commands, console, recording) is app/session/runner.py; it sees each
 primitive through `on_step`, which may raise StopRequested to end the session between
 primitives.
 """
@@ -17,14 +17,15 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from app.acting import (
+from app.domains.success import pick_succeeded
+from app.domains.tasks import TaskSpec
+from app.events import StepEvent
+from app.storage.runs import RunConfig, RunDir, sigma_error, valid_sigma
+from app.training.acting import (
     Observation,
-    Step,
     act,
     decide,
     execute,
@@ -32,301 +33,22 @@ from app.acting import (
     pick_transition,
     transition,
 )
-from app.episode import EpisodeHooks, SupportStep, step_event, task_episode
-from app.events import StepEvent
-from app.evidence import Tracker, Verdict, as_record, main_evidence, main_tracker, support_tracker
-from app.journal import Counters, ReplayJournal
-from app.learner import Learner
-from app.plots import plot_writer
-from app.resets import RESETS
-from app.runs import RunConfig, RunDir, RunError, sigma_error, valid_sigma
-from app.success import pick_succeeded
-from app.tasks import TaskSpec
+from app.training.episode import EpisodeHooks, SupportStep, task_episode
+from app.training.evidence import (
+    Verdict,
+    check_main_learnt,
+    main_tracker,
+    support_tracker,
+)
+from app.training.stage import OnStep, Stage, Trainer
 from learning.agent import ASRAgent
-from learning.replay import ReplayMemory
 from learning.rewards import scene_change_reward, value_reward
 from learning.selector import ThresholdSelector
 from robot.interfaces import Cell
 from robot.types import Primitive
 
-OnStep = Callable[[StepEvent], None]
 
-
-class StopRequested(Exception):
-    """Raised by an `on_step` hook: end the session after the primitive that just ran."""
-
-
-class MainNotLearnt(RunError):
-    """The gate: stage 2 does not start on this main policy; the message says why and what
-    to do, in one line."""
-
-
-def check_main_learnt(main_run: RunDir) -> Verdict:
-    """Stage 1's evidence, judged again from the main run's metrics.csv (no robot time)."""
-    verdict = main_evidence(main_run.metrics_path)
-    if not verdict.learnt:
-        raise MainNotLearnt(
-            f"the main policy in {main_run.path} has not learnt ({verdict.reason}); stage 2 "
-            f"would train on it: continue its stage 1 with a larger cap (symrl-robot train "
-            f"{main_run.config().task} --run-dir {main_run.path} --resume --steps N) or "
-            "train another --seed"
-        )
-    return verdict
-
-
-@dataclass
-class _Stage:
-    """Counters, persistence and resets shared by both trainers."""
-
-    name: str
-    config: RunConfig
-    task: TaskSpec
-    cell: Cell
-    run: RunDir | None
-    rng: np.random.Generator
-    agent: ASRAgent
-    total: int
-    learner: Learner = field(init=False)
-    step_count: int = 0
-    episode: int = 0
-    recent: deque = field(default_factory=deque)
-    request_scene: Callable[[str], None] | None = None  # the session's operator prompt
-    sigma: float | None = None  # the selector's live threshold (supporting stage), kept for resume
-    tracker: Tracker | None = None  # the stage's evidence (app.evidence)
-    ended: str | None = None  # why the stage ended before its cap (kept for resume)
-    # stage 1: the steps at which a main that never beat chance began exploring again
-    explored_again: list[int] = field(default_factory=list)
-    unsupported: int = 0  # stage 2: task episodes in a row the supporting policy did not act in
-    notices: list[str] = field(default_factory=list)  # for the operator, as they happen
-    _saved_step: int | None = None  # the step of this session's last checkpoint
-
-    def __post_init__(self) -> None:
-        main = self.name == "main"
-        cfg = self.config.agent if main else self.config.support_agent
-        journal = None if self.run is None else ReplayJournal(self.run.replay_path(self.name))
-        self.learner = Learner(
-            self.agent,
-            ReplayMemory(pixels=self.cell.workspace.pixels),
-            cfg.batch_size,
-            self.config.train_start,
-            self.rng,
-            journal,
-            self.config.background_training,
-            self.config.updates_per_step if main else self.config.support_updates_per_step,
-        )
-
-    def counters(self) -> Counters:
-        return Counters(self.step_count, self.episode)
-
-    def reset_scene(self, held_z_m: float | None) -> float:
-        t0 = time.perf_counter()
-        RESETS[self.task.reset](
-            self.task, self.cell, self.rng, held_z_m, self.episode, request_scene=self.request_scene
-        )
-        return time.perf_counter() - t0
-
-    def publish(self, event: StepEvent, on_step: OnStep | None) -> None:
-        """metrics.csv and the session state, a checkpoint when due, then the hook."""
-        if self.run is not None:
-            self.run.append_metrics(event.as_row())
-            due = (
-                self.step_count % self.config.checkpoint_every == 0
-                or self.step_count == self.total
-                or self.ended is not None
-            )
-            if event.policy == self.name and due:
-                self.checkpoint()
-            self.run.save_session_state(self.name, self._session_state())
-        if on_step is not None:
-            on_step(event)
-
-    def checkpoint(self) -> None:
-        if self.run is not None and self._saved_step != self.step_count:
-            self.learner.drain()
-            self.run.save_checkpoint(self.step_count, {"agent": self.agent.state_dict()}, self.name)
-            self._saved_step = self.step_count
-            plot_writer().request(self.run.path, self.name)  # plots/<stage>.png follows the run
-
-    def _session_state(self) -> dict:
-        return {
-            "step": self.step_count,
-            "episode": self.episode,
-            "rng": self.rng.bit_generator.state,
-            "agent_rng": self.agent.rng.bit_generator.state,
-            "recent": [int(r) for r in self.recent],
-            "sigma": self.sigma,
-            "evidence": None if self.tracker is None else self.tracker.state(),
-            "ended": self.ended,
-            "explored_again": self.explored_again,
-            "unsupported": self.unsupported,
-        }
-
-    def restore(self) -> list[str]:
-        """Continue from the run directory: the latest good checkpoint, every journalled
-        transition, the counters and RNG state; then the updates the checkpoint missed."""
-        assert self.run is not None
-        warnings: list[str] = []
-        if self.run.checkpoint_files(self.name):
-            state, bad = self.run.load_latest_checkpoint(self.name)
-            warnings += bad
-            self.agent.load_state_dict(state["agent"])
-        assert self.learner.journal is not None
-        loaded = self.learner.journal.load_into(self.learner.replay)
-        if loaded.warning:
-            warnings.append(loaded.warning)
-        self.step_count, self.episode = loaded.counters.step, loaded.counters.episode
-        saved = self.run.load_session_state(self.name)
-        if saved is not None and saved.get("step") == self.step_count:
-            self.rng.bit_generator.state = saved["rng"]
-            self.agent.rng.bit_generator.state = saved["agent_rng"]
-            self.recent.extend(bool(r) for r in saved["recent"])
-            self.episode = max(self.episode, int(saved["episode"]))
-            if self.tracker is not None:
-                self.tracker = Tracker.from_state(
-                    self.tracker.rule, self.tracker.what, saved.get("evidence")
-                )
-            self.ended = saved.get("ended")
-            self.explored_again = [int(n) for n in saved.get("explored_again", [])]
-            self.unsupported = int(saved.get("unsupported", 0))
-        elif loaded.transitions:
-            warnings.append(
-                f"the saved session state does not match step {self.step_count} "
-                "of the replay journal; exploration continues from the seed's RNG"
-            )
-        live = None if saved is None else saved.get("sigma")
-        if self.sigma is not None and isinstance(live, (int, float)) and valid_sigma(live):
-            self.sigma = float(live)  # the operator's last change, even between checkpoints
-        expected = (
-            max(0, loaded.transitions - self.config.train_start + 1)
-            * self.learner.updates_per_transition
-        )
-        self.learner.catch_up(expected - self.agent.updates)
-        return warnings
-
-    def rolling(self, success: bool) -> float:
-        self.recent.append(success)
-        while len(self.recent) > self.config.rolling_window:
-            self.recent.popleft()
-        return self.rolling_rate()
-
-    def rolling_rate(self) -> float:
-        """Success of the recent episodes' main picks."""
-        return sum(self.recent) / max(len(self.recent), 1)
-
-    def event(
-        self,
-        policy: str,
-        step: Step,
-        *,
-        reward: float,
-        success: bool,
-        epsilon: float,
-        main_value: float,
-        losses: dict[str, float],
-        compute_s: float,
-        motion_s: float,
-        rolling: float,
-    ) -> StepEvent:
-        return step_event(
-            step,
-            step_count=self.step_count,
-            episode=self.episode,
-            stage=self.name,
-            policy=policy,
-            main_value=main_value,
-            sigma=self.live_sigma(),
-            success=success,
-            rolling=rolling,
-            reward=reward,
-            epsilon=epsilon,
-            losses=losses,
-            compute_s=compute_s,
-            motion_s=motion_s,
-        )
-
-    def live_sigma(self) -> float:
-        """The selector's threshold: the operator's live one in stage 2, the run's in stage 1."""
-        return self.sigma if self.sigma is not None else self.config.selector_sigma(self.task.sigma)
-
-
-class _Trainer:
-    s: _Stage
-
-    @property
-    def step_count(self) -> int:
-        return self.s.step_count
-
-    @property
-    def stage(self) -> str:
-        return self.s.name
-
-    @property
-    def learner(self) -> Learner:
-        return self.s.learner
-
-    @property
-    def replay(self) -> ReplayMemory:
-        return self.s.learner.replay
-
-    @property
-    def cell(self) -> Cell:
-        return self.s.cell
-
-    @property
-    def done(self) -> bool:
-        return self.s.step_count >= self.s.total or self.s.ended is not None
-
-    def verdict(self) -> Verdict:
-        raise NotImplementedError
-
-    def take_notices(self) -> list[str]:
-        """What happened in the stage that the operator should see now (then forgotten)."""
-        notices, self.s.notices = self.s.notices, []
-        return notices
-
-    def end_report(self) -> str:
-        """Why the stage ended, in one line; kept in run.json with its evidence."""
-        s, verdict = self.s, self.verdict()
-        why = (
-            f"ended on evidence at step {s.step_count}: {s.ended}"
-            if s.ended is not None
-            else f"reached its cap of {s.total} steps: {verdict.reason}"
-        )
-        if s.run is not None:
-            from app.provenance import record_stage
-            from app.robot_time import MotionModel, stage_seconds
-
-            cell_file = s.config.backend_options.get("cell_file")
-            model = MotionModel() if cell_file is None else MotionModel.from_cell_file(cell_file)
-            hours = (
-                stage_seconds(s.run.metrics_path, s.name, model, s.cell.workspace, s.task.reset)
-                / 3600
-            )
-            why += f" (estimated robot time {hours:.2f} h)"
-            record = as_record(verdict, s.step_count, why) | {"robot_hours": round(hours, 3)}
-            if s.explored_again:
-                record["explored_again_at"] = s.explored_again
-            record_stage(s.run.path, s.name, record)
-        return f"{'stage 1 (main)' if s.name == 'main' else 'stage 2 (support)'} {why}"
-
-    def set_request_scene(self, request: Callable[[str], None]) -> None:
-        self.s.request_scene = request
-
-    def restore(self) -> list[str]:
-        return self.s.restore()
-
-    def checkpoint(self) -> None:
-        self.s.checkpoint()
-
-    def prepare(self) -> list[str]:
-        """Before the stage runs (after any restore); what the operator should know."""
-        return []
-
-    def close(self) -> None:
-        self.s.learner.close()
-
-
-class MainPolicyTrainer(_Trainer):
+class MainPolicyTrainer(Trainer):
     """Stage 1: the main picking policy, one pick per episode."""
 
     def __init__(
@@ -338,7 +60,7 @@ class MainPolicyTrainer(_Trainer):
         run: RunDir | None = None,
     ) -> None:
         rng = np.random.default_rng(np.random.SeedSequence(config.seed).spawn(2)[1])
-        self.s = _Stage("main", config, task, cell, run, rng, agent, config.steps)
+        self.s = Stage("main", config, task, cell, run, rng, agent, config.steps)
         self.s.tracker = main_tracker()
         self.agent = agent
 
@@ -419,7 +141,7 @@ class MainPolicyTrainer(_Trainer):
         self.s.learner.drain()
 
 
-class SupportTrainer(_Trainer, EpisodeHooks[bool]):
+class SupportTrainer(Trainer, EpisodeHooks[bool]):
     """Stage 2: the supporting policy, with the main policy frozen (greedy)."""
 
     # Stage 2's cap and evidence count supporting steps, so a main policy that is confident
@@ -437,7 +159,7 @@ class SupportTrainer(_Trainer, EpisodeHooks[bool]):
         run: RunDir | None = None,
     ) -> None:
         rng = np.random.default_rng(np.random.SeedSequence(config.seed).spawn(3)[2])
-        self.s = _Stage(
+        self.s = Stage(
             "support",
             config,
             task,
@@ -510,7 +232,7 @@ class SupportTrainer(_Trainer, EpisodeHooks[bool]):
             )
         return value_reward(v_before, v_after, bonus, self.s.task.beta)
 
-    # the episode engine's hooks (app.episode): exploring, every primitive stored and
+    # the episode engine's hooks (app.training.episode): exploring, every primitive stored and
     # learnt from, the stage's budget; the frozen main policy picks greedily
 
     def selector(self) -> ThresholdSelector:
@@ -633,7 +355,7 @@ class SupportTrainer(_Trainer, EpisodeHooks[bool]):
     def prepare(self) -> list[str]:
         """The gate (a run's config asks for it): a main policy that has not learnt, by
         stage 1's own evidence, is not trained on. Then, in a run that trained its main
-        policy too, freeze the checkpoint app.handover chooses (the newest whose V^M holds
+        policy too, freeze the checkpoint app.training.handover chooses (the newest whose V^M holds
         up), not whatever weights stage 1 ended with; a `--main-from` run's main policy was
         chosen so when it was loaded."""
         s, run, cfg = self.s, self.s.run, self.s.config
@@ -644,18 +366,18 @@ class SupportTrainer(_Trainer, EpisodeHooks[bool]):
             said.append(self._choose_sigma(run))
         if run is None or not run.checkpoint_files("main"):
             return said
-        from app.handover import choose_main
+        from app.training.handover import choose_main
 
         handover = choose_main(run, self.main.config, cfg.seed, self.main.device)
         self.main.load_state_dict(handover.state["agent"])
         return said + list(handover.warnings)
 
     def _choose_sigma(self, run: RunDir) -> str:
-        """Stage 2's sigma from stage 1's judged picks (app.calibration.choose_sigma), kept
+        """Stage 2's sigma from stage 1's judged picks (app.training.calibration.choose_sigma), kept
         in the session state (a resume, `eval` and `run` use it) and in run.json's handover."""
-        from app.calibration import choose_sigma
-        from app.evidence import judged_picks
-        from app.provenance import record_handover
+        from app.storage.provenance import record_handover
+        from app.training.calibration import choose_sigma
+        from app.training.evidence import judged_picks
 
         s = self.s
         choice = choose_sigma(

@@ -5,7 +5,7 @@ A sweep's runs are of three kinds:
 - `main`: trains a main policy (M-Equi's or M-Norm-Aug's) and records its learning curve
   (greedy picks on reachable scenes every `main_eval_every` steps). Tasks whose main
   policies and scenes are the same share one per seed (none today: Block-Pick's main sees
-  the pixels' positions, Block-Push's does not; app/tasks.py says why).
+  the pixels' positions, Block-Push's does not; app/domains/tasks.py says why).
 - `support`: a supporting method (M-S-*): its main run's policy frozen, the supporting
   policy trained for `support_steps`, the declutter rate every `support_eval_every` steps.
 - `alone`: a single-policy method (M-*) on a task: its main run's policy alone on the
@@ -14,9 +14,9 @@ A sweep's runs are of three kinds:
   the sequential methods (main_steps + support_steps, twice), judged once at the end.
 - `product` (a manifest with `product = true`): one per task and seed, through the product's
   own commands as an operator runs them, `train` (stages that end on evidence, the gate),
-  `eval` (M-Equi and M-S-Equi) and `run` (app/reliability.py). Each finished one also writes
-  its compact record into the manifest's `records` directory (committed), and a run whose
-  record is there is done: a sweep continues from what the repository holds.
+  `eval` (M-Equi and M-S-Equi) and `run` (app/experiments/reliability.py). Each finished one
+  also writes its compact record into the manifest's `records` directory (committed), and a
+  run whose record is there is done: a sweep continues from what the repository holds.
 Each is an ordinary run directory (config.toml, checkpoints, replay, metrics.csv) with
 curve.csv beside it and done.json written last. A run without done.json was interrupted:
 it is removed and run again. Dependencies are Ray object refs, so a supporting run starts
@@ -37,10 +37,10 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from app.memory import give_back_large_blocks
-from app.methods import METHODS, Method, get_method
-from app.runs import atomic_write
-from app.tasks import TASKS, TaskSpec, get_task
+from app.domains.methods import METHODS, Method, get_method
+from app.domains.tasks import TASKS, TaskSpec, get_task
+from app.session.memory import give_back_large_blocks
+from app.storage.runs import atomic_write
 from robot.strict_config import build, strict_model, validate
 
 DONE = "done.json"
@@ -66,10 +66,10 @@ class Manifest:
     placement: str = "any"  # "split": half hard, half easy evaluation scenes
     device: str = "cpu"  # each run's --device
     net: str = "small"
-    action_masks: str = "engineered"  # or "paper" (app.tasks.PAPER_MASKS)
+    action_masks: str = "engineered"  # or "paper" (app.domains.tasks.PAPER_MASKS)
     cpus_per_run: float = 1.0
     gpus_per_run: float = 0.0  # a fraction of a GPU per run, where the cluster has GPUs
-    product: bool = False  # through train, eval and run (app/reliability.py)
+    product: bool = False  # through train, eval and run (app/experiments/reliability.py)
     records: str | None = None  # product: the compact records' directory (committed)
     gate: bool = True  # product: train's gate (off only for tiny demo sweeps)
 
@@ -237,7 +237,7 @@ def _mark_done(run: SweepRun, path: Path, started: float, rows: list[dict], extr
         "final": rows[-1],
         **extra,
     }
-    from app.plots import plot_writer
+    from app.storage.plots import plot_writer
 
     plot_writer().flush()  # the run's plots/ complete before it is marked done
     atomic_write(path / DONE, (json.dumps(done, indent=1) + "\n").encode())
@@ -245,10 +245,10 @@ def _mark_done(run: SweepRun, path: Path, started: float, rows: list[dict], extr
 
 
 def _product(run: SweepRun, manifest: Manifest, path: Path) -> tuple[list[dict], dict]:
-    """train, eval and run (app/reliability.py); its record kept, or taken from the records
-    directory when an earlier session finished it. An interrupted one continues: `train
+    """train, eval and run (app/experiments/reliability.py); its record kept, or taken from
+    the records directory when an earlier session finished it. An interrupted one continues: `train
     --resume`, and the commands whose outputs exist are skipped."""
-    from app.reliability import Budgets, one_seed
+    from app.experiments.reliability import Budgets, one_seed
 
     kept = manifest.record_path(run)
     if kept is not None and kept.is_file():
@@ -284,8 +284,8 @@ def _ray_node() -> str | None:
 def _config(run: SweepRun, manifest: Manifest, method: Method, main_agent=None, **fields):
     """The run's config.toml: `train`'s for this method, task and size; `main_agent`: the
     frozen main policy's own agent config (its run's)."""
-    from app.runs import RunConfig
-    from app.tasks import agent_config, support_agent_config
+    from app.domains.tasks import agent_config, support_agent_config
+    from app.storage.runs import RunConfig
     from learning.networks import sized
 
     task = get_task(run.task)
@@ -313,10 +313,10 @@ def _device(manifest: Manifest):
 
 
 def _train_main(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
-    from app.backends import make_cell
-    from app.curves import main_point
-    from app.runs import RunDir
-    from app.supervisor import MainPolicyTrainer
+    from app.domains.backends import make_cell
+    from app.experiments.curves import main_point
+    from app.storage.runs import RunDir
+    from app.training.supervisor import MainPolicyTrainer
     from learning.agent import ASRAgent
     from robot.workspace import Workspace
 
@@ -361,9 +361,9 @@ def _train_main(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
 
 
 def _main_policy(run: SweepRun, manifest: Manifest, root: Path):
-    from app.handover import choose_main
-    from app.runs import RunDir
-    from app.tasks import agent_config, with_masks
+    from app.domains.tasks import agent_config, with_masks
+    from app.storage.runs import RunDir
+    from app.training.handover import choose_main
     from learning.agent import ASRAgent
 
     main_run = RunDir.open(root / run.needs)
@@ -396,7 +396,7 @@ def _curve_row(run, task, result, extra, step, t0, sigma) -> dict:
 
 
 def _main_alone(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
-    from app.curves import support_point
+    from app.experiments.curves import support_point
 
     task = get_task(run.task)
     main, _, _ = _main_policy(run, manifest, root)
@@ -416,10 +416,10 @@ def _main_alone(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
 
 
 def _train_support(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
-    from app.backends import make_cell
-    from app.curves import support_point
-    from app.runs import RunDir
-    from app.supervisor import SupportTrainer
+    from app.domains.backends import make_cell
+    from app.experiments.curves import support_point
+    from app.storage.runs import RunDir
+    from app.training.supervisor import SupportTrainer
     from learning.agent import ASRAgent
     from robot.workspace import Workspace
 
@@ -465,10 +465,10 @@ def _train_support(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
 
 
 def _train_parallel(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
-    from app.backends import make_cell
-    from app.curves import support_point
-    from app.parallel import ParallelTrainer
-    from app.runs import RunDir
+    from app.domains.backends import make_cell
+    from app.experiments.curves import support_point
+    from app.storage.runs import RunDir
+    from app.training.parallel import ParallelTrainer
     from learning.agent import ASRAgent
     from robot.workspace import Workspace
 

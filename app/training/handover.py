@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from app.journal import JournalError, ReplayJournal
-from app.runs import RunDir, RunError, read_checkpoint, unreadable
+from app.storage.journal import JournalError, ReplayJournal
+from app.storage.runs import RunDir, RunError, read_checkpoint, unreadable
 from learning.agent import AgentConfig, ASRAgent
 from learning.replay import ReplayMemory, decode_heightmap
 

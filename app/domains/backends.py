@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from app.tasks import TaskSpec
+from app.domains.tasks import TaskSpec
 from robot.interfaces import Cell
 from robot.types import RobotError, Tool
 from robot.workspace import Workspace

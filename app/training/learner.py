@@ -18,7 +18,7 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from app.journal import Counters, ReplayJournal
+from app.storage.journal import Counters, ReplayJournal
 from learning.agent import ASRAgent
 from learning.replay import Batch, ReplayMemory, Transition
 

@@ -2,14 +2,14 @@
 
 - fig5.png: declutter rate against supporting-policy steps per task, mean and standard
   deviation over seeds for each method (single-policy methods as flat lines), with the
-  estimated robot time on a second axis (app.robot_time);
+  estimated robot time on a second axis (app.domains.robot_time);
 - main.png: the main policies' learning curves (greedy success against main steps);
 - final.csv / final.md: each method's final declutter rate per task (mean, standard
   deviation over seeds, a Wilson 95 % interval over all its final episodes), its ratio to
   the single-policy method whose main it uses, supporting actions per successful pick,
   and each main method's steps to 90 % of its final success.
 
-A product sweep (the reliability run, app/reliability.py) is reported per seed instead:
+A product sweep (the reliability run, app/experiments/reliability.py) is reported per seed instead:
 final.md's table of every seed (eval, production, stage ends, robot and wall time) and each
 task's means; final.csv one row per seed; reliability.json the records and the summary.
 """
@@ -24,10 +24,10 @@ from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
-from app.evaluate import EvalResult
-from app.methods import METHODS
-from app.robot_time import MotionModel, session_seconds
-from app.sweep import CURVE, DONE, SweepError
+from app.domains.methods import METHODS
+from app.domains.robot_time import MotionModel, session_seconds
+from app.experiments.sweep import CURVE, DONE, SweepError
+from app.training.declutter import EvalResult
 from robot.workspace import Workspace
 
 
@@ -316,8 +316,8 @@ def write_report(root: Path, out: Path | None = None, cell_file: Path | None = N
 
 def write_reliability(runs: list[Finished], out: Path) -> dict:
     """A product sweep's tables: every seed, then each task's means and targets' figures."""
-    from app import reliability
-    from app.tasks import TASKS
+    from app.domains.tasks import TASKS
+    from app.experiments import reliability
 
     order = list(TASKS)
     records = sorted(

@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from app.storage.runs import RunDir, RunError
+
 # The selector's sigma lies in this range (RunConfig.sigma in (0, 1)), and a threshold there
 # that separates by less than MIN_SEPARATION (Youden's J) says next to nothing about a pick:
 # Drawer-Pick 42's V^M ranked its picks at AUC 0.91, all of them between 0.03 and 0.045.
@@ -304,3 +306,21 @@ def judged_picks(metrics_path: Path) -> tuple[np.ndarray, np.ndarray]:
 def as_record(verdict: Verdict, step: int, why: str) -> dict[str, Any]:
     """What run.json keeps of a stage's end: the step, why, and the evidence."""
     return {"step": step, "ended": why} | asdict(verdict)
+
+
+class MainNotLearnt(RunError):
+    """The gate: stage 2 does not start on this main policy; the message says why and what
+    to do, in one line."""
+
+
+def check_main_learnt(main_run: RunDir) -> Verdict:
+    """Stage 1's evidence, judged again from the main run's metrics.csv (no robot time)."""
+    verdict = main_evidence(main_run.metrics_path)
+    if not verdict.learnt:
+        raise MainNotLearnt(
+            f"the main policy in {main_run.path} has not learnt ({verdict.reason}); stage 2 "
+            f"would train on it: continue its stage 1 with a larger cap (symrl-robot train "
+            f"{main_run.config().task} --run-dir {main_run.path} --resume --steps N) or "
+            "train another --seed"
+        )
+    return verdict

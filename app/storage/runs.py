@@ -16,7 +16,7 @@ from typing import Any
 import tomli_w
 import torch
 
-from app.methods import METHODS, Method
+from app.domains.methods import METHODS, Method
 from learning.agent import AgentConfig
 from learning.networks import NET_SIZES
 from robot.strict_config import build, strict_model, validate
@@ -48,11 +48,11 @@ class RunConfig:
     support_steps: int = 300  # stage 2: supporting-policy primitives
     main_from: str | None = None  # stage 2 only: take the frozen main policy from this run
     support_reward: str = "value"  # "value" (eq. 1-3) or "scene" (M-S-Equi-Scene)
-    # Table V's method (app.methods); None in runs made before methods were named: then
+    # Table V's method (app.domains.methods); None in runs made before methods were named: then
     # M-S-Equi, or M-S-Equi-Scene with the scene reward
     method: str | None = None
-    # "engineered" (app.tasks.PRIMITIVE_MASKS and the push and jaw rules) or "paper" (the
-    # flags' sequencing and grasps above the table only: app.tasks.PAPER_MASKS)
+    # "engineered" (app.domains.tasks.PRIMITIVE_MASKS and the push and jaw rules) or "paper" (the
+    # flags' sequencing and grasps above the table only: app.domains.tasks.PAPER_MASKS)
     action_masks: str = "engineered"
     # The selector's threshold (the main policy acts while V^M >= sigma); None: the task's
     # Table III value. `symrl-robot calibrate-sigma` proposes one from the main policy.
@@ -74,16 +74,16 @@ class RunConfig:
     keep_checkpoints: int = 3
     rolling_window: int = 50
     # `steps` and `support_steps` are caps: a stage ends once its evidence says it stopped
-    # improving (app.evidence); False: at its cap only (fixed budgets, the old curves)
+    # improving (app.training.evidence); False: at its cap only (fixed budgets, the old curves)
     stop_on_evidence: bool = True
     # Stage 2 refuses a main policy that has not learnt by stage 1's evidence (the CLI's
     # default; `train --no-gate` for demos and tests of tiny runs)
     gate: bool = False
     # With no --sigma, stage 2 takes the task's sigma unless stage 1's own greedy picks show
     # it separating their outcomes clearly worse than the run's best threshold
-    # (app.calibration.choose_sigma; the CLI's default, off for configs built by hand)
+    # (app.training.calibration.choose_sigma; the CLI's default, off for configs built by hand)
     sigma_from_evidence: bool = False
-    background_training: bool = True  # updates run while the arm moves (app/learner.py)
+    background_training: bool = True  # updates run while the arm moves (app/training/learner.py)
     # The networks' size (learning.networks.NET_SIZES; `train --net`): the agents' widths
     # below were drawn from it when the run started. The device is not part of a run: a
     # run trained on a GPU evaluates, or resumes, on a CPU.
@@ -336,7 +336,7 @@ class RunDir:
             return 3
 
     def best_path(self, stage: str) -> Path:
-        """The stage's best weights by its evidence (app.evidence), beside the last N."""
+        """The stage's best weights by its evidence (app.training.evidence), beside the last N."""
         return self.checkpoints / f"best-{stage}.pt"
 
     def save_best(self, stage: str, step: int, state: dict[str, Any], evidence: str) -> Path:

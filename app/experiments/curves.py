@@ -10,9 +10,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from app.backends import make_cell
-from app.evaluate import EvalResult, evaluate, evaluate_main, evaluate_split
-from app.tasks import TaskSpec
+from app.domains.backends import make_cell
+from app.domains.tasks import TaskSpec
+from app.training.declutter import EvalResult, evaluate, evaluate_main, evaluate_split
 from learning.agent import ASRAgent
 from robot.workspace import Workspace
 

@@ -14,7 +14,7 @@ import time
 from importlib import metadata
 from pathlib import Path
 
-from app.runs import RunError
+from app.storage.runs import RunError
 
 PACKAGES = (
     "torch",

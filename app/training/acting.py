@@ -10,8 +10,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from app.learner import Learner
-from app.tasks import PRE_PRIMITIVE_Z_M, PolicySpec
+from app.domains.tasks import PRE_PRIMITIVE_Z_M, PolicySpec
+from app.training.learner import Learner
 from learning.agent import AgentConfig, ASRAgent, Decision, push_ends
 from learning.replay import Transition
 from learning.selector import RepeatGuard

@@ -1,10 +1,11 @@
 """The episode engine: one task episode (paper §IV-D) and its supporting episodes (§IV-B),
 for every caller. While the selector says so, the supporting policy runs an episode of a
 pre-primitive, retried while it fails, and the action it prepares; then the main policy
-picks once. Stage-2 training (app/supervisor.py), VPG-Equi (app/parallel.py), evaluation
-(app/evaluate.py) and production (app/policy_stages.py) run this one routine and differ only
-in their `EpisodeHooks`: what each does with a primitive, its budget, and the main pick.
-Every primitive's StepEvent is built here too (`step_event`).
+picks once. Stage-2 training (app/training/supervisor.py), VPG-Equi
+(app/training/parallel.py), evaluation (app/training/declutter.py) and production
+(app/session/policy_stages.py) run this one routine and differ only in their
+`EpisodeHooks`: what each does with a primitive, its budget, and the main pick. Every
+primitive's StepEvent is built here too (`step_event`).
 """
 
 from __future__ import annotations
@@ -14,10 +15,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Generic, TypeVar
 
-from app.acting import Observation, Step, act, observe, six_dof_grasp
+from app.domains.tasks import PolicySpec
 from app.events import StepEvent
-from app.learner import Learner
-from app.tasks import PolicySpec
+from app.training.acting import Observation, Step, act, observe, six_dof_grasp
+from app.training.learner import Learner
 from learning.agent import ASRAgent
 from learning.selector import RepeatGuard, ThresholdSelector, ValueSelector
 from robot.interfaces import Cell

@@ -2,7 +2,7 @@
 runs them — `train TASK --seed S` with the defaults (stages that end on evidence, the gate),
 `eval RUN --episodes N`, `run TASK --policies RUN --episodes N` — then one compact record.
 
-A sweep whose manifest says `product = true` runs these (app/sweep.py, kind "product");
+A sweep whose manifest says `product = true` runs these (app/experiments/sweep.py, kind "product");
 `symrl-robot report` tables the records. A record keeps what the report needs (the stages'
 ends from run.json, eval's and run's summaries, robot and wall time), not the replay
 journals, so a sweep interrupted by the end of a working session continues in a later one
