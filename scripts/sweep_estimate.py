@@ -26,7 +26,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.domains.tasks import get_task  # noqa: E402
-from app.experiments.sweep import CURVE, DONE, Manifest, SweepRun, expand, read_manifest  # noqa: E402
+from app.experiments.manifest import CURVE, DONE, Manifest, SweepRun, expand, read_manifest  # noqa: E402
 from app.training.parallel import budget  # noqa: E402
 
 

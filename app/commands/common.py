@@ -13,7 +13,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from app.domains.backends import backend_options, get_backend
 from app.domains.methods import MethodError
 from app.domains.tasks import TaskError
-from app.experiments.sweep import SweepError
+from app.experiments.manifest import SweepError
 from app.session.memory import give_back_large_blocks
 from app.storage.journal import JournalError
 from app.storage.runs import RunConfig, RunDir, RunError, sigma_error, valid_sigma

@@ -10,7 +10,8 @@ from pathlib import Path
 import typer
 
 from app.commands.common import out, say
-from app.experiments.sweep import Manifest, SweepError, expand, is_done, read_manifest, run_sweep
+from app.experiments.manifest import Manifest, SweepError, expand, is_done, read_manifest
+from app.experiments.sweep import run_sweep
 
 
 def _names(text: str | None) -> tuple[str, ...] | None:

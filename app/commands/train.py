@@ -3,34 +3,33 @@
 from __future__ import annotations
 
 import sys
-import time
 from dataclasses import replace
 from pathlib import Path
 
-import torch
 import typer
 
 from app.commands.common import (
     Wiring,
-    check_sigma,
     device_option,
-    load_agent,
     one_torch_thread,
     resolve_operator,
     say,
     stay_up,
     warn,
 )
-from app.domains.backends import BACKENDS, backend_options, make_cell
-from app.domains.methods import DEFAULT_METHOD, METHODS, get_method
+from app.commands.run_builder import (
+    NewRun,
+    build_trainers,
+    default_net,
+    new_run,
+    open_for_resume,
+    raised_caps,
+)
+from app.domains.backends import BACKENDS, make_cell
+from app.domains.methods import DEFAULT_METHOD, METHODS
 from app.domains.tasks import (
     TASKS,
-    TaskSpec,
-    agent_config,
-    check_masks,
     get_task,
-    support_agent_config,
-    with_masks,
 )
 from app.session.runner import Session, SessionOptions
 from app.storage.provenance import RunLock, start_session, stop_session
@@ -42,114 +41,10 @@ from app.storage.runs import (
     atomic_write,
     config_to_toml,
 )
-from app.training.supervisor import MainPolicyTrainer, SupportTrainer
-from learning.agent import AgentConfig
+from app.training.supervisor import SupportTrainer
 from learning.device import describe, resolve_device
-from learning.networks import NET_SIZES, sized
+from learning.networks import NET_SIZES
 from robot.workspace import Workspace
-
-
-def new_run(
-    spec,
-    backend,
-    stage,
-    steps,
-    support_steps,
-    main_from,
-    method,
-    seed,
-    run_dir,
-    cell=None,
-    sigma=None,
-    net="small",
-    updates=(1, 2),
-    action_masks="engineered",
-    object_dir=None,
-    gate=True,
-    stop_on_evidence=True,
-) -> tuple[Path, RunConfig]:
-    """A new run's directory and config, validated; nothing is written yet (that waits until
-    the cell answered, so a refused start leaves nothing behind)."""
-    check_sigma(sigma)
-    options = backend_options(backend, cell, object_dir=object_dir)
-    stages = STAGE_CHOICES.get(stage)
-    if stages is None:
-        raise RunError(f"unknown stage {stage!r}; choose one of: all, main, support")
-    method = get_method(method)
-    if method.parallel and (stage != "all" or main_from is not None):
-        raise RunError(f"{method.name} trains both policies together: no --stage, no --main-from")
-    if not method.support:
-        if "support" in stages and stage != "all":
-            raise RunError(f"{method.name} has no supporting policy; --stage support is not one")
-        stages = ("main",)
-    if stages == ("support",) and main_from is None:
-        raise RunError("--stage support needs --main-from RUN_DIR (a run with a main policy)")
-    if main_from is not None:
-        if "main" in stages:
-            raise RunError("--main-from is for --stage support; a full run trains its own main")
-        main_run = RunDir.open(main_from)
-        source = get_task(main_run.config().task)
-        trained = main_run.config().the_method().main_label
-        if trained != method.main_label:
-            raise RunError(
-                f"{main_from} trained an {trained} main policy; {method.name} freezes an "
-                f"{method.main_label} one (train it with --method {method.main_label.lower()})"
-            )
-        if (source.main, source.scene) != (spec.main, spec.scene):  # block-pick/-push share
-            raise RunError(
-                f"{main_from} trained the main policy of {source.name}, which "
-                f"{spec.name} cannot use"
-            )
-        main_run.load_latest_checkpoint("main")  # fail now, before anything moves
-        if gate:
-            from app.training.evidence import check_main_learnt
-
-            check_main_learnt(main_run)
-    steps = spec.main_steps if steps is None else steps
-    if net not in NET_SIZES:
-        raise RunError(f"unknown --net {net!r}; choose one of: {', '.join(NET_SIZES)}")
-    check_masks(action_masks)
-    main_config = method.agent(sized_agent(agent_config(spec.main, masks=action_masks), net))
-    if main_from is not None:  # the frozen main policy as it was trained (its size too)
-        main_config = with_masks(main_run.config().agent, main_config)
-    config = RunConfig(
-        task=spec.name,
-        backend=backend,
-        seed=seed,
-        stages=stages,
-        steps=steps,
-        support_steps=spec.support_steps if support_steps is None else support_steps,
-        support_reward=method.support_reward,
-        method=method.name,
-        sigma=sigma,
-        backend_options=options,
-        main_from=None if main_from is None else str(main_from.resolve()),
-        net=net,
-        updates_per_step=updates[0],
-        support_updates_per_step=updates[1],
-        agent=main_config,
-        action_masks=action_masks,
-        gate=gate,
-        sigma_from_evidence=True,
-        stop_on_evidence=stop_on_evidence,
-        support_agent=method.agent(
-            sized_agent(support_agent_config(spec.support, action_masks), net)
-        ),
-    )
-    path = run_dir or Path("runs") / spec.name / f"{time.strftime('%Y%m%d-%H%M%S')}-s{seed}"
-    RunDir.check_new(path)
-    return path, config
-
-
-def open_for_resume(spec, run_dir: Path | None) -> RunDir:
-    if run_dir is None:
-        raise RunError("--resume needs --run-dir DIR (the run to continue)")
-    if not run_dir.exists():
-        raise RunError(f"{run_dir} does not exist; nothing to resume (drop --resume to start)")
-    run = RunDir.open(run_dir)
-    if run.config().task != spec.name:
-        raise RunError(f"{run_dir} is a {run.config().task} run, not {spec.name}")
-    return run
 
 
 def check_resume_matches(ctx: typer.Context, config: RunConfig) -> None:
@@ -287,22 +182,24 @@ def train(
     else:
         new_path, config = new_run(
             spec,
-            backend,
-            stage,
-            steps,
-            support_steps,
-            main_from,
-            method,
-            seed,
-            run_dir,
-            cell,
-            sigma,
-            net or default_net(where),
-            (updates_per_step, support_updates_per_step),
-            action_masks,
-            object_dir,
-            gate,
-            not fixed_steps,
+            NewRun(
+                backend=backend,
+                stage=stage,
+                steps=steps,
+                support_steps=support_steps,
+                main_from=main_from,
+                method=method,
+                seed=seed,
+                run_dir=run_dir,
+                cell=cell,
+                sigma=sigma,
+                net=net or default_net(where),
+                updates=(updates_per_step, support_updates_per_step),
+                action_masks=action_masks,
+                object_dir=object_dir,
+                gate=gate,
+                stop_on_evidence=not fixed_steps,
+            ),
         )
         lock = None  # taken once the run directory exists
     operator = resolve_operator(operator, config.backend, console)  # the run's, when resumed
@@ -387,66 +284,3 @@ def train(
                 warn(error)
             stop_session(run.path, "unknown" if final is None else final.value)
             lock.release()
-
-
-def raised_caps(config: RunConfig, steps: int | None, support_steps: int | None) -> dict:
-    """A resumed run's caps may be raised (a stage that reached its cap continues), never
-    lowered below what the run had: the caps to change in config.toml."""
-    changed = {}
-    for name, value in {"steps": steps, "support_steps": support_steps}.items():
-        if value is None or value == getattr(config, name):
-            continue
-        if value < getattr(config, name):
-            raise RunError(
-                f"--{name.replace('_', '-')} {value} is below the run's cap of "
-                f"{getattr(config, name)}: a resumed run's cap can only be raised"
-            )
-        changed[name] = value
-    return changed
-
-
-def sized_agent(config: AgentConfig, net: str) -> AgentConfig:
-    return replace(config, net=sized(config.net, net))
-
-
-def default_net(device: torch.device) -> str:
-    """The networks a new run gets without --net: the paper's where a GPU makes them cheap."""
-    return "paper" if device.type == "cuda" else "small"
-
-
-def build_trainers(
-    config: RunConfig, spec: TaskSpec, cell, run: RunDir, resume: bool, device=None
-) -> list:
-    """The stages' trainers on `device` (default: the CPU; a `--main-from` run's main policy
-    loaded and frozen); a resumed run's restored from its directory, with what the operator
-    should know."""
-    from learning.agent import ASRAgent
-
-    device = device or torch.device("cpu")
-    trainers: list = []
-    if config.the_method().parallel:  # VPG-Equi: both policies from scratch, together
-        from app.training.parallel import ParallelTrainer
-
-        main_agent = ASRAgent(config.agent, seed=config.seed, device=device)
-        support = ASRAgent(config.support_agent, seed=config.seed + 1, device=device)
-        trainers.append(ParallelTrainer(config, spec, cell, main_agent, support, run))
-    else:
-        if "main" in config.stages:
-            main_agent = ASRAgent(config.agent, seed=config.seed, device=device)
-            trainers.append(MainPolicyTrainer(config, spec, cell, main_agent, run))
-        else:
-            main_agent, _ = load_agent(
-                run.main_policy_run(config), "main", config.agent, config.seed, device
-            )
-        if "support" in config.stages:
-            support = ASRAgent(config.support_agent, seed=config.seed + 1, device=device)
-            trainers.append(SupportTrainer(config, spec, cell, main_agent, support, run))
-    if resume:
-        for trainer in trainers:
-            for w in trainer.restore():
-                warn(w)
-            say(
-                f"{trainer.stage} stage: continuing at step {trainer.step_count} "
-                f"with {len(trainer.replay)} stored transitions"
-            )
-    return trainers

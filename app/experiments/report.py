@@ -26,7 +26,7 @@ from pathlib import Path
 
 from app.domains.methods import METHODS
 from app.domains.robot_time import MotionModel, session_seconds
-from app.experiments.sweep import CURVE, DONE, SweepError
+from app.experiments.manifest import CURVE, DONE, SweepError
 from app.training.declutter import EvalResult
 from robot.workspace import Workspace
 

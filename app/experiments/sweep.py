@@ -20,7 +20,8 @@ A sweep's runs are of three kinds:
 Each is an ordinary run directory (config.toml, checkpoints, replay, metrics.csv) with
 curve.csv beside it and done.json written last. A run without done.json was interrupted:
 it is removed and run again. Dependencies are Ray object refs, so a supporting run starts
-only once its main run has finished, on whichever machine of the cluster.
+only once its main run has finished, on whichever machine of the cluster. The manifest and
+its expansion are app/experiments/manifest.py; how each kind trains, sweep_training.py.
 """
 
 from __future__ import annotations
@@ -31,168 +32,16 @@ import math
 import os
 import shutil
 import time
-import tomllib
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
-from app.domains.methods import METHODS, Method, get_method
-from app.domains.tasks import TASKS, TaskSpec, get_task
+from app.experiments.manifest import CURVE, DONE, Manifest, SweepError, SweepRun, expand, read_done
 from app.session.memory import give_back_large_blocks
 from app.storage.runs import atomic_write
-from robot.strict_config import build, strict_model, validate
-
-DONE = "done.json"
-CURVE = "curve.csv"
 
 
-class SweepError(Exception):
-    """A manifest or a sweep directory that cannot be run as asked."""
-
-
-@dataclass(frozen=True)
-class Manifest:
-    """What to sweep (MANIFEST.toml, or `sweep`'s flags)."""
-
-    tasks: tuple[str, ...]
-    methods: tuple[str, ...]
-    seeds: tuple[int, ...] = (0, 1, 2)
-    main_steps: int | None = None  # None: each task's (`symrl-robot tasks`); product: a cap
-    support_steps: int | None = None  # None: 300; product: a cap, None: train's default
-    main_eval_every: int = 250
-    support_eval_every: int = 100
-    eval_episodes: int = 30  # scenes per curve point
-    placement: str = "any"  # "split": half hard, half easy evaluation scenes
-    device: str = "cpu"  # each run's --device
-    net: str = "small"
-    action_masks: str = "engineered"  # or "paper" (app.domains.tasks.PAPER_MASKS)
-    cpus_per_run: float = 1.0
-    gpus_per_run: float = 0.0  # a fraction of a GPU per run, where the cluster has GPUs
-    product: bool = False  # through train, eval and run (app/experiments/reliability.py)
-    records: str | None = None  # product: the compact records' directory (committed)
-    gate: bool = True  # product: train's gate (off only for tiny demo sweeps)
-
-    def __post_init__(self) -> None:
-        for name in self.tasks:
-            if name not in TASKS:
-                raise ValueError(f"unknown task {name!r}; choose from: {', '.join(TASKS)}")
-        for name in self.methods:
-            if name not in METHODS:
-                raise ValueError(f"unknown method {name!r}; choose from: {', '.join(METHODS)}")
-        if not (self.tasks and self.methods and self.seeds):
-            raise ValueError("a sweep needs at least one task, method and seed")
-        if self.action_masks not in ("engineered", "paper"):
-            raise ValueError(f"action_masks must be engineered or paper, not {self.action_masks!r}")
-        if self.placement not in ("any", "split"):
-            raise ValueError(f"placement must be any or split, got {self.placement!r}")
-        for name in ("main_eval_every", "support_eval_every", "eval_episodes"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1")
-        if self.support_steps is not None and self.support_steps < 1:
-            raise ValueError("support_steps must be >= 1")
-        if self.product and set(self.methods) != {"m-equi", "m-s-equi"}:
-            raise ValueError(
-                "a product sweep trains M-S-Equi and evaluates M-Equi beside it: "
-                'methods = ["m-equi", "m-s-equi"]'
-            )
-        if self.main_steps is not None and self.main_steps < 1:
-            raise ValueError("main_steps must be >= 1")
-
-    def steps_of(self, task: TaskSpec) -> int:
-        return task.main_steps if self.main_steps is None else self.main_steps
-
-    @property
-    def support_budget(self) -> int:
-        """A curve sweep's supporting steps."""
-        return 300 if self.support_steps is None else self.support_steps
-
-    def record_path(self, run: SweepRun) -> Path | None:
-        """A product run's compact record (None: not a product run, or no records kept)."""
-        if run.kind != "product" or self.records is None:
-            return None
-        return Path(self.records) / f"{run.task}-s{run.seed}.json"
-
-
-_MANIFEST = strict_model(Manifest)
-
-
-def read_manifest(path: Path) -> Manifest:
-    try:
-        raw = tomllib.loads(Path(path).read_text())
-        return build(Manifest, validate(_MANIFEST, raw, str(path)))
-    except FileNotFoundError:
-        raise SweepError(f"no manifest {path}") from None
-    except (tomllib.TOMLDecodeError, ValueError) as exc:
-        raise SweepError(f"{path} is malformed: {str(exc).removeprefix(f'{path}: ')}") from None
-
-
-@dataclass(frozen=True)
-class SweepRun:
-    id: str  # stable: the same manifest gives the same ids and directories
-    kind: str  # "main" | "support" | "alone" | "parallel"
-    task: str  # a main run's: the first task in TASKS whose main policy it is
-    method: str  # a main run's: the single-policy method whose main it trains
-    seed: int
-    needs: str | None = None  # the main run's id
-    # the action masks a supporting or alone run acts under; a main run learns the same
-    # way under both (its grasps' only mask is the height threshold while it learns)
-    action_masks: str = "engineered"
-
-    @property
-    def path(self) -> str:
-        return self.id
-
-
-def _main_group(task: TaskSpec) -> str:
-    """Tasks with the same main policy and scenes share one."""
-    return next(t.name for t in TASKS.values() if (t.main, t.scene) == (task.main, task.scene))
-
-
-def expand(manifest: Manifest) -> list[SweepRun]:
-    """Every run of the sweep, each main run before the runs that need it."""
-    mains: dict[str, SweepRun] = {}
-    others: list[SweepRun] = []
-    if manifest.product:
-        return [
-            SweepRun(f"runs/{task}/product/s{seed}", "product", task, "m-s-equi", seed)
-            for task in manifest.tasks
-            for seed in manifest.seeds
-        ]
-    for seed in manifest.seeds:
-        for task_name in manifest.tasks:
-            task = get_task(task_name)
-            for method_name in manifest.methods:
-                method = get_method(method_name)
-                masks = manifest.action_masks
-                name = method.name + ("" if masks == "engineered" else f"-{masks}-masks")
-                run_id = f"runs/{task.name}/{name}/s{seed}"
-                if method.parallel:  # no main to wait for: it learns its own
-                    others.append(
-                        SweepRun(run_id, "parallel", task.name, method.name, seed, None, masks)
-                    )
-                    continue
-                main_method = method.main_label.lower()
-                steps = manifest.steps_of(task)
-                group = _main_group(task)
-                main_id = f"mains/{group}/{main_method}-{steps}/s{seed}"
-                mains.setdefault(main_id, SweepRun(main_id, "main", group, main_method, seed))
-                kind = "support" if method.support else "alone"
-                others.append(SweepRun(run_id, kind, task.name, method.name, seed, main_id, masks))
-    return list(mains.values()) + others
-
-
-def is_done(root: Path, run: SweepRun, manifest: Manifest | None = None) -> bool:
-    """Its directory is marked done, or (a product run) its compact record is kept."""
-    record = None if manifest is None else manifest.record_path(run)
-    return (root / run.path / DONE).is_file() or (record is not None and record.is_file())
-
-
-def read_done(root: Path, run: SweepRun) -> dict[str, Any]:
-    return json.loads((root / run.path / DONE).read_text())
-
-
-# -- one run ------------------------------------------------------------------------------
 def execute(run: SweepRun, manifest: Manifest, root: str, *_needs: Any) -> dict[str, Any]:
     """Run one sweep run to its end (a Ray task; `_needs`: the results it waits for).
     A finished run is left as it is; an interrupted one is removed and run again."""
@@ -210,11 +59,13 @@ def execute(run: SweepRun, manifest: Manifest, root: str, *_needs: Any) -> dict[
     else:
         if path.exists():
             shutil.rmtree(path)
+        from app.experiments import sweep_training as trains
+
         kinds = {
-            "main": _train_main,
-            "support": _train_support,
-            "alone": _main_alone,
-            "parallel": _train_parallel,
+            "main": trains.train_main,
+            "support": trains.train_support,
+            "alone": trains.main_alone,
+            "parallel": trains.train_parallel,
         }
         rows, extra = kinds[run.kind](run, manifest, base), {}
     return _mark_done(run, path, started, rows, extra)
@@ -281,227 +132,6 @@ def _ray_node() -> str | None:
     return ray.get_runtime_context().get_node_id() if ray.is_initialized() else None
 
 
-def _config(run: SweepRun, manifest: Manifest, method: Method, main_agent=None, **fields):
-    """The run's config.toml: `train`'s for this method, task and size; `main_agent`: the
-    frozen main policy's own agent config (its run's)."""
-    from app.domains.tasks import agent_config, support_agent_config
-    from app.storage.runs import RunConfig
-    from learning.networks import sized
-
-    task = get_task(run.task)
-
-    def agent(config):
-        return method.agent(replace(config, net=sized(config.net, manifest.net)))
-
-    return RunConfig(
-        task=task.name,
-        seed=run.seed,
-        method=method.name,
-        support_reward=method.support_reward,
-        net=manifest.net,
-        action_masks=manifest.action_masks,
-        agent=main_agent or agent(agent_config(task.main, masks=manifest.action_masks)),
-        support_agent=agent(support_agent_config(task.support, manifest.action_masks)),
-        **fields,
-    )
-
-
-def _device(manifest: Manifest):
-    from learning.device import resolve_device
-
-    return resolve_device(manifest.device)
-
-
-def _train_main(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
-    from app.domains.backends import make_cell
-    from app.experiments.curves import main_point
-    from app.storage.runs import RunDir
-    from app.training.supervisor import MainPolicyTrainer
-    from learning.agent import ASRAgent
-    from robot.workspace import Workspace
-
-    task = get_task(run.task)
-    steps = manifest.steps_of(task)
-    config = _config(run, manifest, get_method(run.method), stages=("main",), steps=steps)
-    directory = RunDir.create(root / run.path, config)
-    cell = make_cell("sim", Workspace(), task, run.seed)
-    agent = ASRAgent(config.agent, seed=run.seed, device=_device(manifest))
-    trainer = MainPolicyTrainer(config, task, cell, agent, directory)
-    rows, t0 = [], time.perf_counter()
-
-    def point(step: int) -> None:
-        trainer.learner.drain()  # the policy of this step, its owed updates done
-        result = main_point(agent, task, run.seed, manifest.eval_episodes)
-        lo, hi = result.wilson()
-        rows.append(
-            {
-                "kind": "main",
-                "task": task.name,
-                "method": run.method,
-                "seed": run.seed,
-                "main_step": step,
-                "success_rate": result.rate,
-                "ci_lo": lo,
-                "ci_hi": hi,
-                "wall_s": round(time.perf_counter() - t0, 1),
-            }
-        )
-
-    try:
-        point(0)
-        while trainer.step_count < steps:
-            record = trainer.step()
-            if record.step % manifest.main_eval_every == 0 or record.step == steps:
-                point(record.step)
-        trainer.checkpoint()
-    finally:
-        trainer.close()
-        cell.close()
-    return rows
-
-
-def _main_policy(run: SweepRun, manifest: Manifest, root: Path):
-    from app.domains.tasks import agent_config, with_masks
-    from app.storage.runs import RunDir
-    from app.training.handover import choose_main
-    from learning.agent import ASRAgent
-
-    main_run = RunDir.open(root / run.needs)
-    masks = agent_config(get_task(run.task).main, masks=manifest.action_masks)
-    config, device = with_masks(main_run.config().agent, masks), _device(manifest)
-    handover = choose_main(main_run, config, run.seed, device)
-    agent = ASRAgent(config, seed=run.seed, device=device)
-    agent.load_state_dict(handover.state["agent"])
-    return agent, main_run, int(handover.state["step"])
-
-
-def _curve_row(run, task, result, extra, step, t0, sigma) -> dict:
-    lo, hi = result.wilson()
-    return {
-        "kind": run.kind,
-        "task": task.name,
-        "method": run.method,
-        "seed": run.seed,
-        "support_step": step,
-        "declutter_rate": result.rate,
-        "ci_lo": lo,
-        "ci_hi": hi,
-        "successes": result.successes,
-        "episodes": result.episodes,
-        "support_actions": result.support_actions,
-        "sigma": sigma,
-        **extra,
-        "wall_s": round(time.perf_counter() - t0, 1),
-    }
-
-
-def _main_alone(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
-    from app.experiments.curves import support_point
-
-    task = get_task(run.task)
-    main, _, _ = _main_policy(run, manifest, root)
-    (root / run.path).mkdir(parents=True)
-    t0 = time.perf_counter()
-    result, extra = support_point(
-        task,
-        main,
-        None,
-        manifest.eval_episodes,
-        run.seed,
-        None,
-        task.max_support_episodes,
-        manifest.placement,
-    )
-    return [_curve_row(run, task, result, extra, 0, t0, task.sigma)]
-
-
-def _train_support(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
-    from app.domains.backends import make_cell
-    from app.experiments.curves import support_point
-    from app.storage.runs import RunDir
-    from app.training.supervisor import SupportTrainer
-    from learning.agent import ASRAgent
-    from robot.workspace import Workspace
-
-    task = get_task(run.task)
-    main, main_run, _ = _main_policy(run, manifest, root)
-    config = _config(
-        run,
-        manifest,
-        get_method(run.method),
-        stages=("support",),
-        support_steps=manifest.support_budget,
-        main_agent=main.config,
-        main_from=str(main_run.path.resolve()),
-    )
-    directory = RunDir.create(root / run.path, config)
-    cell = make_cell("sim", Workspace(), task, run.seed)
-    support = ASRAgent(config.support_agent, seed=run.seed + 1, device=_device(manifest))
-    trainer = SupportTrainer(config, task, cell, main, support, directory)
-    cap = config.support_episode_cap(task.max_support_episodes)
-    sigma = config.selector_sigma(task.sigma)
-    rows, t0 = [], time.perf_counter()
-
-    def point(step: int) -> None:
-        trainer.learner.drain()
-        result, extra = support_point(
-            task, main, support, manifest.eval_episodes, run.seed, None, cap, manifest.placement
-        )
-        rows.append(_curve_row(run, task, result, extra, step, t0, sigma))
-
-    try:
-        point(0)
-        next_point = manifest.support_eval_every
-        while trainer.step_count < manifest.support_budget:
-            trainer.episode()  # whole episodes: a curve point never interrupts one
-            if trainer.step_count >= min(next_point, manifest.support_budget):
-                point(trainer.step_count)
-                next_point += manifest.support_eval_every
-        trainer.checkpoint()
-    finally:
-        trainer.close()
-        cell.close()
-    return rows
-
-
-def _train_parallel(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
-    from app.domains.backends import make_cell
-    from app.experiments.curves import support_point
-    from app.storage.runs import RunDir
-    from app.training.parallel import ParallelTrainer
-    from learning.agent import ASRAgent
-    from robot.workspace import Workspace
-
-    task = get_task(run.task)
-    config = _config(
-        run,
-        manifest,
-        get_method(run.method),
-        steps=manifest.steps_of(task),
-        support_steps=manifest.support_budget,
-    )
-    directory = RunDir.create(root / run.path, config)
-    cell = make_cell("sim", Workspace(), task, run.seed)
-    device = _device(manifest)
-    main = ASRAgent(config.agent, seed=run.seed, device=device)
-    support = ASRAgent(config.support_agent, seed=run.seed + 1, device=device)
-    trainer = ParallelTrainer(config, task, cell, main, support, directory)
-    t0 = time.perf_counter()
-    try:
-        trainer.train()
-        trainer.checkpoint()
-    finally:
-        trainer.close()
-        cell.close()
-    cap = config.support_episode_cap(task.max_support_episodes)
-    result, extra = support_point(
-        task, main, support, manifest.eval_episodes, run.seed, None, cap, manifest.placement, True
-    )
-    extra = {"main_steps": trainer.picker.step_count, **extra}  # its final weights, both
-    return [_curve_row(run, task, result, extra, trainer.step_count, t0, math.nan)]
-
-
-# -- the sweep ------------------------------------------------------------------------------
 def import_ray():
     try:
         import ray

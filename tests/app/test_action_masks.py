@@ -8,7 +8,7 @@ import pytest
 
 from app.cli import main
 from app.domains.tasks import TASKS, agent_config, get_task, support_agent_config, with_masks
-from app.experiments.sweep import Manifest, expand
+from app.experiments.manifest import Manifest, expand
 from learning.agent import ASRAgent
 from robot.types import Primitive
 

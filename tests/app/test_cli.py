@@ -44,20 +44,13 @@ def test_tasks_lists_both_block_tasks(capsys):
 
 
 def test_stage_1_runs_the_task_s_number_of_picks_unless_told(tmp_path):
-    from app.commands.train import new_run as _new_run
+    from app.commands.run_builder import NewRun, new_run
     from app.domains.tasks import get_task
 
     def steps(task, given):
-        return _new_run(
+        return new_run(
             get_task(task),
-            "sim",
-            "all",
-            given,
-            300,
-            None,
-            "m-s-equi",
-            0,
-            tmp_path / f"{task}-{given}",
+            NewRun(steps=given, support_steps=300, run_dir=tmp_path / f"{task}-{given}"),
         )[1].steps
 
     assert steps("block-pick", None) == 1500 and steps("targeted-pick", None) == 5000

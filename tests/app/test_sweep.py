@@ -13,7 +13,7 @@ import pytest
 
 from app.cli import main
 from app.domains.robot_time import MotionModel
-from app.experiments.sweep import Manifest, SweepError, expand, read_manifest
+from app.experiments.manifest import Manifest, SweepError, expand, read_manifest
 
 TINY = """
 tasks = ["block-pick", "block-push"]

@@ -8,7 +8,7 @@ import pytest
 from app.cli import main
 from app.domains.backends import make_cell
 from app.domains.tasks import agent_config, get_task, support_agent_config
-from app.experiments.sweep import Manifest, expand
+from app.experiments.manifest import Manifest, expand
 from app.storage.runs import RunConfig, RunDir
 from app.training.declutter import evaluate
 from app.training.parallel import ParallelTrainer
