@@ -15,10 +15,8 @@ import math
 import socket
 import threading
 import time
-import wave
 from collections import deque
 from collections.abc import Callable
-from typing import NamedTuple
 
 import numpy as np
 import viser
@@ -34,110 +32,10 @@ from app.events import (
     lower_thread_priority,
 )
 from console.access import ConsoleError, TokenGate, free_port, is_loopback, new_token
-from console.colours import colour_map
+from console.layout import build_layout
+from console.render import Point, beep_wav, finite_range, overlay, point_cloud
 
 HISTORY = 2000  # steps kept for the time-series plots (their scalars only)
-
-
-class _Point(NamedTuple):
-    """What the charts draw of one step: a StepEvent without its maps (about 130 KB of
-    heightmap and Q-maps each, 260 MB over the history)."""
-
-    n: int
-    policy: str
-    main_value: float
-    sigma: float
-    rolling_success: float
-    epsilon: float
-    losses: dict
-    compute_ms: float
-    motion_ms: float
-
-    @classmethod
-    def of(cls, n: int, e: StepEvent) -> _Point:
-        return cls(
-            n,
-            e.policy,
-            e.main_value,
-            e.sigma,
-            e.rolling_success,
-            e.epsilon,
-            dict(e.losses),
-            e.compute_ms,
-            e.motion_ms,
-        )
-
-
-def overlay(
-    heightmap: np.ndarray,
-    q1_map: np.ndarray | None,
-    pixel: tuple[int, int] | None,
-    scale: int = 2,
-    height_m: float = 0.2,
-    yaw_rad: float | None = None,
-) -> np.ndarray:
-    """The heightmap in grey with the Q1 map blended over it and the chosen pixel marked (a
-    cross; with `yaw_rad`, the jaws' closing line through it): an [H*scale, W*scale, 3]
-    uint8 image (row = image row, as in the heightmap)."""
-    grey = np.clip(heightmap / height_m, 0, 1)[..., None] * 255 * np.ones(3)
-    q = None if q1_map is None else np.asarray(q1_map, dtype=np.float64)
-    if q is not None and np.isfinite(q).any():  # its own range, so a flat early map shows
-        lo, hi = np.nanmin(q), np.nanmax(q)
-        q = (q - lo) / (hi - lo) if hi > lo else np.zeros_like(q)
-    img = grey if q is None else 0.45 * grey + 0.55 * colour_map(q)
-    img = np.repeat(np.repeat(img.astype(np.uint8), scale, 0), scale, 1)
-    if pixel is None:
-        return img
-    r, c = pixel[0] * scale + scale // 2, pixel[1] * scale + scale // 2
-    if yaw_rad is not None:  # closing axis: (dx, dy) = (-sin, cos), rows along x
-        dr, dc = -math.sin(yaw_rad), math.cos(yaw_rad)
-        _line(img, r, c, dr, dc, 11 * scale, (0, 0, 0), 2)
-        _line(img, r, c, dr, dc, 11 * scale, (255, 255, 255), 1)
-    for dr, dc in ((0, 1), (1, 0)):  # a white cross with a black outline
-        _line(img, r, c, dr, dc, 7, (0, 0, 0), 1)
-    for dr, dc in ((0, 1), (1, 0)):
-        _line(img, r, c, dr, dc, 6, (255, 255, 255), 0)
-    return img
-
-
-def _line(
-    img: np.ndarray,
-    r: int,
-    c: int,
-    dr: float,
-    dc: float,
-    half: int,
-    colour: tuple[int, int, int],
-    width: int,
-) -> None:
-    for k in range(-half, half + 1):
-        rr, cc = int(round(r + dr * k)), int(round(c + dc * k))
-        if 0 <= rr < img.shape[0] and 0 <= cc < img.shape[1]:
-            img[max(rr - width, 0) : rr + width + 1, max(cc - width, 0) : cc + width + 1] = colour
-
-
-def finite_range(*series: np.ndarray, pad: float = 0.05) -> tuple[float, float]:
-    """A y range over the finite values of all series (uPlot finds none in all-NaN data,
-    and then draws nothing)."""
-    values = np.concatenate([np.asarray(v, dtype=np.float64).ravel() for v in series])
-    values = values[np.isfinite(values)]
-    if not len(values):
-        return (0.0, 1.0)
-    lo, hi = float(values.min()), float(values.max())
-    span = hi - lo if hi > lo else max(abs(hi), 1.0) * 0.5
-    return (lo - pad * span, hi + pad * span)
-
-
-def beep_wav(freq_hz: float = 880.0, seconds: float = 0.35, rate: int = 16000) -> bytes:
-    t = np.arange(int(seconds * rate)) / rate
-    samples = (0.4 * np.sin(2 * math.pi * freq_hz * t) * 32767).astype("<i2")
-    buf = io.BytesIO()
-    with wave.open(buf, "wb") as w:
-        w.setnchannels(1)
-        w.setsampwidth(2)
-        w.setframerate(rate)
-        w.writeframes(samples.tobytes())
-    return buf.getvalue()
 
 
 _BEEP = base64.b64encode(beep_wav()).decode()
@@ -180,7 +78,7 @@ class Console:
         self._latest: StepEvent | None = None
         self._latest_support: StepEvent | None = None
         self._latest_main: StepEvent | None = None
-        self._history: deque[_Point] = deque(maxlen=HISTORY)
+        self._history: deque[Point] = deque(maxlen=HISTORY)
         self._dirty = threading.Event()
         self._closed = threading.Event()
         self.renders = 0
@@ -226,112 +124,18 @@ class Console:
         shown = socket.gethostname() if self.host in ("0.0.0.0", "::") else self.host
         return f"http://{shown}:{self.port}" + (f"/?token={self.token}" if self.token else "")
 
-    # -- layout ----------------------------------------------------------------------------------
+    # -- layout (console/layout.py) ---------------------------------------------------------------
     def _build(self, sigma: float, pixels: int) -> None:
-        gui = self.server.gui
-        gui.configure_theme(control_width="large", dark_mode=False)
-        self.status = gui.add_markdown(self._status_text(None))
-        self.banner = gui.add_markdown("", visible=False)
-        self._refused = False  # the gate's banner stays up through the stop that follows
-        self.stage_end = gui.add_markdown("", visible=False)  # why the last stage ended
-        self.summary = gui.add_markdown("", visible=False)
-        with gui.add_folder("Session"):
-            self.buttons = {}
-            for kind, label, colour in (
-                ("start", "Start", "green"),
-                ("pause", "Pause", "yellow"),
-                ("resume", "Resume", "green"),
-                ("stop", "Stop", "red"),
-            ):
-                button = gui.add_button(label, color=colour)
-                button.on_click(lambda _e, k=kind: self.send(Command(k)))
-                self.buttons[kind] = button
-            ok = gui.add_button("Last pick: success", hint="relabel it in the replay memory")
-            ok.on_click(lambda _e: self._relabel(1.0))
-            bad = gui.add_button("Last pick: failure", hint="relabel it in the replay memory")
-            bad.on_click(lambda _e: self._relabel(0.0))
-            self.buttons["relabel-ok"], self.buttons["relabel-bad"] = ok, bad
-            self.sigma = gui.add_slider(
-                "sigma", 0.0, 1.0, 0.05, sigma, hint="the main policy acts while V^M >= sigma"
-            )
-            apply = gui.add_button("Apply sigma")
-            apply.on_click(lambda _e: self.send(Command("sigma", float(self.sigma.value))))
-        blank = np.zeros((pixels * 2, pixels * 2, 3), np.uint8)
-        with gui.add_folder("Policy"):
-            self.qmap = gui.add_image(blank, label="heightmap + Q1 (acting policy)", format="png")
-            self.q2 = gui.add_uplot(
-                (np.arange(16, dtype=np.float64), np.zeros(16)),
-                (
-                    uplot.Series(label="rotation bin"),
-                    uplot.Series(label="Q2", stroke="#1f77b4", width=2),
-                ),
-                title="Q2 over the 16 rotations",
-                scales={"x": uplot.Scale(time=False)},
-                aspect=2.0,
-            )
-            self.support_map = gui.add_image(
-                blank, label="supporting policy Q1 (when it acts)", format="png", visible=False
-            )  # until it acts
-        with gui.add_folder("Progress"):
-            empty = (np.zeros(1), np.zeros(1), np.zeros(1), np.full(1, np.nan))
-            self.values = gui.add_uplot(
-                empty,
-                (
-                    uplot.Series(label="step"),
-                    uplot.Series(label="V^M", stroke="#1f77b4", width=2),
-                    uplot.Series(label="sigma", stroke="#d62728", dash=(6, 4)),
-                    uplot.Series(
-                        label="support acted",
-                        stroke="#ff7f0e",
-                        width=0,
-                        points={"show": True, "size": 6},
-                    ),
-                ),
-                title="V^M against sigma",
-                scales={"x": uplot.Scale(time=False)},
-                aspect=2.0,
-            )
-            self.rates = gui.add_uplot(
-                (np.zeros(1), np.zeros(1), np.zeros(1)),
-                (
-                    uplot.Series(label="step"),
-                    uplot.Series(label="rolling success", stroke="#2ca02c", width=2),
-                    uplot.Series(label="epsilon", stroke="#7f7f7f"),
-                ),
-                title="success rate, epsilon",
-                scales={"x": uplot.Scale(time=False)},
-                aspect=2.0,
-            )
-            self.losses = gui.add_uplot(
-                (np.zeros(1), *[np.full(1, np.nan)] * len(LOSSES)),
-                (
-                    uplot.Series(label="step"),
-                    *[uplot.Series(label=name, stroke=c) for _, name, c in LOSSES],
-                ),
-                title="losses",
-                scales={"x": uplot.Scale(time=False)},
-                aspect=2.0,
-            )
-            self.timings = gui.add_markdown("")
-        scene = self.server.scene
-        scene.set_up_direction("+z")
-        half = pixels * self.cell_m / 2
-        # The main view: the heightmap with the acting policy's Q1 map as a plane under the
-        # point cloud (image rows run along x, as the heightmap's), seen from above.
-        self.plane = scene.add_image(
-            "/qmap",
-            blank,
-            render_width=2 * half,
-            render_height=2 * half,
-            format="png",
-            wxyz=(math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)),
-            position=(0.0, 0.0, -0.001),
+        self.ui = build_layout(
+            self.server,
+            sigma,
+            pixels,
+            self.cell_m,
+            self._status_text(None),
+            self.send,
+            self._relabel,
         )
-        # near enough that the plane spans ~3/4 of the view's height (viser's 75-degree
-        # field of view), tilted 20 degrees so the objects' points show their height
-        self.server.initial_camera.position = (-0.6 * half, 0.0, 1.6 * half)
-        self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
-        self.server.initial_camera.up = (0.0, 0.0, 1.0)
+        self._refused = False  # the gate's banner stays up through the stop that follows
         self._enable_for(State.IDLE)
 
     # which command each state accepts (app/session/runner.py acts on the others only later)
@@ -347,13 +151,13 @@ class Console:
 
     def _enable_for(self, state: State) -> None:
         allowed = self.ENABLED.get(state, set())
-        for kind, button in self.buttons.items():
+        for kind, button in self.ui.buttons.items():
             button.disabled = kind.split("-")[0] not in allowed
 
     def show_summary(self, text: str) -> None:
         """The session's end: what it did and where the run lives, until the process ends."""
-        self.summary.content = text
-        self.summary.visible = True
+        self.ui.summary.content = text
+        self.ui.summary.visible = True
 
     def _relabel(self, reward: float) -> None:
         with self._lock:
@@ -371,7 +175,7 @@ class Console:
                 else:
                     self._latest_main = event
                 self._published += 1
-                self._history.append(_Point.of(self._published, event))
+                self._history.append(Point.of(self._published, event))
             self._dirty.set()
         else:
             self._on_session_event(event)
@@ -385,25 +189,25 @@ class Console:
         elif e.kind == "prompt-answered":
             self._close_prompt()
         if e.kind == "fault":
-            self.banner.content = (
+            self.ui.banner.content = (
                 f"**Fault:** {e.text}  \nClear the cause at the cell, then "
                 "press **Resume** to retry, or **Stop** to end the session."
             )
-            self.banner.visible = True
+            self.ui.banner.visible = True
         elif e.kind == "refused":  # the gate: stage 2 did not start on this main policy
-            self.banner.content = f"**Stage 2 not started:** {e.text}"
-            self.banner.visible = self._refused = True
+            self.ui.banner.content = f"**Stage 2 not started:** {e.text}"
+            self.ui.banner.visible = self._refused = True
         elif e.kind == "stage":
-            self.stage_end.content = f"**Stage ended.** {e.text}"
-            self.stage_end.visible = True
+            self.ui.stage_end.content = f"**Stage ended.** {e.text}"
+            self.ui.stage_end.visible = True
         elif e.kind == "evidence":  # mid-stage: e.g. a main at chance exploring again
-            self.stage_end.content = f"**Evidence.** {e.text}"
-            self.stage_end.visible = True
+            self.ui.stage_end.content = f"**Evidence.** {e.text}"
+            self.ui.stage_end.visible = True
         elif e.state is not None and e.state is not State.FAULTED and not self._refused:
-            self.banner.visible = False
+            self.ui.banner.visible = False
         with self._lock:
             latest = self._latest
-        self.status.content = self._status_text(latest, e.text)
+        self.ui.status.content = self._status_text(latest, e.text)
 
     def _open_prompt(self, instruction: str, image: np.ndarray | None = None) -> None:
         self._close_prompt()
@@ -468,24 +272,24 @@ class Console:
             image = overlay(
                 e.heightmap, e.q1_map, e.pixel, height_m=self.height_m, yaw_rad=self._yaw(e)
             )
-            self.qmap.image = image
-            self.qmap.label = f"heightmap + Q1 ({e.policy} policy, {e.primitive})"
+            self.ui.qmap.image = image
+            self.ui.qmap.label = f"heightmap + Q1 ({e.policy} policy, {e.primitive})"
             if time.monotonic() - self._cloud_at >= self.cloud_period_s:
                 # the 3D view's plane and points together, so they show the same scene
-                self.plane.image = image[::-1]  # the plane's first row lies at its -y edge
+                self.ui.plane.image = image[::-1]  # the plane's first row lies at its -y edge
                 self._point_cloud(e.heightmap)
                 self._cloud_at = time.monotonic()
         if e.q2 is not None and e.q2.size > 1:
-            self.q2.data = (np.arange(e.q2.size, dtype=np.float64), e.q2.astype(np.float64))
+            self.ui.q2.data = (np.arange(e.q2.size, dtype=np.float64), e.q2.astype(np.float64))
         if sup is not None and sup.heightmap is not None:
-            self.support_map.image = overlay(
+            self.ui.support_map.image = overlay(
                 sup.heightmap, sup.q1_map, sup.pixel, height_m=self.height_m, yaw_rad=self._yaw(sup)
             )
-            self.support_map.visible = True
+            self.ui.support_map.visible = True
         if time.monotonic() - self._plots_at >= self.plot_period_s:
             self._plots_at = time.monotonic()
             self._plots(hist)
-        self.status.content = self._status_text(e)
+        self.ui.status.content = self._status_text(e)
 
     @staticmethod
     def _yaw(e: StepEvent) -> float | None:
@@ -512,14 +316,14 @@ class Console:
             }
         plot.data = data
 
-    def _plots(self, hist: list[_Point]) -> None:
+    def _plots(self, hist: list[Point]) -> None:
         steps = np.array([h.n for h in hist], dtype=np.float64)
         e = hist[-1]
         v = np.array([h.main_value for h in hist])
         acted = np.array([h.main_value if h.policy == "support" else np.nan for h in hist])
-        self._set(self.values, (steps, v, np.array([h.sigma for h in hist]), acted))
+        self._set(self.ui.values, (steps, v, np.array([h.sigma for h in hist]), acted))
         self._set(
-            self.rates,
+            self.ui.rates,
             (
                 steps,
                 np.array([h.rolling_success for h in hist]),
@@ -527,14 +331,14 @@ class Console:
             ),
         )
         self._set(
-            self.losses,
+            self.ui.losses,
             (
                 steps,
                 *[np.array([h.losses.get(k, np.nan) for h in hist]) for k, _, _ in LOSSES],
             ),
         )
         recent = hist[-50:]
-        self.timings.content = (
+        self.ui.timings.content = (
             f"rolling success **{e.rolling_success:.2f}** · epsilon {e.epsilon:.2f} · "
             f"V^M {e.main_value:.2f} vs sigma {e.sigma:.2f}  \n"
             f"compute {np.median([h.compute_ms for h in recent]):.0f} ms · motion "
@@ -542,21 +346,9 @@ class Console:
             f"{len(recent)} steps)"
         )
 
-    def _point_cloud(self, heightmap: np.ndarray, stride: int = 2, floor_m: float = 0.005) -> None:
-        """The objects (what stands above the table) as points over the Q-map plane."""
-        hm = heightmap[::stride, ::stride]
-        rows, cols = np.nonzero(hm > floor_m)
-        half = heightmap.shape[0] * self.cell_m / 2
-        step = stride * self.cell_m
-        pts = np.stack(
-            [rows * step - half + step / 2, cols * step - half + step / 2, hm[rows, cols]], 1
-        )
-        if not len(pts):
-            pts = np.zeros((1, 3))
-        colours = colour_map(pts[:, 2][None, :], 0.0, 0.1)[0]
-        self.server.scene.add_point_cloud(
-            "/workspace", pts.astype(np.float32), colours, point_size=step * 0.8
-        )
+    def _point_cloud(self, heightmap: np.ndarray) -> None:
+        pts, colours, size = point_cloud(heightmap, self.cell_m)
+        self.server.scene.add_point_cloud("/workspace", pts, colours, point_size=size)
 
     def close(self) -> None:
         if self._gate is not None:

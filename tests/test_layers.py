@@ -25,6 +25,15 @@ FORBIDDEN = {
         "app.experiments",
         "app.commands",
     ),
+    "app.colours": (
+        "app.domains",
+        "app.training",
+        "app.session",
+        "app.storage",
+        "app.experiments",
+        "app.commands",
+        "app.events",
+    ),
     "app.events": (
         "app.domains",
         "app.training",

@@ -238,9 +238,9 @@ def train(
         if record:
             wiring.record(run.path, run.path.name, spec.name)
         if wiring.view is not None:  # a resumed supporting stage shows its own live sigma
-            wiring.view.sigma.value = next(
+            wiring.view.ui.sigma.value = next(
                 (t.s.live_sigma() for t in trainers if isinstance(t, SupportTrainer)),
-                wiring.view.sigma.value,
+                wiring.view.ui.sigma.value,
             )
         totals = {"main": config.steps, "support": config.support_steps}
         epsilon = {"main": config.epsilon, "support": config.support_epsilon}

@@ -15,8 +15,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from app.colours import colour_map
 from app.events import Event, SessionEvent, StepEvent
-from console.colours import colour_map
 
 APP_ID = "symrl-robot"
 
@@ -27,7 +27,7 @@ def heightmap_png(heightmap: np.ndarray) -> bytes:
 
 
 def q_map_png(q1_map: np.ndarray, lo: float = 0.0, hi: float = 1.0) -> bytes:
-    """A Q-map as a PNG in the console's colours (console.colours), clipped to [lo, hi]."""
+    """A Q-map as a PNG in the console's colours (app.colours), clipped to [lo, hi]."""
     rgb = colour_map(q1_map, lo, hi)
     return cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))[1].tobytes()
 

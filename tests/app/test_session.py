@@ -323,8 +323,8 @@ def test_recording_holds_one_entry_per_step_and_the_events(workspace, tmp_path):
 def test_the_recorded_q_map_is_blue_where_low_and_red_where_high_as_in_the_console():
     import cv2
 
+    from app.colours import colour_map
     from app.session.recording import q_map_png
-    from console.colours import colour_map
 
     q = np.zeros((8, 8), np.float32)
     q[:, 4:] = 1.0

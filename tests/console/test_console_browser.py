@@ -239,7 +239,7 @@ def test_the_console_says_why_a_stage_ended_and_that_stage_2_was_refused():
             page.get_by_text(f"Stage ended. {ended}").first.wait_for(timeout=30_000)
             banner = page.get_by_text(f"Stage 2 not started: {refused}").first
             banner.wait_for(timeout=30_000)
-            assert banner.is_visible() and console.banner.visible
+            assert banner.is_visible() and console.ui.banner.visible
             browser.close()
     finally:
         console.close()
