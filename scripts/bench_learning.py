@@ -19,8 +19,9 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from learning.agent import AgentConfig, ASRAgent, push_ends
+from learning.agent import AgentConfig, ASRAgent
 from learning.device import describe, resolve_device
+from learning.masks.action_masks import push_ends
 from learning.networks import NetConfig, sized
 from learning.replay import ReplayMemory, Transition
 
@@ -109,20 +110,21 @@ def bench_support(net: str, device, threads: int, args) -> dict:
         batches = [memory.sample(8, batch_rng, gamma) for _ in range(args.update_repeats)]
         times = timed(agent.update, batches, args.budget_s)
         out[f"support_update_b8_{name}_ms_median"] = 1e3 * statistics.median(times)
-    # the Push action mask (learning.agent.push_ends), with Block-Push's centre lines and 15 cm cap
+    # the Push action mask (learning.masks.action_masks.push_ends), with Block-Push's centre
+    # lines and 15 cm cap
     masks = []
     for _ in range(args.repeats):
         hm = _scene(rng)
         r, c = np.argwhere(hm > 0)[0]
         t0 = time.perf_counter()
-        push_ends(config, hm, (max(r - 8, 0), c))
+        push_ends(config.masks, hm, (max(r - 8, 0), c))
         masks.append(time.perf_counter() - t0)
     out["push_mask_ms_p50"] = 1e3 * statistics.median(masks)
     return out
 
 
 def bench_jaws(net: str, device, args) -> dict:
-    """Targeted-Pick's Pick mask (16 yaws, learning.jaw_clearance) on scenes of 8 objects, and
+    """Targeted-Pick's Pick mask (16 yaws, learning.masks.jaw_clearance) on scenes of 8 objects, and
     its main policy's selection with it (1 thread): the mask is computed once per scene."""
     from app.domains.tasks import agent_config, get_task
 
@@ -146,7 +148,7 @@ def bench_jaws(net: str, device, args) -> dict:
         agent.value(hm, 0)  # the selector's question on the same scene reuses the mask
         select.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        agent.clear_grasps(hm + np.float32(0.001))
+        agent.masks.clear_grasps(hm + np.float32(0.001))
         masks.append(time.perf_counter() - t0)
     return {
         "jaw_mask_ms_p50": 1e3 * statistics.median(masks),

@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass, replace
 
 from learning.agent import AgentConfig
+from learning.masks.action_masks import MaskConfig
 from learning.six_dof import SixDofConfig
 from robot.fingers import PREGRASP_WIDTH_M, FingerGeometry
 from robot.placement import PlacementRegion
@@ -32,11 +33,11 @@ class PolicySpec:
     tool: Tool = Tool.JAWS  # Table III: the gripper its primitives use
     pixels: int = 128
     rotations: int = 16  # bins over [0, pi); non-grasping primitives use only (x, y)
-    # A pushing policy's reach, in pixels (3.125 mm at 128 over 0.4 m); None: AgentConfig's.
+    # A pushing policy's reach, in pixels (3.125 mm at 128 over 0.4 m); None: MaskConfig's.
     # How close to an object a Pre-Push lands, and how far a Push may go once it meets one.
     pre_push_near_px: int | None = None
     push_max_px: int | None = None
-    push_min_px: int | None = None  # ... and at least this far (None: AgentConfig's)
+    push_min_px: int | None = None  # ... and at least this far (None: MaskConfig's)
     push_through_centres: bool = False  # a Push's line passes within 1 cm of an object's centre
     # ... through objects eroded by this many pixels (None: PUSH_INSIDE_PX); 0 for thin
     # parts, such as a drawer's handle, which erosion would remove
@@ -45,7 +46,7 @@ class PolicySpec:
     # block's top, under what lies on it); the policy chooses the level with the pixel.
     skim_height_m: float | None = None
     # Once frozen (stage 2, evaluation), a Pick only where both open jaw pads come down this
-    # far below the grasp's top, clear of neighbours and walls (learning.jaw_clearance);
+    # far below the grasp's top, clear of neighbours and walls (learning.masks.jaw_clearance);
     # None: wherever the policy likes. Stage 1 always tries every grasp.
     jaw_clearance_m: float | None = None
     # Table IV's 6-DOF grasps (Drag-Pick's main): z and two tilts from Q3-Q5 besides
@@ -144,7 +145,7 @@ BLOCK_MAIN = PolicySpec((Primitive.PICK,), position_input=True)
 # on it off (docs/experiments.md, "Block-Push", "Targeted-Pick").
 TARGET_SKIM_HEIGHT_M = 0.043
 # The frozen main policy (stage 2, evaluation) picks only where both open jaw pads come 1 cm
-# below the grasp's top (learning.jaw_clearance): confident picks came up empty on a pad that
+# below the grasp's top (learning.masks.jaw_clearance): confident picks came up empty on a pad that
 # landed on a neighbour. Stage 1 tries every grasp, so that V^M learns what clutter costs.
 TARGET_JAW_CLEARANCE_M = 0.01
 # A buried target takes several pushes (docs/experiments.md: caps 3 / 6 / 12 / 20 compared).
@@ -265,7 +266,7 @@ TASKS: dict[str, TaskSpec] = {
 }
 
 
-# Which pixels each primitive may target (learning.agent.AgentConfig.flag_masks). Where a Push
+# Which pixels each primitive may target (learning.masks.MaskConfig.flag_masks). Where a Push
 # may end is narrowed in app.training.acting, which knows the fingers: on a line through an object.
 PRIMITIVE_MASKS = {
     Primitive.PICK: "objects",
@@ -278,22 +279,11 @@ PRIMITIVE_MASKS = {
 # `train --action-masks paper`: the paper's action space, without the hand-made rules above
 # (near objects and clear of them, push lines through objects, the jaws' room): the flags'
 # sequencing, and grasps on what stands above the table (the anchor implementations' height
-# threshold, AgentConfig.mask_min_height_m), the jaws' and the cup's (Pre-Drag seals on what
+# threshold, MaskConfig.min_height_m), the jaws' and the cup's (Pre-Drag seals on what
 # it drags); every other primitive anywhere.
 _GRASPS = (Primitive.PICK, Primitive.PRE_DRAG)
 PAPER_MASKS = {p: ("objects" if p in _GRASPS else "all") for p in Primitive}
 ACTION_MASKS = ("engineered", "paper")
-# the AgentConfig fields the action masks set
-MASK_FIELDS = (
-    "flag_masks",
-    "jaw_clearance_m",
-    "near_objects_px",
-    "push_through_objects",
-    "push_inside_px",
-    "push_max_px",
-    "push_min_px",
-    "push_through_centres",
-)
 SUPPORT_GAMMA = 0.9  # two-step episodes: the pre-primitive's value is the act's, discounted
 # The supporting policy learns from 300 transitions: a target network every 20 updates, lr
 # 3e-4, 2 updates per transition; a finished episode's pre-primitive learns from what its act
@@ -314,26 +304,13 @@ def check_masks(masks: str) -> None:
         raise TaskError(f"unknown action masks {masks!r}; choose one of: {', '.join(ACTION_MASKS)}")
 
 
-def agent_config(
-    policy: PolicySpec,
-    gamma: float = 0.0,
-    base: AgentConfig = AgentConfig(),
-    masks: str = "engineered",
-) -> AgentConfig:
-    """The agent of one policy: its rotation bins, one action mask per state flag."""
+def mask_config(policy: PolicySpec, masks: str = "engineered", support: bool = False) -> MaskConfig:
+    """Where one policy may act (learning.masks): one mask per state flag from the action
+    space (`engineered` or the paper's), the jaws' room for a main that asks for it, and a
+    supporting Push's height levels and push lines."""
     check_masks(masks)
     table = PRIMITIVE_MASKS if masks == "engineered" else PAPER_MASKS
-    config = replace(
-        base,
-        gamma=gamma,
-        flag_masks=tuple(table[p] for p in policy.primitives),
-        net=replace(
-            base.net,
-            rotations=policy.rotations,
-            six_dof=policy.six_dof,
-            radial_plane=base.net.radial_plane or policy.position_input,
-        ),
-    )
+    config = MaskConfig(flag_masks=tuple(table[p] for p in policy.primitives))
     if policy.jaw_clearance_m is not None and masks == "engineered":
         px, pads = Workspace().resolution_m, FingerGeometry()
         config = replace(
@@ -344,11 +321,48 @@ def agent_config(
             jaw_pad_thickness_px=pads.pad_thickness_m / px,
             jaw_top_window_px=GRASP_TOP_RADIUS_PX,
         )
-    return config
+    if not support or Primitive.PUSH not in policy.primitives:
+        return config
+    if policy.skim_height_m is not None:  # a height to choose: part of the action space
+        config = replace(config, level_heights_m=(PRE_PRIMITIVE_Z_M, policy.skim_height_m))
+    if masks == "paper":
+        return config
+    inside = PUSH_INSIDE_PX if policy.push_inside_px is None else policy.push_inside_px
+    config = replace(config, push_through_objects=True, push_inside_px=inside)
+    if policy.pre_push_near_px is not None:
+        config = replace(config, near_objects_px=policy.pre_push_near_px)
+    if policy.push_max_px is not None:
+        config = replace(config, push_max_px=policy.push_max_px)
+    if policy.push_min_px is not None:
+        config = replace(config, push_min_px=policy.push_min_px)
+    return replace(config, push_through_centres=policy.push_through_centres)
+
+
+def agent_config(
+    policy: PolicySpec,
+    gamma: float = 0.0,
+    base: AgentConfig = AgentConfig(),
+    masks: str = "engineered",
+    support: bool = False,
+) -> AgentConfig:
+    """The agent of one policy: its rotation bins and 6-DOF heads, and its masks."""
+    mask = mask_config(policy, masks, support)
+    return replace(
+        base,
+        gamma=gamma,
+        masks=mask,
+        net=replace(
+            base.net,
+            rotations=policy.rotations,
+            six_dof=policy.six_dof,
+            radial_plane=base.net.radial_plane or policy.position_input,
+            levels=mask.levels,
+        ),
+    )
 
 
 def support_agent_config(policy: PolicySpec, masks: str = "engineered") -> AgentConfig:
-    config = agent_config(policy, SUPPORT_GAMMA, SUPPORT_AGENT, masks)
+    config = agent_config(policy, SUPPORT_GAMMA, SUPPORT_AGENT, masks, support=True)
     if Primitive.PUSH in policy.primitives or Primitive.DRAG in policy.primitives:
         # where a planar move should end depends on the walls and on the bin's centre
         config = replace(
@@ -356,30 +370,12 @@ def support_agent_config(policy: PolicySpec, masks: str = "engineered") -> Agent
         )
     if Primitive.PLACE in policy.primitives:  # so does where a Place puts the block down
         config = replace(config, net=replace(config.net, radial_plane=True))
-    if Primitive.PUSH in policy.primitives:
-        if policy.skim_height_m is not None:  # a height to choose: part of the action space
-            config = replace(
-                config,
-                level_heights_m=(PRE_PRIMITIVE_Z_M, policy.skim_height_m),
-                net=replace(config.net, levels=2),
-            )
-        if masks == "paper":
-            return config
-        inside = PUSH_INSIDE_PX if policy.push_inside_px is None else policy.push_inside_px
-        config = replace(config, push_through_objects=True, push_inside_px=inside)
-        if policy.pre_push_near_px is not None:
-            config = replace(config, near_objects_px=policy.pre_push_near_px)
-        if policy.push_max_px is not None:
-            config = replace(config, push_max_px=policy.push_max_px)
-        if policy.push_min_px is not None:
-            config = replace(config, push_min_px=policy.push_min_px)
-        config = replace(config, push_through_centres=policy.push_through_centres)
     return config
 
 
 def with_masks(config: AgentConfig, like: AgentConfig) -> AgentConfig:
     """`config` (a trained policy's) acting under the action masks of `like`."""
-    return replace(config, **{name: getattr(like, name) for name in MASK_FIELDS})
+    return replace(config, masks=like.masks)
 
 
 def get_task(name: str) -> TaskSpec:

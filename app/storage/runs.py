@@ -18,6 +18,7 @@ import torch
 
 from app.domains.methods import METHODS, Method
 from learning.agent import AgentConfig
+from learning.masks.action_masks import MaskConfig
 from learning.networks import NET_SIZES
 from robot.strict_config import build, strict_model, validate
 
@@ -200,10 +201,27 @@ def config_to_toml(config: RunConfig) -> str:
     return tomli_w.dumps(_plain(config))
 
 
+# A run made before the action masks had their own config (learning.masks) kept its mask
+# settings among its agent's: read there, they move to [agent.masks] (old name -> new)
+_FLAT_MASK_KEYS = {name: name for name in (f.name for f in dataclasses.fields(MaskConfig))} | {
+    "mask_min_height_m": "min_height_m"
+}
+
+
+def _masks_nested(raw: dict) -> dict:
+    for agent in ("agent", "support_agent"):
+        table = raw.get(agent)
+        if isinstance(table, dict) and "masks" not in table:
+            old = {k: table.pop(k) for k in list(table) if k in _FLAT_MASK_KEYS and k != "masks"}
+            if old:
+                table["masks"] = {_FLAT_MASK_KEYS[k]: v for k, v in old.items()}
+    return raw
+
+
 def config_from_toml(text: str, source: str = "config.toml") -> RunConfig:
     """Strictly: an unknown key or a wrong type is one line naming it (robot.strict_config)."""
     try:
-        raw = tomllib.loads(text)
+        raw = _masks_nested(tomllib.loads(text))
         return build(RunConfig, validate(_RUN_FILE, raw, source))
     except (tomllib.TOMLDecodeError, ValueError) as exc:
         raise RunError(f"{source} is malformed: {str(exc).removeprefix(source + ': ')}") from None

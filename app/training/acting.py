@@ -12,7 +12,8 @@ import numpy as np
 
 from app.domains.tasks import PRE_PRIMITIVE_Z_M, PolicySpec
 from app.training.learner import Learner
-from learning.agent import AgentConfig, ASRAgent, Decision, push_ends
+from learning.agent import AgentConfig, ASRAgent, Decision
+from learning.masks.action_masks import push_ends
 from learning.replay import Transition
 from learning.selector import RepeatGuard
 from learning.six_dof import SixDofConfig
@@ -60,7 +61,7 @@ def pose_for(
     tool: Tool = Tool.JAWS,
     six_dof: SixDofConfig | None = None,
 ) -> Pose:
-    """`level_heights_m`: a planar policy's pre-primitive heights (AgentConfig's), indexed by
+    """`level_heights_m`: a planar policy's pre-primitive heights (MaskConfig's), indexed by
     the decision's level; `tool`: the gripper that acts (a cup picks on the top itself);
     `six_dof`: a 6-DOF grasp's bins, whose z and tilts are the decision's own."""
     ws = cell.workspace
@@ -204,10 +205,10 @@ def decide(
     guarded = guard is not None and obs.flag == 0
     avoid = guard.avoid(obs.heightmap) if guarded else None
     primitive = primitive_for(spec, obs.flag)
-    if primitive is Primitive.PUSH and agent.config.push_through_objects:
+    if primitive is Primitive.PUSH and agent.config.masks.push_through_objects:
         tcp = arm.tcp_pose()  # where the Pre-Push left the fingers
         ends = push_ends(
-            agent.config,
+            agent.config.masks,
             obs.scene,
             cell.workspace.world_to_pixel(tcp.x_m, tcp.y_m),
             tcp.z_m - cell.workspace.table_z_m,
@@ -237,7 +238,7 @@ def execute(
         cell,
         arm,
         spec.rotations,
-        config.level_heights_m,
+        config.masks.level_heights_m,
         spec.tool,
         config.net.six_dof,  # the run's own agent: a run from before 6-DOF grasps picks upright
     )

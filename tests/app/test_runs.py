@@ -3,6 +3,7 @@ import torch
 
 from app.storage.runs import RunConfig, RunDir, RunError, config_from_toml, config_to_toml
 from learning.agent import AgentConfig
+from learning.masks.action_masks import MaskConfig
 
 
 def test_config_round_trips_through_toml():
@@ -10,7 +11,7 @@ def test_config_round_trips_through_toml():
         task="block-push",
         seed=7,
         steps=99,
-        agent=AgentConfig(flag_masks=("near-objects", "all"), gamma=0.9),
+        agent=AgentConfig(masks=MaskConfig(flag_masks=("near-objects", "all")), gamma=0.9),
     )
     assert config_from_toml(config_to_toml(config)) == config
 
@@ -127,3 +128,19 @@ def test_a_6dof_main_s_z_and_tilt_losses_reach_metrics_csv_and_the_plots(tmp_pat
     image = matplotlib.image.imread(write_stage_plot(run.path, "main"))[..., :3]
     q3_colour = np.array([0x17, 0xBE, 0xCF]) / 255  # loss Q3's line in the losses panel
     assert (np.abs(image - q3_colour).max(-1) < 0.1).sum() > 100
+
+
+def test_a_run_from_before_the_masks_had_their_own_config_reads_the_same():
+    """tests/data/config-046152e.toml: a Block-Pick run's config.toml as `train` wrote it at
+    046152e, its mask settings among the agent's; it reads into [agent.masks] unchanged."""
+    from pathlib import Path
+
+    from app.domains.tasks import agent_config, get_task, support_agent_config
+
+    old = Path(__file__).parents[1] / "data" / "config-046152e.toml"
+    assert "mask_min_height_m" in old.read_text()
+    config = config_from_toml(old.read_text(), str(old))
+    task = get_task("block-pick")
+    assert config.agent.masks == agent_config(task.main).masks
+    assert config.support_agent.masks == support_agent_config(task.support).masks
+    assert config_from_toml(config_to_toml(config)) == config

@@ -13,8 +13,9 @@ from app.domains.tasks import (
     support_agent_config,
 )
 from app.training.acting import Observation, pose_for
-from learning.agent import ASRAgent, Decision, push_ends
-from learning.push_lines import through_objects
+from learning.agent import ASRAgent, Decision
+from learning.masks.action_masks import push_ends
+from learning.masks.push_lines import through_objects
 from robot.types import Pose, Primitive
 from sim_backend.scenes import BLOCK_SIZE_M, PlanarPose
 
@@ -37,24 +38,24 @@ def test_the_skim_starts_clear_of_what_stands_above_the_block_and_near_it():
     agent = _agent()
     assert agent.levels == 2 and agent.net.config.levels == 2
     hm = _covered_block()
-    low, skim = agent.level_masks(hm, 0)
+    low, skim = agent.masks.level_masks(hm, 0)
     on_block_top = (58, 52)  # the block's bare end, 8 px from the box
     assert skim[on_block_top] and not low[on_block_top]  # the fingers pass 8 mm above it
     assert not skim[52, 65] and not low[52, 65]  # on the box
     assert low[70, 64] and skim[70, 64]  # the table beside both
     assert low[58, 92] and not skim[58, 92]  # beside the block's end, 22 px from the box
     # the second primitive has one level, and a scene with nothing above the block no skim
-    assert agent.level_masks(hm, 1).shape == (1, 128, 128)
+    assert agent.masks.level_masks(hm, 1).shape == (1, 128, 128)
     flat = np.where(hm > 0.05, BLOCK_TOP_M, hm)
-    low_flat, skim_flat = agent.level_masks(flat, 0)
-    assert not skim_flat.any() and np.array_equal(low_flat, agent.action_mask(flat, 0))
+    low_flat, skim_flat = agent.masks.level_masks(flat, 0)
+    assert not skim_flat.any() and np.array_equal(low_flat, agent.masks.action_mask(flat, 0))
 
 
 @pytest.mark.slow
 def test_the_policy_chooses_among_both_levels_only_where_each_is_allowed():
     agent = _agent()
     hm = _covered_block()
-    masks = agent.level_masks(hm, 0)
+    masks = agent.masks.level_masks(hm, 0)
     levels = []
     for _ in range(80):
         d = agent.act(hm, 0, 1.0)
@@ -65,7 +66,7 @@ def test_the_policy_chooses_among_both_levels_only_where_each_is_allowed():
     spread = _covered_block()
     for r, c in ((15, 15), (15, 100), (100, 20), (105, 105), (100, 64)):
         spread[r : r + 8, c : c + 8] = 0.02  # low objects all over: pushes along the table
-    masks = agent.level_masks(spread, 0)
+    masks = agent.masks.level_masks(spread, 0)
     assert masks[1].sum() < 0.3 * masks[0].sum()
     levels = [agent.act(spread, 0, 1.0).level for _ in range(80)]
     assert 0.35 < np.mean(levels) < 0.65
@@ -76,7 +77,7 @@ def test_the_policy_chooses_among_both_levels_only_where_each_is_allowed():
 
 
 def test_a_level_1_pre_push_goes_to_the_skim_height(workspace):
-    heights = _agent().config.level_heights_m
+    heights = _agent().config.masks.level_heights_m
     assert heights == (PRE_PRIMITIVE_Z_M, TARGET_SKIM_HEIGHT_M)
     cell = make_cell("sim", workspace, get_task("block-push"), 0)
     try:
@@ -92,7 +93,7 @@ def test_a_level_1_pre_push_goes_to_the_skim_height(workspace):
 
 
 def test_a_skim_s_push_must_meet_what_lies_on_the_block_not_the_block():
-    config = _agent().config
+    config = _agent().config.masks
     hm = _covered_block()
     start = (60, 40)  # left of the block, level with its lower half (below the box)
     low = push_ends(config, hm, start, PRE_PRIMITIVE_Z_M)

@@ -12,7 +12,8 @@ from app.training.acting import act, observe
 from app.training.declutter import run_episode
 from app.training.supervisor import SupportTrainer
 from learning.agent import AgentConfig, Decision
-from learning.push_lines import through_objects
+from learning.masks.action_masks import MaskConfig
+from learning.masks.push_lines import through_objects
 from learning.selector import ThresholdSelector
 from robot.types import Pose, Primitive, PrimitiveResult
 from sim_backend.scenes import PlanarPose
@@ -260,7 +261,7 @@ def test_the_pre_push_mask_keeps_the_fingers_off_the_object(block_cell, workspac
     task = get_task("block-push")
     agent = ASRAgent(support_agent_config(task.support))
     hm = block_cell.heightmap()
-    mask = agent.action_mask(hm, 0)
+    mask = agent.masks.action_mask(hm, 0)
     cols = np.nonzero(hm.max(axis=0) > 0.01)[0]  # the block spans these columns (along y)
     row = workspace.world_to_pixel(0.5, 0.0)[0]
     for col, inward in ((cols.min() - 5, 1), (cols.max() + 5, -1)):
@@ -343,7 +344,7 @@ def test_a_push_that_moved_the_block_may_start_from_the_same_spot_again(block_ce
 
 def test_a_push_may_only_end_on_a_line_from_the_fingers_through_an_object(block_cell, workspace):
     class Recording(Scripted):
-        config = AgentConfig(push_through_objects=True)
+        config = AgentConfig(masks=MaskConfig(push_through_objects=True))
 
         def __init__(self, actions):
             super().__init__(actions)
@@ -364,7 +365,7 @@ def test_a_push_may_only_end_on_a_line_from_the_fingers_through_an_object(block_
     assert not allowed[_pixel(workspace, 0.5, -0.12)]  # behind the fingers
     assert not allowed[_pixel(workspace, 0.62, -0.06)]  # beside the block: the line misses it
     assert not allowed[_pixel(workspace, 0.5, -0.02)]  # short of the block: it moves nothing
-    objects = pre.before.scene > AgentConfig().mask_min_height_m
+    objects = pre.before.scene > MaskConfig().min_height_m
     assert np.array_equal(allowed, through_objects(objects, _pixel(workspace, 0.5, -0.06)))
 
 
@@ -379,7 +380,7 @@ def test_the_supporting_policy_s_pushes_end_past_the_block_greedy_or_exploring(
         support_agent_config,
     )
     from learning.agent import ASRAgent
-    from learning.push_lines import object_centres
+    from learning.masks.push_lines import object_centres
 
     task = get_task("block-push")
     agent = ASRAgent(support_agent_config(task.support), seed=1)
@@ -387,7 +388,7 @@ def test_the_supporting_policy_s_pushes_end_past_the_block_greedy_or_exploring(
     pre = act(agent, task.support, observe(block_cell), block_cell, arm, epsilon)
     assert pre.primitive is Primitive.PRE_PUSH and pre.after.flag == 1
     fingers = workspace.world_to_pixel(pre.pose.x_m, pre.pose.y_m)
-    objects = pre.after.scene > agent.config.mask_min_height_m
+    objects = pre.after.scene > agent.config.masks.min_height_m
     gap = np.abs(np.argwhere(objects) - np.array(fingers)).max(axis=1).min()
     assert gap <= BLOCK_PRE_PUSH_NEAR_PX  # beside the block (Chebyshev pixels)
     (x, y, _), _ = block_cell.object_poses()[0]
@@ -404,16 +405,16 @@ def test_the_supporting_policy_s_pushes_end_past_the_block_greedy_or_exploring(
 def test_only_block_push_limits_its_pushes_targeted_pick_s_separate_a_pile():
     from app.domains.tasks import BLOCK_PRE_PUSH_NEAR_PX, BLOCK_PUSH_MAX_PX, support_agent_config
 
-    block = support_agent_config(get_task("block-push").support)
-    pile = support_agent_config(get_task("targeted-pick").support)
+    block = support_agent_config(get_task("block-push").support).masks
+    pile = support_agent_config(get_task("targeted-pick").support).masks
     assert (block.near_objects_px, block.push_max_px) == (BLOCK_PRE_PUSH_NEAR_PX, BLOCK_PUSH_MAX_PX)
-    assert (pile.near_objects_px, pile.push_max_px) == (AgentConfig().near_objects_px, 0)
+    assert (pile.near_objects_px, pile.push_max_px) == (MaskConfig().near_objects_px, 0)
     assert block.push_through_objects and pile.push_through_objects
     assert block.push_through_centres and not pile.push_through_centres
 
 
 def test_object_centres_are_one_pixel_per_blob_and_ignore_specks():
-    from learning.push_lines import object_centres
+    from learning.masks.push_lines import object_centres
 
     objects = np.zeros((128, 128), bool)
     objects[60:71, 40:72] = True  # a block, centre (65, 56)

@@ -8,6 +8,7 @@ import torch
 import torch.nn.functional as F
 
 from learning.agent import AgentConfig, ASRAgent
+from learning.masks.action_masks import MaskConfig
 from learning.networks import NetConfig
 from learning.replay import Batch
 
@@ -33,7 +34,7 @@ def _agent(return_target):
     config = AgentConfig(
         gamma=0.9,
         return_target=return_target,
-        flag_masks=("near-objects", "all"),
+        masks=MaskConfig(flag_masks=("near-objects", "all")),
         net=NetConfig(rotations=1),
     )
     return ASRAgent(config, seed=0)
@@ -69,8 +70,7 @@ def _level_agent():
     config = AgentConfig(
         gamma=0.9,
         return_target=True,
-        flag_masks=("near-objects", "all"),
-        level_heights_m=(0.01, 0.043),
+        masks=MaskConfig(flag_masks=("near-objects", "all"), level_heights_m=(0.01, 0.043)),
         net=NetConfig(rotations=1, levels=2),
     )
     return ASRAgent(config, seed=0)
@@ -97,12 +97,12 @@ def test_bootstrapping_takes_the_best_allowed_level_and_pixel():
     nxt_hm[:, 50:55, 50:60] = 0.07  # something on the block: a skim can start beside it
     flags = np.array([0, 1, 0, 1], np.float32)
     batch = replace(batch, next_heightmaps=nxt_hm, next_flags=flags)
-    assert agent.level_masks(nxt_hm[0], 0)[1].any()
+    assert agent.masks.level_masks(nxt_hm[0], 0)[1].any()
     nxt = agent._next_value(batch)
     with torch.no_grad():
         q = agent.target.q1_levels(torch.from_numpy(nxt_hm), torch.from_numpy(flags)).numpy()
     for i, f in enumerate(flags):
-        masks = agent.level_masks(nxt_hm[i], f)
+        masks = agent.masks.level_masks(nxt_hm[i], f)
         assert len(masks) == (2 if f == 0 else 1)
         best = np.where(masks, q[i, : len(masks)], -np.inf).max()
         assert nxt[i].item() == pytest.approx(float(best), rel=1e-5)

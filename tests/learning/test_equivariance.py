@@ -7,6 +7,7 @@ import torch
 
 from learning.agent import AgentConfig, ASRAgent
 from learning.c4 import GroupConv, LiftConv, rotate_regular
+from learning.masks.action_masks import MaskConfig
 from learning.networks import QNetwork
 from learning.replay import Batch
 
@@ -133,7 +134,7 @@ def test_supporting_networks_stay_equivariant_after_dqn_training():
             lr=1e-3,
             gamma=0.9,
             target_update_steps=3,
-            flag_masks=("near-objects", "all"),
+            masks=MaskConfig(flag_masks=("near-objects", "all")),
             net=replace(NetConfig(), rotations=rotations, border_px=border, radial_plane=radial),
         )
         agent = ASRAgent(config, seed=5)
@@ -185,8 +186,7 @@ def test_a_planar_network_with_levels_keeps_each_level_equivariant_after_trainin
         lr=1e-3,
         gamma=0.9,
         target_update_steps=3,
-        flag_masks=("near-objects", "all"),
-        level_heights_m=(0.01, 0.043),
+        masks=MaskConfig(flag_masks=("near-objects", "all"), level_heights_m=(0.01, 0.043)),
         net=replace(NetConfig(), rotations=1, border_px=8, radial_plane=True, levels=2),
     )
     agent = ASRAgent(config, seed=6)

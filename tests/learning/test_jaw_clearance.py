@@ -1,4 +1,4 @@
-"""The Pick's room for the open jaws (learning.jaw_clearance): the pads' footprint, scenes of
+"""The Pick's room for the open jaws (learning.masks.jaw_clearance): the pads' footprint, scenes of
 known geometry, the 90-degree symmetry, the agent under the mask, and the simulator's verdict
 on the grasps it rules out."""
 
@@ -12,7 +12,7 @@ import pytest
 from app.domains.backends import make_cell
 from app.domains.tasks import PICK_MAIN, TARGET_JAW_CLEARANCE_M, agent_config, get_task
 from learning.agent import ASRAgent
-from learning.jaw_clearance import JawGeometry, clear_grasps, pad_runs
+from learning.masks.jaw_clearance import JawGeometry, clear_grasps, pad_runs
 from robot.fingers import PREGRASP_WIDTH_M, FingerGeometry, draw_fingers, grasp_z
 from robot.types import Pose
 from sim_backend.scenes import BLOCK_SIZE_M, PlanarPose
@@ -115,9 +115,9 @@ def test_a_main_policy_tries_every_grasp_while_it_learns_and_checks_once_frozen(
     hm[58:71, 78:90] = 0.05
     learning = ASRAgent(agent_config(get_task("targeted-pick").main), seed=3)
     frozen = learning.frozen()
-    assert learning.clear_grasps(hm) is None and frozen.clear_grasps(hm) is not None
+    assert learning.masks.clear_grasps(hm) is None and frozen.masks.clear_grasps(hm) is not None
     assert frozen.net is learning.net  # the same weights: stage 1's training shows through
-    blocked = ~frozen.clear_grasps(hm)
+    blocked = ~frozen.masks.clear_grasps(hm)
     explored = [learning.act(hm, 0, 1.0) for _ in range(80)]
     assert any(blocked[d.rotation_bin, d.pixel[0], d.pixel[1]] for d in explored)
 
@@ -137,14 +137,14 @@ def test_stage_2_and_evaluation_use_the_frozen_main(workspace):
     try:
         main = ASRAgent(config.agent, seed=0)
         trainer = SupportTrainer(config, task, cell, main, ASRAgent(config.support_agent, seed=1))
-        assert trainer.main.checks_jaws and trainer.main.net is main.net
+        assert trainer.main.masks.checks_jaws and trainer.main.net is main.net
         from app.training.declutter import evaluate
 
         used = []
         freeze = main.frozen
         main.frozen = lambda: used.append(freeze()) or used[-1]  # type: ignore[method-assign]
         evaluate(task, cell, main, None, 1)
-        assert len(used) == 1 and used[0].checks_jaws
+        assert len(used) == 1 and used[0].masks.checks_jaws
     finally:
         cell.close()
 
@@ -162,9 +162,9 @@ def test_targeted_pick_s_main_policy_checks_the_jaws_and_the_block_tasks_do_not(
     from robot.workspace import GRASP_TOP_RADIUS_PX
 
     config = agent_config(get_task("targeted-pick").main)
-    assert config.jaw_clearance_m == TARGET_JAW_CLEARANCE_M
-    assert config.jaw_top_window_px == GRASP_TOP_RADIUS_PX  # where the arm's descent stops
-    assert agent_config(get_task("block-push").main).jaw_clearance_m == 0.0
+    assert config.masks.jaw_clearance_m == TARGET_JAW_CLEARANCE_M
+    assert config.masks.jaw_top_window_px == GRASP_TOP_RADIUS_PX  # where the arm's descent stops
+    assert agent_config(get_task("block-push").main).masks.jaw_clearance_m == 0.0
 
 
 @pytest.mark.parametrize("neighbour_m, held", [(0.05, False), (0.015, True)])

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from learning.push_lines import through_objects
+from learning.masks.push_lines import through_objects
 
 
 def _block(r0, r1, c0, c1):

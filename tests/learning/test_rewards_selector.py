@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from learning.agent import AgentConfig, ASRAgent
+from learning.masks.action_masks import MaskConfig
 from learning.rewards import scene_change_reward, value_reward
 from learning.selector import RepeatGuard, ThresholdSelector
 
@@ -39,21 +40,21 @@ def test_selector_hands_over_both_ways():
 
 
 def test_value_is_zero_with_nothing_to_grasp_and_masks_follow_the_flag():
-    agent = ASRAgent(AgentConfig(flag_masks=("near-objects", "all")))
+    agent = ASRAgent(AgentConfig(masks=MaskConfig(flag_masks=("near-objects", "all"))))
     empty = np.zeros((128, 128), np.float32)
     hm = empty.copy()
     hm[60:70, 60:70] = 0.03
-    near = agent.action_mask(hm, 0)
+    near = agent.masks.action_mask(hm, 0)
     assert not near[65, 65] and near[55, 65] and not near[10, 10]
     assert not near[57, 65] and not near[65, 73]  # the closed fingers would land on it
     corner = empty.copy()
     corner[2:8, 2:8] = 0.03  # against two walls: the fingers fit only on its inner sides
-    beside = agent.action_mask(corner, 0)
+    beside = agent.masks.action_mask(corner, 0)
     assert beside[12:, :].any() and not beside[:4, :].any() and not beside[:, :4].any()
-    assert agent.action_mask(hm, 1).all()
-    grasping = ASRAgent(AgentConfig(flag_masks=("objects",)))
+    assert agent.masks.action_mask(hm, 1).all()
+    grasping = ASRAgent(AgentConfig(masks=MaskConfig(flag_masks=("objects",))))
     assert grasping.value(empty, 0) == 0.0
-    assert grasping.action_mask(hm, 0).sum() == 100
+    assert grasping.masks.action_mask(hm, 0).sum() == 100
 
 
 def test_repeat_guard_rules_out_spots_tried_on_the_same_scene_only():
@@ -73,7 +74,7 @@ def test_repeat_guard_rules_out_spots_tried_on_the_same_scene_only():
 
 
 def test_the_agent_never_chooses_an_avoided_pixel_unless_nothing_else_is_left():
-    agent = ASRAgent(AgentConfig(flag_masks=("all",)), seed=0)
+    agent = ASRAgent(AgentConfig(masks=MaskConfig(flag_masks=("all",))), seed=0)
     scene = np.zeros((128, 128), np.float32)
     greedy = agent.act(scene, 0, 0.0).pixel
     avoid = np.zeros((128, 128), bool)

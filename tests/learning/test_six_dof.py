@@ -136,9 +136,10 @@ def test_the_z_mask_offers_heights_at_or_below_the_grasp_s_top():
     agent = ASRAgent(AgentConfig(net=NetConfig(six_dof=SIX)), seed=0)
     hm = np.zeros((128, 128), np.float32)
     hm[60:70, 60:70] = 0.05
-    allowed = agent.z_mask(hm, (64, 64))
+    allowed = agent.masks.z_mask(hm, (64, 64), SIX.z_centres())
     assert (SIX.z_centres()[allowed] <= 0.05).all() and allowed.sum() == 6
-    assert agent.z_mask(np.zeros((128, 128), np.float32), (64, 64)).nonzero()[0].tolist() == [0]
+    zeros = np.zeros((128, 128), np.float32)
+    assert agent.masks.z_mask(zeros, (64, 64), SIX.z_centres()).nonzero()[0].tolist() == [0]
     d = agent.act(hm, 0, epsilon=1.0)
     assert d.q3 is not None and d.q3.shape == (36,) and d.q4.shape == d.q5.shape == (16,)
     assert SIX.z_m(d.z_bin) <= 0.05
