@@ -26,6 +26,10 @@ FORBIDDEN = {
         "app.commands",
     ),
     "app.colours": (
+        "robot",
+        "sim_backend",
+        "learning",
+        "console",
         "app.domains",
         "app.training",
         "app.session",
@@ -35,6 +39,10 @@ FORBIDDEN = {
         "app.events",
     ),
     "app.events": (
+        "robot",
+        "sim_backend",
+        "learning",
+        "console",
         "app.domains",
         "app.training",
         "app.session",
