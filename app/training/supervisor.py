@@ -146,7 +146,7 @@ class SupportTrainer(Trainer, EpisodeHooks[bool]):
 
     # Stage 2's cap and evidence count supporting steps, so a main policy that is confident
     # on every scene would keep the stage running forever; this many task episodes in a row
-    # without a supporting step end it (a healthy run's longest such run was 5 on Drag-Pick)
+    # without a supporting step end it (the longest in the runs at hand: 12, Block-Push 40)
     unsupported_limit = 50
 
     def __init__(
