@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Generic, TypeVar
 
+from app.domains.resets import is_empty
 from app.domains.tasks import PolicySpec
 from app.events import StepEvent
 from app.training.acting import Observation, Step, act, observe, six_dof_grasp
@@ -141,6 +142,12 @@ def task_episode(
                 return EpisodeEnd(episodes, None)
             if shown is not obs:  # cleared mid-sequence and seen again
                 obs, v = shown, main.value(shown.scene, 0)
+            break
+        if is_empty(obs.scene):
+            # nothing left in view (a supporting primitive knocked the block out of the
+            # workspace): nothing to move, and supporting picks at the bare table taught
+            # nothing (Block-Pick 42 spent 80 of 485 on it); the main's pick and the reset
+            # (the operator's prompt) follow
             break
         selector = hooks.selector()  # read each time: an operator may move sigma
         support_v = support.value(obs.scene, 0) if selector.compares_values else math.nan

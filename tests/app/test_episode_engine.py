@@ -135,3 +135,18 @@ def test_vpg_equi_learns_from_the_same_episode_s_main_pick(cell, workspace, engi
     assert events[-1].stage == "main" and events[-1].success  # a main-stage step, learnt from
     (pick,) = trainer.picker.replay.items()
     assert pick.reward == 1.0 and trainer.replay.added == 2 and trainer.primitives == 3
+
+
+def test_an_empty_workspace_gets_no_supporting_primitive(cell, workspace, engine_calls):
+    """The block knocked out of the camera's view: V^M is 0, below any sigma, yet there is
+    nothing for the supporting policy to move; the main pick (a failure) and the reset
+    follow, and the next episode starts from a scene again."""
+    cell.set_object_pose(0, PlanarPose(1.5, 0.0, 0.0))
+    main, support = _policies(workspace)
+    config = RunConfig(task=TASK.name, support_steps=50, train_start=1000)
+    trainer = SupportTrainer(config, TASK, cell, main, support)
+    events = []
+    trainer.episode(events.append)
+    assert engine_calls == [] and _played(events) == [("main", "pick")]
+    assert not events[0].success and trainer.step_count == 0
+    assert observe(cell).scene.max() > 0.01  # the reset put a block back in view
