@@ -9,58 +9,19 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 OURS = ("app", "robot", "sim_backend", "learning", "console")
 
+# app's rooms, lowest first: a room imports only those before it (and app.events, app.colours)
+ROOMS = ("app.domains", "app.storage", "app.training", "app.session", "app.experiments")
+ABOVE = {room: ROOMS[i + 1 :] + ("app.commands",) for i, room in enumerate(ROOMS)}
+CONTRACT = ("robot", "sim_backend", "learning", "console", *ROOMS, "app.commands")
 # package (or app room) -> the packages and rooms of ours it must never import
 FORBIDDEN = {
     "learning": ("robot", "sim_backend", "app", "console"),
     "robot": ("sim_backend", "learning", "app", "console"),
     "sim_backend": ("learning", "app", "console"),
-    "console": (
-        "robot",
-        "sim_backend",
-        "learning",
-        "app.domains",
-        "app.training",
-        "app.session",
-        "app.storage",
-        "app.experiments",
-        "app.commands",
-    ),
-    "app.colours": (
-        "robot",
-        "sim_backend",
-        "learning",
-        "console",
-        "app.domains",
-        "app.training",
-        "app.session",
-        "app.storage",
-        "app.experiments",
-        "app.commands",
-        "app.events",
-    ),
-    "app.events": (
-        "robot",
-        "sim_backend",
-        "learning",
-        "console",
-        "app.domains",
-        "app.training",
-        "app.session",
-        "app.storage",
-        "app.experiments",
-        "app.commands",
-    ),
-    "app.domains": (
-        "app.training",
-        "app.session",
-        "app.storage",
-        "app.experiments",
-        "app.commands",
-    ),
-    "app.storage": ("app.training", "app.session", "app.experiments", "app.commands"),
-    "app.training": ("app.session", "app.experiments", "app.commands"),
-    "app.session": ("app.experiments", "app.commands"),
-    "app.experiments": ("app.commands",),
+    "console": ("robot", "sim_backend", "learning", *ROOMS, "app.commands"),
+    "app.colours": (*CONTRACT, "app.events"),
+    "app.events": CONTRACT,
+    **ABOVE,
 }
 
 
