@@ -73,6 +73,7 @@ def test_calibrate_sigma_cli_prints_and_plots(tmp_path, capsys, monkeypatch):
     assert "cannot calibrate sigma" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_bin_clearing_rollout_picks_on_in_each_bin_until_it_is_empty(workspace):
     """Drag-Pick: the picks go on in one bin (each one off the spots already tried), so
     the rollout reaches the states late in a bin; a new scene only once a bin is done."""

@@ -552,6 +552,7 @@ def test_review_summarises_the_recording_and_serves_the_web_viewer(tmp_path, cap
     ]
 
 
+@pytest.mark.slow
 def test_a_paper_sized_run_on_a_named_device_evaluates_anywhere(tmp_path, capsys):
     """--net paper is kept in config.toml and the agents' widths; the session's device goes
     to run.json; the checkpoint (CPU tensors) evaluates under --device auto; a resume may

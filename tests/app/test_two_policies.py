@@ -179,6 +179,7 @@ def test_hand_over_main_when_confident_support_when_not(block_cell, workspace):
     )
 
 
+@pytest.mark.slow
 def test_a_supporting_stage_restores_from_its_run_directory(workspace, tmp_path):
     from app.domains.backends import make_cell
     from app.domains.tasks import agent_config, support_agent_config

@@ -55,6 +55,7 @@ def plant_cell(tmp_path, monkeypatch):
     plant.close()
 
 
+@pytest.mark.slow
 def test_train_block_pick_on_the_ur5e_backend_against_fakes(plant_cell, tmp_path, capsys):
     cell, plant, robot, server, zivid = plant_cell
     run = tmp_path / "run"

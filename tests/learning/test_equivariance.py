@@ -175,6 +175,7 @@ def test_the_radial_plane_is_the_distance_from_the_heightmap_s_centre():
         assert torch.equal(radius, torch.rot90(radius, 1))
 
 
+@pytest.mark.slow
 def test_a_planar_network_with_levels_keeps_each_level_equivariant_after_training():
     """Targeted-Pick's supporting net: two Q1 channels (push, skim), each an invariant
     field, trained on both levels' transitions."""

@@ -98,6 +98,7 @@ def test_the_default_set_is_unchanged(workspace):
         b.close()
 
 
+@pytest.mark.slow
 def test_train_and_eval_targeted_pick_on_the_directory_s_objects(tmp_path, object_dir, capsys):
     import json
 
