@@ -96,7 +96,7 @@ class ASRAgent:
         self.augment_rng = np.random.default_rng([seed, 8])  # the learner's own draws
         self.updates = 0
         # where it may act (learning.masks); the jaws' room is checked once it is frozen
-        self.masks = ActionMasks(config.masks, config.net.rotations, config.net.rotations > 1)
+        self.masks = ActionMasks(config.masks, config.net.rotations)
 
     def frozen(self) -> ASRAgent:
         """This policy as stage 2 and evaluation use it: the same network (its weights are
@@ -173,7 +173,7 @@ class ASRAgent:
         q1 = q1[0]
         at = torch.tensor([pixel], device=self.device)
         q2 = self.net.q2_values(*self._one(heightmap, flag), at)[0].cpu().numpy()
-        fits = self.masks.rotations_at(heightmap, flag, pixel, len(q2))
+        fits = self.masks.rotations_at(heightmap, flag, pixel)
         if explored:
             options = np.nonzero(fits)[0]
             rotation = int(options[int(self.rng.integers(len(options)))])

@@ -203,7 +203,7 @@ def config_to_toml(config: RunConfig) -> str:
 
 # A run made before the action masks had their own config (learning.masks) kept its mask
 # settings among its agent's: read there, they move to [agent.masks] (old name -> new)
-_FLAT_MASK_KEYS = {name: name for name in (f.name for f in dataclasses.fields(MaskConfig))} | {
+_FLAT_MASK_KEYS = {f.name: f.name for f in dataclasses.fields(MaskConfig)} | {
     "mask_min_height_m": "min_height_m"
 }
 
@@ -212,7 +212,7 @@ def _masks_nested(raw: dict) -> dict:
     for agent in ("agent", "support_agent"):
         table = raw.get(agent)
         if isinstance(table, dict) and "masks" not in table:
-            old = {k: table.pop(k) for k in list(table) if k in _FLAT_MASK_KEYS and k != "masks"}
+            old = {k: table.pop(k) for k in list(table) if k in _FLAT_MASK_KEYS}
             if old:
                 table["masks"] = {_FLAT_MASK_KEYS[k]: v for k, v in old.items()}
     return raw

@@ -93,20 +93,17 @@ def push_ends(
 
 class ActionMasks:
     """One policy's masks on a heightmap. `rotations`: its psi bins (the jaws' check tries
-    each); `grasps`: whether its first primitive grasps (a planar policy's never checks the
-    jaws). The jaws' room is checked only once the policy is frozen (`checking_jaws`)."""
+    each; 1: a planar policy, which never checks the jaws). The jaws' room is checked only
+    once the policy is frozen (`checking_jaws`)."""
 
-    def __init__(
-        self, config: MaskConfig, rotations: int, grasps: bool, checks_jaws: bool = False
-    ) -> None:
+    def __init__(self, config: MaskConfig, rotations: int, checks_jaws: bool = False) -> None:
         self.config = config
         self.rotations = rotations
-        self.grasps = grasps
         self.checks_jaws = checks_jaws
         self._clear_cache: tuple[np.ndarray, np.ndarray] | None = None
 
     def checking_jaws(self) -> ActionMasks:
-        return ActionMasks(self.config, self.rotations, self.grasps, checks_jaws=True)
+        return ActionMasks(self.config, self.rotations, checks_jaws=True)
 
     @property
     def levels(self) -> int:
@@ -133,7 +130,7 @@ class ActionMasks:
         a policy that is learning, or one whose config does not ask for it).
         The last heightmap's answer is kept: act and value ask it of the same scene."""
         cfg = self.config
-        if not self.checks_jaws or cfg.jaw_clearance_m <= 0 or not self.grasps:
+        if not self.checks_jaws or cfg.jaw_clearance_m <= 0 or self.rotations == 1:
             return None
         hm = np.asarray(heightmap, dtype=np.float32)
         if self._clear_cache is not None and np.array_equal(self._clear_cache[0], hm):
@@ -180,14 +177,12 @@ class ActionMasks:
         # packed clutter may leave no clear spot: then beside an object is the best there is
         return allowed if allowed.any() else near & ~objects
 
-    def rotations_at(
-        self, heightmap: np.ndarray, flag: int, pixel: tuple[int, int], rotations: int
-    ) -> np.ndarray:
+    def rotations_at(self, heightmap: np.ndarray, flag: int, pixel: tuple[int, int]) -> np.ndarray:
         """[R] bool: the rotations open at a pixel (all, unless the jaws' room is checked
         there and some rotation has it)."""
         clear = self.clear_grasps(heightmap) if self.config.mode(flag) == "objects" else None
         if clear is None or not clear[:, pixel[0], pixel[1]].any():
-            return np.ones(rotations, dtype=bool)
+            return np.ones(self.rotations, dtype=bool)
         return clear[:, pixel[0], pixel[1]]
 
     def z_mask(
