@@ -10,7 +10,7 @@ from rich.markup import escape
 from rich.table import Table
 from typer.exceptions import TyperException
 
-from app.commands import cell, evaluate, experiments, review, sigma, train
+from app.commands import cell, evaluate, experiments, production, review, sigma, train
 from app.commands.common import USER_ERRORS, out
 from app.domains.methods import DEFAULT_METHOD, METHODS
 from app.domains.tasks import TASKS
@@ -76,7 +76,7 @@ def tasks() -> None:
 
 cli.command()(train.train)
 cli.command("eval")(evaluate.evaluate_cmd)
-cli.command("run")(evaluate.run_cmd)
+cli.command("run")(production.run_cmd)
 cli.command("calibrate-sigma")(sigma.calibrate_sigma)
 cli.command()(review.review)
 cli.command()(experiments.sweep)

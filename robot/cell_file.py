@@ -20,8 +20,8 @@ from typing import Annotated
 import numpy as np
 from pydantic import AfterValidator, BaseModel, Field
 
-from robot.strict_config import STRICT, validate
 from robot.types import RobotError
+from strict_toml import STRICT, validate
 
 
 class CellFileError(RobotError):

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-OURS = ("app", "robot", "sim_backend", "learning", "console")
+OURS = ("app", "robot", "sim_backend", "learning", "console", "strict_toml")
 
 # app's rooms, lowest first: a room imports only those before it (and app.events, app.colours)
 ROOMS = ("app.domains", "app.storage", "app.training", "app.session", "app.experiments")
@@ -15,6 +15,7 @@ ABOVE = {room: ROOMS[i + 1 :] + ("app.commands",) for i, room in enumerate(ROOMS
 CONTRACT = ("robot", "sim_backend", "learning", "console", *ROOMS, "app.commands")
 # package (or app room) -> the packages and rooms of ours it must never import
 FORBIDDEN = {
+    "strict_toml": ("robot", "sim_backend", "learning", "app", "console"),  # a library of ours
     "learning": ("robot", "sim_backend", "app", "console"),
     "robot": ("sim_backend", "learning", "app", "console"),
     "sim_backend": ("learning", "app", "console"),

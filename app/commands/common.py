@@ -16,7 +16,8 @@ from app.domains.tasks import TaskError
 from app.experiments.manifest import SweepError
 from app.session.memory import give_back_large_blocks
 from app.storage.journal import JournalError
-from app.storage.runs import RunConfig, RunDir, RunError, sigma_error, valid_sigma
+from app.storage.runs import RunConfig, RunDir, RunError
+from app.training.builder import check_sigma, load_policy  # noqa: F401 (check_sigma: the commands')
 from console.access import ConsoleError
 from learning.agent import AgentConfig
 from learning.device import DeviceError
@@ -63,13 +64,6 @@ def warn(text: str) -> None:
     out.print(f"[yellow]warning:[/] {escape(text)}", highlight=False)
 
 
-def check_sigma(sigma: float | None) -> None:
-    if sigma is not None and not valid_sigma(sigma):
-        raise RunError(
-            f"--{sigma_error(sigma)} (`symrl-robot calibrate-sigma RUN_DIR` proposes one)"
-        )
-
-
 def cell_options(
     config: RunConfig, backend: str | None, cell: Path | None, production: bool = False
 ) -> tuple[str, dict]:
@@ -86,32 +80,11 @@ def cell_options(
 def load_agent(
     run: RunDir, stage: str, config: AgentConfig, seed: int, device="cpu", newest: bool = False
 ):
-    """A stage's policy from its checkpoints, on `device`: the supporting policy's best by
-    stage 2's evidence (its newest in runs that kept none), the main policy's as
-    app.training.handover chooses it (the newest whose V^M holds up), or the newest with
-    `newest` (VPG-Equi is judged by its last weights)."""
-    from app.training.handover import choose_main
-    from learning.agent import ASRAgent
-
-    agent = ASRAgent(config, seed=seed, device=device)
-    try:
-        if stage == "main" and not newest:
-            handover = choose_main(run, config, seed, device)
-            state, warnings = handover.state, list(handover.warnings)
-        else:
-            state, warnings = (None, []) if newest else run.load_best(stage)
-            if state is None:
-                state, more = run.load_latest_checkpoint(stage)
-                warnings += more
-        for w in warnings:
-            warn(w)
-        agent.load_state_dict(state["agent"])
-    except (KeyError, RuntimeError, ValueError) as exc:
-        raise RunError(
-            f"the {stage} checkpoint in {run.path} does not fit this task's "
-            f"network ({type(exc).__name__})"
-        ) from None
-    return agent, state["step"]
+    """app.training.builder.load_policy, its warnings printed: (agent, checkpoint step)."""
+    agent, step, warnings = load_policy(run, stage, config, seed, device, newest)
+    for w in warnings:
+        warn(w)
+    return agent, step
 
 
 def write_json(run_path: Path, stem: str, summary: dict) -> Path:

@@ -1,74 +1,49 @@
-"""Trained policies at work: `eval` (declutter rates) and `run` (production picking);
-`calibrate-sigma` is app/commands/sigma.py."""
+"""`symrl-robot eval`: the declutter rates of a run's trained policies (M-Equi, M-S-Equi) on
+the same scenes; `run` (production) is app/commands/production.py."""
 
 from __future__ import annotations
 
 import json
-import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import typer
 
 from app.commands.common import (
-    Wiring,
     cell_options,
     check_sigma,
     device_option,
     load_agent,
     one_torch_thread,
     out,
-    resolve_operator,
-    say,
     write_json,
 )
+from app.commands.policy_session import ConsoleOptions, run_session
 from app.domains.backends import BACKENDS, get_backend, make_cell
-from app.domains.robot_time import MotionModel
-from app.domains.tasks import TASKS, get_task
+from app.domains.tasks import get_task
 from app.storage.runs import RunDir, RunError
 from learning.device import describe, resolve_device
 from robot.placement import PLACEMENTS
 from robot.workspace import Workspace
 
 
-def run_session(
-    cell,
-    stages: list,
-    task: str,
-    sigma: float,
-    console: bool,
-    operator: str | None,
-    backend: str,
-    host: str,
-    port: int,
-    token: str | None,
-    record_to: Path | None,
-    run_name: str,
-    totals: dict[str, int | None],
-    report=None,
-) -> None:
-    """`stages` as one session (no learning) with the console, the recording and the
-    terminal; `report`: a stage whose reports become the session's info events."""
-    from app.events import SessionEvent
-    from app.session.runner import Session, SessionOptions
+@dataclass(frozen=True)
+class EvalOptions:
+    """`eval`'s options (None: the run's or the task's default)."""
 
-    operator = resolve_operator(operator, backend, console)
-    wiring = Wiring()
-    try:
-        session = Session(
-            cell, stages, wiring.bus, SessionOptions(operator=operator, interactive=console)
-        )
-        if record_to is not None:
-            wiring.record(record_to, run_name, task)
-        if console:
-            wiring.open_console(task, sigma, host, port, token, cell.speed_scale)
-        wiring.show_in_terminal(totals, task)
-        if report is not None:
-            report.report = lambda text: wiring.bus.publish(
-                SessionEvent("info", text, report.step_count)
-            )
-        wiring.run(session)
-    finally:
-        wiring.close()
+    run_dir: Path
+    episodes: int = 50
+    max_actions: int | None = None
+    seed: int | None = None  # the scenes' seed; None: the run's + 10000
+    placement: str | None = None
+    sigma: float | None = None
+    backend: str | None = None
+    cell: Path | None = None
+    view: ConsoleOptions = ConsoleOptions()
+    console_asked: bool | None = None  # --console/--no-console as given (None: on a real cell)
+    speed_scale: float = 1.0
+    as_json: bool = False
+    device: str = "auto"
 
 
 def evaluate_cmd(
@@ -110,11 +85,33 @@ def evaluate_cmd(
 ) -> None:
     """Declutter rate of M-Equi (main only) and, once trained, M-S-Equi (main + support),
     in the sim or on the real cell; the results go to RUN_DIR/eval-*.json."""
+    evaluate_run(
+        EvalOptions(
+            run_dir=run_dir,
+            episodes=episodes,
+            max_actions=max_actions,
+            seed=seed,
+            placement=placement,
+            sigma=sigma,
+            backend=backend,
+            cell=cell,
+            view=ConsoleOptions(console is not False, operator, host, port, token),
+            console_asked=console,
+            speed_scale=speed_scale,
+            as_json=as_json,
+            device=device,
+        )
+    )
+
+
+def evaluate_run(o: EvalOptions) -> None:
+    """`eval` once its options are parsed."""
     from app.session.policy_stages import EvalStage
     from app.training.declutter import EvalResult, action_cap, evaluate, evaluate_split
 
+    run_dir, episodes, placement, sigma, seed = o.run_dir, o.episodes, o.placement, o.sigma, o.seed
     check_sigma(sigma)
-    where = resolve_device(device)
+    where = resolve_device(o.device)
     if placement is not None and placement not in (*PLACEMENTS, "split"):
         raise RunError(
             f"unknown placement {placement!r}; choose one of: {', '.join((*PLACEMENTS, 'split'))}"
@@ -122,7 +119,7 @@ def evaluate_cmd(
     run = RunDir.open(run_dir)
     config = run.config()
     spec = get_task(config.task)
-    name, options = cell_options(config, backend, cell)
+    name, options = cell_options(config, o.backend, o.cell)
     real = get_backend(name).needs_cell_file
     if real and placement is not None:
         raise RunError("--placement is for the sim: on a real cell the operator sets the scenes up")
@@ -141,7 +138,7 @@ def evaluate_cmd(
         options["objects"] = spec.eval_objects
     scene_seed = config.seed + 10_000 if seed is None else seed
     cap = config.support_episode_cap(spec.max_support_episodes)
-    max_actions = action_cap(cap, config.max_pre_attempts) if max_actions is None else max_actions
+    max_actions = o.max_actions or action_cap(cap, config.max_pre_attempts)
     summary = {
         "run_dir": str(run.path),
         "task": spec.name,
@@ -161,7 +158,7 @@ def evaluate_cmd(
 
     def cell_for(kind: str | None):
         chosen = options if kind is None else options | {"placement": kind}
-        return make_cell(name, Workspace(), spec, scene_seed, chosen, speed_scale)
+        return make_cell(name, Workspace(), spec, scene_seed, chosen, o.speed_scale)
 
     def described(result) -> dict:
         lo, hi = result.wilson()
@@ -181,7 +178,7 @@ def evaluate_cmd(
         max_pre_attempts=config.max_pre_attempts,
         compare_values=method.compares_values,
     )
-    if real or console:  # a session: the operator's prompts, the console, stop and faults
+    if real or o.console_asked:  # a session: the operator's prompts, the console, stop and faults
         the_cell = cell_for(None)
         try:
             stages = [
@@ -201,21 +198,8 @@ def evaluate_cmd(
                 )
                 for label, sup in agents.items()
             ]
-            run_session(
-                the_cell,
-                stages,
-                spec.name,
-                sigma,
-                console is not False,
-                operator,
-                name,
-                host,
-                port,
-                token,
-                None,
-                run.path.name,
-                {stage.stage: episodes for stage in stages},
-            )
+            totals = {stage.stage: episodes for stage in stages}
+            run_session(the_cell, stages, spec.name, sigma, o.view, name, totals)
         finally:
             the_cell.close()
         for stage in stages:
@@ -253,7 +237,7 @@ def evaluate_cmd(
             summary["ratio"] = summary[method.label]["declutter_rate"] / base if base else None
     stem = ("eval" if name == "sim" else f"eval-{name}") + f"-{placement or 'any'}-{scene_seed}"
     written = write_json(run.path, stem, summary)
-    if as_json:
+    if o.as_json:
         print(json.dumps(summary))
         return
     for label in agents:
@@ -275,114 +259,3 @@ def evaluate_cmd(
             markup=False,
         )
     out.print(f"results: {written}", highlight=False, soft_wrap=True, markup=False)
-
-
-def run_cmd(
-    task: str = typer.Argument(..., help=f"one of: {', '.join(TASKS)}"),
-    policies: Path = typer.Option(..., help="the run directory whose trained policies pick"),
-    backend: str | None = typer.Option(None, help="default: where the policies trained"),
-    cell: Path | None = typer.Option(None, help="the real cell's file (--backend ur5e)"),
-    episodes: int | None = typer.Option(
-        None, min=1, help="stop after this many picks attempted (default: until stopped)"
-    ),
-    sigma: float | None = typer.Option(
-        None, help="the selector's threshold (default: the run's, else the task's)"
-    ),
-    seed: int = typer.Option(0, help="seeds the sim's scenes and the put-backs"),
-    console: bool = typer.Option(True, "--console/--no-console", help="the viser console"),
-    operator: str | None = typer.Option(
-        None, help="who refills the bin: auto (the sim's automatic operator) | console (a person)"
-    ),
-    host: str = typer.Option("127.0.0.1", help="console address"),
-    port: int = typer.Option(8080, min=1, max=65535, help="console port"),
-    token: str | None = typer.Option(
-        None, help="the console's access token (default: a random one when --host is not loopback)"
-    ),
-    record: bool = typer.Option(True, "--record/--no-record", help="OUT/session.rrd"),
-    out_dir: Path | None = typer.Option(None, "--out", help="default: POLICIES/production-DATE"),
-    speed_scale: float = typer.Option(1.0, help="real cell: fraction of the move speeds"),
-    device: str = device_option(),
-) -> None:
-    """Production picking: the trained main and supporting policies act greedily with the
-    selector, nothing learns, until stopped; picks, picks per hour and supporting actions per
-    pick in the terminal and the console; a summary in OUT/production.json."""
-    from app.session.policy_stages import ProductionStage
-
-    spec = get_task(task)
-    check_sigma(sigma)
-    where = resolve_device(device)
-    run = RunDir.open(policies)
-    config = run.config()
-    source = get_task(config.task)
-    if (source.main, source.support) != (spec.main, spec.support):
-        raise RunError(f"{policies} holds {source.name} policies, not {spec.name}'s")
-    if not run.checkpoint_files("support"):
-        raise RunError(
-            f"{policies} has no supporting policy yet; train it first (or `eval` "
-            "the main policy alone)"
-        )
-    name, options = cell_options(config, backend, cell, production=True)
-    target = out_dir or run.path / f"production-{time.strftime('%Y%m%d-%H%M%S')}"
-    RunDir.check_new(target)
-    sigma = run.trained_sigma(spec.sigma) if sigma is None else sigma
-    newest = config.the_method().parallel
-    main_agent, _ = load_agent(
-        run.main_policy_run(config), "main", config.agent, config.seed, where, newest
-    )
-    support, support_step = load_agent(run, "support", config.support_agent, config.seed, where)
-    one_torch_thread()
-    the_cell = make_cell(name, Workspace(), spec, seed, options, speed_scale)
-    try:
-        target.mkdir(parents=True, exist_ok=True)
-        reports: list = []
-        cell_file = options.get("cell_file")
-        stage = ProductionStage(
-            max_episodes=episodes,
-            motion=None if cell_file is None else MotionModel.from_cell_file(Path(cell_file)),
-            report=lambda t: reports.append(t),
-            task=spec,
-            cell=the_cell,
-            main=main_agent,
-            support=support,
-            sigma=sigma,
-            max_support_episodes=config.support_episode_cap(spec.max_support_episodes),
-            max_pre_attempts=config.max_pre_attempts,
-            seed=seed,
-            compare_values=config.the_method().compares_values,
-        )
-        say(
-            f"picking with {policies}"
-            + (f" at {speed_scale:.0%} speed" if speed_scale != 1.0 else "")
-        )
-        run_session(
-            the_cell,
-            [stage],
-            spec.name,
-            sigma,
-            console,
-            operator,
-            name,
-            host,
-            port,
-            token,
-            target if record else None,
-            target.name,
-            {"run": episodes},
-            report=stage,
-        )
-    finally:
-        the_cell.close()
-    summary = {
-        "task": spec.name,
-        "policies": str(run.path),
-        "backend": name,
-        "sigma": sigma,
-        "support_checkpoint_step": support_step,
-    } | stage.summary()
-    (target / "production.json").write_text(json.dumps(summary, indent=1) + "\n")
-    out.print(
-        f"{stage.describe()}; summary: {target / 'production.json'}",
-        highlight=False,
-        soft_wrap=True,
-        markup=False,
-    )

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import sys
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import torch
 import typer
 
 from app.commands.common import (
@@ -17,14 +18,7 @@ from app.commands.common import (
     stay_up,
     warn,
 )
-from app.commands.run_builder import (
-    NewRun,
-    build_trainers,
-    default_net,
-    new_run,
-    open_for_resume,
-    raised_caps,
-)
+from app.commands.policy_session import ConsoleOptions
 from app.domains.backends import BACKENDS, make_cell
 from app.domains.methods import DEFAULT_METHOD, METHODS
 from app.domains.tasks import (
@@ -41,14 +35,48 @@ from app.storage.runs import (
     atomic_write,
     config_to_toml,
 )
+from app.training.builder import NewRun, build_trainers, new_run
 from app.training.supervisor import SupportTrainer
 from learning.device import describe, resolve_device
 from learning.networks import NET_SIZES
 from robot.workspace import Workspace
 
 
-def check_resume_matches(ctx: typer.Context, config: RunConfig) -> None:
-    """The options given again on a resume, as the run's config.toml spells them."""
+def open_for_resume(spec, run_dir: Path | None) -> RunDir:
+    if run_dir is None:
+        raise RunError("--resume needs --run-dir DIR (the run to continue)")
+    if not run_dir.exists():
+        raise RunError(f"{run_dir} does not exist; nothing to resume (drop --resume to start)")
+    run = RunDir.open(run_dir)
+    if run.config().task != spec.name:
+        raise RunError(f"{run_dir} is a {run.config().task} run, not {spec.name}")
+    return run
+
+
+def raised_caps(config: RunConfig, steps: int | None, support_steps: int | None) -> dict:
+    """A resumed run's caps may be raised (a stage that reached its cap continues), never
+    lowered below what the run had: the caps to change in config.toml."""
+    changed = {}
+    for name, value in {"steps": steps, "support_steps": support_steps}.items():
+        if value is None or value == getattr(config, name):
+            continue
+        if value < getattr(config, name):
+            raise RunError(
+                f"--{name.replace('_', '-')} {value} is below the run's cap of "
+                f"{getattr(config, name)}: a resumed run's cap can only be raised"
+            )
+        changed[name] = value
+    return changed
+
+
+def default_net(device: torch.device) -> str:
+    """The networks a new run gets without --net: the paper's where a GPU makes them cheap."""
+    return "paper" if device.type == "cuda" else "small"
+
+
+def given_again(ctx: typer.Context) -> dict:
+    """The options that must match a resumed run, as given on the command line and spelt as
+    its config.toml spells them."""
     given = {}
     for name in RunConfig.RESUME_KEPT:
         if getattr(ctx.get_parameter_source(name), "name", "") != "COMMANDLINE":
@@ -59,7 +87,25 @@ def check_resume_matches(ctx: typer.Context, config: RunConfig) -> None:
         elif name in ("main_from", "cell", "object_dir") and value is not None:
             value = str(Path(value).resolve())
         given[name] = value
-    config.check_resumed_with(given)
+    return given
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    """`train`'s options: the new run's (`NewRun`), or a resume of `new.run_dir`."""
+
+    task: str
+    new: NewRun
+    resume: bool = False
+    given_again: dict = field(default_factory=dict)  # on a resume: what must match the run
+    view: ConsoleOptions = ConsoleOptions()
+    record: bool = True
+    prompt_timeout_s: float = 300.0
+    wait_for_start: bool = False
+    speed_scale: float = 1.0
+    exit_when_done: bool = False
+    device: str = "auto"
+    net: str | None = None  # None: default_net(the device)
 
 
 def train(
@@ -163,26 +209,10 @@ def train(
 ) -> None:
     """Train the main picking policy, then the supporting policy (console, recording; Ctrl-C
     stops cleanly)."""
-    spec = get_task(task)
-    where = resolve_device(device)
-    if resume:
-        if sigma is not None:
-            raise RunError(
-                "--sigma is fixed when a run starts; a resumed run keeps its own "
-                "(the console's slider changes it live, and a resume keeps that)"
-            )
-        run = open_for_resume(spec, run_dir)
-        check_resume_matches(ctx, run.config())
-        caps = raised_caps(run.config(), steps, support_steps)
-        lock: RunLock | None = RunLock(run.path)  # before anything reads the journal
-        config = run.config()
-        if caps:
-            config = replace(config, **caps)
-            atomic_write(run.config_path, config_to_toml(config).encode())
-    else:
-        new_path, config = new_run(
-            spec,
-            NewRun(
+    train_run(
+        TrainOptions(
+            task=task,
+            new=NewRun(
                 backend=backend,
                 stage=stage,
                 steps=steps,
@@ -193,16 +223,49 @@ def train(
                 run_dir=run_dir,
                 cell=cell,
                 sigma=sigma,
-                net=net or default_net(where),
                 updates=(updates_per_step, support_updates_per_step),
                 action_masks=action_masks,
                 object_dir=object_dir,
                 gate=gate,
                 stop_on_evidence=not fixed_steps,
             ),
+            resume=resume,
+            given_again=given_again(ctx) if resume else {},
+            view=ConsoleOptions(console, operator, host, port, token),
+            record=record,
+            prompt_timeout_s=prompt_timeout,
+            wait_for_start=wait_for_start,
+            speed_scale=speed_scale,
+            exit_when_done=exit_when_done,
+            device=device,
+            net=net,
         )
+    )
+
+
+def train_run(o: TrainOptions) -> None:
+    """`train` once its options are parsed."""
+    spec, view, resume = get_task(o.task), o.view, o.resume
+    where = resolve_device(o.device)
+    if resume:
+        if o.new.sigma is not None:
+            raise RunError(
+                "--sigma is fixed when a run starts; a resumed run keeps its own "
+                "(the console's slider changes it live, and a resume keeps that)"
+            )
+        run = open_for_resume(spec, o.new.run_dir)
+        run.config().check_resumed_with(o.given_again)
+        caps = raised_caps(run.config(), o.new.steps, o.new.support_steps)
+        lock: RunLock | None = RunLock(run.path)  # before anything reads the journal
+        config = run.config()
+        if caps:
+            config = replace(config, **caps)
+            atomic_write(run.config_path, config_to_toml(config).encode())
+    else:
+        new_path, config = new_run(spec, replace(o.new, net=o.net or default_net(where)))
         lock = None  # taken once the run directory exists
-    operator = resolve_operator(operator, config.backend, console)  # the run's, when resumed
+    # the run's backend, when resumed
+    operator = resolve_operator(view.operator, config.backend, view.console)
     if config.net != "small" and where.type == "cpu":
         warn(
             f"the {config.net}-sized networks on the CPU: each update takes seconds "
@@ -210,32 +273,39 @@ def train(
         )
     one_torch_thread()
     cell = make_cell(
-        config.backend, Workspace(), spec, config.seed, config.backend_options, speed_scale
+        config.backend, Workspace(), spec, config.seed, config.backend_options, o.speed_scale
     )
     wiring, final = Wiring(), None
     try:
-        if console:  # before the run directory: a console that cannot start leaves none
+        if view.console:  # before the run directory: a console that cannot start leaves none
             wiring.open_console(
-                spec.name, config.selector_sigma(spec.sigma), host, port, token, cell.speed_scale
+                spec.name,
+                config.selector_sigma(spec.sigma),
+                view.host,
+                view.port,
+                view.token,
+                cell.speed_scale,
             )
         if not resume:
             run = RunDir.create(new_path, config)
             lock = RunLock(run.path)
         start_session(run.path, "train", describe(where))
         say(f"run directory: {run.path}" + (" (resumed)" if resume else ""))
-        trainers = build_trainers(config, spec, cell, run, resume, where)
+        trainers = build_trainers(
+            config, spec, cell, run, resume, where, tell=lambda t, w: (warn if w else say)(t)
+        )
         session = Session(
             cell,
             trainers,
             wiring.bus,
             SessionOptions(
                 operator=operator,
-                prompt_timeout_s=prompt_timeout,
-                wait_for_start=wait_for_start,
-                interactive=console,
+                prompt_timeout_s=o.prompt_timeout_s,
+                wait_for_start=o.wait_for_start,
+                interactive=view.console,
             ),
         )
-        if record:
+        if o.record:
             wiring.record(run.path, run.path.name, spec.name)
         if wiring.view is not None:  # a resumed supporting stage shows its own live sigma
             wiring.view.ui.sigma.value = next(
@@ -249,7 +319,7 @@ def train(
             spec.name,
             {t.stage: (t.step_count, epsilon[t.stage](t.step_count)) for t in trainers},
         )
-        final = wiring.run(session, " - press Start there" if wait_for_start else "")
+        final = wiring.run(session, " - press Start there" if o.wait_for_start else "")
         if session.refused is None:
             say(
                 f"session {final.value} at step(s) "
@@ -261,7 +331,7 @@ def train(
                     f"{run.path} --resume"
                 )
             )
-        if console and not exit_when_done and sys.stdin.isatty():  # a person is there
+        if view.console and not o.exit_when_done and sys.stdin.isatty():  # a person is there
             from app.storage.plots import session_summary
 
             wiring.view.show_summary(

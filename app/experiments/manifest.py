@@ -13,7 +13,7 @@ from typing import Any
 
 from app.domains.methods import METHODS, get_method
 from app.domains.tasks import TASKS, TaskSpec, get_task
-from robot.strict_config import build, strict_model, validate
+from strict_toml import build, strict_model, validate
 
 DONE = "done.json"
 CURVE = "curve.csv"

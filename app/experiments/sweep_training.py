@@ -9,37 +9,32 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import replace
 from pathlib import Path
 
-from app.domains.methods import Method, get_method
 from app.domains.tasks import get_task
 from app.experiments.manifest import Manifest, SweepRun
 
 
-def _config(run: SweepRun, manifest: Manifest, method: Method, main_agent=None, **fields):
-    """The run's config.toml: `train`'s for this method, task and size; `main_agent`: the
-    frozen main policy's own agent config (its run's)."""
-    from app.domains.tasks import agent_config, support_agent_config
-    from app.storage.runs import RunConfig
-    from learning.networks import sized
+def _new_run(run: SweepRun, manifest: Manifest, root: Path, **options):
+    """The run as `train` would start it (app.training.builder) with the manifest's method,
+    size and action space, its fixed budgets and the task's sigma; its directory created."""
+    from app.storage.runs import RunDir
+    from app.training.builder import NewRun, new_run
 
-    task = get_task(run.task)
-
-    def agent(config):
-        return method.agent(replace(config, net=sized(config.net, manifest.net)))
-
-    return RunConfig(
-        task=task.name,
-        seed=run.seed,
-        method=method.name,
-        support_reward=method.support_reward,
-        net=manifest.net,
-        action_masks=manifest.action_masks,
-        agent=main_agent or agent(agent_config(task.main, masks=manifest.action_masks)),
-        support_agent=agent(support_agent_config(task.support, manifest.action_masks)),
-        **fields,
+    path, config = new_run(
+        get_task(run.task),
+        NewRun(
+            method=run.method,
+            seed=run.seed,
+            run_dir=root / run.path,
+            net=manifest.net,
+            action_masks=manifest.action_masks,
+            gate=False,
+            sigma_from_evidence=False,
+            **options,
+        ),
     )
+    return RunDir.create(path, config)
 
 
 def _device(manifest: Manifest):
@@ -51,18 +46,15 @@ def _device(manifest: Manifest):
 def train_main(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
     from app.domains.backends import make_cell
     from app.experiments.curves import main_point
-    from app.storage.runs import RunDir
-    from app.training.supervisor import MainPolicyTrainer
-    from learning.agent import ASRAgent
+    from app.training.builder import build_trainers
     from robot.workspace import Workspace
 
     task = get_task(run.task)
     steps = manifest.steps_of(task)
-    config = _config(run, manifest, get_method(run.method), stages=("main",), steps=steps)
-    directory = RunDir.create(root / run.path, config)
+    directory = _new_run(run, manifest, root, stage="main", steps=steps)
     cell = make_cell("sim", Workspace(), task, run.seed)
-    agent = ASRAgent(config.agent, seed=run.seed, device=_device(manifest))
-    trainer = MainPolicyTrainer(config, task, cell, agent, directory)
+    (trainer,) = build_trainers(directory.config(), task, cell, directory, device=_device(manifest))
+    agent = trainer.agent
     rows, t0 = [], time.perf_counter()
 
     def point(step: int) -> None:
@@ -97,18 +89,16 @@ def train_main(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
 
 
 def _main_policy(run: SweepRun, manifest: Manifest, root: Path):
+    """The main policy `run` builds on, as the hand-over chooses it, with the manifest's masks."""
     from app.domains.tasks import agent_config, with_masks
     from app.storage.runs import RunDir
-    from app.training.handover import choose_main
-    from learning.agent import ASRAgent
+    from app.training.builder import load_policy
 
     main_run = RunDir.open(root / run.needs)
     masks = agent_config(get_task(run.task).main, masks=manifest.action_masks)
-    config, device = with_masks(main_run.config().agent, masks), _device(manifest)
-    handover = choose_main(main_run, config, run.seed, device)
-    agent = ASRAgent(config, seed=run.seed, device=device)
-    agent.load_state_dict(handover.state["agent"])
-    return agent, main_run, int(handover.state["step"])
+    config = with_masks(main_run.config().agent, masks)
+    agent, _, _ = load_policy(main_run, "main", config, run.seed, _device(manifest))
+    return agent, main_run
 
 
 def _curve_row(run, task, result, extra, step, t0, sigma) -> dict:
@@ -135,7 +125,7 @@ def main_alone(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
     from app.experiments.curves import support_point
 
     task = get_task(run.task)
-    main, _, _ = _main_policy(run, manifest, root)
+    main, _ = _main_policy(run, manifest, root)
     (root / run.path).mkdir(parents=True)
     t0 = time.perf_counter()
     result, extra = support_point(
@@ -154,26 +144,23 @@ def main_alone(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
 def train_support(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
     from app.domains.backends import make_cell
     from app.experiments.curves import support_point
-    from app.storage.runs import RunDir
-    from app.training.supervisor import SupportTrainer
-    from learning.agent import ASRAgent
+    from app.training.builder import build_trainers
     from robot.workspace import Workspace
 
     task = get_task(run.task)
-    main, main_run, _ = _main_policy(run, manifest, root)
-    config = _config(
+    main, main_run = _main_policy(run, manifest, root)
+    directory = _new_run(
         run,
         manifest,
-        get_method(run.method),
-        stages=("support",),
+        root,
+        stage="support",
         support_steps=manifest.support_budget,
-        main_agent=main.config,
-        main_from=str(main_run.path.resolve()),
+        main_from=main_run.path,
     )
-    directory = RunDir.create(root / run.path, config)
+    config = directory.config()
     cell = make_cell("sim", Workspace(), task, run.seed)
-    support = ASRAgent(config.support_agent, seed=run.seed + 1, device=_device(manifest))
-    trainer = SupportTrainer(config, task, cell, main, support, directory)
+    (trainer,) = build_trainers(config, task, cell, directory, device=_device(manifest), main=main)
+    support = trainer.support
     cap = config.support_episode_cap(task.max_support_episodes)
     sigma = config.selector_sigma(task.sigma)
     rows, t0 = [], time.perf_counter()
@@ -203,25 +190,17 @@ def train_support(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
 def train_parallel(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
     from app.domains.backends import make_cell
     from app.experiments.curves import support_point
-    from app.storage.runs import RunDir
-    from app.training.parallel import ParallelTrainer
-    from learning.agent import ASRAgent
+    from app.training.builder import build_trainers
     from robot.workspace import Workspace
 
     task = get_task(run.task)
-    config = _config(
-        run,
-        manifest,
-        get_method(run.method),
-        steps=manifest.steps_of(task),
-        support_steps=manifest.support_budget,
+    directory = _new_run(
+        run, manifest, root, steps=manifest.steps_of(task), support_steps=manifest.support_budget
     )
-    directory = RunDir.create(root / run.path, config)
+    config = directory.config()
     cell = make_cell("sim", Workspace(), task, run.seed)
-    device = _device(manifest)
-    main = ASRAgent(config.agent, seed=run.seed, device=device)
-    support = ASRAgent(config.support_agent, seed=run.seed + 1, device=device)
-    trainer = ParallelTrainer(config, task, cell, main, support, directory)
+    (trainer,) = build_trainers(config, task, cell, directory, device=_device(manifest))
+    main, support = trainer.main, trainer.support
     t0 = time.perf_counter()
     try:
         trainer.train()

@@ -20,7 +20,7 @@ from app.domains.methods import METHODS, Method
 from learning.agent import AgentConfig
 from learning.masks.action_masks import MaskConfig
 from learning.networks import NET_SIZES
-from robot.strict_config import build, strict_model, validate
+from strict_toml import build, strict_model, validate
 
 
 class RunError(Exception):
@@ -219,7 +219,7 @@ def _masks_nested(raw: dict) -> dict:
 
 
 def config_from_toml(text: str, source: str = "config.toml") -> RunConfig:
-    """Strictly: an unknown key or a wrong type is one line naming it (robot.strict_config)."""
+    """Strictly: an unknown key or a wrong type is one line naming it (strict_toml)."""
     try:
         raw = _masks_nested(tomllib.loads(text))
         return build(RunConfig, validate(_RUN_FILE, raw, source))

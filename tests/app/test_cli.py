@@ -44,8 +44,8 @@ def test_tasks_lists_both_block_tasks(capsys):
 
 
 def test_stage_1_runs_the_task_s_number_of_picks_unless_told(tmp_path):
-    from app.commands.run_builder import NewRun, new_run
     from app.domains.tasks import get_task
+    from app.training.builder import NewRun, new_run
 
     def steps(task, given):
         return new_run(

@@ -1,6 +1,7 @@
-"""Strict validation of TOML files (the cell file, a run's config.toml) with pydantic: types
-as declared (no "5" for 5), unknown keys refused with the nearest valid one, ranges; every
-problem in one line that names the key, as `[section] key: what is wrong`.
+"""Strict validation of TOML files with pydantic, shared by `robot` (the cell file) and `app`
+(a run's config.toml, a sweep's manifest), so it imports nothing of ours: types as declared
+(no "5" for 5), unknown keys refused with the nearest valid one, ranges; every problem in one
+line that names the key, as `[section] key: what is wrong`.
 """
 
 from __future__ import annotations

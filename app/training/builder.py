@@ -1,16 +1,18 @@
-"""What `train` builds a run from: its options (`NewRun`, one object instead of seventeen
-arguments), the new run's validated directory and config (`new_run`), a resumed run's
-raised caps, and the stages' trainers (`build_trainers`)."""
+"""The one run builder: a new run's validated directory and config from its options
+(`NewRun`; `train` and the sweep), the stages' trainers (`build_trainers`), and a trained
+run's policies loaded from its checkpoints (`load_policy`; `eval`, `run`, `calibrate-sigma`
+and the sweep's stage 2). Nothing here prints: what the operator should know is returned or
+handed to `tell`."""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import torch
 
-from app.commands.common import check_sigma, load_agent, say, warn
 from app.domains.backends import backend_options
 from app.domains.methods import DEFAULT_METHOD, get_method
 from app.domains.tasks import (
@@ -21,10 +23,18 @@ from app.domains.tasks import (
     support_agent_config,
     with_masks,
 )
-from app.storage.runs import STAGE_CHOICES, RunConfig, RunDir, RunError
+from app.storage.runs import STAGE_CHOICES, RunConfig, RunDir, RunError, sigma_error, valid_sigma
+from app.training.handover import choose_main
 from app.training.supervisor import MainPolicyTrainer, SupportTrainer
-from learning.agent import AgentConfig
+from learning.agent import AgentConfig, ASRAgent
 from learning.networks import NET_SIZES, sized
+
+
+def check_sigma(sigma: float | None) -> None:
+    if sigma is not None and not valid_sigma(sigma):
+        raise RunError(
+            f"--{sigma_error(sigma)} (`symrl-robot calibrate-sigma RUN_DIR` proposes one)"
+        )
 
 
 @dataclass(frozen=True)
@@ -47,6 +57,7 @@ class NewRun:
     object_dir: Path | None = None
     gate: bool = True
     stop_on_evidence: bool = True
+    sigma_from_evidence: bool = True  # off: the task's sigma (the sweep's fixed budgets)
 
 
 def new_run(spec: TaskSpec, o: NewRun) -> tuple[Path, RunConfig]:
@@ -111,7 +122,7 @@ def new_run(spec: TaskSpec, o: NewRun) -> tuple[Path, RunConfig]:
         agent=main_config,
         action_masks=o.action_masks,
         gate=o.gate,
-        sigma_from_evidence=True,
+        sigma_from_evidence=o.sigma_from_evidence,
         stop_on_evidence=o.stop_on_evidence,
         support_agent=method.agent(
             sized_agent(support_agent_config(spec.support, o.action_masks), o.net)
@@ -122,50 +133,54 @@ def new_run(spec: TaskSpec, o: NewRun) -> tuple[Path, RunConfig]:
     return path, config
 
 
-def open_for_resume(spec, run_dir: Path | None) -> RunDir:
-    if run_dir is None:
-        raise RunError("--resume needs --run-dir DIR (the run to continue)")
-    if not run_dir.exists():
-        raise RunError(f"{run_dir} does not exist; nothing to resume (drop --resume to start)")
-    run = RunDir.open(run_dir)
-    if run.config().task != spec.name:
-        raise RunError(f"{run_dir} is a {run.config().task} run, not {spec.name}")
-    return run
-
-
-def raised_caps(config: RunConfig, steps: int | None, support_steps: int | None) -> dict:
-    """A resumed run's caps may be raised (a stage that reached its cap continues), never
-    lowered below what the run had: the caps to change in config.toml."""
-    changed = {}
-    for name, value in {"steps": steps, "support_steps": support_steps}.items():
-        if value is None or value == getattr(config, name):
-            continue
-        if value < getattr(config, name):
-            raise RunError(
-                f"--{name.replace('_', '-')} {value} is below the run's cap of "
-                f"{getattr(config, name)}: a resumed run's cap can only be raised"
-            )
-        changed[name] = value
-    return changed
-
-
 def sized_agent(config: AgentConfig, net: str) -> AgentConfig:
     return replace(config, net=sized(config.net, net))
 
 
-def default_net(device: torch.device) -> str:
-    """The networks a new run gets without --net: the paper's where a GPU makes them cheap."""
-    return "paper" if device.type == "cuda" else "small"
+def load_policy(
+    run: RunDir, stage: str, config: AgentConfig, seed: int, device="cpu", newest: bool = False
+):
+    """A stage's policy from its checkpoints, on `device`: the supporting policy's best by
+    stage 2's evidence (its newest in runs that kept none), the main policy's as
+    app.training.handover chooses it (the newest whose V^M holds up), or the newest with
+    `newest` (VPG-Equi is judged by its last weights). Returns the agent, the checkpoint's
+    step and what the operator should be warned of."""
+    agent = ASRAgent(config, seed=seed, device=device)
+    try:
+        if stage == "main" and not newest:
+            handover = choose_main(run, config, seed, device)
+            state, warnings = handover.state, list(handover.warnings)
+        else:
+            state, warnings = (None, []) if newest else run.load_best(stage)
+            if state is None:
+                state, more = run.load_latest_checkpoint(stage)
+                warnings += more
+        agent.load_state_dict(state["agent"])
+    except (KeyError, RuntimeError, ValueError) as exc:
+        raise RunError(
+            f"the {stage} checkpoint in {run.path} does not fit this task's "
+            f"network ({type(exc).__name__})"
+        ) from None
+    return agent, state["step"], warnings
+
+
+def _silent(text: str, warning: bool) -> None:
+    pass
 
 
 def build_trainers(
-    config: RunConfig, spec: TaskSpec, cell, run: RunDir, resume: bool, device=None
+    config: RunConfig,
+    spec: TaskSpec,
+    cell,
+    run: RunDir,
+    resume: bool = False,
+    device=None,
+    main=None,
+    tell: Callable[[str, bool], None] = _silent,
 ) -> list:
     """The stages' trainers on `device` (default: the CPU; a `--main-from` run's main policy
-    loaded and frozen); a resumed run's restored from its directory, with what the operator
-    should know."""
-    from learning.agent import ASRAgent
-
+    loaded and frozen, or `main` where the caller loaded it already); a resumed run's restored
+    from its directory. `tell(text, warning)`: what the operator should know."""
     device = device or torch.device("cpu")
     trainers: list = []
     if config.the_method().parallel:  # VPG-Equi: both policies from scratch, together
@@ -178,19 +193,24 @@ def build_trainers(
         if "main" in config.stages:
             main_agent = ASRAgent(config.agent, seed=config.seed, device=device)
             trainers.append(MainPolicyTrainer(config, spec, cell, main_agent, run))
+        elif main is not None:
+            main_agent = main
         else:
-            main_agent, _ = load_agent(
+            main_agent, _, warnings = load_policy(
                 run.main_policy_run(config), "main", config.agent, config.seed, device
             )
+            for w in warnings:
+                tell(w, True)
         if "support" in config.stages:
             support = ASRAgent(config.support_agent, seed=config.seed + 1, device=device)
             trainers.append(SupportTrainer(config, spec, cell, main_agent, support, run))
     if resume:
         for trainer in trainers:
             for w in trainer.restore():
-                warn(w)
-            say(
+                tell(w, True)
+            tell(
                 f"{trainer.stage} stage: continuing at step {trainer.step_count} "
-                f"with {len(trainer.replay)} stored transitions"
+                f"with {len(trainer.replay)} stored transitions",
+                False,
             )
     return trainers
