@@ -129,11 +129,17 @@ class FloatingTool:
         tilt = max(abs(phi1 - phi0), abs(theta1 - theta0))
         dist = max(math.dist(start_xyz, tcp_xyz), (abs(turn) + tilt) * 0.05)  # 1 rad: 5 cm
         steps = max(1, math.ceil(dist / (speed_mps / SIM_HZ)))
+        turning = turn != 0.0 or tilt != 0.0
+        rot = self._target_rot
+        (sx, sy, sz), (gx, gy, gz) = start_xyz, tcp_xyz
         for i in range(1, steps + 1):
             f = i / steps
-            rot = (yaw0 + f * turn, phi0 + f * (phi1 - phi0), theta0 + f * (theta1 - theta0))
-            tip = tuple(s + f * (g - s) for s, g in zip(start_xyz, tcp_xyz))
-            self._hold(self._base_for(tip, rot), rot)
+            if turning:
+                rot = (yaw0 + f * turn, phi0 + f * (phi1 - phi0), theta0 + f * (theta1 - theta0))
+                (ax, ay, az), _ = self._oriented(rot)
+            # _hold(_base_for(tip, rot)) inlined: the same floats, without two calls a step
+            x, y, z = sx + f * (gx - sx), sy + f * (gy - sy), sz + f * (gz - sz)
+            self._hold((x + below * ax, y + below * ay, z + below * az), rot)
             self.step()
         for _ in range(settle_steps):
             self.step()
