@@ -13,12 +13,10 @@ from app.commands.common import (
     cell_options,
     check_sigma,
     device_option,
-    load_agent,
-    one_torch_thread,
     out,
     write_json,
 )
-from app.commands.policy_session import ConsoleOptions, run_session
+from app.commands.policy_session import ConsoleOptions, load_trained, run_session
 from app.domains.backends import BACKENDS, get_backend, make_cell
 from app.domains.tasks import get_task
 from app.storage.runs import RunDir, RunError
@@ -125,13 +123,9 @@ def evaluate_run(o: EvalOptions) -> None:
         raise RunError("--placement is for the sim: on a real cell the operator sets the scenes up")
     sigma = run.trained_sigma(spec.sigma) if sigma is None else sigma
     method = config.the_method()  # its labels: M-Equi and M-S-Equi, M-Norm-Aug and ...
-    main_agent, main_step = load_agent(
-        run.main_policy_run(config), "main", config.agent, config.seed, where, method.parallel
-    )
-    support = None
-    if run.checkpoint_files("support"):
-        support, support_step = load_agent(run, "support", config.support_agent, config.seed, where)
-    one_torch_thread()
+    trained = load_trained(run, where)
+    main_agent, main_step = trained.main, trained.main_step
+    support, support_step = trained.support, trained.support_step
     if placement is not None and placement != "split":
         options["placement"] = placement
     if spec.eval_objects != "train" and not real:

@@ -1,12 +1,43 @@
-"""What `eval` and `run` share: where a session of trained policies shows itself
-(`ConsoleOptions`) and the wiring around it (`run_session`: console, recording, terminal)."""
+"""What `eval` and `run` share: a run's trained policies (`load_trained`), where a session of
+them shows itself (`ConsoleOptions`) and the wiring around it (`run_session`: console,
+recording, terminal)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
 
-from app.commands.common import Wiring, resolve_operator
+from app.commands.common import Wiring, load_agent, one_torch_thread, resolve_operator
+from app.storage.runs import RunDir
+
+
+@dataclass(frozen=True)
+class Trained:
+    """A run's policies as `eval` and `run` act with them, and their checkpoints' steps."""
+
+    main: object  # learning.agent.ASRAgent
+    main_step: int
+    support: object | None  # None: no supporting policy trained yet
+    support_step: int | None
+
+
+def load_trained(run: RunDir, where) -> Trained:
+    """The main policy as the hand-over chooses it (VPG-Equi's newest), the supporting policy's
+    best where one was trained, on `where`; then the session's one torch thread."""
+    config = run.config()
+    main, main_step = load_agent(
+        run.main_policy_run(config),
+        "main",
+        config.agent,
+        config.seed,
+        where,
+        config.the_method().parallel,
+    )
+    support = support_step = None
+    if run.checkpoint_files("support"):
+        support, support_step = load_agent(run, "support", config.support_agent, config.seed, where)
+    one_torch_thread()
+    return Trained(main, main_step, support, support_step)
 
 
 @dataclass(frozen=True)

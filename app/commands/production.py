@@ -13,12 +13,10 @@ from app.commands.common import (
     cell_options,
     check_sigma,
     device_option,
-    load_agent,
-    one_torch_thread,
     out,
     say,
 )
-from app.commands.policy_session import ConsoleOptions, run_session
+from app.commands.policy_session import ConsoleOptions, load_trained, run_session
 from app.domains.backends import make_cell
 from app.domains.robot_time import MotionModel
 from app.domains.tasks import TASKS, get_task
@@ -114,12 +112,8 @@ def produce(o: ProductionOptions) -> None:
     target = o.out_dir or run.path / f"production-{time.strftime('%Y%m%d-%H%M%S')}"
     RunDir.check_new(target)
     sigma = run.trained_sigma(spec.sigma) if sigma is None else sigma
-    newest = config.the_method().parallel
-    main_agent, _ = load_agent(
-        run.main_policy_run(config), "main", config.agent, config.seed, where, newest
-    )
-    support, support_step = load_agent(run, "support", config.support_agent, config.seed, where)
-    one_torch_thread()
+    trained = load_trained(run, where)
+    main_agent, support, support_step = trained.main, trained.support, trained.support_step
     the_cell = make_cell(name, Workspace(), spec, seed, options, o.speed_scale)
     try:
         target.mkdir(parents=True, exist_ok=True)
