@@ -93,6 +93,11 @@ class EpisodeHooks(Generic[Picked]):
         """The supporting policy's exploration for its next primitive."""
         return 0.0
 
+    def settle(self) -> None:
+        """Before a value is read outside a decision (the selector's V^M and V^S): the
+        updates in flight on those weights done. Nothing to wait for where the main policy
+        is frozen and the selector reads V^M alone."""
+
     def budget_left(self) -> bool:
         """Whether another supporting primitive may run in this episode."""
         return True
@@ -128,6 +133,7 @@ def task_episode(
     """One task episode from `obs` (default: the camera's view now): supporting episodes
     while the selector chooses them and the budget lasts, then the main pick."""
     obs = observe(cell) if obs is None else obs
+    hooks.settle()
     v = main.value(obs.scene, 0) if support is not None else math.nan
     episodes = 0
 
@@ -150,6 +156,8 @@ def task_episode(
             # (the operator's prompt) follow
             break
         selector = hooks.selector()  # read each time: an operator may move sigma
+        if selector.compares_values:
+            hooks.settle()
         support_v = support.value(obs.scene, 0) if selector.compares_values else math.nan
         if selector.choose(v, episodes, support_v) != "support":
             break

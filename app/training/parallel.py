@@ -68,6 +68,13 @@ class ParallelTrainer(SupportTrainer):
         self.picker.close()
         super().close()
 
+    def settle(self) -> None:
+        """Both policies learn while the arm moves: the selector compares their values only
+        once neither has an update in flight (else it read weights being written, and a
+        seeded run was not reproducible)."""
+        self.picker.s.learner.wait()
+        self.s.learner.wait()
+
     def main_pick(self, obs: Observation, v: float, support_episodes: int) -> bool:
         """The learning main policy's pick: a main-stage step (explored, stored, learnt
         from, the scene reset), on the scene the supporting episodes left."""

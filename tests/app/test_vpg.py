@@ -2,6 +2,7 @@
 learnt together from scratch, for twice the sequential methods' primitives."""
 
 import json
+import time
 
 import pytest
 
@@ -52,6 +53,54 @@ def test_evaluation_under_vpg_s_selector_lets_the_higher_value_act(compare_value
     finally:
         cell.close()
     assert (result.support_actions > 0) == supported
+
+
+def test_the_selector_reads_both_values_with_no_update_in_flight(tmp_path):
+    """Both policies learn on the learner threads while the arm moves: V^M and V^S are read
+    for the selector only once those updates are done (before, a value could be read from
+    weights being written, and one seeded sweep run gave two different runs)."""
+    task = get_task("block-push")
+    config = RunConfig(
+        task=task.name,
+        method="vpg-equi",
+        support_reward="scene",
+        steps=4,
+        support_steps=4,
+        train_start=1,
+        agent=agent_config(task.main),
+        support_agent=support_agent_config(task.support),
+    )
+    run = RunDir.create(tmp_path / "vpg", config)
+    main_agent, support = agents(task)
+    cell = make_cell("sim", Workspace(), task, 0)
+    trainer = ParallelTrainer(config, task, cell, main_agent, support, run)
+    reads = []
+
+    def slowed(agent, learner):
+        update = agent.update
+
+        def slow_update(batch):
+            time.sleep(0.3)  # longer than a primitive: an update is in flight at the next read
+            return update(batch)
+
+        agent.update = slow_update
+        value = agent.value
+
+        def watched(heightmap, flag):
+            reads.append(learner._in_flight is None)  # nothing writing these weights
+            return value(heightmap, flag)
+
+        agent.value = watched
+
+    slowed(main_agent, trainer.picker.s.learner)
+    slowed(support, trainer.s.learner)
+    try:
+        trainer.train()
+    finally:
+        trainer.close()
+        cell.close()
+    assert main_agent.updates > 0 and support.updates > 0
+    assert len(reads) > 4 and all(reads)
 
 
 @pytest.mark.slow
