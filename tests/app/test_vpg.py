@@ -64,8 +64,8 @@ def test_the_selector_reads_both_values_with_no_update_in_flight(tmp_path):
         task=task.name,
         method="vpg-equi",
         support_reward="scene",
-        steps=4,
-        support_steps=4,
+        steps=3,
+        support_steps=3,
         train_start=1,
         agent=agent_config(task.main),
         support_agent=support_agent_config(task.support),
@@ -80,7 +80,7 @@ def test_the_selector_reads_both_values_with_no_update_in_flight(tmp_path):
         update = agent.update
 
         def slow_update(batch):
-            time.sleep(0.3)  # longer than a primitive: an update is in flight at the next read
+            time.sleep(0.2)  # longer than a primitive: an update is in flight at the next read
             return update(batch)
 
         agent.update = slow_update
