@@ -4,6 +4,7 @@ and supporting actions per episode, rewritten at each checkpoint and at the stop
 from __future__ import annotations
 
 import csv
+import gc
 import math
 import threading
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -48,6 +49,11 @@ class PlotWriter:
         except Exception as exc:  # a plot is not worth a training session
             self.errors.append(f"plots/{key[1]}.png not written: {exc}")
             return None
+        finally:
+            # a matplotlib figure is a web of reference cycles: collected now, not at the
+            # next full collection, which a long session makes rare (its figures, about
+            # 3 MB each, held most of a session's growth: scripts/bench_memory.py)
+            gc.collect()
 
     def flush(self) -> None:
         """Wait for every requested plot."""

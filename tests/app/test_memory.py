@@ -34,3 +34,29 @@ def freed_mb(mode: str) -> float:
 def test_freed_large_blocks_leave_the_process_with_the_threshold_fixed():
     assert freed_mb("fixed") > 80  # 99 of the 100 MB given back
     assert freed_mb("default") < 20  # glibc's own: they stay resident
+
+
+def test_a_stage_plot_leaves_no_figure_behind(tmp_path):
+    """A matplotlib figure is a web of reference cycles: the plot writer collects it once
+    the plot is written, rather than leaving it to a full collection that a long session
+    makes rare (its figures, about 3 MB each, were most of a session's memory growth)."""
+    import gc
+
+    from matplotlib.figure import Figure
+
+    from app.storage.plots import PlotWriter
+
+    (tmp_path / "metrics.csv").write_text(
+        "stage,step,episode,policy,rolling_success,epsilon,main_value,sigma\n"
+        + "".join(f"main,{k},{k},main,0.5,0.3,0.4,0.5\n" for k in range(1, 30))
+    )
+    writer = PlotWriter()
+    gc.disable()  # only what the writer collects itself is collected
+    try:
+        for _ in range(3):
+            writer.request(tmp_path, "main").result()
+        alive = sum(isinstance(o, Figure) for o in gc.get_objects())
+    finally:
+        gc.enable()
+    assert (tmp_path / "plots" / "main.png").is_file()
+    assert alive == 0
