@@ -51,16 +51,10 @@ class Rule:
     # separated at AUC 0.92 and went to stage 2)
     chance_z: float = 1.96
     min_separation: float = MIN_SEPARATION  # J of the best sigma inside SIGMA_RANGE
-    # A window more than this many standard errors (of a window at the best's rate) below the
-    # best is a dip the policy is still moving through, not the plateau "stopped rising"
-    # means: the stage goes on (to its cap). None: any window after `patience` evaluations.
-    # (Block-Push 43's stage 2 stopped at 0.78 after a dip to 0.65 from 0.85, and evaluated
-    # at 0.76; docs/experiments.md, sixth session.)
-    dip_z: float | None = None
 
 
 MAIN_RULE = Rule(window=100, every=25, patience=4)  # judged on greedy picks
-SUPPORT_RULE = Rule(window=40, every=10, patience=6, dip_z=1.0)  # episodes the support acted in
+SUPPORT_RULE = Rule(window=40, every=10, patience=6)  # on episodes the support acted in
 
 
 def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -155,12 +149,9 @@ class Tracker:
         return sum(s for s, _ in self.recent) / len(self.recent)
 
     def stalled(self) -> bool:
-        rule, best = self.rule, self.best
-        if best is None or self.count - self.best_at < rule.patience * rule.every:
-            return False
-        if rule.dip_z is None or self.last is None:
-            return True
-        return self.last >= best - rule.dip_z * math.sqrt(best * (1 - best) / rule.window)
+        return self.best is not None and (
+            self.count - self.best_at >= self.rule.patience * self.rule.every
+        )
 
     def separation(self) -> float | None:
         successes = np.array([s for s, _ in self.recent], bool)
@@ -231,15 +222,10 @@ class Tracker:
     def _verdict(self, learnt: bool, why: str, sep: float | None, top: bool = False) -> Verdict:
         stalled = self.stalled() or top
         if self.best is not None:
-            waited = self.count - self.best_at >= self.rule.patience * self.rule.every
             why += f"; best {self.best:.2f} at {self.best_at}" + (
                 ", nothing left to gain"
                 if top
-                else ", no longer rising"
-                if stalled
-                else ", in a dip below it"
-                if waited
-                else ", still rising"
+                else (", no longer rising" if stalled else ", still rising")
             )
         return Verdict(self.count, self.rate(), self.best, self.best_at, sep, learnt, stalled, why)
 

@@ -99,33 +99,6 @@ def test_stage_2_stops_once_nearly_every_supported_episode_succeeds():
     assert tracker.support_verdict(exploring=False).stalled
 
 
-def _windows(tracker, rates):
-    """Feed whole evaluation steps (`every` episodes each) so that each evaluated window
-    of 40 holds `rate` successes, the newest last."""
-    rule = tracker.rule
-    for rate in rates:
-        hits = round(rate * rule.every)
-        for k in range(rule.every):
-            tracker.add(k < hits)
-
-
-def test_stage_2_stops_on_a_plateau_but_not_in_a_dip():
-    """Six evaluations without a new best stop stage 2 where the rate stays near its best,
-    but not while it is well below it (Block-Push 43: 0.85, a dip to 0.65, back at 0.78)."""
-    plateau = Tracker(SUPPORT_RULE, "supported episodes")
-    _windows(plateau, [0.8] * 11)  # the best (0.8) at the first window, then the same
-    verdict = plateau.support_verdict(exploring=False)
-    assert plateau.count - plateau.best_at >= SUPPORT_RULE.patience * SUPPORT_RULE.every
-    assert verdict.learnt and verdict.stalled and "no longer rising" in verdict.reason
-    dip = Tracker(SUPPORT_RULE, "supported episodes")
-    _windows(dip, [0.8] * 4 + [0.6] * 7)  # as long without a new best, but at 0.6
-    assert dip.count == plateau.count and dip.best == plateau.best == pytest.approx(0.8)
-    verdict = dip.support_verdict(exploring=False)
-    assert verdict.learnt and not verdict.stalled and "in a dip below it" in verdict.reason
-    _windows(dip, [0.8] * 4)  # back at its best without beating it: now it has stopped
-    assert dip.support_verdict(exploring=False).stalled
-
-
 def test_tracker_state_round_trips_for_resume():
     tracker = Tracker(MAIN_RULE)
     _feed(tracker, _learnt_picks(180))
