@@ -55,25 +55,31 @@ def test_evaluation_under_vpg_s_selector_lets_the_higher_value_act(compare_value
     assert (result.support_actions > 0) == supported
 
 
-def test_the_selector_reads_both_values_with_no_update_in_flight(tmp_path):
-    """Both policies learn on the learner threads while the arm moves: V^M and V^S are read
-    for the selector only once those updates are done (before, a value could be read from
-    weights being written, and one seeded sweep run gave two different runs)."""
+def vpg_trainer(tmp_path, steps, train_start):
+    """A VPG-Equi trainer on Block-Push for `steps` picks and as many supporting steps."""
     task = get_task("block-push")
     config = RunConfig(
         task=task.name,
         method="vpg-equi",
         support_reward="scene",
-        steps=3,
-        support_steps=3,
-        train_start=1,
+        steps=steps,
+        support_steps=steps,
+        train_start=train_start,
         agent=agent_config(task.main),
         support_agent=support_agent_config(task.support),
     )
     run = RunDir.create(tmp_path / "vpg", config)
     main_agent, support = agents(task)
     cell = make_cell("sim", Workspace(), task, 0)
-    trainer = ParallelTrainer(config, task, cell, main_agent, support, run)
+    return ParallelTrainer(config, task, cell, main_agent, support, run), cell, run
+
+
+def test_the_selector_reads_both_values_with_no_update_in_flight(tmp_path):
+    """Both policies learn on the learner threads while the arm moves: V^M and V^S are read
+    for the selector only once those updates are done (before, a value could be read from
+    weights being written, and one seeded sweep run gave two different runs)."""
+    trainer, cell, _ = vpg_trainer(tmp_path, 3, 1)
+    main_agent, support = trainer.main, trainer.support
     reads = []
 
     def slowed(agent, learner):
@@ -105,21 +111,8 @@ def test_the_selector_reads_both_values_with_no_update_in_flight(tmp_path):
 
 @pytest.mark.slow
 def test_both_policies_learn_together_for_twice_the_primitives(tmp_path):
-    task = get_task("block-push")
-    config = RunConfig(
-        task=task.name,
-        method="vpg-equi",
-        support_reward="scene",
-        steps=6,
-        support_steps=6,
-        train_start=2,
-        agent=agent_config(task.main),
-        support_agent=support_agent_config(task.support),
-    )
-    run = RunDir.create(tmp_path / "vpg", config)
-    main_agent, support = agents(task)
-    cell = make_cell("sim", Workspace(), task, 0)
-    trainer = ParallelTrainer(config, task, cell, main_agent, support, run)
+    trainer, cell, run = vpg_trainer(tmp_path, 6, 2)
+    main_agent, support = trainer.main, trainer.support
     values = iter([0.0, 1.0] * 50)  # the supporting policy first, then the main, and so on
     valued(support, 0.5)
     learnt_value = main_agent.value
