@@ -55,7 +55,7 @@ def test_a_stage_plot_leaves_no_figure_behind(tmp_path):
     try:
         for _ in range(3):
             writer.request(tmp_path, "main").result()
-        alive = sum(isinstance(o, Figure) for o in gc.get_objects())
+        alive = sum(type(o) is Figure for o in gc.get_objects())
     finally:
         gc.enable()
     assert (tmp_path / "plots" / "main.png").is_file()
