@@ -1,7 +1,10 @@
 """Memory through one session: RSS at the start and every `--every` steps of a Block-Pick
 main stage with the console and the recording on (as `train` runs them), and with
 `--trace` what holds the growth (tracemalloc: the top allocation sites between the first
-sample after `--from-step` and the end). Prints one JSON object.
+sample after `--from-step` and the end), and with `--memray FILE` what native code holds it
+too (memray, not a dependency: `pip install memray` beside the project; the allocations made
+from `--from-step` on and still live at the end, read with `memray table --leaks FILE`; run
+with PYTHONMALLOC=malloc). Prints one JSON object.
 
     python scripts/bench_memory.py --steps 2000 --every 250 [--trace] [--glibc-default]
 """
@@ -35,6 +38,7 @@ def main() -> None:
     ap.add_argument("--no-console", action="store_true")
     ap.add_argument("--no-record", action="store_true")
     ap.add_argument("--trace", action="store_true", help="tracemalloc (slower)")
+    ap.add_argument("--memray", metavar="FILE", help="memray's native leaks from --from-step")
     ap.add_argument(
         "--glibc-default",
         action="store_true",
@@ -68,6 +72,12 @@ def main() -> None:
     snapshots: dict[str, tracemalloc.Snapshot] = {}
     if args.trace:
         tracemalloc.start(8)
+    trackers: list = []
+    if args.memray:
+        try:
+            import memray
+        except ImportError:
+            raise SystemExit("--memray needs memray (pip install memray)") from None
     with tempfile.TemporaryDirectory() as tmp:
         run = RunDir.create(Path(tmp) / "run", config)
         cell = make_cell("sim", Workspace(), spec, args.seed)
@@ -84,6 +94,14 @@ def main() -> None:
                 backlog[event.step] = {s.name[len("events-") :]: s.queue.qsize() for s in subs}
             if args.trace and event.step == args.from_step:
                 snapshots["from"] = tracemalloc.take_snapshot()
+            if args.memray and event.step == args.from_step:
+                tracker = memray.Tracker(
+                    args.memray,
+                    native_traces=True,
+                    file_format=memray.FileFormat.AGGREGATED_ALLOCATIONS,
+                )
+                tracker.__enter__()  # ended after the session, below
+                trackers.append(tracker)
 
         bus.subscribe(sample, "memory")
         recorder = console = None
@@ -98,6 +116,8 @@ def main() -> None:
         t0 = time.monotonic()
         session.run()
         wall = time.monotonic() - t0
+        for tracker in trackers:
+            tracker.__exit__(None, None, None)
         bus.close()  # every subscriber has seen every event
         plot_writer().flush()  # its thread writes into the run directory
         if args.trace:
