@@ -74,6 +74,7 @@ def vpg_trainer(tmp_path, steps, train_start):
     return ParallelTrainer(config, task, cell, main_agent, support, run), cell, run
 
 
+@pytest.mark.slow  # a real VPG-Equi run with slowed updates
 def test_the_selector_reads_both_values_with_no_update_in_flight(tmp_path):
     """Both policies learn on the learner threads while the arm moves: V^M and V^S are read
     for the selector only once those updates are done (before, a value could be read from
