@@ -17,7 +17,7 @@ from app.experiments.manifest import SweepError
 from app.session.memory import give_back_large_blocks
 from app.storage.journal import JournalError
 from app.storage.runs import RunConfig, RunDir, RunError
-from app.training.builder import check_sigma, load_policy  # noqa: F401 (check_sigma: the commands')
+from app.training.builder import load_policy
 from console.access import ConsoleError
 from learning.agent import AgentConfig
 from learning.device import DeviceError

@@ -11,7 +11,6 @@ import typer
 
 from app.commands.common import (
     cell_options,
-    check_sigma,
     device_option,
     out,
     write_json,
@@ -20,6 +19,7 @@ from app.commands.policy_session import ConsoleOptions, load_trained, run_sessio
 from app.domains.backends import BACKENDS, get_backend, make_cell
 from app.domains.tasks import get_task
 from app.storage.runs import RunDir, RunError
+from app.training.builder import check_sigma
 from learning.device import describe, resolve_device
 from robot.placement import PLACEMENTS
 from robot.workspace import Workspace

@@ -11,7 +11,6 @@ import typer
 
 from app.commands.common import (
     cell_options,
-    check_sigma,
     device_option,
     out,
     say,
@@ -21,6 +20,7 @@ from app.domains.backends import make_cell
 from app.domains.robot_time import MotionModel
 from app.domains.tasks import TASKS, get_task
 from app.storage.runs import RunDir, RunError
+from app.training.builder import check_sigma
 from learning.device import resolve_device
 from robot.workspace import Workspace
 
