@@ -4,7 +4,7 @@ V^M(s) >= sigma), or VPG's comparison of the two policies' best Q-values (Table 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
@@ -33,12 +33,20 @@ class ValueSelector:
     in one task episode as the threshold selector's."""
 
     max_support_episodes: int = 3
+    # In training, VPG explores the choice itself: with this probability a fair coin picks
+    # the policy (Zeng et al.'s main.py, `explore_prob`). Without it a supporting policy
+    # whose first values lie below the main's is never tried, so it never learns
+    # (scripts/vpg_check.py: 0 of 120 primitives).
+    explore: float = 0.0
+    rng: np.random.Generator | None = field(default=None, compare=False)
     compares_values: ClassVar[bool] = True
 
     def choose(self, main_value: float, support_episodes_so_far: int, support_value: float) -> str:
-        if support_episodes_so_far >= self.max_support_episodes or main_value >= support_value:
+        if support_episodes_so_far >= self.max_support_episodes:
             return "main"
-        return "support"
+        if self.explore > 0 and self.rng is not None and self.rng.random() < self.explore:
+            return "support" if self.rng.random() < 0.5 else "main"
+        return "main" if main_value >= support_value else "support"
 
 
 def make_selector(

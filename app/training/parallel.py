@@ -2,7 +2,8 @@
 VPG does (Zeng et al. 2018), with the C4 networks of the other methods.
 
 At each decision the policy whose best Q-value on the scene is the higher acts
-(learning.selector.ValueSelector, no threshold): a supporting episode (its reward the
+(learning.selector.ValueSelector, no threshold; the choice explored as VPG explores it,
+a coin flip at the run's epsilon): a supporting episode (its reward the
 scene change: VPG's push reward) or the pick that ends the task episode, which is learnt
 from too (the main policy is not frozen). Its budget is twice the sequential methods'
 primitives, 2 x (steps + support_steps), counted over both policies; it is judged by its
@@ -11,6 +12,8 @@ method's: this trainer differs from stage 2's only in its selector, budget and m
 """
 
 from __future__ import annotations
+
+import numpy as np
 
 from app.training.acting import Observation
 from app.training.stage import OnStep
@@ -35,12 +38,20 @@ class ParallelTrainer(SupportTrainer):
         self.picker.s.tracker = None  # VPG-Equi runs its budget, as VPG's training does
         self.s.tracker = None
         self.budget = budget(config.steps, config.support_steps)
+        self.choice_rng = np.random.default_rng([config.seed, 7])  # the selector's coin
 
     def end_report(self) -> str:
         return f"VPG-Equi spent its budget of {self.budget} primitives"
 
     def selector(self) -> ValueSelector:
-        return ValueSelector(self.s.config.support_episode_cap(self.s.task.max_support_episodes))
+        """VPG's selector, its choice explored as the main stage's epsilon over all of the
+        run's primitives."""
+        config = self.s.config
+        return ValueSelector(
+            config.support_episode_cap(self.s.task.max_support_episodes),
+            explore=config.epsilon(self.primitives),
+            rng=self.choice_rng,
+        )
 
     @property
     def primitives(self) -> int:

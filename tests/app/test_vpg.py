@@ -4,6 +4,7 @@ learnt together from scratch, for twice the sequential methods' primitives."""
 import json
 import time
 
+import numpy as np
 import pytest
 
 from app.cli import main
@@ -27,6 +28,33 @@ def test_the_value_selector_compares_the_two_best_q_values():
     assert (
         ThresholdSelector(0.5).choose(0.1, 0) == "support" and not ThresholdSelector.compares_values
     )
+
+
+def test_vpg_s_selector_explores_its_choice_as_vpg_does():
+    """With probability `explore` a fair coin picks the policy (VPG's explore_prob); the
+    cap on supporting episodes holds regardless."""
+    rng = np.random.default_rng(0)
+    exploring = ValueSelector(max_support_episodes=2, explore=0.5, rng=rng)
+    choices = [exploring.choose(0.9, 0, 0.1) for _ in range(2000)]
+    assert 0.2 < choices.count("support") / len(choices) < 0.3  # half of the explored half
+    assert all(exploring.choose(0.1, 2, 0.9) == "main" for _ in range(100))
+    assert {ValueSelector(2).choose(0.9, 0, 0.1) for _ in range(100)} == {"main"}
+
+
+def test_vpg_tries_a_supporting_policy_whose_values_start_below_the_main_s(tmp_path):
+    """Without the explored choice, a supporting policy valued below the main policy from
+    the start was never chosen, so it never learnt (scripts/vpg_check.py: 0 supporting
+    primitives of 120)."""
+    trainer, cell, _ = vpg_trainer(tmp_path, 3, 8)
+    valued(trainer.main, 0.9)
+    valued(trainer.support, -1.0)
+    try:
+        trainer.train()
+    finally:
+        trainer.close()
+        cell.close()
+    assert trainer.step_count > 0 and trainer.picker.step_count > 0
+    assert trainer.primitives == trainer.budget
 
 
 def valued(agent, value):
