@@ -160,6 +160,8 @@ def worker(args) -> None:
     else:
         argv += ["--steps", str(args.steps), "--support-steps", str(args.support_steps)]
         argv += ["--seed", str(args.seed), "--no-gate", "--fixed-steps"]
+        if args.sigma is not None:
+            argv += ["--sigma", str(args.sigma)]
     try:
         code = main(argv)
     finally:
@@ -189,6 +191,16 @@ def _write_cell(folder: Path, gripper_port: int) -> Path:
             "side_camera.device": f'"{folder}/side_%d.png"',
         },
     )
+
+
+def _executed(run: Path, stage: str) -> int:
+    """The stage's primitives as its trainer counted them (the session state it saves after
+    each one; a resume continues that count): each should have its transition journalled.
+    Stage 2's main picks are the frozen policy's and store nothing."""
+    try:
+        return int(json.loads((run / f"session-{stage}.json").read_text())["step"])
+    except FileNotFoundError:
+        return 0
 
 
 def _steps(run: Path) -> int:
@@ -241,6 +253,8 @@ def driver(args) -> dict:
         cmd += ["--support-steps", str(args.support_steps), "--seed", str(args.seed)]
         cmd += ["--rate", str(args.rate), "--stuck", str(args.stuck)]
         cmd += ["--speedup", str(args.speedup)]
+        if args.sigma is not None:
+            cmd += ["--sigma", str(args.sigma)]
         err = (tmp / f"stderr{sessions}.txt").open("w")
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, cwd=ROOT)
         killed = False
@@ -276,7 +290,8 @@ def driver(args) -> dict:
         loaded = ReplayJournal(run / "replay" / f"{stage}.bin", fsync=False).load_into(
             memory, repair=False
         )
-        journalled[stage] = {"transitions": loaded.transitions, "step": loaded.counters.step}
+        executed = _executed(run, stage)
+        journalled[stage] = {"transitions": loaded.transitions, "executed": executed}
     kinds = (*KINDS, "stop_storm", "move_not_run", "other")
     by_kind = {k: sum(e["kind"] == k for e in escalated) for k in kinds}
     return {
@@ -290,8 +305,7 @@ def driver(args) -> dict:
         "recovered_total": sum(injected.values()) - len(escalated),
         "transitions_journalled": journalled,
         "transitions_lost": sum(
-            max(0, (args.steps if s == "main" else args.support_steps) - j["transitions"])
-            for s, j in journalled.items()
+            max(0, j["executed"] - j["transitions"]) for j in journalled.values()
         ),
         "moves": moves,
         "moves_with_a_wrong_tcp_or_payload": wrong,
@@ -312,6 +326,13 @@ def main() -> None:
     ap.add_argument("--stuck", type=float, default=0.1, help="share of link drops that last")
     ap.add_argument("--kills", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--sigma",
+        type=float,
+        default=None,
+        help="stage 2's threshold (0.99: the supporting policy acts in every task episode, so "
+        "its primitives meet the faults too; the task's sigma lets a confident main pick alone)",
+    )
     ap.add_argument("--speedup", type=float, default=50.0)
     ap.add_argument("--max-sessions", type=int, default=200)
     ap.add_argument("--out", default=None, help="keep the run and the logs here")

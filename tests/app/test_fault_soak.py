@@ -34,8 +34,8 @@ def test_a_short_soak_recovers_or_escalates_every_fault_and_loses_nothing(tmp_pa
     assert len(soak["escalations"]) < soak["faults_injected_total"] / 2  # most recovered alone
     journal = soak["transitions_journalled"]
     assert journal == {
-        "main": {"transitions": 10, "step": 10},
-        "support": {"transitions": 6, "step": 6},
+        "main": {"transitions": 10, "executed": 10},
+        "support": {"transitions": 6, "executed": 6},
     }
     assert soak["transitions_lost"] == 0 and soak["tracebacks"] == 0
     assert soak["moves"] > 50 and soak["moves_with_a_wrong_tcp_or_payload"] == 0
