@@ -127,6 +127,8 @@ def test_vpg_equi_learns_from_the_same_episode_s_main_pick(cell, workspace, engi
         support_steps=5,
         train_start=1000,
         support_reward="scene",
+        epsilon_start=0.0,  # VPG's choice greedy: the scripted values decide it
+        epsilon_end=0.0,
     )
     trainer = ParallelTrainer(config, TASK, cell, main, support)
     events = []
