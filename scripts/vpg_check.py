@@ -18,7 +18,7 @@ Exploration (the choice's and the main pick's) decays over half the run's primit
 supporting policy's over half its share (the tasks' 500 and 150 steps are for runs ten
 times this long). Prints one JSON object.
 
-    python scripts/vpg_check.py --steps 60 --support-steps 60 --episodes 20
+    python scripts/vpg_check.py --steps 150 --support-steps 150 --episodes 20 --seeds 0,1,2
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ def in_reach(cell) -> bool:
 
 
 def checks(cell, main: ASRAgent, support: ASRAgent, episodes: int, seed: int) -> Checks:
-    """The three greedy checks, `episodes` tries each."""
+    """The four greedy checks, `episodes` tries each."""
     rng = np.random.default_rng(seed)
     changed = into_reach = picked = 0
     for _ in range(episodes):
@@ -104,7 +104,7 @@ def checks(cell, main: ASRAgent, support: ASRAgent, episodes: int, seed: int) ->
     return Checks(changed / episodes, into_reach / episodes, picked / episodes, episode.rate)
 
 
-def train(root: Path, steps: int, support_steps: int, seed: int) -> dict:
+def train(root: Path, steps: int, support_steps: int, seed: int, episodes: int) -> dict:
     config = RunConfig(
         task=TASK.name,
         method="vpg-equi",
@@ -121,7 +121,7 @@ def train(root: Path, steps: int, support_steps: int, seed: int) -> dict:
     main = ASRAgent(config.agent, seed=seed)
     support = ASRAgent(config.support_agent, seed=seed + 1)
     try:
-        before = checks(cell, main, support, ARGS.episodes, seed)
+        before = checks(cell, main, support, episodes, seed)
         trainer = ParallelTrainer(config, TASK, cell, main, support, RunDir.create(root, config))
         for stage in (trainer.picker.s, trainer.s):  # every reset: the scripted scene again
             stage.reset_scene = lambda held_z_m: scripted_scene(cell) or 0.0
@@ -132,7 +132,7 @@ def train(root: Path, steps: int, support_steps: int, seed: int) -> dict:
         finally:
             trainer.close()
         wall_s = time.perf_counter() - t0
-        after = checks(cell, main, support, ARGS.episodes, seed + 1000)
+        after = checks(cell, main, support, episodes, seed + 1000)
     finally:
         cell.close()
     return {
@@ -149,21 +149,20 @@ def train(root: Path, steps: int, support_steps: int, seed: int) -> dict:
 
 
 def main() -> None:
-    global ARGS
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--steps", type=int, default=60, help="main picks in the budget")
-    ap.add_argument("--support-steps", type=int, default=60)
+    ap.add_argument("--steps", type=int, default=150, help="main picks in the budget")
+    ap.add_argument("--support-steps", type=int, default=150)
     ap.add_argument("--episodes", type=int, default=20, help="greedy tries of each check")
     ap.add_argument("--seeds", default="0", help="comma-separated")
-    ARGS = ap.parse_args()
+    args = ap.parse_args()
     torch.set_num_threads(1)
     runs = []
     with tempfile.TemporaryDirectory() as tmp:
-        for seed in (int(s) for s in ARGS.seeds.split(",")):
-            runs.append(train(Path(tmp) / f"vpg-{seed}", ARGS.steps, ARGS.support_steps, seed))
-    print(json.dumps({"steps": ARGS.steps, "support_steps": ARGS.support_steps, "runs": runs}))
+        for seed in (int(s) for s in args.seeds.split(",")):
+            root = Path(tmp) / f"vpg-{seed}"
+            runs.append(train(root, args.steps, args.support_steps, seed, args.episodes))
+    print(json.dumps({"steps": args.steps, "support_steps": args.support_steps, "runs": runs}))
 
 
-ARGS: argparse.Namespace
 if __name__ == "__main__":
     main()
