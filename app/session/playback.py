@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import warnings
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,6 +32,20 @@ def recordings_of(run_path: Path) -> list[Path]:
     return files
 
 
+def read_chunks(path: Path) -> Iterator:
+    """Every chunk of one recording, in file order.
+
+    The recorder writes no footer (app.session.recording) and a killed session never
+    writes one, so the file is read whole: `RrdReader.store()` refuses footerless files.
+    """
+    from rerun.chunk import RrdReader
+
+    with warnings.catch_warnings():  # "no footer/manifest: a legacy format": expected here
+        warnings.filterwarnings("ignore", message="RRD file has no footer")
+        reader = RrdReader(path)
+    yield from reader.stream()
+
+
 def _column(batch, name):
     return batch.column(name).to_pylist() if name in batch.schema.names else []
 
@@ -40,11 +56,9 @@ def _flat(values):
 
 def summarise(run_path: Path) -> SessionSummary:
     """Counts from the recordings alone (they are what the operator reviews)."""
-    from rerun.chunk import RrdReader
-
     summary = SessionSummary(recordings_of(run_path))
     for path in summary.recordings:
-        for chunk in RrdReader(path).store().stream():
+        for chunk in read_chunks(path):
             batch = chunk.to_record_batch()
             if chunk.entity_path == "/step":
                 policies = _flat(_column(batch, "policy"))

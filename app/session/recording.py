@@ -10,6 +10,7 @@ one thread logs everything. A resumed session writes session-2.rrd, -3, ... besi
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import cv2
@@ -44,13 +45,19 @@ class Recorder:
     """An EventBus handler. Call `close()` from the same subscriber's thread's owner."""
 
     def __init__(self, path: Path, recording_id: str, task: str) -> None:
+        # rerun warns once that a footerless file is slower to seek; the user's RUST_LOG wins
+        os.environ.setdefault("RUST_LOG", "warn,re_log_encoding::rrd::file_sink=error")
         import rerun as rr
         import rerun.blueprint as rrb
 
         self.rr = rr
         self.path = Path(path)
         self.rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
-        self.rec.save(str(self.path))
+        # No footer: its manifest holds an entry for every chunk written until the file
+        # closes, and a session writes a chunk per entity per step (about 45 kB a step,
+        # scripts/bench_memory.py). The viewer reads a footerless file whole, as it reads the
+        # file a kill -9 leaves.
+        self.rec.save(str(self.path), write_footer=False)
         self.rec.send_blueprint(
             rrb.Blueprint(
                 rrb.Horizontal(

@@ -379,7 +379,7 @@ def test_drawer_pick_two_stages_end_to_end_with_a_recording(tmp_path, capsys):
 def test_drag_pick_trains_and_evaluates_whole_bins(tmp_path, capsys):
     """The jaws' main policy, the cup's Pre-Drag -> Drag; evaluation clears bins and scores
     objects picked over objects present."""
-    from rerun.chunk import RrdReader
+    from app.session.playback import read_chunks
 
     run = tmp_path / "dg"
     argv = [
@@ -401,7 +401,7 @@ def test_drag_pick_trains_and_evaluates_whole_bins(tmp_path, capsys):
     assert all(abs(float(r[k])) <= 30 for r in picks for k in ("phi_deg", "theta_deg"))
     assert len({(r["phi_deg"], r["theta_deg"]) for r in picks}) > 1
     recorded = {}
-    for chunk in RrdReader(run / "session.rrd").store().stream():
+    for chunk in read_chunks(run / "session.rrd"):
         recorded[chunk.entity_path] = recorded.get(chunk.entity_path, 0) + chunk.num_rows
     assert recorded["/grasp/tip_z_m"] == recorded["/grasp/theta_deg"] == len(picks)
     support = [r for r in rows if r["policy"] == "support"]

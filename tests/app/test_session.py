@@ -297,8 +297,7 @@ def test_a_fault_checkpoints_and_waits_or_ends(workspace, tmp_path, interactive)
 
 
 def test_recording_holds_one_entry_per_step_and_the_events(workspace, tmp_path):
-    from rerun.chunk import RrdReader
-
+    from app.session.playback import read_chunks
     from app.session.recording import Recorder
 
     session, bus, run, trainer = _session(workspace, tmp_path, steps=5)
@@ -308,7 +307,7 @@ def test_recording_holds_one_entry_per_step_and_the_events(workspace, tmp_path):
     bus.close()
     recorder.close()
     rows, events = {}, []
-    for chunk in RrdReader(run.recording_path).store().stream():
+    for chunk in read_chunks(run.recording_path):
         rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
         if chunk.entity_path == "/events":
             events += chunk.to_record_batch().column("TextLog:text").to_pylist()
@@ -318,6 +317,44 @@ def test_recording_holds_one_entry_per_step_and_the_events(workspace, tmp_path):
     assert any("session finished" in t for t in texts) and any(
         "session running" in t for t in texts
     )
+
+
+_RECORD_THEN_DIE = """
+import os, signal, sys
+from pathlib import Path
+import numpy as np
+from app.events import StepEvent
+from app.session.recording import Recorder
+rec = Recorder(Path(sys.argv[1]), "killed", "block-pick")
+for i in range(1, int(sys.argv[2]) + 1):
+    rec(StepEvent(step=i, episode=i, stage="main", policy="main", primitive="pick", pixel=(3, 4),
+        rotation_bin=0, reward=1.0, success=i % 2 == 0, explored=False, epsilon=0.5, value=0.5,
+        main_value=0.5, sigma=0.5, losses={}, compute_ms=1.0, motion_ms=1.0, rolling_success=0.5,
+        fault=None, heightmap=np.zeros((16, 16), np.float32), q1_map=np.ones((16, 16))))
+rec.rec.flush()  # what the batcher's 200 ms tick writes in a session
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def test_review_reads_the_recording_a_kill_9_left_and_the_resumed_one(tmp_path):
+    """A killed session's file ends without rerun's footer (it is written at close); the
+    resumed session's session-2.rrd follows. `review` reads both."""
+    from app.session.playback import recordings_of, summarise
+    from app.session.recording import Recorder, next_recording_path
+
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    path = next_recording_path(tmp_path)
+    died = subprocess.run(
+        [sys.executable, "-c", _RECORD_THEN_DIE, str(path), "6"], env=env, timeout=120
+    )
+    assert died.returncode == -signal.SIGKILL and path.exists()
+    again = Recorder(next_recording_path(tmp_path), "resumed", "block-pick")
+    again(SessionEvent("state", "session running", 0, State.RUNNING))
+    again.close()
+    assert [p.name for p in recordings_of(tmp_path)] == ["session.rrd", "session-2.rrd"]
+    summary = summarise(tmp_path)
+    assert summary.steps == 6 and summary.main_picks == 6 and summary.main_successes == 3
+    assert summary.last_step == {"main": 6} and summary.events["state"] == 1
 
 
 def test_the_recorded_q_map_is_blue_where_low_and_red_where_high_as_in_the_console():
