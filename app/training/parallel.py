@@ -39,6 +39,11 @@ class ParallelTrainer(SupportTrainer):
         self.s.tracker = None
         self.budget = budget(config.steps, config.support_steps)
         self.choice_rng = np.random.default_rng([config.seed, 7])  # the selector's coin
+        # the coin is drawn before either policy's primitive, so both stages save it
+        self.s.extra_state = self.picker.s.extra_state = self._coin_state
+
+    def _coin_state(self) -> dict:
+        return {"coin": self.choice_rng.bit_generator.state, "primitives": self.primitives}
 
     def end_report(self) -> str:
         return f"VPG-Equi spent its budget of {self.budget} primitives"
@@ -69,7 +74,17 @@ class ParallelTrainer(SupportTrainer):
         return []  # the main policy is this run's own, learning: no hand-over to choose
 
     def restore(self) -> list[str]:
-        return self.picker.restore() + super().restore()
+        """Both stages, then the coin as the later of their saved states left it (a state
+        that does not match the journals' counts leaves the seed's coin: the stages warn)."""
+        warnings = self.picker.restore() + super().restore()
+        run = self.s.run
+        assert run is not None
+        saved = [run.load_session_state(name) for name in (self.picker.s.name, self.s.name)]
+        coins = [s for s in saved if s is not None and "coin" in s]
+        latest = max(coins, key=lambda s: int(s["primitives"]), default=None)
+        if latest is not None and int(latest["primitives"]) == self.primitives:
+            self.choice_rng.bit_generator.state = latest["coin"]
+        return warnings
 
     def checkpoint(self) -> None:
         self.picker.checkpoint()

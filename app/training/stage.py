@@ -59,6 +59,8 @@ class Stage:
     explored_again: list[int] = field(default_factory=list)
     unsupported: int = 0  # stage 2: task episodes in a row the supporting policy did not act in
     notices: list[str] = field(default_factory=list)  # for the operator, as they happen
+    # more state a trainer saves with this stage's (VPG-Equi's coin, read back by that trainer)
+    extra_state: Callable[[], dict] | None = None
     _saved_step: int | None = None  # the step of this session's last checkpoint
 
     def __post_init__(self) -> None:
@@ -120,6 +122,7 @@ class Stage:
             "ended": self.ended,
             "explored_again": self.explored_again,
             "unsupported": self.unsupported,
+            **(self.extra_state() if self.extra_state is not None else {}),
         }
 
     def restore(self) -> list[str]:

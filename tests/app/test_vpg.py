@@ -57,6 +57,30 @@ def test_vpg_tries_a_supporting_policy_whose_values_start_below_the_main_s(tmp_p
     assert trainer.primitives == trainer.budget
 
 
+def test_a_resumed_vpg_run_continues_the_selector_s_coin(tmp_path):
+    """The explored choice's coin is session state as the policies' RNGs are: a resumed run
+    draws what the uninterrupted run would have drawn next, not the seed's first draws."""
+    trainer, cell, run = vpg_trainer(tmp_path, 3, 8)
+    valued(trainer.main, 0.9)
+    valued(trainer.support, -1.0)
+    try:
+        trainer.train()
+    finally:
+        trainer.close()
+        cell.close()
+    drawn = trainer.choice_rng.bit_generator.state
+    assert drawn != np.random.default_rng([run.config().seed, 7]).bit_generator.state
+    main_agent, support = agents(trainer.s.task)
+    cell = make_cell("sim", Workspace(), trainer.s.task, 0)
+    again = ParallelTrainer(run.config(), trainer.s.task, cell, main_agent, support, run)
+    try:
+        assert again.restore() == [] and again.primitives == trainer.primitives
+    finally:
+        again.close()
+        cell.close()
+    assert again.choice_rng.bit_generator.state == drawn
+
+
 def valued(agent, value):
     """The agent, its V(s) pinned: what the selectors compare."""
     agent.value = lambda heightmap, flag: value
