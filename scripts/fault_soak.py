@@ -121,8 +121,10 @@ def worker(args) -> None:
             save()
             return False
         descent = abs(speed - contact_mps) < 1e-9
-        # about one descent in four moves: as often per primitive as the other kinds
-        if rng.random() < (4 * rate if descent else rate):
+        # about one descent in four moves: as often per primitive as the other kinds; a
+        # stop between descents at twice the move rate (at 1x, 94 in 500 primitives at
+        # --rate 0.4: the other kinds' 126-209 came from the same rate)
+        if rng.random() < (4 * rate if descent else 2 * rate):
             stats["stop_mid_descent" if descent else "stop_mid_move"] += 1
             save()
             return True
