@@ -28,6 +28,12 @@ def rss_mb() -> float:
     return pages * os.sysconf("SC_PAGE_SIZE") / 1e6
 
 
+def vm_hwm_mb() -> float:
+    with open("/proc/self/status") as f:
+        line = next(line for line in f if line.startswith("VmHWM:"))
+    return int(line.split()[1]) * 1024 / 1e6  # kB (KiB) to MB, as rss_mb
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--steps", type=int, default=2000)
@@ -135,6 +141,7 @@ def main() -> None:
         "wall_s": round(wall, 1),
         "rss_mb": {str(k): round(v, 1) for k, v in sorted(samples.items())},
         "peak_rss_mb": round(max(samples.values()), 1),
+        "vm_hwm_mb": round(vm_hwm_mb(), 1),  # the kernel's peak, between samples too
         "backlog": {str(k): v for k, v in sorted(backlog.items())},
         "dropped": {s.name[len("events-") :]: s.dropped for s in subs},
     }
