@@ -45,14 +45,7 @@ def test_vpg_tries_a_supporting_policy_whose_values_start_below_the_main_s(tmp_p
     """Without the explored choice, a supporting policy valued below the main policy from
     the start was never chosen, so it never learnt (scripts/vpg_check.py: 0 supporting
     primitives of 120)."""
-    trainer, cell, _ = vpg_trainer(tmp_path, 3, 8)
-    valued(trainer.main, 0.9)
-    valued(trainer.support, -1.0)
-    try:
-        trainer.train()
-    finally:
-        trainer.close()
-        cell.close()
+    trainer, _ = support_valued_below_main(tmp_path)
     assert trainer.step_count > 0 and trainer.picker.step_count > 0
     assert trainer.primitives == trainer.budget
 
@@ -60,14 +53,7 @@ def test_vpg_tries_a_supporting_policy_whose_values_start_below_the_main_s(tmp_p
 def test_a_resumed_vpg_run_continues_the_selector_s_coin(tmp_path):
     """The explored choice's coin is session state as the policies' RNGs are: a resumed run
     draws what the uninterrupted run would have drawn next, not the seed's first draws."""
-    trainer, cell, run = vpg_trainer(tmp_path, 3, 8)
-    valued(trainer.main, 0.9)
-    valued(trainer.support, -1.0)
-    try:
-        trainer.train()
-    finally:
-        trainer.close()
-        cell.close()
+    trainer, run = support_valued_below_main(tmp_path)
     drawn = trainer.choice_rng.bit_generator.state
     assert drawn != np.random.default_rng([run.config().seed, 7]).bit_generator.state
     main_agent, support = agents(trainer.s.task)
@@ -79,6 +65,19 @@ def test_a_resumed_vpg_run_continues_the_selector_s_coin(tmp_path):
         again.close()
         cell.close()
     assert again.choice_rng.bit_generator.state == drawn
+
+
+def support_valued_below_main(tmp_path):
+    """A whole 3 + 3 VPG-Equi run (no updates) whose main is valued 0.9, its support -1."""
+    trainer, cell, run = vpg_trainer(tmp_path, 3, 8)
+    valued(trainer.main, 0.9)
+    valued(trainer.support, -1.0)
+    try:
+        trainer.train()
+    finally:
+        trainer.close()
+        cell.close()
+    return trainer, run
 
 
 def valued(agent, value):
