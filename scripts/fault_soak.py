@@ -292,7 +292,10 @@ def driver(args) -> dict:
         loaded = ReplayJournal(run / "replay" / f"{stage}.bin", fsync=False).load_into(
             memory, repair=False
         )
-        executed = _executed(run, stage)
+        # a kill between a transition's journal record and the session state's save leaves
+        # the state a step behind, and a resume at the stage's cap never saves it again: the
+        # journal's own step counter proves that primitive ran
+        executed = max(_executed(run, stage), loaded.counters.step)
         journalled[stage] = {"transitions": loaded.transitions, "executed": executed}
     kinds = (*KINDS, "stop_storm", "move_not_run", "other")
     by_kind = {k: sum(e["kind"] == k for e in escalated) for k in kinds}
