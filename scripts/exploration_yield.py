@@ -1,11 +1,11 @@
 """How often an explored supporting episode pays, in the engineered and the paper's action space.
 
 Block-Push's cell with its block in the hard band (out of the main arm's reach), a fresh
-supporting agent of each action space (`--action-masks engineered|paper`), and one fully
+supporting agent of each action space (the engineered masks, then the paper's), and one fully
 explored episode (epsilon 1: Pre-Push, then the Push it prepares) per fresh scene. Per space:
-how often the Pre-Push's closed fingers landed on something (`pre_contact`: the flag that
-lets a Push follow), the Push ran, the scene changed, the block moved by 2 cm or more, and the
-block ended in the main arm's reach (`into_reach`: what a supporting episode is for; the
+how often the Pre-Push's closed fingers landed on top of an object (`pre_contact`), the Push
+ran, the scene changed, the block moved by 2 cm or more, and the block ended in the main arm's
+reach (`into_reach`: what a supporting episode is for; the
 supporting reward pays it through the main's V^M). Ground-truth block poses from the
 simulator: a diagnostic, never a training signal. With `--main RUN` (a Block-Push run with a
 main checkpoint) also what the supporting reward pays those episodes: V^M(s') - V^M(s) of
@@ -61,7 +61,7 @@ def explored_episodes(
             cell.request_scene("exploration yield")
             ((before, _),) = cell.object_poses()
             obs = start = observe(cell)
-            for _ in range(2):  # Pre-Push, then the Push it prepares (if the fingers landed)
+            for _ in range(2):  # Pre-Push, then the Push its flag opens
                 step = act(agent, TASK.support, obs, cell, cell.support_arm, 1.0)
                 if step.primitive is Primitive.PRE_PUSH:
                     counts["pre_contact"] += bool(step.result.contact)

@@ -55,8 +55,8 @@ class Recorder:
         self.rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
         # No footer: its manifest holds an entry for every chunk written until the file
         # closes, and a session writes a chunk per entity per step (about 45 kB a step,
-        # scripts/bench_memory.py). The viewer reads a footerless file whole, as it reads the
-        # file a kill -9 leaves.
+        # scripts/bench_recording_memory.py). The viewer reads a footerless file whole, as
+        # it reads the file a kill -9 leaves.
         self.rec.save(str(self.path), write_footer=False)
         self.rec.send_blueprint(
             rrb.Blueprint(
