@@ -22,7 +22,7 @@ from app.storage.plots import plot_writer
 from app.storage.runs import RunConfig, RunDir, valid_sigma
 from app.training.acting import Step
 from app.training.episode import step_event
-from app.training.evidence import Tracker, Verdict, as_record
+from app.training.evidence import Tracker, Verdict, as_record, stage1_picks
 from app.training.learner import Learner
 from learning.agent import ASRAgent
 from learning.replay import ReplayMemory
@@ -140,7 +140,10 @@ class Stage:
             warnings.append(loaded.warning)
         self.step_count, self.episode = loaded.counters.step, loaded.counters.episode
         saved = self.run.load_session_state(self.name)
-        if saved is not None and saved.get("step") == self.step_count:
+        # a kill between the journal's record and the state's save leaves it one step behind:
+        # continue from it (that step's RNG draws are drawn again, which loses nothing)
+        behind = None if saved is None else self.step_count - int(saved.get("step", -1))
+        if saved is not None and behind in (0, 1):
             self.rng.bit_generator.state = saved["rng"]
             self.agent.rng.bit_generator.state = saved["agent_rng"]
             self.recent.extend(bool(r) for r in saved["recent"])
@@ -152,6 +155,9 @@ class Stage:
             self.ended = saved.get("ended")
             self.explored_again = [int(n) for n in saved.get("explored_again", [])]
             self.unsupported = int(saved.get("unsupported", 0))
+            if behind == 1:
+                warnings.append(self._one_step_behind(int(saved["step"])))
+                self.run.save_session_state(self.name, self._session_state())
         elif loaded.transitions:
             warnings.append(
                 f"the saved session state does not match step {self.step_count} "
@@ -166,6 +172,26 @@ class Stage:
         )
         self.learner.catch_up(expected - self.agent.updates)
         return warnings
+
+    def _one_step_behind(self, saved_step: int) -> str:
+        """The last step's outcome, where its metrics row was written, goes into the evidence
+        and the rolling rate as the step itself would have put it (stage 1: one pick a step)."""
+        assert self.run is not None
+        what = "its outcome is not in the stage's evidence"
+        if self.name == "main" and self.tracker is not None:
+            picks = stage1_picks(self.run.metrics_path)
+            if len(picks) == self.step_count:
+                success, value, explored = picks[-1]
+                if explored:
+                    self.tracker.add_chance(success)
+                else:
+                    self.tracker.add(success, value)
+                self.rolling(success)
+                what = "its outcome was read back from metrics.csv"
+        return (
+            f"the saved session state is one step behind the replay journal (step {saved_step} "
+            f"of {self.step_count}: a kill between the two writes); continued from it, {what}"
+        )
 
     def rolling(self, success: bool) -> float:
         self.recent.append(success)

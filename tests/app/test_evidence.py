@@ -394,3 +394,52 @@ def test_a_main_whose_values_sit_below_any_sigma_has_not_learnt():
     assert "but no sigma from 0.05 up does (J 0.00, needs 0.20)" in verdict.reason
     # the same ranking at values a sigma can sit between: learnt
     assert _feed(Tracker(MAIN_RULE), [(ok, v * 10) for ok, v in low]).learnt
+
+
+@pytest.mark.parametrize("metrics_row_written", [True, False])
+def test_a_state_one_step_behind_the_journal_resumes_with_its_evidence(
+    workspace, tmp_path, metrics_row_written
+):
+    """A kill between the journal's record of a step and the session state's save: the
+    resume continues from that state (its RNG, its evidence), the step's outcome read back
+    from metrics.csv where its row was written, and saves the state it continues from."""
+    config = RunConfig(task=TASK.name, steps=20, stages=("main",), train_start=2)
+    run = RunDir.create(tmp_path / "run", config)
+    cell = make_cell("sim", workspace, TASK, 3)
+    trainer = MainPolicyTrainer(config, TASK, cell, ASRAgent(config.agent, seed=3), run)
+    state = run.path / "session-main.json"
+    try:
+        for _ in range(4):
+            trainer.step()
+        behind = state.read_bytes()  # as step 4 left it
+        trainer.step()
+        trainer.learner.drain()
+    finally:
+        trainer.close()
+        cell.close()
+    state.write_bytes(behind)
+    if not metrics_row_written:
+        lines = run.metrics_path.read_text().splitlines(keepends=True)
+        run.metrics_path.write_text("".join(lines[:-1]))
+    cell = make_cell("sim", workspace, TASK, 3)
+    again = MainPolicyTrainer(config, TASK, cell, ASRAgent(config.agent, seed=3), run)
+    try:
+        (warning,) = again.restore()
+        assert "one step behind the replay journal (step 4 of 5" in warning
+        assert again.step_count == 5
+        assert (
+            again.agent.rng.bit_generator.state == json.loads(behind)["agent_rng"]
+        )  # not the seed's
+        seen = trainer.s.tracker
+        kept = again.s.tracker
+        if metrics_row_written:
+            assert "read back from metrics.csv" in warning
+            assert (kept.count, kept.chance_tries) == (seen.count, seen.chance_tries)
+            assert list(again.s.recent) == list(trainer.s.recent)
+        else:
+            assert "not in the stage's evidence" in warning
+            assert kept.count + kept.chance_tries == seen.count + seen.chance_tries - 1
+        assert run.load_session_state("main")["step"] == 5  # a second kill now warns no more
+    finally:
+        again.close()
+        cell.close()
