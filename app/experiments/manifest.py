@@ -42,7 +42,11 @@ class Manifest:
     cpus_per_run: float = 1.0
     gpus_per_run: float = 0.0  # a fraction of a GPU per run, where the cluster has GPUs
     product: bool = False  # through train, eval and run (app/experiments/reliability.py)
-    records: str | None = None  # product: the compact records' directory (committed)
+    records: str | None = None  # the finished runs' compact records' directory (committed)
+    # stages end on evidence (main_steps and support_steps become caps, sigma from each
+    # main's own picks), a supporting run is judged on the checkpoint `eval` loads, and
+    # VPG-Equi's budget is twice what the task's M-S-Equi used (app/experiments/sweep_training.py)
+    evidence: bool = False
     gate: bool = True  # product: train's gate (off only for tiny demo sweeps)
 
     def __post_init__(self) -> None:
@@ -80,10 +84,13 @@ class Manifest:
         return 300 if self.support_steps is None else self.support_steps
 
     def record_path(self, run: SweepRun) -> Path | None:
-        """A product run's compact record (None: not a product run, or no records kept)."""
-        if run.kind != "product" or self.records is None:
+        """A finished run's compact record (None: no records kept): a product run's
+        (app/experiments/reliability.py), or a curve run's done.json with its curve."""
+        if self.records is None:
             return None
-        return Path(self.records) / f"{run.task}-s{run.seed}.json"
+        if run.kind == "product":
+            return Path(self.records) / f"{run.task}-s{run.seed}.json"
+        return Path(self.records) / f"{run.id.replace('/', '-')}.json"
 
 
 _MANIFEST = strict_model(Manifest)
@@ -125,6 +132,7 @@ def expand(manifest: Manifest) -> list[SweepRun]:
     """Every run of the sweep, each main run before the runs that need it."""
     mains: dict[str, SweepRun] = {}
     others: list[SweepRun] = []
+    parallel: list[SweepRun] = []  # last: with evidence, each waits for its M-S-Equi run
     if manifest.product:
         return [
             SweepRun(f"runs/{task}/product/s{seed}", "product", task, "m-s-equi", seed)
@@ -140,8 +148,18 @@ def expand(manifest: Manifest) -> list[SweepRun]:
                 name = method.name + ("" if masks == "engineered" else f"-{masks}-masks")
                 run_id = f"runs/{task.name}/{name}/s{seed}"
                 if method.parallel:  # no main to wait for: it learns its own
-                    others.append(
-                        SweepRun(run_id, "parallel", task.name, method.name, seed, None, masks)
+                    budget_from = run_id.replace(f"/{method.name}", "/m-s-equi", 1)
+                    wait = manifest.evidence and "m-s-equi" in manifest.methods
+                    parallel.append(
+                        SweepRun(
+                            run_id,
+                            "parallel",
+                            task.name,
+                            method.name,
+                            seed,
+                            budget_from if wait else None,
+                            masks,
+                        )
                     )
                     continue
                 main_method = method.main_label.lower()
@@ -151,11 +169,11 @@ def expand(manifest: Manifest) -> list[SweepRun]:
                 mains.setdefault(main_id, SweepRun(main_id, "main", group, main_method, seed))
                 kind = "support" if method.support else "alone"
                 others.append(SweepRun(run_id, kind, task.name, method.name, seed, main_id, masks))
-    return list(mains.values()) + others
+    return list(mains.values()) + others + parallel
 
 
 def is_done(root: Path, run: SweepRun, manifest: Manifest | None = None) -> bool:
-    """Its directory is marked done, or (a product run) its compact record is kept."""
+    """Its directory is marked done, or its compact record is kept."""
     record = None if manifest is None else manifest.record_path(run)
     return (root / run.path / DONE).is_file() or (record is not None and record.is_file())
 

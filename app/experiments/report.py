@@ -136,12 +136,19 @@ def steps_to_90(runs: list[Finished]) -> list[dict]:
 
 def robot_seconds_per_step(runs: list[Finished], task: str, model: MotionModel) -> float | None:
     """Mean estimated robot seconds per supporting step of a task's supporting runs (their
-    main policy's picks between supporting episodes included)."""
+    main policy's picks between supporting episodes included): from metrics.csv at `model`'s
+    speeds, or, for a run restored from its compact record, the record's (UR5e's speeds)."""
     ws, rates = Workspace(), []
     for r in runs:
         if r.kind == "support" and r.done["run"]["task"] == task:
-            seconds = session_seconds(r.path / "metrics.csv", model, ws)
             steps = max(int(p["support_step"]) for p in r.curve)
+            metrics = r.path / "metrics.csv"
+            if not metrics.is_file():
+                kept = r.done.get("robot_s_per_support_step")
+                if kept:
+                    rates.append(float(kept))
+                continue
+            seconds = session_seconds(metrics, model, ws)
             if seconds and steps:
                 rates.append(seconds[-1] / steps)
     return statistics.fmean(rates) if rates else None

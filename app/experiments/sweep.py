@@ -19,7 +19,10 @@ A sweep's runs are of three kinds:
   run whose record is there is done: a sweep continues from what the repository holds.
 Each is an ordinary run directory (config.toml, checkpoints, replay, metrics.csv) with
 curve.csv beside it and done.json written last. A run without done.json was interrupted:
-it is removed and run again. Dependencies are Ray object refs, so a supporting run starts
+it is removed and run again. A manifest with `records` also keeps each finished curve run's
+done.json and curve as one small JSON file there (committed): a later session's sweep
+writes them back and runs only the rest, training a recorded main again only where a run
+still to do needs its weights. Dependencies are Ray object refs, so a supporting run starts
 only once its main run has finished, on whichever machine of the cluster. The manifest and
 its expansion are app/experiments/manifest.py; how each kind trains, sweep_training.py.
 """
@@ -67,17 +70,59 @@ def execute(run: SweepRun, manifest: Manifest, root: str, *_needs: Any) -> dict[
             "alone": trains.main_alone,
             "parallel": trains.train_parallel,
         }
-        rows, extra = kinds[run.kind](run, manifest, base), {}
-    return _mark_done(run, path, started, rows, extra)
+        rows, extra = kinds[run.kind](run, manifest, base)
+    done = _mark_done(run, path, started, rows, extra)
+    kept = manifest.record_path(run)
+    if kept is not None and run.kind != "product":  # a product run keeps its own record
+        kept.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(kept, (json.dumps(done | {"curve": rows}) + "\n").encode())
+    return done
+
+
+def _write_curve(path: Path, rows: list[dict]) -> None:
+    path.mkdir(parents=True, exist_ok=True)
+    with (path / CURVE).open("w", newline="") as f:
+        # every row's columns (a supporting run's last point says which checkpoint it judged)
+        writer = csv.DictWriter(f, list(dict.fromkeys(k for row in rows for k in row)))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def restore_records(manifest: Manifest, root: Path, runs: list[SweepRun]) -> int:
+    """A curve run whose compact record the repository holds, and whose directory does not:
+    its curve.csv and done.json written back (no weights: a run that needs them, a main
+    with dependents still to run, is trained again). Returns how many."""
+    count = 0
+    for run in runs:
+        kept = manifest.record_path(run)
+        path = root / run.path
+        if run.kind == "product" or kept is None or not kept.is_file() or (path / DONE).is_file():
+            continue
+        record = json.loads(kept.read_text())
+        if path.exists():
+            shutil.rmtree(path)  # an interrupted rerun of a recorded main
+        _write_curve(path, record.pop("curve"))
+        atomic_write(path / DONE, (json.dumps(record, indent=1) + "\n").encode())
+        count += 1
+    return count
+
+
+def _weights_needed(root: Path, runs: list[SweepRun], todo: list[SweepRun]) -> list[SweepRun]:
+    """The mains restored from a record (no checkpoints) that a run still to do needs."""
+    wanted = {r.needs for r in todo if r.kind in ("support", "alone")}
+    return [
+        r
+        for r in runs
+        if r.kind == "main"
+        and r.id in wanted
+        and (root / r.path / DONE).is_file()
+        and not (root / r.path / "checkpoints").is_dir()
+    ]
 
 
 def _mark_done(run: SweepRun, path: Path, started: float, rows: list[dict], extra: dict) -> dict:
     """curve.csv, the plots complete, then done.json: the run is finished."""
-    path.mkdir(parents=True, exist_ok=True)
-    with (path / CURVE).open("w", newline="") as f:
-        writer = csv.DictWriter(f, list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    _write_curve(path, rows)
     done = {
         "run": asdict(run),
         "started": started,
@@ -157,8 +202,13 @@ def run_sweep(
     root.mkdir(parents=True, exist_ok=True)
     atomic_write(root / "manifest.json", json.dumps(asdict(manifest), indent=1).encode())
     runs = expand(manifest)
+    restore_records(manifest, root, runs)
     results = {r.id: read_done(root, r) for r in runs if (root / r.path / DONE).is_file()}
     todo = [r for r in runs if r.id not in results]
+    for again in _weights_needed(root, runs, todo):  # trained again: its record is replaced
+        (root / again.path / DONE).unlink()
+        del results[again.id]
+        todo.insert(0, again)
     if not todo:
         return results
     if not ray.is_initialized():

@@ -2,7 +2,12 @@
 app/experiments/sweep.py): `main` (a main policy, greedy picks every main_eval_every
 steps), `alone` (that main on the task's scenes, once), `support` (the frozen main and a
 supporting policy, the declutter rate every support_eval_every steps) and `parallel`
-(VPG-Equi, judged at the end). Each returns the curve's rows.
+(VPG-Equi, judged at the end). Each returns the curve's rows and what done.json adds.
+
+A manifest with `evidence = true` trains as `train` does: each stage ends on its evidence
+(the budgets are caps), stage 2's sigma comes from its main's own picks, a supporting run's
+last point judges the checkpoint `eval` loads (the best by stage 2's evidence), and VPG-Equi
+gets twice the primitives the task's M-S-Equi run of the seed used, both stages together.
 """
 
 from __future__ import annotations
@@ -29,8 +34,9 @@ def _new_run(run: SweepRun, manifest: Manifest, root: Path, **options):
             run_dir=root / run.path,
             net=manifest.net,
             action_masks=manifest.action_masks,
-            gate=False,
-            sigma_from_evidence=False,
+            gate=False,  # a comparison trains every method's stage 2, learnt main or not
+            sigma_from_evidence=manifest.evidence,
+            stop_on_evidence=manifest.evidence,
             **options,
         ),
     )
@@ -43,7 +49,15 @@ def _device(manifest: Manifest):
     return resolve_device(manifest.device)
 
 
-def train_main(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
+def _stage_end(trainer, directory) -> dict:
+    """The stage's end as run.json keeps it (why, at which step, its robot time)."""
+    from app.experiments.reliability import stages
+
+    trainer.end_report()
+    return stages(directory.path).get(trainer.stage, {})
+
+
+def train_main(run: SweepRun, manifest: Manifest, root: Path) -> tuple[list[dict], dict]:
     from app.domains.backends import make_cell
     from app.experiments.curves import main_point
     from app.training.builder import build_trainers
@@ -77,15 +91,16 @@ def train_main(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
 
     try:
         point(0)
-        while trainer.step_count < steps:
+        while not trainer.done:  # its cap, or (evidence) its learnt plateau
             record = trainer.step()
-            if record.step % manifest.main_eval_every == 0 or record.step == steps:
+            if record.step % manifest.main_eval_every == 0 or trainer.done:
                 point(record.step)
         trainer.checkpoint()
+        extra = {"stage": _stage_end(trainer, directory)} if manifest.evidence else {}
     finally:
         trainer.close()
         cell.close()
-    return rows
+    return rows, extra
 
 
 def _main_policy(run: SweepRun, manifest: Manifest, root: Path):
@@ -121,7 +136,7 @@ def _curve_row(run, task, result, extra, step, t0, sigma) -> dict:
     }
 
 
-def main_alone(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
+def main_alone(run: SweepRun, manifest: Manifest, root: Path) -> tuple[list[dict], dict]:
     from app.experiments.curves import support_point
 
     task = get_task(run.task)
@@ -138,10 +153,21 @@ def main_alone(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
         task.max_support_episodes,
         manifest.placement,
     )
-    return [_curve_row(run, task, result, extra, 0, t0, task.sigma)]
+    return [_curve_row(run, task, result, extra, 0, t0, task.sigma)], {}
 
 
-def train_support(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
+def _robot_s_per_step(directory, task, steps: int) -> float | None:
+    """Estimated robot seconds per supporting step, the main's picks between episodes
+    included (UR5e's default speeds): the report's robot-time axis where only the record
+    is left."""
+    from app.domains.robot_time import MotionModel, session_seconds
+    from robot.workspace import Workspace
+
+    seconds = session_seconds(directory.metrics_path, MotionModel(), Workspace())
+    return round(seconds[-1] / steps, 2) if seconds and steps else None
+
+
+def train_support(run: SweepRun, manifest: Manifest, root: Path) -> tuple[list[dict], dict]:
     from app.domains.backends import make_cell
     from app.experiments.curves import support_point
     from app.training.builder import build_trainers
@@ -162,41 +188,68 @@ def train_support(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
     (trainer,) = build_trainers(config, task, cell, directory, device=_device(manifest), main=main)
     support = trainer.support
     cap = config.support_episode_cap(task.max_support_episodes)
-    sigma = config.selector_sigma(task.sigma)
-    rows, t0 = [], time.perf_counter()
+    rows, t0, extra = [], time.perf_counter(), {}
 
-    def point(step: int) -> None:
+    def point(step: int, agent=support, weights: dict | None = None) -> None:
         trainer.learner.drain()
-        result, extra = support_point(
-            task, main, support, manifest.eval_episodes, run.seed, None, cap, manifest.placement
+        sigma = trainer.s.live_sigma()  # with evidence: the hand-over's, from the main's picks
+        result, more = support_point(
+            task, main, agent, manifest.eval_episodes, run.seed, sigma, cap, manifest.placement
         )
-        rows.append(_curve_row(run, task, result, extra, step, t0, sigma))
+        rows.append(_curve_row(run, task, result, more | (weights or {}), step, t0, sigma))
 
     try:
+        said = trainer.prepare() if manifest.evidence else []
         point(0)
         next_point = manifest.support_eval_every
-        while trainer.step_count < manifest.support_budget:
+        while not trainer.done:  # its cap, or (evidence) its joint success's plateau
             trainer.episode()  # whole episodes: a curve point never interrupts one
-            if trainer.step_count >= min(next_point, manifest.support_budget):
+            if trainer.step_count >= next_point and not trainer.done:
                 point(trainer.step_count)
                 next_point += manifest.support_eval_every
         trainer.checkpoint()
+        if manifest.evidence:
+            extra = {"stage": _stage_end(trainer, directory), "prepare": said}
+            # the last point judges what `eval` and `run` would load: the best checkpoint
+            from app.training.builder import load_policy
+
+            best, at, _ = load_policy(
+                directory, "support", support.config, run.seed, support.device
+            )
+            point(trainer.step_count, best, {"checkpoint_step": at})
+        else:
+            point(trainer.step_count)
+        extra["robot_s_per_support_step"] = _robot_s_per_step(directory, task, trainer.step_count)
     finally:
         trainer.close()
         cell.close()
-    return rows
+    return rows, extra
 
 
-def train_parallel(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
+def _budget_of(run: SweepRun, manifest: Manifest, root: Path) -> tuple[int, int, dict]:
+    """VPG-Equi's (steps, support_steps), doubled by its trainer: the caps, or (evidence)
+    what the seed's M-S-Equi run used, its main's picks and its supporting steps."""
+    task = get_task(run.task)
+    if run.needs is None:
+        return manifest.steps_of(task), manifest.support_budget, {}
+    from app.experiments.manifest import read_done
+
+    support = read_done(root, SweepRun(run.needs, "support", run.task, "m-s-equi", run.seed))
+    main_id = support["run"]["needs"]
+    main = read_done(root, SweepRun(main_id, "main", run.task, "m-equi", run.seed))
+    steps, support_steps = int(main["final"]["main_step"]), int(support["final"]["support_step"])
+    return steps, support_steps, {"budget_of": {run.needs: [steps, support_steps]}}
+
+
+def train_parallel(run: SweepRun, manifest: Manifest, root: Path) -> tuple[list[dict], dict]:
     from app.domains.backends import make_cell
     from app.experiments.curves import support_point
     from app.training.builder import build_trainers
     from robot.workspace import Workspace
 
     task = get_task(run.task)
-    directory = _new_run(
-        run, manifest, root, steps=manifest.steps_of(task), support_steps=manifest.support_budget
-    )
+    steps, support_steps, used = _budget_of(run, manifest, root)
+    directory = _new_run(run, manifest, root, steps=steps, support_steps=support_steps)
     config = directory.config()
     cell = make_cell("sim", Workspace(), task, run.seed)
     (trainer,) = build_trainers(config, task, cell, directory, device=_device(manifest))
@@ -213,7 +266,7 @@ def train_parallel(run: SweepRun, manifest: Manifest, root: Path) -> list[dict]:
         task, main, support, manifest.eval_episodes, run.seed, None, cap, manifest.placement, True
     )
     extra = {"main_steps": trainer.picker.step_count, **extra}  # its final weights, both
-    return [_curve_row(run, task, result, extra, trainer.step_count, t0, math.nan)]
+    return [_curve_row(run, task, result, extra, trainer.step_count, t0, math.nan)], used
 
 
 # -- the sweep ------------------------------------------------------------------------------

@@ -410,3 +410,128 @@ def test_a_product_sweep_takes_only_the_methods_it_evaluates(tmp_path):
     bad.write_text(PRODUCT.format(records=tmp_path).replace('"m-equi", ', ""))
     with pytest.raises(SweepError, match="methods"):
         read_manifest(bad)
+
+
+class _NoChance:
+    """A small rule's tracker that takes no random picks as chance (the scripted picks
+    alternate whether explored or not), so that stage 1's verdict rests on its window."""
+
+    @staticmethod
+    def make(*what):
+        from app.training.evidence import Rule, Tracker
+
+        class Tracker_(Tracker):
+            def add_chance(self, success):
+                pass
+
+        rule = Rule(window=4, every=2, patience=2, min_auc=0.0, min_each=1, min_separation=0.0)
+        return Tracker_(rule, *what)
+
+
+@pytest.mark.slow
+def test_an_evidence_sweep_ends_stages_on_evidence_and_judges_what_eval_loads(
+    tmp_path, monkeypatch
+):
+    """`evidence = true`: stage 1 ends on its plateau before its cap, stage 2's last point
+    judges its best checkpoint, and VPG-Equi gets twice what M-S-Equi used; each run's
+    compact record is written as it finishes."""
+    import itertools
+
+    import app.training.supervisor as supervisor
+    from app.experiments.sweep import execute
+
+    outcomes = itertools.cycle([True, False])
+    monkeypatch.setattr(supervisor, "pick_succeeded", lambda *a: next(outcomes))
+    monkeypatch.setattr(supervisor, "main_tracker", _NoChance.make)
+    monkeypatch.setattr(supervisor, "support_tracker", lambda: _NoChance.make("supported episodes"))
+    records, root = tmp_path / "records", tmp_path / "sweep"
+    manifest = Manifest(
+        tasks=("block-push",),
+        methods=("m-equi", "m-s-equi", "vpg-equi"),
+        seeds=(3,),
+        main_steps=40,
+        support_steps=40,
+        main_eval_every=10,
+        support_eval_every=20,
+        eval_episodes=2,
+        evidence=True,
+        records=str(records),
+    )
+    runs = expand(manifest)
+    assert [r.kind for r in runs] == ["main", "alone", "support", "parallel"]
+    vpg = runs[-1]
+    assert vpg.needs == "runs/block-push/m-s-equi/s3"  # its budget is what that one used
+    from app.training.parallel import ParallelTrainer
+
+    # VPG-Equi's training is test_vpg.py's; here only the budget it is given
+    monkeypatch.setattr(ParallelTrainer, "train", lambda self, on_step=None: None)
+    done = {r.id: execute(r, manifest, str(root)) for r in runs}
+    main_run = done["mains/block-push/m-equi-40/s3"]
+    assert main_run["stage"]["ended"] and main_run["final"]["main_step"] < 40
+    assert main_run["stage"]["step"] == main_run["final"]["main_step"]
+    support = done["runs/block-push/m-s-equi/s3"]
+    from app.storage.runs import RunDir
+
+    best, _ = RunDir.open(root / "runs/block-push/m-s-equi/s3").load_best("support")
+    assert best is not None and support["final"]["checkpoint_step"] == best["step"]
+    assert support["stage"]["step"] == support["final"]["support_step"]
+    assert support["robot_s_per_support_step"] > 0
+    used = [main_run["final"]["main_step"], support["final"]["support_step"]]
+    assert done[vpg.id]["budget_of"] == {vpg.needs: used}
+    config = RunDir.open(root / vpg.path).config()
+    assert [config.steps, config.support_steps] == used  # ParallelTrainer doubles their sum
+    kept = sorted(p.name for p in records.glob("*.json"))
+    assert len(kept) == 4 and "mains-block-push-m-equi-40-s3.json" in kept
+
+
+RECORDED = """
+tasks = ["block-push"]
+methods = ["m-equi", "m-s-equi"]
+seeds = [0]
+main_steps = 6
+support_steps = 4
+main_eval_every = 3
+support_eval_every = 2
+eval_episodes = 2
+evidence = true
+records = "{records}"
+"""
+
+
+@pytest.mark.slow
+def test_a_curve_sweep_continues_from_its_records_and_trains_a_main_again_only_if_needed(
+    tmp_path, capsys, local_ray
+):
+    """A later session holds only the committed records: what they cover is not run again
+    (the report draws from them), and a main whose weights a run still to do needs is
+    trained again, its record replaced."""
+    import shutil
+
+    records, root = tmp_path / "records", tmp_path / "sweep"
+    manifest = tmp_path / "m.toml"
+    manifest.write_text(RECORDED.format(records=records))
+    assert main(["sweep", str(manifest), "--results", str(root)]) == 0
+    capsys.readouterr()
+    first = {p.name: json.loads(p.read_text()) for p in records.glob("*.json")}
+    assert len(first) == 3 and all(r["curve"] and "final" in r for r in first.values())
+    shutil.rmtree(root)  # a fresh clone: the records alone
+    assert main(["sweep", str(manifest), "--results", str(root)]) == 0
+    assert "(3 already done)" in capsys.readouterr().out
+    assert {k: d["finished"] for k, d in _done(root).items()} == {
+        r["run"]["id"]: r["finished"] for r in first.values()
+    }
+    assert not (root / "mains/block-push/m-equi-6/s0/checkpoints").exists()  # nothing trained
+    assert main(["report", str(root), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert {r["method"] for r in summary["final"]} == {"M-Equi", "M-S-Equi"}
+    assert summary["robot_seconds_per_support_step"]["block-push"] > 0  # from the record
+    # the supporting run's record lost: it runs again, on its main trained again
+    shutil.rmtree(root)
+    (records / "runs-block-push-m-s-equi-s0.json").unlink()
+    assert main(["sweep", str(manifest), "--results", str(root)]) == 0
+    out = capsys.readouterr().out
+    assert "done mains/block-push/m-equi-6/s0" in out and "done runs/block-push/m-s-equi/s0" in out
+    assert "done runs/block-push/m-equi/s0" not in out
+    again = json.loads((records / "mains-block-push-m-equi-6-s0.json").read_text())
+    assert again["finished"] > first["mains-block-push-m-equi-6-s0.json"]["finished"]
+    assert (records / "runs-block-push-m-s-equi-s0.json").is_file()
