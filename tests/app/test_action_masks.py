@@ -7,7 +7,14 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from app.domains.tasks import TASKS, agent_config, get_task, support_agent_config, with_masks
+from app.domains.tasks import (
+    PAPER_EXPLORE_NEAR_PX,
+    TASKS,
+    agent_config,
+    get_task,
+    support_agent_config,
+    with_masks,
+)
 from app.experiments.manifest import Manifest, expand
 from learning.agent import ASRAgent
 from robot.types import Primitive
@@ -35,6 +42,9 @@ def test_the_paper_masks_keep_only_the_flags_and_grasps_above_the_table():
         engineered = support_agent_config(task.support)
         assert masks.level_heights_m == engineered.masks.level_heights_m  # a height is an action
         assert support.net == engineered.net
+        # not a mask: where exploration tries first (the greedy choice keeps the whole map)
+        assert masks.explore_near_px == PAPER_EXPLORE_NEAR_PX and main_masks.explore_near_px == 0
+        assert engineered.masks.explore_near_px == 0
     assert agent_config(get_task("targeted-pick").main).masks.jaw_clearance_m > 0
 
 
