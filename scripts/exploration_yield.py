@@ -55,7 +55,7 @@ def explored_episodes(
 ) -> dict:
     ws = Workspace()
     config = support_agent_config(TASK.support, masks)
-    if near_px is not None:  # else the space's own (app.domains.tasks.PAPER_EXPLORE_NEAR_PX)
+    if near_px is not None:  # else the space's own (MaskConfig.explore_near_px)
         config = replace(config, masks=replace(config.masks, explore_near_px=near_px))
     agent = ASRAgent(config, seed=seed)
     cell = make_cell("sim", ws, TASK, seed, {"placement": "unreachable"})

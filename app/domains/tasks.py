@@ -284,11 +284,6 @@ PRIMITIVE_MASKS = {
 _GRASPS = (Primitive.PICK, Primitive.PRE_DRAG)
 PAPER_MASKS = {p: ("objects" if p in _GRASPS else "all") for p in Primitive}
 ACTION_MASKS = ("engineered", "paper")
-# The paper's action space leaves a supporting policy the whole map; explored uniformly, 2.4 %
-# of Block-Push's explored episodes paid (V^M gain >= 0.1), 14.8 % when explored pixels lie
-# within 12 px (3.75 cm) of an object, against the engineered masks' 19.2 % (docs/experiments.md,
-# scripts/exploration_yield.py). Exploration only: the greedy choice keeps the whole map.
-PAPER_EXPLORE_NEAR_PX = 12
 SUPPORT_GAMMA = 0.9  # two-step episodes: the pre-primitive's value is the act's, discounted
 # The supporting policy learns from 300 transitions: a target network every 20 updates, lr
 # 3e-4, 2 updates per transition; a finished episode's pre-primitive learns from what its act
@@ -312,15 +307,7 @@ def check_masks(masks: str) -> None:
 def mask_config(policy: PolicySpec, masks: str = "engineered", support: bool = False) -> MaskConfig:
     """Where one policy may act (learning.masks): one mask per state flag from the action
     space (`engineered` or the paper's), the jaws' room for a main that asks for it, and a
-    supporting Push's height levels and push lines; in the paper's space a supporting policy
-    explores beside the objects (PAPER_EXPLORE_NEAR_PX)."""
-    config = _mask_rules(policy, masks, support)
-    if support and masks == "paper":
-        return replace(config, explore_near_px=PAPER_EXPLORE_NEAR_PX)
-    return config
-
-
-def _mask_rules(policy: PolicySpec, masks: str, support: bool) -> MaskConfig:
+    supporting Push's height levels and push lines."""
     check_masks(masks)
     table = PRIMITIVE_MASKS if masks == "engineered" else PAPER_MASKS
     config = MaskConfig(flag_masks=tuple(table[p] for p in policy.primitives))

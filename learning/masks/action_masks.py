@@ -54,8 +54,10 @@ class MaskConfig:
     jaw_pad_thickness_px: float = 3.84  # 1.2 cm
     jaw_top_window_px: int = 3  # the grasp's top: the highest point this near (the app's)
     # Exploration only: an explored pixel is drawn within `explore_near_px` of an object (0:
-    # anywhere the mask allows). The greedy choice keeps the whole mask: a prior on where to
-    # try, not a rule on where to act (the paper's action space pays 8x less often without it).
+    # anywhere the mask allows); the greedy choice keeps the whole mask. No action space sets
+    # it: in the paper's, explored Block-Push episodes paid 6x as often with 12 px, but the
+    # greedy pushes went where exploration never tried and none helped (docs/experiments.md,
+    # 2026-12-23, ninth session); scripts/exploration_yield.py measures it.
     explore_near_px: int = 0
 
     @property

@@ -8,7 +8,6 @@ import pytest
 
 from app.cli import main
 from app.domains.tasks import (
-    PAPER_EXPLORE_NEAR_PX,
     TASKS,
     agent_config,
     get_task,
@@ -42,9 +41,7 @@ def test_the_paper_masks_keep_only_the_flags_and_grasps_above_the_table():
         engineered = support_agent_config(task.support)
         assert masks.level_heights_m == engineered.masks.level_heights_m  # a height is an action
         assert support.net == engineered.net
-        # not a mask: where exploration tries first (the greedy choice keeps the whole map)
-        assert masks.explore_near_px == PAPER_EXPLORE_NEAR_PX and main_masks.explore_near_px == 0
-        assert engineered.masks.explore_near_px == 0
+        assert masks.explore_near_px == 0  # explored uniformly, as the paper's DQN does
     assert agent_config(get_task("targeted-pick").main).masks.jaw_clearance_m > 0
 
 
