@@ -43,13 +43,21 @@ class Finished:
 
 
 def finished_runs(root: Path) -> list[Finished]:
+    """A sweep directory's finished runs, or a records directory's (a manifest's `records`:
+    one JSON file per run, its done.json and curve), so the committed records report alone."""
     runs = []
     for marker in sorted(Path(root).rglob(DONE)):
         with (marker.parent / CURVE).open() as f:
             curve = list(csv.DictReader(f))
         runs.append(Finished(marker.parent, json.loads(marker.read_text()), curve))
     if not runs:
-        raise SweepError(f"{root} has no finished sweep runs (no {DONE} under it)")
+        for kept in sorted(Path(root).glob("*.json")):
+            record = json.loads(kept.read_text())
+            if isinstance(record, dict) and "curve" in record and "run" in record:
+                curve = record.pop("curve")
+                runs.append(Finished(Path(root) / record["run"]["id"], record, curve))
+    if not runs:
+        raise SweepError(f"{root} has no finished sweep runs (no {DONE} or records under it)")
     return runs
 
 

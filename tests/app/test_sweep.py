@@ -525,6 +525,8 @@ def test_a_curve_sweep_continues_from_its_records_and_trains_a_main_again_only_i
     summary = json.loads(capsys.readouterr().out)
     assert {r["method"] for r in summary["final"]} == {"M-Equi", "M-S-Equi"}
     assert summary["robot_seconds_per_support_step"]["block-push"] > 0  # from the record
+    assert main(["report", str(records), "--out", str(tmp_path / "r"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["final"] == summary["final"]  # the records alone
     # the supporting run's record lost: it runs again, on its main trained again
     shutil.rmtree(root)
     (records / "runs-block-push-m-s-equi-s0.json").unlink()
