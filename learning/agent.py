@@ -152,7 +152,6 @@ class ASRAgent:
         value = float(masked.max())
         explored = bool(self.rng.random() < epsilon)
         if explored:
-            mask = self.masks.explore_masks(heightmap, mask)
             # a level first, uniformly among those with an allowed pixel, then a pixel of it:
             # uniform over (level, pixel) pairs starved the skim, whose mask is the smaller
             open_levels = [k for k in range(len(mask)) if mask[k].any()]

@@ -12,7 +12,7 @@ main checkpoint) also what the supporting reward pays those episodes: V^M(s') - 
 the frozen main (`pays`: by `--pays` or more; `confident`: V^M(s') at the task's sigma or
 above, where the main would take over). Prints one JSON object.
 
-    python scripts/exploration_yield.py --episodes 200 [--main RUN] [--explore-near-px N]
+    python scripts/exploration_yield.py --episodes 200 [--main RUN] [--spaces paper]
 """
 
 from __future__ import annotations
@@ -22,7 +22,6 @@ import json
 import math
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -51,13 +50,9 @@ def explored_episodes(
     seed: int,
     main: ASRAgent | None = None,
     pays: float = 0.1,
-    near_px: int | None = None,
 ) -> dict:
     ws = Workspace()
-    config = support_agent_config(TASK.support, masks)
-    if near_px is not None:  # else the space's own (MaskConfig.explore_near_px)
-        config = replace(config, masks=replace(config.masks, explore_near_px=near_px))
-    agent = ASRAgent(config, seed=seed)
+    agent = ASRAgent(support_agent_config(TASK.support, masks), seed=seed)
     cell = make_cell("sim", ws, TASK, seed, {"placement": "unreachable"})
     counts = dict(pre_contact=0, pushed=0, scene_changed=0, block_moved=0, into_reach=0)
     if main is not None:
@@ -111,12 +106,6 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--main", type=Path, help="a Block-Push run whose main policy values scenes")
     ap.add_argument("--pays", type=float, default=0.1, help="a V^M gain that counts as paying")
-    ap.add_argument(
-        "--explore-near-px",
-        type=int,
-        help="explored pixels within this many pixels of an object (0: anywhere; default: "
-        "the action space's own, MaskConfig.explore_near_px)",
-    )
     ap.add_argument("--spaces", default="engineered,paper", help="the action spaces to measure")
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -128,15 +117,12 @@ def main() -> None:
         main_agent = ASRAgent(config.agent, seed=config.seed).frozen()
         main_agent.load_state_dict(state["agent"])
     out = {
-        masks: explored_episodes(
-            masks, args.episodes, args.seed, main_agent, args.pays, args.explore_near_px
-        )
+        masks: explored_episodes(masks, args.episodes, args.seed, main_agent, args.pays)
         for masks in args.spaces.split(",")
     }
     head = {
         "task": TASK.name,
         "seed": args.seed,
-        "explore_near_px": args.explore_near_px,
         "main": None if args.main is None else str(args.main),
     }
     print(json.dumps({**head, **out}, indent=1))

@@ -88,11 +88,10 @@ def _write_curve(path: Path, rows: list[dict]) -> None:
         writer.writerows(rows)
 
 
-def restore_records(manifest: Manifest, root: Path, runs: list[SweepRun]) -> int:
+def restore_records(manifest: Manifest, root: Path, runs: list[SweepRun]) -> None:
     """A curve run whose compact record the repository holds, and whose directory does not:
     its curve.csv and done.json written back (no weights: a run that needs them, a main
-    with dependents still to run, is trained again). Returns how many."""
-    count = 0
+    with dependents still to run, is trained again)."""
     for run in runs:
         kept = manifest.record_path(run)
         path = root / run.path
@@ -103,8 +102,6 @@ def restore_records(manifest: Manifest, root: Path, runs: list[SweepRun]) -> int
             shutil.rmtree(path)  # an interrupted rerun of a recorded main
         _write_curve(path, record.pop("curve"))
         atomic_write(path / DONE, (json.dumps(record, indent=1) + "\n").encode())
-        count += 1
-    return count
 
 
 def _weights_needed(root: Path, runs: list[SweepRun], todo: list[SweepRun]) -> list[SweepRun]:

@@ -12,6 +12,7 @@ gets twice the primitives the task's M-S-Equi run of the seed used, both stages 
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from pathlib import Path
@@ -232,11 +233,10 @@ def _budget_of(run: SweepRun, manifest: Manifest, root: Path) -> tuple[int, int,
     task = get_task(run.task)
     if run.needs is None:
         return manifest.steps_of(task), manifest.support_budget, {}
-    from app.experiments.manifest import read_done
+    from app.experiments.manifest import DONE
 
-    support = read_done(root, SweepRun(run.needs, "support", run.task, "m-s-equi", run.seed))
-    main_id = support["run"]["needs"]
-    main = read_done(root, SweepRun(main_id, "main", run.task, "m-equi", run.seed))
+    support = json.loads((root / run.needs / DONE).read_text())
+    main = json.loads((root / support["run"]["needs"] / DONE).read_text())
     steps, support_steps = int(main["final"]["main_step"]), int(support["final"]["support_step"])
     return steps, support_steps, {"budget_of": {run.needs: [steps, support_steps]}}
 

@@ -53,12 +53,6 @@ class MaskConfig:
     jaw_pad_length_px: float = 7.04  # 2.2 cm
     jaw_pad_thickness_px: float = 3.84  # 1.2 cm
     jaw_top_window_px: int = 3  # the grasp's top: the highest point this near (the app's)
-    # Exploration only: an explored pixel is drawn within `explore_near_px` of an object (0:
-    # anywhere the mask allows); the greedy choice keeps the whole mask. No action space sets
-    # it: in the paper's, explored Block-Push episodes paid 6x as often with 12 px, but the
-    # greedy pushes went where exploration never tried and none helped (docs/experiments.md,
-    # 2026-12-23, ninth session); scripts/exploration_yield.py measures it.
-    explore_near_px: int = 0
 
     @property
     def levels(self) -> int:
@@ -130,21 +124,6 @@ class ActionMasks:
         return np.stack(
             [self.action_mask(heightmap, flag, level) for level in range(self.levels_at(flag))]
         )
-
-    def explore_masks(self, heightmap: np.ndarray, masks: np.ndarray) -> np.ndarray:
-        """[L, H, W]: where an explored pixel is drawn: `masks` within `explore_near_px` of
-        an object at each level's height (all of `masks` at a level where that leaves none)."""
-        cfg = self.config
-        if cfg.explore_near_px <= 0:
-            return masks
-        k = 2 * cfg.explore_near_px + 1
-        out = masks.copy()
-        for level in range(len(masks)):
-            objects = torch.from_numpy(heightmap > cfg.object_height_m(level)).float()[None, None]
-            near = F.max_pool2d(objects, k, 1, k // 2)[0, 0].numpy().astype(bool)
-            if (masks[level] & near).any():
-                out[level] = masks[level] & near
-        return out
 
     def clear_grasps(self, heightmap: np.ndarray) -> np.ndarray | None:
         """[R, H, W]: the rotations at each pixel where the open jaws fit (None: not checked:

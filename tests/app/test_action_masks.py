@@ -41,7 +41,6 @@ def test_the_paper_masks_keep_only_the_flags_and_grasps_above_the_table():
         engineered = support_agent_config(task.support)
         assert masks.level_heights_m == engineered.masks.level_heights_m  # a height is an action
         assert support.net == engineered.net
-        assert masks.explore_near_px == 0  # explored uniformly, as the paper's DQN does
     assert agent_config(get_task("targeted-pick").main).masks.jaw_clearance_m > 0
 
 

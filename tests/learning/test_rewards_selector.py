@@ -83,23 +83,3 @@ def test_the_agent_never_chooses_an_avoided_pixel_unless_nothing_else_is_left():
     explored = [agent.act(scene, 0, 1.0, ~np.eye(128, dtype=bool)).pixel for _ in range(20)]
     assert all(r == c for r, c in explored)  # exploration draws from what is left
     assert agent.act(scene, 0, 0.0, np.ones((128, 128), bool)).pixel == greedy  # all ruled out
-
-
-def test_exploration_near_objects_draws_beside_them_and_leaves_the_greedy_choice_free():
-    """MaskConfig.explore_near_px: explored pixels lie within that many pixels of an object
-    (Chebyshev, the max-pool's square), anywhere on an empty scene; the greedy pick still
-    ranges over the whole mask."""
-    near = MaskConfig(flag_masks=("all",), explore_near_px=6)
-    agent = ASRAgent(AgentConfig(masks=near), seed=0)
-    plain = ASRAgent(AgentConfig(masks=MaskConfig(flag_masks=("all",))), seed=0)
-    scene = np.zeros((128, 128), np.float32)
-    scene[60:64, 90:94] = 0.05  # a 4-pixel block
-    explored = [agent.act(scene, 0, 1.0).pixel for _ in range(200)]
-    assert all(54 <= r <= 69 and 84 <= c <= 99 for r, c in explored)
-    assert len(set(explored)) > 50  # the whole band, not one spot
-    far = [plain.act(scene, 0, 1.0).pixel for _ in range(200)]
-    assert sum(not (54 <= r <= 69 and 84 <= c <= 99) for r, c in far) > 150
-    plain.net.load_state_dict(agent.net.state_dict())
-    assert agent.act(scene, 0, 0.0).pixel == plain.act(scene, 0, 0.0).pixel
-    empty = np.zeros((128, 128), np.float32)
-    assert len({agent.act(empty, 0, 1.0).pixel for _ in range(50)}) > 40  # nothing to be near
