@@ -178,6 +178,16 @@ def is_done(root: Path, run: SweepRun, manifest: Manifest | None = None) -> bool
     return (root / run.path / DONE).is_file() or (record is not None and record.is_file())
 
 
+def read_record(path: Path) -> Any:
+    """A compact record's JSON; a damaged one is one line that names it."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise SweepError(
+            f"{path} is not a readable record (damaged?); remove it to run that run again"
+        ) from None
+
+
 def read_done(root: Path, run: SweepRun) -> dict[str, Any]:
     return json.loads((root / run.path / DONE).read_text())
 

@@ -26,7 +26,7 @@ from pathlib import Path
 
 from app.domains.methods import METHODS
 from app.domains.robot_time import MotionModel, session_seconds
-from app.experiments.manifest import CURVE, DONE, SweepError
+from app.experiments.manifest import CURVE, DONE, SweepError, read_record
 from app.training.declutter import EvalResult
 from robot.workspace import Workspace
 
@@ -52,7 +52,7 @@ def finished_runs(root: Path) -> list[Finished]:
         runs.append(Finished(marker.parent, json.loads(marker.read_text()), curve))
     if not runs:
         for kept in sorted(Path(root).glob("*.json")):
-            record = json.loads(kept.read_text())
+            record = read_record(kept)
             if isinstance(record, dict) and "curve" in record and "run" in record:
                 curve = record.pop("curve")
                 runs.append(Finished(Path(root) / record["run"]["id"], record, curve))

@@ -40,7 +40,16 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
-from app.experiments.manifest import CURVE, DONE, Manifest, SweepError, SweepRun, expand, read_done
+from app.experiments.manifest import (
+    CURVE,
+    DONE,
+    Manifest,
+    SweepError,
+    SweepRun,
+    expand,
+    read_done,
+    read_record,
+)
 from app.session.memory import give_back_large_blocks
 from app.storage.runs import atomic_write
 
@@ -97,7 +106,7 @@ def restore_records(manifest: Manifest, root: Path, runs: list[SweepRun]) -> Non
         path = root / run.path
         if run.kind == "product" or kept is None or not kept.is_file() or (path / DONE).is_file():
             continue
-        record = json.loads(kept.read_text())
+        record = read_record(kept)
         if path.exists():
             shutil.rmtree(path)  # an interrupted rerun of a recorded main
         _write_curve(path, record.pop("curve"))

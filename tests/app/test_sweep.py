@@ -527,6 +527,12 @@ def test_a_curve_sweep_continues_from_its_records_and_trains_a_main_again_only_i
     assert summary["robot_seconds_per_support_step"]["block-push"] > 0  # from the record
     assert main(["report", str(records), "--out", str(tmp_path / "r"), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["final"] == summary["final"]  # the records alone
+    damaged = records / "runs-block-push-m-equi-s0.json"
+    kept = damaged.read_text()
+    damaged.write_text(kept[: len(kept) // 2])  # a write cut short
+    assert main(["report", str(records)]) == 1
+    assert "runs-block-push-m-equi-s0.json is not a readable record" in capsys.readouterr().err
+    damaged.write_text(kept)
     # the supporting run's record lost: it runs again, on its main trained again
     shutil.rmtree(root)
     (records / "runs-block-push-m-s-equi-s0.json").unlink()
