@@ -26,7 +26,6 @@ from app.events import StepEvent
 from app.storage.runs import RunConfig, RunDir, sigma_error, valid_sigma
 from app.training.acting import (
     Observation,
-    Step,
     act,
     decide,
     execute,
@@ -43,7 +42,7 @@ from app.training.evidence import (
 )
 from app.training.stage import OnStep, Stage, Trainer
 from learning.agent import ASRAgent
-from learning.rewards import scene_change_reward, scene_changed, value_reward
+from learning.rewards import scene_change_reward, value_reward
 from learning.selector import ThresholdSelector
 from robot.interfaces import Cell
 from robot.types import Primitive
@@ -224,20 +223,6 @@ class SupportTrainer(Trainer, EpisodeHooks[bool]):
         if self.s.run is not None:
             self.s.run.save_session_state(self.s.name, self.s._session_state())
 
-    def _moved(self, step: Step) -> bool:
-        """In the paper's action space a Push that moved something earns the task's bonus: its
-        pushes may go anywhere, most move nothing and are paid V^M's change of 0, as much as
-        the pushes beside an object, whose change is as often negative, so an untried pixel's
-        Q of 0 won the argmax (docs/experiments.md). The engineered push lines pass through an
-        object, so there a Push moves one by construction."""
-        return (
-            self.s.config.action_masks == "paper"
-            and step.primitive is Primitive.PUSH
-            and scene_changed(
-                step.before.scene, step.after.scene, self.s.cell.workspace.resolution_m
-            )
-        )
-
     def _reward(
         self, before: Observation, after: Observation, v_before: float, v_after: float, bonus: bool
     ) -> float:
@@ -319,17 +304,13 @@ class SupportTrainer(Trainer, EpisodeHooks[bool]):
         """One supporting primitive: its reward, the transition, the event."""
         s, task, step = self.s, self.s.task, ss.step
         bonus = (
-            (
-                task.bonus == "support-pick"
-                and step.primitive is Primitive.PICK
-                and step.result.object_detected
-            )
-            or (
-                task.bonus == "support-contact"
-                and step.primitive is Primitive.PRE_DRAG
-                and step.after.flag == 1
-            )
-            or self._moved(step)
+            task.bonus == "support-pick"
+            and step.primitive is Primitive.PICK
+            and step.result.object_detected
+        ) or (
+            task.bonus == "support-contact"
+            and step.primitive is Primitive.PRE_DRAG
+            and step.after.flag == 1
         )
         reward = self._reward(step.before, step.after, ss.v_before, ss.v_after, bonus)
         epsilon = s.config.support_epsilon(s.step_count)  # what the primitive explored at

@@ -127,34 +127,6 @@ def test_value_reward_and_bonus_on_the_stored_transitions(block_cell, workspace)
     assert support.seen_flags == [0, 1]
 
 
-@pytest.mark.parametrize(
-    "masks, push_to_y, paid",
-    [("paper", 0.06, 0.05), ("paper", None, 0.0), ("engineered", 0.06, 0.0)],
-    ids=["paper-moved", "paper-moved-nothing", "engineered"],
-)
-def test_a_push_that_moved_something_earns_the_bonus_in_the_paper_space(
-    block_cell, workspace, masks, push_to_y, paid
-):
-    """V^M is 0.1 wherever the block lies: only the bonus can tell the pushes apart. In the
-    paper's space a Push that moved the block earns beta, one beside it nothing; the
-    engineered push lines pass through an object anyway and keep eq. 1-3 as they are."""
-    task = get_task("block-push")
-    if push_to_y is None:  # the fingers down 12 cm from the block, pushed along it
-        pre, end = (0.5, -0.12), (0.56, -0.12)
-    else:
-        pre, end = (0.5, -0.06), (0.5, push_to_y)
-    main = Scripted([(_pixel(workspace, 0.62, 0.12), 0)], lambda hm: 0.1)  # picks the floor
-    support = Scripted([(_pixel(workspace, *pre), 0), (_pixel(workspace, *end), 0)])
-    trainer = _support_trainer(
-        block_cell, task, main, support, 2, action_masks=masks, max_support_episodes=1
-    )
-    ys = []  # the block's y after each primitive (the main pick's reset puts it back)
-    trainer.episode(lambda e: ys.append(block_cell.object_poses()[0][0][1]))
-    _pre, push = trainer.learner.replay.items()
-    assert _pre.reward == pytest.approx(0.0) and push.reward == pytest.approx(paid)
-    assert (abs(ys[1]) > 0.03) == (push_to_y is not None)  # what the bonus is about
-
-
 def test_failed_pre_primitive_is_retried_within_the_episode(block_cell, workspace, monkeypatch):
     task = get_task("block-push")
     arm = block_cell.support_arm
