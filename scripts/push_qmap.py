@@ -6,7 +6,12 @@ how often the chosen pixel lies within `--near-px` of the block's centre or in t
 along the map's edge, its median distance from the block, and the Pre-Push Q-map's spread
 (its max over the median) with its best value near the block and in the edge band. A map
 that has learnt where a push pays is high beside the block; a flat one leaves the choice to
-the network's bias. Ground-truth block poses from the simulator: a diagnostic only.
+the network's bias. Then the Push: with the closed fingers drawn in 7 cm beyond the block's
+centre on the side away from the bin's centre (where a push into reach starts), how often
+the greedy Push's line passes within `--through-px` of the block's centre and ends nearer
+the bin's centre than the block (beside the odds of an endpoint drawn at random), and that
+map's spread. Ground-truth block poses from the
+simulator: a diagnostic only.
 
     python scripts/push_qmap.py RUN [--steps 500,600] [--scenes 20]
 
@@ -30,10 +35,14 @@ from app.domains.tasks import get_task  # noqa: E402
 from app.storage.runs import RunDir  # noqa: E402
 from app.training.acting import observe  # noqa: E402
 from learning.agent import ASRAgent  # noqa: E402
+from robot.fingers import draw_fingers  # noqa: E402
+from robot.types import Pose  # noqa: E402
 from robot.workspace import Workspace  # noqa: E402
 
 TASK = get_task("block-push")
 EDGE_PX = 8  # the band the wall of NetConfig.border_px borders
+FINGERS_OUT_M = 0.07  # past the block's half length (5 cm) and the pads
+EDGE_M = 0.015  # the drawn fingers stay this far inside the heightmap
 
 
 def checkpoint(run: RunDir, step: int | None) -> dict:
@@ -46,18 +55,57 @@ def checkpoint(run: RunDir, step: int | None) -> dict:
     return torch.load(path, map_location="cpu", weights_only=False)
 
 
-def greedy_pre_pushes(agent: ASRAgent, scenes: int, near_px: float, seed: int) -> dict:
+def through_inwards(
+    start: np.ndarray, ends: np.ndarray, block: np.ndarray, centre: np.ndarray, through_px: float
+) -> np.ndarray:
+    """For each end [N, 2] (pixels): whether the segment start -> end passes within
+    `through_px` of the block's centre and ends nearer the bin's centre than the block."""
+    d = ends - start
+    dd = np.maximum((d * d).sum(axis=1), 1e-9)
+    t = np.clip(((block - start) * d).sum(axis=1) / dd, 0.0, 1.0)
+    closest = start + t[:, None] * d
+    passes = np.linalg.norm(closest - block, axis=1) <= through_px
+    inward = np.linalg.norm(ends - centre, axis=1) < np.linalg.norm(block - centre)
+    return passes & inward
+
+
+def greedy_push(agent: ASRAgent, ws: Workspace, heightmap: np.ndarray, block_xy, through_px):
+    """The greedy Push from fingers drawn in beyond the block, away from the bin's centre:
+    (whether its line runs through the block towards the centre, the share of all endpoints
+    whose line would, its map's spread)."""
+    centre = np.array([ws.center_x_m, ws.center_y_m])
+    out = np.asarray(block_xy) - centre
+    fingers_xy = np.asarray(block_xy) + FINGERS_OUT_M * out / np.linalg.norm(out)
+    half = ws.size_m / 2 - EDGE_M  # inside the bin: a block near its wall has them closer
+    fingers_xy = np.clip(fingers_xy, centre - half, centre + half)
+    drawn = draw_fingers(heightmap, ws, Pose(*fingers_xy, 0.01), 0.0)
+    decision = agent.act(drawn, 1, 0.0)
+    start = np.array(ws.world_to_pixel(*fingers_xy), float)
+    block = np.array(ws.world_to_pixel(*block_xy), float)
+    end = np.array(decision.pixel, float)
+    centre_px = np.array(ws.world_to_pixel(*centre), float)
+    (through,) = through_inwards(start, end[None], block, centre_px, through_px)
+    every = np.stack(np.mgrid[0 : ws.pixels, 0 : ws.pixels], axis=-1).reshape(-1, 2)
+    chance = through_inwards(start, every.astype(float), block, centre_px, through_px).mean()
+    q = decision.q1_map
+    return bool(through), float(chance), float(q.max() - np.median(q))
+
+
+def greedy_pre_pushes(
+    agent: ASRAgent, scenes: int, near_px: float, through_px: float, seed: int
+) -> dict:
     ws = Workspace()
     cell = make_cell("sim", ws, TASK, seed, {"placement": "unreachable"})
     rows, cols = np.mgrid[0 : ws.pixels, 0 : ws.pixels]
     edge = np.minimum.reduce([rows, cols, ws.pixels - 1 - rows, ws.pixels - 1 - cols]) < EDGE_PX
-    near = at_edge = 0
-    dist, spread, q_near, q_edge = [], [], [], []
+    near = at_edge = through = 0
+    dist, spread, q_near, q_edge, push_spread, chance = [], [], [], [], [], []
     try:
         for _ in range(scenes):
             cell.request_scene("push q-map")
             ((pos, _),) = cell.object_poses()
-            decision = agent.act(observe(cell).heightmap, 0, 0.0)
+            heightmap = observe(cell).heightmap
+            decision = agent.act(heightmap, 0, 0.0)
             br, bc = ws.world_to_pixel(pos[0], pos[1])
             from_block = np.hypot(rows - br, cols - bc)
             q = decision.q1_map
@@ -67,6 +115,10 @@ def greedy_pre_pushes(agent: ASRAgent, scenes: int, near_px: float, seed: int) -
             spread.append(float(q.max() - np.median(q)))
             q_near.append(float(q[from_block <= near_px].max()))
             q_edge.append(float(q[edge].max()))
+            hit, share, push_q = greedy_push(agent, ws, heightmap, pos[:2], through_px)
+            through += int(hit)
+            chance.append(share)
+            push_spread.append(push_q)
     finally:
         cell.close()
 
@@ -81,6 +133,9 @@ def greedy_pre_pushes(agent: ASRAgent, scenes: int, near_px: float, seed: int) -
         "q_spread": median(spread),
         "q_best_near_block": median(q_near),
         "q_best_at_edge": median(q_edge),
+        "push_through_block_inwards": through,
+        "push_through_by_chance": median(chance),  # a uniformly drawn endpoint's odds
+        "push_q_spread": median(push_spread),
     }
 
 
@@ -90,6 +145,7 @@ def main() -> None:
     ap.add_argument("--steps", default=None, help="checkpoint steps, comma-separated")
     ap.add_argument("--scenes", type=int, default=20)
     ap.add_argument("--near-px", type=float, default=15.0, help="'near the block' (px)")
+    ap.add_argument("--through-px", type=float, default=6.0, help="a line 'through' it (px)")
     ap.add_argument("--seed", type=int, default=7)
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -104,7 +160,7 @@ def main() -> None:
         agent = ASRAgent(config.support_agent, seed=config.seed).frozen()
         agent.load_state_dict(state["agent"])
         out["checkpoints"][str(state["step"])] = greedy_pre_pushes(
-            agent, args.scenes, args.near_px, args.seed
+            agent, args.scenes, args.near_px, args.through_px, args.seed
         )
     print(json.dumps(out, indent=1))
 
