@@ -10,8 +10,7 @@ the network's bias. Then the Push: with the closed fingers drawn in 7 cm beyond 
 centre on the side away from the bin's centre (where a push into reach starts), how often
 the greedy Push's line passes within `--through-px` of the block's centre and ends nearer
 the bin's centre than the block (beside the odds of an endpoint drawn at random), and that
-map's spread. Ground-truth block poses from the
-simulator: a diagnostic only.
+map's spread. Ground-truth block poses from the simulator: a diagnostic only.
 
     python scripts/push_qmap.py RUN [--steps 500,600] [--scenes 20]
 
@@ -32,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.domains.backends import make_cell  # noqa: E402
 from app.domains.tasks import get_task  # noqa: E402
-from app.storage.runs import RunDir  # noqa: E402
+from app.storage.runs import RunDir, RunError, read_checkpoint  # noqa: E402
 from app.training.acting import observe  # noqa: E402
 from learning.agent import ASRAgent  # noqa: E402
 from robot.fingers import draw_fingers  # noqa: E402
@@ -46,13 +45,17 @@ EDGE_M = 0.015  # the drawn fingers stay this far inside the heightmap
 
 
 def checkpoint(run: RunDir, step: int | None) -> dict:
+    """The supporting policy's checkpoint of `step` among those the run kept (the newest
+    readable one without a step)."""
     if step is None:
         state, _ = run.load_latest_checkpoint("support")
         return state
-    path = run.path / "checkpoints" / f"support_{step:07d}.pt"
-    if not path.exists():
-        raise SystemExit(f"error: {path} does not exist")
-    return torch.load(path, map_location="cpu", weights_only=False)
+    kept = [read_checkpoint(path) for path in run.checkpoint_files("support")]
+    for state in kept:
+        if state["step"] == step:
+            return state
+    steps = ", ".join(str(state["step"]) for state in kept) or "none"
+    raise RunError(f"{run.path} kept no supporting checkpoint of step {step} (kept: {steps})")
 
 
 def through_inwards(
@@ -91,7 +94,7 @@ def greedy_push(agent: ASRAgent, ws: Workspace, heightmap: np.ndarray, block_xy,
     return bool(through), float(chance), float(q.max() - np.median(q))
 
 
-def greedy_pre_pushes(
+def greedy_choices(
     agent: ASRAgent, scenes: int, near_px: float, through_px: float, seed: int
 ) -> dict:
     ws = Workspace()
@@ -149,17 +152,20 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=7)
     args = ap.parse_args()
     torch.set_num_threads(1)
-    run = RunDir.open(args.run)
-    config = run.config()
-    if config.task != TASK.name:
-        raise SystemExit(f"error: {args.run} is a {config.task} run, not block-push")
     steps = [None] if args.steps is None else [int(s) for s in args.steps.split(",")]
+    try:
+        run = RunDir.open(args.run)
+        config = run.config()
+        if config.task != TASK.name:
+            raise RunError(f"{args.run} is a {config.task} run, not block-push")
+        states = [checkpoint(run, step) for step in steps]
+    except RunError as exc:
+        raise SystemExit(f"error: {exc}") from None
     out = {"run": str(args.run), "action_masks": config.action_masks, "checkpoints": {}}
-    for step in steps:
-        state = checkpoint(run, step)
+    for state in states:
         agent = ASRAgent(config.support_agent, seed=config.seed).frozen()
         agent.load_state_dict(state["agent"])
-        out["checkpoints"][str(state["step"])] = greedy_pre_pushes(
+        out["checkpoints"][str(state["step"])] = greedy_choices(
             agent, args.scenes, args.near_px, args.through_px, args.seed
         )
     print(json.dumps(out, indent=1))
