@@ -10,7 +10,9 @@ the network's bias. Then the Push: with the closed fingers drawn in 7 cm beyond 
 centre on the side away from the bin's centre (where a push into reach starts), how often
 the greedy Push's line passes within `--through-px` of the block's centre and ends nearer
 the bin's centre than the block (beside the odds of an endpoint drawn at random), and that
-map's spread. Ground-truth block poses from the simulator: a diagnostic only.
+map's spread, and the Push's best value there beside its best from fingers at a random
+place (what a bootstrapped Pre-Push learns from). Ground-truth block poses from the
+simulator: a diagnostic only.
 
     python scripts/push_qmap.py RUN [--steps 500,600] [--scenes 20]
 
@@ -72,17 +74,20 @@ def through_inwards(
     return passes & inward
 
 
-def greedy_push(agent: ASRAgent, ws: Workspace, heightmap: np.ndarray, block_xy, through_px):
+def greedy_push(
+    agent: ASRAgent, ws: Workspace, heightmap: np.ndarray, block_xy, through_px, anywhere
+):
     """The greedy Push from fingers drawn in beyond the block, away from the bin's centre:
     (whether its line runs through the block towards the centre, the share of all endpoints
-    whose line would, its map's spread)."""
+    whose line would, its map's spread, its best value, and the best value from fingers at
+    `anywhere`: a point of [-1, 1]^2 scaled to the bin)."""
     centre = np.array([ws.center_x_m, ws.center_y_m])
     out = np.asarray(block_xy) - centre
     fingers_xy = np.asarray(block_xy) + FINGERS_OUT_M * out / np.linalg.norm(out)
     half = ws.size_m / 2 - EDGE_M  # inside the bin: a block near its wall has them closer
     fingers_xy = np.clip(fingers_xy, centre - half, centre + half)
     drawn = draw_fingers(heightmap, ws, Pose(*fingers_xy, 0.01), 0.0)
-    decision = agent.act(drawn, 1, 0.0)
+    decision = agent.act(drawn, 1, 0.0, fingers=ws.world_to_pixel(*fingers_xy))
     start = np.array(ws.world_to_pixel(*fingers_xy), float)
     block = np.array(ws.world_to_pixel(*block_xy), float)
     end = np.array(decision.pixel, float)
@@ -91,7 +96,13 @@ def greedy_push(agent: ASRAgent, ws: Workspace, heightmap: np.ndarray, block_xy,
     every = np.stack(np.mgrid[0 : ws.pixels, 0 : ws.pixels], axis=-1).reshape(-1, 2)
     chance = through_inwards(start, every.astype(float), block, centre_px, through_px).mean()
     q = decision.q1_map
-    return bool(through), float(chance), float(q.max() - np.median(q))
+    # What a bootstrapped Pre-Push is trained towards: the Push's best value from here,
+    # beside its best value from fingers at a random place in the bin.
+    anywhere = centre + half * np.asarray(anywhere)
+    drawn = draw_fingers(heightmap, ws, Pose(*anywhere, 0.01), 0.0)
+    elsewhere = agent.act(drawn, 1, 0.0, fingers=ws.world_to_pixel(*anywhere))
+    spread = float(q.max() - np.median(q))
+    return bool(through), float(chance), spread, decision.value, elsewhere.value
 
 
 def greedy_choices(
@@ -103,6 +114,8 @@ def greedy_choices(
     edge = np.minimum.reduce([rows, cols, ws.pixels - 1 - rows, ws.pixels - 1 - cols]) < EDGE_PX
     near = at_edge = through = 0
     dist, spread, q_near, q_edge, push_spread, chance = [], [], [], [], [], []
+    v_beyond, v_elsewhere = [], []
+    rng = np.random.default_rng(seed)
     try:
         for _ in range(scenes):
             cell.request_scene("push q-map")
@@ -118,7 +131,11 @@ def greedy_choices(
             spread.append(float(q.max() - np.median(q)))
             q_near.append(float(q[from_block <= near_px].max()))
             q_edge.append(float(q[edge].max()))
-            hit, share, push_q = greedy_push(agent, ws, heightmap, pos[:2], through_px)
+            hit, share, push_q, beyond, elsewhere = greedy_push(
+                agent, ws, heightmap, pos[:2], through_px, rng.uniform(-1, 1, 2)
+            )
+            v_beyond.append(beyond)
+            v_elsewhere.append(elsewhere)
             through += int(hit)
             chance.append(share)
             push_spread.append(push_q)
@@ -139,6 +156,10 @@ def greedy_choices(
         "push_through_block_inwards": through,
         "push_through_by_chance": median(chance),  # a uniformly drawn endpoint's odds
         "push_q_spread": median(push_spread),
+        # the Push's best value with the fingers beyond the block, and at a random place
+        "push_value_beyond_block": median(v_beyond),
+        "push_value_elsewhere": median(v_elsewhere),
+        "push_value_beyond_exceeds_elsewhere": int(np.sum(np.array(v_beyond) > v_elsewhere)),
     }
 
 
