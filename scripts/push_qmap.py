@@ -10,9 +10,9 @@ the network's bias. Then the Push: with the closed fingers drawn in 7 cm beyond 
 centre on the side away from the bin's centre (where a push into reach starts), how often
 the greedy Push's line passes within `--through-px` of the block's centre and ends nearer
 the bin's centre than the block (beside the odds of an endpoint drawn at random), and that
-map's spread, and the Push's best value there beside its best from fingers at a random
-place (what a bootstrapped Pre-Push learns from). Ground-truth block poses from the
-simulator: a diagnostic only.
+map's spread. Last, what a bootstrapped Pre-Push learns from: the Push's best value from
+there beside its best value from fingers at a random place, and whether the two Pushes end
+at the same pixel. Ground-truth block poses from the simulator: a diagnostic only.
 
     python scripts/push_qmap.py RUN [--steps 500,600] [--scenes 20]
 
@@ -102,7 +102,11 @@ def greedy_push(
     drawn = draw_fingers(heightmap, ws, Pose(*anywhere, 0.01), 0.0)
     elsewhere = agent.act(drawn, 1, 0.0, fingers=ws.world_to_pixel(*anywhere))
     spread = float(q.max() - np.median(q))
-    return bool(through), float(chance), spread, decision.value, elsewhere.value
+    ends = {
+        "px_from_centre": float(np.linalg.norm(end - centre_px)),
+        "same_end_elsewhere": elsewhere.pixel == decision.pixel,
+    }
+    return bool(through), float(chance), spread, decision.value, elsewhere.value, ends
 
 
 def greedy_choices(
@@ -114,7 +118,7 @@ def greedy_choices(
     edge = np.minimum.reduce([rows, cols, ws.pixels - 1 - rows, ws.pixels - 1 - cols]) < EDGE_PX
     near = at_edge = through = 0
     dist, spread, q_near, q_edge, push_spread, chance = [], [], [], [], [], []
-    v_beyond, v_elsewhere = [], []
+    v_beyond, v_elsewhere, end_from_centre, same_end = [], [], [], 0
     rng = np.random.default_rng(seed)
     try:
         for _ in range(scenes):
@@ -131,9 +135,11 @@ def greedy_choices(
             spread.append(float(q.max() - np.median(q)))
             q_near.append(float(q[from_block <= near_px].max()))
             q_edge.append(float(q[edge].max()))
-            hit, share, push_q, beyond, elsewhere = greedy_push(
+            hit, share, push_q, beyond, elsewhere, ends = greedy_push(
                 agent, ws, heightmap, pos[:2], through_px, rng.uniform(-1, 1, 2)
             )
+            end_from_centre.append(ends["px_from_centre"])
+            same_end += int(ends["same_end_elsewhere"])
             v_beyond.append(beyond)
             v_elsewhere.append(elsewhere)
             through += int(hit)
@@ -160,6 +166,10 @@ def greedy_choices(
         "push_value_beyond_block": median(v_beyond),
         "push_value_elsewhere": median(v_elsewhere),
         "push_value_beyond_exceeds_elsewhere": int(np.sum(np.array(v_beyond) > v_elsewhere)),
+        # where that Push ends: its median distance from the bin's centre, and how often the
+        # fingers at the random place gave the same endpoint
+        "push_end_median_px_from_centre": median(end_from_centre),
+        "push_same_end_from_elsewhere": same_end,
     }
 
 
