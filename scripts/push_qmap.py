@@ -87,7 +87,7 @@ def greedy_push(
     half = ws.size_m / 2 - EDGE_M  # inside the bin: a block near its wall has them closer
     fingers_xy = np.clip(fingers_xy, centre - half, centre + half)
     drawn = draw_fingers(heightmap, ws, Pose(*fingers_xy, 0.01), 0.0)
-    decision = agent.act(drawn, 1, 0.0, fingers=ws.world_to_pixel(*fingers_xy))
+    decision = agent.act(drawn, 1, 0.0)
     start = np.array(ws.world_to_pixel(*fingers_xy), float)
     block = np.array(ws.world_to_pixel(*block_xy), float)
     end = np.array(decision.pixel, float)
@@ -100,7 +100,7 @@ def greedy_push(
     # beside its best value from fingers at a random place in the bin.
     anywhere = centre + half * np.asarray(anywhere)
     drawn = draw_fingers(heightmap, ws, Pose(*anywhere, 0.01), 0.0)
-    elsewhere = agent.act(drawn, 1, 0.0, fingers=ws.world_to_pixel(*anywhere))
+    elsewhere = agent.act(drawn, 1, 0.0)
     spread = float(q.max() - np.median(q))
     ends = {
         "px_from_centre": float(np.linalg.norm(end - centre_px)),

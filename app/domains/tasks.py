@@ -369,14 +369,6 @@ def support_agent_config(policy: PolicySpec, masks: str = "engineered") -> Agent
         # from a spot should go; bootstrapped from it, the Pre-Push learns where to start
         # (Block-Push seed 40: 0.76 against 0.53; docs/experiments.md, tenth session).
         config = replace(config, return_target=False)
-    if masks == "paper" and (
-        Primitive.PUSH in policy.primitives or Primitive.DRAG in policy.primitives
-    ):
-        # No push line says where a Push may end: its map must know where the fingers stand,
-        # and its pixels see the drawn ones only close by. Without this plane its greedy
-        # Push ended at the bin's centre from anywhere, so the Pre-Push it bootstraps from
-        # learnt nothing (docs/experiments.md, eleventh session).
-        config = replace(config, net=replace(config.net, finger_plane=True))
     if Primitive.PUSH in policy.primitives or Primitive.DRAG in policy.primitives:
         # where a planar move should end depends on the walls and on the bin's centre
         config = replace(

@@ -2,7 +2,6 @@
 today's engineered masks."""
 
 import tomllib
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -44,10 +43,7 @@ def test_the_paper_masks_keep_only_the_flags_and_grasps_above_the_table():
         assert [m == "objects" for m in masks.flag_masks] == grasps, name
         engineered = support_agent_config(task.support)
         assert masks.level_heights_m == engineered.masks.level_heights_m  # a height is an action
-        # a Push or Drag with no line to follow sees where the fingers stand (finger plane)
-        moves = {Primitive.PUSH, Primitive.DRAG} & set(task.support.primitives)
-        assert support.net.finger_plane == bool(moves) and not engineered.net.finger_plane, name
-        assert replace(support.net, finger_plane=False) == engineered.net
+        assert support.net == engineered.net
     assert agent_config(get_task("targeted-pick").main).masks.jaw_clearance_m > 0
 
 
@@ -74,33 +70,6 @@ def test_a_paper_pre_push_bootstraps_from_the_push_s_map(monkeypatch):
         learner.store(Transition(hm, 1, (56, 64), 0, 0.8, hm, 0, True, 2), counters)  # its Push
         assert learner.owed == 0 and agent.updates == 1  # the episode was learnt from
         assert bool(calls) == bootstraps, masks
-
-
-def test_a_paper_pre_push_bootstraps_from_the_push_s_map_where_its_fingers_stand(monkeypatch):
-    """The Pre-Push's target reads the Push's map with the finger plane of the fingers it
-    left down, and the Push learns on its own state's plane."""
-    agent = ASRAgent(support_agent_config(get_task("block-push").support, "paper"), seed=0)
-    seen = {"net": [], "target": []}
-    for name in seen:
-        net = getattr(agent, name)
-        real = net.q1_levels
-        monkeypatch.setattr(
-            net,
-            "q1_levels",
-            lambda hm, f, fingers=None, real=real, name=name: (
-                seen[name].append(fingers) or real(hm, f, fingers)
-            ),
-        )
-    hm, memory = block_scene(), ReplayMemory()
-    memory.add(Transition(hm, 0, (56, 30), 0, 0.0, hm, 1, False, 1, next_fingers=(56, 30)))
-    memory.add(Transition(hm, 1, (56, 64), 0, 0.8, hm, 0, True, 2, fingers=(56, 30)))
-    batch = memory.sample(8, np.random.default_rng(0))
-    assert {0, 1} == set(batch.flags.astype(int))  # both transitions in the batch
-    agent.update(batch)
-    drawn = {tuple(f) for batch in seen["target"] for f in batch.tolist()}
-    assert drawn <= {(56, 30), (-1, -1)} and (56, 30) in drawn  # the Pre-Push's next state
-    learnt = {tuple(f) for batch in seen["net"] for f in batch.tolist()}
-    assert (56, 30) in learnt and (-1, -1) in learnt  # the Push's state, the Pre-Push's
 
 
 def test_a_paper_pre_push_may_start_on_the_block_an_engineered_one_may_not():
