@@ -363,12 +363,6 @@ def agent_config(
 
 def support_agent_config(policy: PolicySpec, masks: str = "engineered") -> AgentConfig:
     config = agent_config(policy, SUPPORT_GAMMA, SUPPORT_AGENT, masks, support=True)
-    if masks == "paper" and Primitive.PRE_PUSH in policy.primitives:
-        # Anywhere in the map, a Pre-Push lands where its Push can pay only by chance: from
-        # what that one Push earned its map stayed level. The Push's map learns where a push
-        # from a spot should go; bootstrapped from it, the Pre-Push learns where to start
-        # (Block-Push seed 40: 0.76 against 0.53; docs/experiments.md, tenth session).
-        config = replace(config, return_target=False)
     if Primitive.PUSH in policy.primitives or Primitive.DRAG in policy.primitives:
         # where a planar move should end depends on the walls and on the bin's centre
         config = replace(

@@ -15,10 +15,7 @@ from app.domains.tasks import (
     with_masks,
 )
 from app.experiments.manifest import Manifest, expand
-from app.storage.journal import Counters
-from app.training.learner import Learner
 from learning.agent import ASRAgent
-from learning.replay import ReplayMemory, Transition
 from robot.types import Primitive
 
 
@@ -45,31 +42,6 @@ def test_the_paper_masks_keep_only_the_flags_and_grasps_above_the_table():
         assert masks.level_heights_m == engineered.masks.level_heights_m  # a height is an action
         assert support.net == engineered.net
     assert agent_config(get_task("targeted-pick").main).masks.jaw_clearance_m > 0
-
-
-def test_a_paper_pre_push_bootstraps_from_the_push_s_map(monkeypatch):
-    """In the paper's space a finished Pre-Push's target is r + gamma * max Q_Push(s'), not
-    the return of the one Push that followed; the engineered space and the grasping
-    supporting policies keep the return."""
-    for name in TASKS:
-        policy = get_task(name).support
-        assert support_agent_config(policy).return_target, name
-        pushes = Primitive.PRE_PUSH in policy.primitives
-        assert support_agent_config(policy, "paper").return_target != pushes, name
-    for masks, bootstraps in (("paper", True), ("engineered", False)):
-        agent = ASRAgent(support_agent_config(get_task("block-push").support, masks), seed=0)
-        learner = Learner(agent, ReplayMemory(), 2, 2, np.random.default_rng(0), background=False)
-        calls = []
-        real = agent._next_value
-        monkeypatch.setattr(
-            agent, "_next_value", lambda b, real=real, calls=calls: calls.append(1) or real(b)
-        )
-        hm = block_scene()
-        counters = Counters()
-        learner.store(Transition(hm, 0, (56, 30), 0, 0.0, hm, 1, False, 1), counters)  # Pre-Push
-        learner.store(Transition(hm, 1, (56, 64), 0, 0.8, hm, 0, True, 2), counters)  # its Push
-        assert learner.owed == 0 and agent.updates == 1  # the episode was learnt from
-        assert bool(calls) == bootstraps, masks
 
 
 def test_a_paper_pre_push_may_start_on_the_block_an_engineered_one_may_not():
