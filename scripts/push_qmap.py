@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -46,18 +47,36 @@ FINGERS_OUT_M = 0.07  # past the block's half length (5 cm) and the pads
 EDGE_M = 0.015  # the drawn fingers stay this far inside the heightmap
 
 
-def checkpoint(run: RunDir, step: int | None) -> dict:
-    """The supporting policy's checkpoint of `step` among those the run kept (the newest
-    readable one without a step)."""
-    if step is None:
+def checkpoints(run: RunDir, steps: list[int] | None) -> list[dict]:
+    """The supporting policy's checkpoints of `steps` among those the run kept (the newest
+    readable one without steps); each kept file is read once."""
+    if steps is None:
         state, _ = run.load_latest_checkpoint("support")
-        return state
-    kept = [read_checkpoint(path) for path in run.checkpoint_files("support")]
-    for state in kept:
-        if state["step"] == step:
-            return state
-    steps = ", ".join(str(state["step"]) for state in kept) or "none"
-    raise RunError(f"{run.path} kept no supporting checkpoint of step {step} (kept: {steps})")
+        return [state]
+    kept = {}
+    for path in run.checkpoint_files("support"):
+        state = read_checkpoint(path)
+        kept[state["step"]] = state
+    missing = [step for step in steps if step not in kept]
+    if missing:
+        have = ", ".join(str(step) for step in sorted(kept)) or "none"
+        raise RunError(
+            f"{run.path} kept no supporting checkpoint of step {missing[0]} (kept: {have})"
+        )
+    return [kept[step] for step in steps]
+
+
+@dataclass(frozen=True)
+class PushReading:
+    """One scene's greedy Push from fingers beyond the block (`greedy_push`)."""
+
+    through: bool  # its line runs through the block towards the bin's centre
+    chance: float  # the share of all endpoints whose line would
+    spread: float  # its map's max over median
+    value: float  # its best value: what a bootstrapped Pre-Push there is trained towards
+    value_elsewhere: float  # the best value from fingers at a random place instead
+    end_px_from_centre: float
+    same_end_elsewhere: bool  # the Push from the random place ends at the same pixel
 
 
 def through_inwards(
@@ -77,10 +96,8 @@ def through_inwards(
 def greedy_push(
     agent: ASRAgent, ws: Workspace, heightmap: np.ndarray, block_xy, through_px, anywhere
 ):
-    """The greedy Push from fingers drawn in beyond the block, away from the bin's centre:
-    (whether its line runs through the block towards the centre, the share of all endpoints
-    whose line would, its map's spread, its best value, and the best value from fingers at
-    `anywhere`: a point of [-1, 1]^2 scaled to the bin)."""
+    """The greedy Push from fingers drawn in beyond the block, away from the bin's centre,
+    beside the one from fingers at `anywhere` (a point of [-1, 1]^2 scaled to the bin)."""
     centre = np.array([ws.center_x_m, ws.center_y_m])
     out = np.asarray(block_xy) - centre
     fingers_xy = np.asarray(block_xy) + FINGERS_OUT_M * out / np.linalg.norm(out)
@@ -96,17 +113,17 @@ def greedy_push(
     every = np.stack(np.mgrid[0 : ws.pixels, 0 : ws.pixels], axis=-1).reshape(-1, 2)
     chance = through_inwards(start, every.astype(float), block, centre_px, through_px).mean()
     q = decision.q1_map
-    # What a bootstrapped Pre-Push is trained towards: the Push's best value from here,
-    # beside its best value from fingers at a random place in the bin.
     anywhere = centre + half * np.asarray(anywhere)
-    drawn = draw_fingers(heightmap, ws, Pose(*anywhere, 0.01), 0.0)
-    elsewhere = agent.act(drawn, 1, 0.0)
-    spread = float(q.max() - np.median(q))
-    ends = {
-        "px_from_centre": float(np.linalg.norm(end - centre_px)),
-        "same_end_elsewhere": elsewhere.pixel == decision.pixel,
-    }
-    return bool(through), float(chance), spread, decision.value, elsewhere.value, ends
+    elsewhere = agent.act(draw_fingers(heightmap, ws, Pose(*anywhere, 0.01), 0.0), 1, 0.0)
+    return PushReading(
+        through=bool(through),
+        chance=float(chance),
+        spread=float(q.max() - np.median(q)),
+        value=decision.value,
+        value_elsewhere=elsewhere.value,
+        end_px_from_centre=float(np.linalg.norm(end - centre_px)),
+        same_end_elsewhere=elsewhere.pixel == decision.pixel,
+    )
 
 
 def greedy_choices(
@@ -116,9 +133,8 @@ def greedy_choices(
     cell = make_cell("sim", ws, TASK, seed, {"placement": "unreachable"})
     rows, cols = np.mgrid[0 : ws.pixels, 0 : ws.pixels]
     edge = np.minimum.reduce([rows, cols, ws.pixels - 1 - rows, ws.pixels - 1 - cols]) < EDGE_PX
-    near = at_edge = through = 0
-    dist, spread, q_near, q_edge, push_spread, chance = [], [], [], [], [], []
-    v_beyond, v_elsewhere, end_from_centre, same_end = [], [], [], 0
+    near = at_edge = 0
+    dist, spread, q_near, q_edge, pushes = [], [], [], [], []
     rng = np.random.default_rng(seed)
     try:
         for _ in range(scenes):
@@ -135,16 +151,9 @@ def greedy_choices(
             spread.append(float(q.max() - np.median(q)))
             q_near.append(float(q[from_block <= near_px].max()))
             q_edge.append(float(q[edge].max()))
-            hit, share, push_q, beyond, elsewhere, ends = greedy_push(
-                agent, ws, heightmap, pos[:2], through_px, rng.uniform(-1, 1, 2)
+            pushes.append(
+                greedy_push(agent, ws, heightmap, pos[:2], through_px, rng.uniform(-1, 1, 2))
             )
-            end_from_centre.append(ends["px_from_centre"])
-            same_end += int(ends["same_end_elsewhere"])
-            v_beyond.append(beyond)
-            v_elsewhere.append(elsewhere)
-            through += int(hit)
-            chance.append(share)
-            push_spread.append(push_q)
     finally:
         cell.close()
 
@@ -159,17 +168,17 @@ def greedy_choices(
         "q_spread": median(spread),
         "q_best_near_block": median(q_near),
         "q_best_at_edge": median(q_edge),
-        "push_through_block_inwards": through,
-        "push_through_by_chance": median(chance),  # a uniformly drawn endpoint's odds
-        "push_q_spread": median(push_spread),
+        "push_through_block_inwards": sum(p.through for p in pushes),
+        "push_through_by_chance": median([p.chance for p in pushes]),  # a random endpoint's
+        "push_q_spread": median([p.spread for p in pushes]),
         # the Push's best value with the fingers beyond the block, and at a random place
-        "push_value_beyond_block": median(v_beyond),
-        "push_value_elsewhere": median(v_elsewhere),
-        "push_value_beyond_exceeds_elsewhere": int(np.sum(np.array(v_beyond) > v_elsewhere)),
+        "push_value_beyond_block": median([p.value for p in pushes]),
+        "push_value_elsewhere": median([p.value_elsewhere for p in pushes]),
+        "push_value_beyond_exceeds_elsewhere": sum(p.value > p.value_elsewhere for p in pushes),
         # where that Push ends: its median distance from the bin's centre, and how often the
         # fingers at the random place gave the same endpoint
-        "push_end_median_px_from_centre": median(end_from_centre),
-        "push_same_end_from_elsewhere": same_end,
+        "push_end_median_px_from_centre": median([p.end_px_from_centre for p in pushes]),
+        "push_same_end_from_elsewhere": sum(p.same_end_elsewhere for p in pushes),
     }
 
 
@@ -183,13 +192,13 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=7)
     args = ap.parse_args()
     torch.set_num_threads(1)
-    steps = [None] if args.steps is None else [int(s) for s in args.steps.split(",")]
+    steps = None if args.steps is None else [int(s) for s in args.steps.split(",")]
     try:
         run = RunDir.open(args.run)
         config = run.config()
         if config.task != TASK.name:
             raise RunError(f"{args.run} is a {config.task} run, not block-push")
-        states = [checkpoint(run, step) for step in steps]
+        states = checkpoints(run, steps)
     except RunError as exc:
         raise SystemExit(f"error: {exc}") from None
     out = {"run": str(args.run), "action_masks": config.action_masks, "checkpoints": {}}
