@@ -1,0 +1,215 @@
+"""Whether the supporting policy's Q1 can learn where a paper-space Push should end, apart
+from exploration and reward: a supervised fit on synthetic Push states.
+
+Each state is a Block-Push heightmap after a Pre-Push: the 10 x 3.5 cm block at a random
+place and yaw, the closed fingers drawn in `--near`-`--far` px from its centre at a random
+bearing. A Push ending at pixel E goes through the block when the line from the fingers to
+E passes within `--hit-px` of the block's centre and ends at least `--beyond-px` past it
+(pure geometry; no simulator, no main policy). Q1 (the product's network for Block-Push's
+paper-space support, `support_agent_config`) is fitted by Huber regression to that label,
+either on every pixel of each training state ("dense") or on one pixel per state drawn
+uniformly, as an exploring Push would ("sparse"). On held-out states: how often the greedy
+pixel is a push through the block (beside the fraction of pixels that are), and the map's
+AUC, near and far fingers apart.
+
+    .venv/bin/python scripts/push_reach.py [--scenes 300] [--labels dense|sparse]
+        [--updates 1500] [--lr 1e-3] [--seed 0]
+
+Prints one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from app.domains.tasks import get_task, support_agent_config
+from learning.networks import QNetwork
+from robot.fingers import draw_fingers
+from robot.types import Pose
+from robot.workspace import Workspace
+
+BLOCK_HALF_PX = (16.0, 5.5)  # sim_backend.scenes.BLOCK_SIZE_M at 3.125 mm/px
+BLOCK_HEIGHT_M = 0.035
+PRE_PUSH_Z_M = 0.01  # app.domains.tasks.PRE_PRIMITIVE_Z_M
+
+
+def push_state(
+    rng: np.random.Generator,
+    ws: Workspace,
+    near: float,
+    far: float,
+    hit: float,
+    beyond: float,
+    target: str = "push",
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """(heightmap with fingers, [H, W] bool label, fingers' distance from the block in px)."""
+    n = ws.pixels
+    rows, cols = np.mgrid[:n, :n].astype(np.float32)
+    while True:
+        b = rng.uniform(20, n - 20, size=2)
+        yaw = rng.uniform(0, math.pi)
+        dist = rng.uniform(near, far)
+        bearing = rng.uniform(0, 2 * math.pi)
+        f = b + dist * np.array([math.cos(bearing), math.sin(bearing)])
+        du, dv = f - b
+        u = du * math.cos(yaw) + dv * math.sin(yaw)
+        v = -du * math.sin(yaw) + dv * math.cos(yaw)
+        clear = abs(u) > BLOCK_HALF_PX[0] + 4 or abs(v) > BLOCK_HALF_PX[1] + 4
+        if clear and 4 <= f[0] < n - 4 and 4 <= f[1] < n - 4:
+            break
+    dr, dc = rows - b[0], cols - b[1]
+    bu = dr * math.cos(yaw) + dc * math.sin(yaw)
+    bv = -dr * math.sin(yaw) + dc * math.cos(yaw)
+    hm = np.where(
+        (np.abs(bu) <= BLOCK_HALF_PX[0]) & (np.abs(bv) <= BLOCK_HALF_PX[1]), BLOCK_HEIGHT_M, 0.0
+    ).astype(np.float32)
+    x, y = ws.pixel_to_world(float(f[0]), float(f[1]))
+    hm = draw_fingers(hm, ws, Pose(x, y, ws.table_z_m + PRE_PUSH_Z_M, yaw), 0.0)
+    # a push from f to each pixel e: how far along it the block's centre lies, and how close
+    er, ec = rows - f[0], cols - f[1]
+    length = np.hypot(er, ec) + 1e-6
+    along = ((b[0] - f[0]) * er + (b[1] - f[1]) * ec) / length
+    perp = np.sqrt(np.maximum(dist**2 - along**2, 0.0))
+    label = (along > 0) & (perp <= hit) & (length >= along + beyond)
+    if target == "block":  # the control: a local label, the block's own footprint
+        label = (np.abs(bu) <= BLOCK_HALF_PX[0]) & (np.abs(bv) <= BLOCK_HALF_PX[1])
+    return hm, label, dist, f
+
+
+def scenes(rng, ws, count, args) -> tuple[torch.Tensor, torch.Tensor, np.ndarray, torch.Tensor]:
+    made = [
+        push_state(rng, ws, args.near, args.far, args.hit_px, args.beyond_px, args.target)
+        for _ in range(count)
+    ]
+    hms = torch.from_numpy(np.stack([m[0] for m in made]))
+    labels = torch.from_numpy(np.stack([m[1] for m in made]).astype(np.float32))
+    fingers = torch.from_numpy(np.stack([m[3] for m in made]).astype(np.float32))
+    return hms, labels, np.array([m[2] for m in made]), fingers
+
+
+def q1_map(net: QNetwork, hms: torch.Tensor, fingers: torch.Tensor | None) -> torch.Tensor:
+    """The Push's Q-map, its third plane the radial one (the product's) or, with `fingers`,
+    each pixel's distance from the fingers (on the same scale, 1 at half the map's side)."""
+    if fingers is None:
+        return net.q1_map(hms, torch.ones(len(hms)))
+    cfg, (h, w) = net.config, hms.shape[1:]
+    p = cfg.border_px
+    walled = F.pad(hms, (p, p, p, p), value=cfg.border_height_m)
+    rows = torch.arange(h + 2 * p, dtype=hms.dtype) - p
+    cols = torch.arange(w + 2 * p, dtype=hms.dtype) - p
+    dist = torch.hypot(
+        rows[None, :, None] - fingers[:, 0, None, None],
+        cols[None, None, :] - fingers[:, 1, None, None],
+    ) / (h / 2)
+    planes = [walled[:, None] * cfg.height_scale, torch.ones_like(walled)[:, None], dist[:, None]]
+    return net.q1(torch.cat(planes, 1))[:, 0, p : p + h, p : p + w]
+
+
+def map_auc(q: torch.Tensor, label: torch.Tensor) -> float:
+    """The probability that a pixel of a push through the block outranks one that is not."""
+    pos, neg = q[label > 0.5], q[label < 0.5]
+    if not len(pos) or not len(neg):
+        return float("nan")
+    ranks = torch.argsort(torch.argsort(torch.cat([pos, neg]))).double() + 1
+    return float((ranks[: len(pos)].sum() - len(pos) * (len(pos) + 1) / 2) / (len(pos) * len(neg)))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--scenes", type=int, default=300, help="training states")
+    parser.add_argument("--labels", choices=("dense", "sparse"), default="dense")
+    parser.add_argument(
+        "--target",
+        choices=("push", "block"),
+        default="push",
+        help="push: ends of a push through the block; block: its footprint (a local control)",
+    )
+    parser.add_argument(
+        "--finger-plane",
+        action="store_true",
+        help="the third input plane is each pixel's distance from the fingers, not the centre",
+    )
+    parser.add_argument("--updates", type=int, default=1500)
+    parser.add_argument("--batch", type=int, default=8)
+    parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--near", type=float, default=12.0)
+    parser.add_argument("--far", type=float, default=40.0)
+    parser.add_argument("--hit-px", type=float, default=6.0)
+    parser.add_argument("--beyond-px", type=float, default=6.0)
+    parser.add_argument("--test-scenes", type=int, default=100)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+    ws = Workspace()
+    hms, labels, _, fingers = scenes(rng, ws, args.scenes, args)
+    test_hms, test_labels, test_dist, test_fingers = scenes(
+        np.random.default_rng(10_000 + args.seed), ws, args.test_scenes, args
+    )
+    net = QNetwork(support_agent_config(get_task("block-push").support, "paper").net)
+    opt = torch.optim.Adam(net.parameters(), lr=args.lr)
+    n = ws.pixels
+    # sparse: each training state keeps one label, at a pixel drawn uniformly (an explored Push)
+    pick = torch.from_numpy(rng.integers(0, n * n, size=args.scenes))
+    started = time.perf_counter()
+    for _ in range(args.updates):
+        idx = torch.from_numpy(rng.integers(0, args.scenes, size=args.batch))
+        q = q1_map(net, hms[idx], fingers[idx] if args.finger_plane else None)
+        q = q.reshape(args.batch, -1)
+        target = labels[idx].reshape(args.batch, -1)
+        if args.labels == "sparse":
+            q, target = q.gather(1, pick[idx, None]), target.gather(1, pick[idx, None])
+        loss = F.huber_loss(q, target)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    seconds = time.perf_counter() - started
+    with torch.no_grad():
+        q = torch.cat(
+            [
+                q1_map(
+                    net,
+                    test_hms[i : i + 10],
+                    test_fingers[i : i + 10] if args.finger_plane else None,
+                )
+                for i in range(0, args.test_scenes, 10)
+            ]
+        )
+    flat_q, flat_l = q.reshape(args.test_scenes, -1), test_labels.reshape(args.test_scenes, -1)
+    greedy = flat_l.gather(1, flat_q.argmax(1, keepdim=True))[:, 0].numpy()
+    aucs = np.array([map_auc(flat_q[i], flat_l[i]) for i in range(args.test_scenes)])
+    chance = flat_l.mean(1).numpy()
+    mid = (args.near + args.far) / 2
+    out = {
+        "args": vars(args),
+        "positive_pixels_train": round(float(labels.mean()), 4),
+        "sparse_positive_labels": int(
+            labels.reshape(args.scenes, -1).gather(1, pick[:, None]).sum()
+        ),
+        "seconds_per_update": round(seconds / args.updates, 3),
+        "final_loss": round(float(loss.detach()), 5),
+    }
+    for name, keep in (
+        ("all", np.ones(args.test_scenes, bool)),
+        (f"fingers_{args.near:.0f}-{mid:.0f}px", test_dist < mid),
+        (f"fingers_{mid:.0f}-{args.far:.0f}px", test_dist >= mid),
+    ):
+        out[name] = {
+            "scenes": int(keep.sum()),
+            "greedy_through_block": round(float(greedy[keep].mean()), 3),
+            "chance": round(float(chance[keep].mean()), 3),
+            "auc_median": round(float(np.nanmedian(aucs[keep])), 3),
+        }
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
