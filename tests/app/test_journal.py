@@ -115,3 +115,44 @@ def test_a_6dof_grasp_s_bins_come_back_and_older_records_still_read(tmp_path):
     assert loaded._items[1] == old and loaded._items[1].pose_bins == (0, 0, 0)
     batch = loaded.sample(8, np.random.default_rng(0))
     assert {tuple(b) for b in batch.pose_bins} <= {(35, 0, 15), (0, 0, 0)}
+
+
+def test_the_drawn_fingers_come_back_and_kind_3_records_read_without_them(tmp_path):
+    """Kind-4 records add the fingers' pixel before and after (the finger plane); a kind-3
+    record, written before, reads with none drawn."""
+    import struct
+    import zlib
+
+    from app.storage import journal as jr
+    from learning.replay import NO_FINGERS
+
+    path = tmp_path / "support.bin"
+    journal, memory = ReplayJournal(path), ReplayMemory()
+    t = _transition(5)
+    drawn = Transition(**{**t.__dict__, "fingers": (12, 127), "next_fingers": (0, 64)})
+    journal.append(memory.add(drawn), Counters(1, 1))
+    old = memory.encode(_transition(6))
+    head = jr._TRANSITION.pack(
+        2,
+        2,
+        old.flag,
+        *old.pixel,
+        old.action_bin,
+        old.reward,
+        old.next_flag,
+        int(old.done),
+        old.primitive,
+        len(old.heightmap),
+        len(old.next_heightmap),
+    ) + jr._POSE_BINS.pack(1, 2, 3)
+    payload = head + old.heightmap + old.next_heightmap
+    journal.close()
+    with open(path, "ab") as f:
+        f.write(struct.pack("<BII", jr.KIND_TRANSITION_6DOF, len(payload), zlib.crc32(payload)))
+        f.write(payload)
+    loaded = ReplayMemory()
+    assert ReplayJournal(path).load_into(loaded).transitions == 2
+    first, second = loaded._items
+    assert first == memory._items[0] and (first.fingers, first.next_fingers) == ((12, 127), (0, 64))
+    assert second.pose_bins == (1, 2, 3)
+    assert (second.fingers, second.next_fingers) == (NO_FINGERS, NO_FINGERS)
