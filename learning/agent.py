@@ -18,7 +18,7 @@ from learning.augment import transformed
 from learning.device import to_cpu
 from learning.masks.action_masks import ActionMasks, MaskConfig
 from learning.networks import NetConfig, QNetwork
-from learning.replay import NO_FINGERS, Batch
+from learning.replay import Batch
 
 
 @dataclass(frozen=True)
@@ -123,19 +123,13 @@ class ASRAgent:
         return hm, torch.tensor([float(flag)], device=self.device)
 
     @torch.no_grad()
-    def q1_levels(
-        self, heightmap: np.ndarray, flag: int, fingers: tuple[int, int] = NO_FINGERS
-    ) -> np.ndarray:
-        """[L, H, W]: the Q1 map of each level open at `flag`; `fingers`: the pixel of the
-        fingers drawn into `heightmap` (NetConfig.finger_plane), if any."""
-        at = torch.tensor([fingers], device=self.device)
-        q = self.net.q1_levels(*self._one(heightmap, flag), at)[0].cpu().numpy()
+    def q1_levels(self, heightmap: np.ndarray, flag: int) -> np.ndarray:
+        """[L, H, W]: the Q1 map of each level open at `flag`."""
+        q = self.net.q1_levels(*self._one(heightmap, flag))[0].cpu().numpy()
         return q[: self.levels_at(flag)]
 
-    def q1_map(
-        self, heightmap: np.ndarray, flag: int, fingers: tuple[int, int] = NO_FINGERS
-    ) -> np.ndarray:
-        return self.q1_levels(heightmap, flag, fingers)[0]
+    def q1_map(self, heightmap: np.ndarray, flag: int) -> np.ndarray:
+        return self.q1_levels(heightmap, flag)[0]
 
     def value(self, heightmap: np.ndarray, flag: int) -> float:
         """V(s) = max over allowed pixels (and levels) of the Q1 map; 0 for a grasping policy
@@ -146,16 +140,11 @@ class ASRAgent:
 
     @torch.no_grad()
     def act(
-        self,
-        heightmap: np.ndarray,
-        flag: int,
-        epsilon: float,
-        avoid: np.ndarray | None = None,
-        fingers: tuple[int, int] = NO_FINGERS,
+        self, heightmap: np.ndarray, flag: int, epsilon: float, avoid: np.ndarray | None = None
     ) -> Decision:
         """`avoid`: pixels ruled out besides the mask (learning.selector.RepeatGuard),
-        ignored where it would leave nothing to choose; `fingers`: as for `q1_levels`."""
-        q1 = self.q1_levels(heightmap, flag, fingers)
+        ignored where it would leave nothing to choose."""
+        q1 = self.q1_levels(heightmap, flag)
         mask = self.masks.level_masks(heightmap, flag)
         if avoid is not None and (mask & ~avoid).any():
             mask = mask & ~avoid
@@ -241,8 +230,7 @@ class ASRAgent:
         b = torch.arange(len(rewards), device=self.device)
         bins = self._tensor(batch.action_bins)
         levels = bins if self.levels > 1 else torch.zeros_like(b)
-        fingers = None if batch.fingers is None else self._tensor(batch.fingers)
-        q1 = self.net.q1_levels(hm, flags, fingers)[b, levels, pixels[:, 0], pixels[:, 1]]
+        q1 = self.net.q1_levels(hm, flags)[b, levels, pixels[:, 0], pixels[:, 1]]
         loss1 = F.huber_loss(q1, target, delta=cfg.huber_delta)
         loss2 = torch.zeros((), device=self.device)
         if not self.net.planar:
@@ -271,8 +259,7 @@ class ASRAgent:
         assert self.target is not None
         hm, flags = self._tensor(batch.next_heightmaps), self._tensor(batch.next_flags)
         if self.target.planar:  # the best allowed (level, pixel)
-            fingers = None if batch.next_fingers is None else self._tensor(batch.next_fingers)
-            q = self.target.q1_levels(hm, flags, fingers)
+            q = self.target.q1_levels(hm, flags)
             masks = np.zeros(q.shape, bool)
             for i, (h, f) in enumerate(zip(batch.next_heightmaps, batch.next_flags)):
                 m = self.masks.level_masks(h, f)

@@ -49,14 +49,6 @@ def transform_pixels(pixels: np.ndarray, side: int, turns: int, mirrored: bool) 
     return np.stack([row, col], 1).astype(pixels.dtype)
 
 
-def transform_fingers(fingers: np.ndarray, side: int, turns: int, mirrored: bool) -> np.ndarray:
-    """[N, 2] drawn fingers' pixels like `transform_pixels`; a row of -1 (none drawn) kept."""
-    none = fingers[:, 0] < 0
-    out = transform_pixels(fingers, side, turns, mirrored)
-    out[none] = fingers[none]
-    return out
-
-
 def transform_bins(bins: np.ndarray, rotations: int, turns: int, mirrored: bool) -> np.ndarray:
     """Rotation bins over [0, pi) under the transform (a planar policy's, rotations 1: kept)."""
     if rotations <= 1:
@@ -94,9 +86,6 @@ def transformed(batch: Batch, rotations: int, rng: np.random.Generator, tilts: i
     six_dof = tilts and batch.pose_bins is not None
     if six_dof:
         out["pose_bins"] = batch.pose_bins.copy()
-    drawn = batch.fingers is not None and batch.next_fingers is not None
-    if drawn:
-        out["fingers"], out["next_fingers"] = batch.fingers.copy(), batch.next_fingers.copy()
     for i, t in enumerate(picks):
         k, m = TRANSFORMS[t]
         if six_dof:
@@ -107,20 +96,14 @@ def transformed(batch: Batch, rotations: int, rng: np.random.Generator, tilts: i
         out["next_heightmaps"][i] = transform_heightmaps(batch.next_heightmaps[i], k, m)
         out["pixels"][i] = transform_pixels(batch.pixels[i : i + 1], side, k, m)[0]
         out["action_bins"][i] = transform_bins(batch.action_bins[i : i + 1], rotations, k, m)[0]
-        if drawn:
-            for key in ("fingers", "next_fingers"):
-                out[key][i] = transform_fingers(getattr(batch, key)[i : i + 1], side, k, m)[0]
     return replace(batch, **out)
 
 
 def augmented(batch: Batch, rotations: int, tilts: int = 0) -> Batch:
-    """The batch in all eight transforms, [8 B]: heightmaps (and next ones), pixels, drawn
-    fingers and rotation bins (and a 6-DOF grasp's tilt bins) moved together; flags,
-    rewards, dones and returns repeated."""
+    """The batch in all eight transforms, [8 B]: heightmaps (and next ones), pixels and
+    rotation bins (and a 6-DOF grasp's tilt bins) moved together; flags, rewards, dones and
+    returns repeated."""
     side = batch.heightmaps.shape[-1]
-
-    def fingers(a: np.ndarray | None) -> np.ndarray | None:
-        return None if a is None else each(lambda k, m: transform_fingers(a, side, k, m))
 
     def each(fn) -> np.ndarray:
         return np.concatenate([fn(k, m) for k, m in TRANSFORMS])
@@ -147,6 +130,4 @@ def augmented(batch: Batch, rotations: int, tilts: int = 0) -> Batch:
             if tilts and batch.pose_bins is not None
             else repeated(batch.pose_bins)
         ),
-        fingers=fingers(batch.fingers),
-        next_fingers=fingers(batch.next_fingers),
     )

@@ -44,12 +44,6 @@ class NetConfig:
     # which the convolutions alone learn only from the walls, 6 cm away at most
     # (scripts/receptive_field.py). A push that should end near the centre needs it.
     radial_plane: bool = False
-    # A fourth input plane: each pixel's distance from the fingers a pre-primitive left down
-    # (0 everywhere in a state without them), in the radial plane's units. Q1's pixels see
-    # the drawn fingers only within about 15 px (scripts/push_qmap.py), so where a Push or
-    # Drag from them should end could not depend on where they stand; the distance, and
-    # its gradient that a 3x3 conv reads off, tell every pixel. It turns with the heightmap.
-    finger_plane: bool = False
     # A planar policy's Q1 channels: one per height its pre-primitive may go to (a push
     # along the table, a skim over a block's top). Each is an invariant field, so turning
     # the heightmap turns every channel's map and C4 equivariance is kept.
@@ -162,8 +156,9 @@ class QNetwork(nn.Module):
         unet, rotation_net = (
             (EquiUNet, EquiRotationNet) if config.equivariant else (PlainUNet, PlainRotationNet)
         )
-        planes = 2 + int(config.radial_plane) + int(config.finger_plane)
-        self.q1 = unet(config.widths, in_channels=planes, levels=config.levels)
+        self.q1 = unet(
+            config.widths, in_channels=3 if config.radial_plane else 2, levels=config.levels
+        )
         # Planar primitives (push, pre-push, drag) have no rotation: Q1 is the whole Q.
         self.planar = config.rotations == 1
         # the equivariant crop net reads two angles off each crop (module docstring); a plain
@@ -187,53 +182,34 @@ class QNetwork(nn.Module):
             )
 
     def _input(
-        self,
-        heightmaps: torch.Tensor,
-        flags: torch.Tensor,
-        fingers: torch.Tensor | None,
-        border: int = 0,
+        self, heightmaps: torch.Tensor, flags: torch.Tensor, unpadded: int = 0
     ) -> torch.Tensor:
-        """Heights, the flag plane and (optionally) the radial and finger planes; `border`:
-        the width of a drawn-in wall, outside the heightmap the distances are measured in."""
+        """Heights, the flag plane and (optionally) the radial plane; `unpadded`: the side
+        of the heightmap inside a drawn-in border, which the radius is measured in."""
         b, h, w = heightmaps.shape
         plane = flags.to(heightmaps.dtype).view(b, 1, 1, 1).expand(b, 1, h, w)
         planes = [heightmaps.unsqueeze(1) * self.config.height_scale, plane]
-        half = (h - 2 * border) / 2
-        on = {"dtype": heightmaps.dtype, "device": heightmaps.device}
         if self.config.radial_plane:
+            half = (unpadded or h) / 2
+            on = {"dtype": heightmaps.dtype, "device": heightmaps.device}
             rows = torch.arange(h, **on) - (h - 1) / 2
             cols = torch.arange(w, **on) - (w - 1) / 2
             radius = torch.sqrt(rows[:, None] ** 2 + cols[None, :] ** 2) / half
             planes.append(radius.expand(b, 1, h, w))
-        if self.config.finger_plane:
-            at = torch.full((b, 2), -1.0, **on) if fingers is None else fingers.to(**on)
-            drawn = (at[:, 0] >= 0).to(heightmaps.dtype).view(b, 1, 1)
-            at = at + border
-            rows, cols = torch.arange(h, **on), torch.arange(w, **on)
-            dist = torch.hypot(
-                rows.view(1, h, 1) - at[:, 0].view(b, 1, 1),
-                cols.view(1, 1, w) - at[:, 1].view(b, 1, 1),
-            )
-            planes.append((drawn * dist / half).unsqueeze(1))
         return torch.cat(planes, 1)
 
-    def q1_levels(
-        self, heightmaps: torch.Tensor, flags: torch.Tensor, fingers: torch.Tensor | None = None
-    ) -> torch.Tensor:
-        """[B, H, W] heights (m), [B] flags, [B, 2] the drawn fingers' pixels (-1: none) ->
-        [B, L, H, W] Q-values, one map per level."""
+    def q1_levels(self, heightmaps: torch.Tensor, flags: torch.Tensor) -> torch.Tensor:
+        """[B, H, W] heights (m), [B] flags -> [B, L, H, W] Q-values, one map per level."""
         p = self.config.border_px
         if not p:
-            return self.q1(self._input(heightmaps, flags, fingers))
+            return self.q1(self._input(heightmaps, flags))
         walled = F.pad(heightmaps, (p, p, p, p), value=self.config.border_height_m)
-        return self.q1(self._input(walled, flags, fingers, p))[..., p:-p, p:-p]
+        return self.q1(self._input(walled, flags, heightmaps.shape[-2]))[..., p:-p, p:-p]
 
-    def q1_map(
-        self, heightmaps: torch.Tensor, flags: torch.Tensor, fingers: torch.Tensor | None = None
-    ) -> torch.Tensor:
+    def q1_map(self, heightmaps: torch.Tensor, flags: torch.Tensor) -> torch.Tensor:
         """[B, H, W] heights (m), [B] flags -> [B, H, W] Q-values of level 0 (the only one
         of a policy without levels, and the one its second primitive uses)."""
-        return self.q1_levels(heightmaps, flags, fingers)[:, 0]
+        return self.q1_levels(heightmaps, flags)[:, 0]
 
     def crops(self, heightmaps: torch.Tensor, pixels: torch.Tensor) -> torch.Tensor:
         """[B, H, W], [B, 2] (row, col) -> [B * R, 1, S, S] crops at the sub-rotations."""

@@ -12,8 +12,6 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 HEIGHT_QUANTUM_M = 1e-4
-# Where the fingers a pre-primitive left down stand, (row, col) in pixels; this where none do
-NO_FINGERS = (-1, -1)
 
 
 def encode_heightmap(heightmap: np.ndarray) -> bytes:
@@ -41,9 +39,6 @@ class Transition:
     primitive: int = 0
     # a 6-DOF grasp's (z, phi, theta) bins (learning.six_dof); zeros for every other policy
     pose_bins: tuple[int, int, int] = (0, 0, 0)
-    # the drawn fingers' pixel in each state (NetConfig.finger_plane), NO_FINGERS if none
-    fingers: tuple[int, int] = NO_FINGERS
-    next_fingers: tuple[int, int] = NO_FINGERS
 
 
 @dataclass(frozen=True)
@@ -60,8 +55,6 @@ class Batch:
     # the episode is not finished yet (only when `sample` is given a gamma)
     returns: np.ndarray | None = None
     pose_bins: np.ndarray | None = None  # [B, 3] int64: (z, phi, theta) bins of 6-DOF grasps
-    fingers: np.ndarray | None = None  # [B, 2] int64: the drawn fingers' pixel, -1 if none
-    next_fingers: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -78,8 +71,6 @@ class StoredTransition:
     done: bool
     primitive: int
     pose_bins: tuple[int, int, int] = (0, 0, 0)
-    fingers: tuple[int, int] = NO_FINGERS
-    next_fingers: tuple[int, int] = NO_FINGERS
 
     @property
     def nbytes(self) -> int:
@@ -114,8 +105,6 @@ class ReplayMemory:
             bool(t.done),
             int(t.primitive),
             tuple(int(b) for b in t.pose_bins),
-            (int(t.fingers[0]), int(t.fingers[1])),
-            (int(t.next_fingers[0]), int(t.next_fingers[1])),
         )
 
     def add(self, t: Transition) -> StoredTransition:
@@ -202,6 +191,4 @@ class ReplayMemory:
             dones=np.array([i.done for i in items], dtype=np.float32),
             returns=returns,
             pose_bins=np.array([i.pose_bins for i in items], dtype=np.int64),
-            fingers=np.array([i.fingers for i in items], dtype=np.int64),
-            next_fingers=np.array([i.next_fingers for i in items], dtype=np.int64),
         )

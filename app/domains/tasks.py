@@ -363,13 +363,6 @@ def agent_config(
 
 def support_agent_config(policy: PolicySpec, masks: str = "engineered") -> AgentConfig:
     config = agent_config(policy, SUPPORT_GAMMA, SUPPORT_AGENT, masks, support=True)
-    if masks == "paper" and (
-        Primitive.PUSH in policy.primitives or Primitive.DRAG in policy.primitives
-    ):
-        # No push line says where a Push may end: its map must know where the fingers stand,
-        # and its pixels see the drawn ones only close by. Without this plane its greedy
-        # Push ended at the bin's centre from anywhere (docs/experiments.md, eleventh session).
-        config = replace(config, net=replace(config.net, finger_plane=True))
     if Primitive.PUSH in policy.primitives or Primitive.DRAG in policy.primitives:
         # where a planar move should end depends on the walls and on the bin's centre
         config = replace(

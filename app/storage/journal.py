@@ -4,9 +4,8 @@ fsynced as it is written, so a session killed at any instant loses nothing it st
 Record = kind (1 byte) | payload length (u32) | CRC-32 of the payload (u32) | payload.
 Kinds: a transition (with the step and episode counters after it), or a reward change of an
 earlier transition (an operator's relabel, or the main-pick bonus of a supporting episode).
-Transitions are written as kind 4: kind 1's fields, a 6-DOF grasp's (z, phi, theta) bins
-(kind 3 added those) and the drawn fingers' pixel before and after. Journals of kind-1 and
-kind-3 records (written before) read as before, with no fingers drawn.
+Transitions are written as kind 3, which adds a 6-DOF grasp's (z, phi, theta) bins to kind
+1's fields; journals of kind-1 records (written before 6-DOF grasps) read as before.
 A record cut short by a kill is found by its length or CRC; reading stops there, and the
 damaged tail is moved aside to `<name>.damaged-<offset>` (kept, never deleted).
 """
@@ -19,15 +18,13 @@ import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
-from learning.replay import NO_FINGERS, ReplayMemory, StoredTransition
+from learning.replay import ReplayMemory, StoredTransition
 
 _HEADER = struct.Struct("<BII")
 _TRANSITION = struct.Struct("<qqBhhhfBBBII")
 _POSE_BINS = struct.Struct("<BBB")
-_FINGERS = struct.Struct("<hhhh")
 _REWARD = struct.Struct("<qf")
-KIND_TRANSITION, KIND_REWARD, KIND_TRANSITION_6DOF, KIND_TRANSITION_FINGERS = 1, 2, 3, 4
-_KINDS = (KIND_TRANSITION, KIND_REWARD, KIND_TRANSITION_6DOF, KIND_TRANSITION_FINGERS)
+KIND_TRANSITION, KIND_REWARD, KIND_TRANSITION_6DOF = 1, 2, 3
 
 
 class JournalError(Exception):
@@ -65,25 +62,21 @@ class ReplayJournal:
             os.fsync(self._file.fileno())
 
     def append(self, item: StoredTransition, counters: Counters) -> None:
-        head = (
-            _TRANSITION.pack(
-                counters.step,
-                counters.episode,
-                item.flag,
-                item.pixel[0],
-                item.pixel[1],
-                item.action_bin,
-                item.reward,
-                item.next_flag,
-                int(item.done),
-                item.primitive,
-                len(item.heightmap),
-                len(item.next_heightmap),
-            )
-            + _POSE_BINS.pack(*item.pose_bins)
-            + _FINGERS.pack(*item.fingers, *item.next_fingers)
-        )
-        self._write(KIND_TRANSITION_FINGERS, head + item.heightmap + item.next_heightmap)
+        head = _TRANSITION.pack(
+            counters.step,
+            counters.episode,
+            item.flag,
+            item.pixel[0],
+            item.pixel[1],
+            item.action_bin,
+            item.reward,
+            item.next_flag,
+            int(item.done),
+            item.primitive,
+            len(item.heightmap),
+            len(item.next_heightmap),
+        ) + _POSE_BINS.pack(*item.pose_bins)
+        self._write(KIND_TRANSITION_6DOF, head + item.heightmap + item.next_heightmap)
 
     def set_reward(self, index: int, reward: float) -> None:
         self._write(KIND_REWARD, _REWARD.pack(index, reward))
@@ -105,10 +98,10 @@ class ReplayJournal:
                 break
             kind, length, crc = _HEADER.unpack_from(data, offset)
             payload = data[offset + _HEADER.size : offset + _HEADER.size + length]
-            if len(payload) < length or zlib.crc32(payload) != crc or kind not in _KINDS:
+            if len(payload) < length or zlib.crc32(payload) != crc or kind not in (1, 2, 3):
                 break
-            if kind != KIND_REWARD:
-                counters = self._apply_transition(memory, payload, kind)
+            if kind in (KIND_TRANSITION, KIND_TRANSITION_6DOF):
+                counters = self._apply_transition(memory, payload, kind == KIND_TRANSITION_6DOF)
                 count += 1
             else:
                 index, reward = _REWARD.unpack(payload)
@@ -132,17 +125,14 @@ class ReplayJournal:
         return Loaded(counters, count, warning)
 
     @staticmethod
-    def _apply_transition(memory: ReplayMemory, payload: bytes, kind: int) -> Counters:
+    def _apply_transition(memory: ReplayMemory, payload: bytes, six_dof: bool) -> Counters:
         (step, episode, flag, row, col, rot, reward, next_flag, done, primitive, n1, n2) = (
             _TRANSITION.unpack_from(payload)
         )
-        start, pose_bins, fingers = _TRANSITION.size, (0, 0, 0), NO_FINGERS + NO_FINGERS
-        if kind in (KIND_TRANSITION_6DOF, KIND_TRANSITION_FINGERS):
+        start, pose_bins = _TRANSITION.size, (0, 0, 0)
+        if six_dof:
             pose_bins = _POSE_BINS.unpack_from(payload, start)
             start += _POSE_BINS.size
-        if kind == KIND_TRANSITION_FINGERS:
-            fingers = _FINGERS.unpack_from(payload, start)
-            start += _FINGERS.size
         memory.add_stored(
             StoredTransition(
                 payload[start : start + n1],
@@ -155,8 +145,6 @@ class ReplayJournal:
                 bool(done),
                 primitive,
                 pose_bins,
-                fingers[:2],
-                fingers[2:],
             )
         )
         return Counters(step, episode)

@@ -14,7 +14,7 @@ from app.domains.tasks import PRE_PRIMITIVE_Z_M, PolicySpec
 from app.training.learner import Learner
 from learning.agent import AgentConfig, ASRAgent, Decision
 from learning.masks.action_masks import push_ends
-from learning.replay import NO_FINGERS, Transition
+from learning.replay import Transition
 from learning.selector import RepeatGuard
 from learning.six_dof import SixDofConfig
 from robot.fingers import (
@@ -27,7 +27,6 @@ from robot.fingers import (
 from robot.interfaces import Arm, Cell
 from robot.suction import SUCTION_TOP_RADIUS_PX, draw_cup, suction_z
 from robot.types import Pose, Primitive, PrimitiveResult, Tool
-from robot.workspace import Workspace
 
 
 @dataclass(frozen=True)
@@ -39,7 +38,6 @@ class Observation:
     flag: int
     scene: np.ndarray
     held_z_m: float | None = None  # TCP height of the grasp that holds an object, if any
-    fingers: tuple[int, int] = NO_FINGERS  # the pixel of the fingers drawn in, if any
 
 
 def observe(cell: Cell) -> Observation:
@@ -144,22 +142,16 @@ def next_observation(
     if primitive in (Primitive.PRE_PUSH, Primitive.PRE_DRAG):
         if not result.completed:
             return replace(before, flag=0)
-        tcp, ws = arm.tcp_pose(), cell.workspace
         if arm.tool is Tool.SUCTION:
-            drawn = draw_cup(before.scene, ws, tcp)
+            drawn = draw_cup(before.scene, cell.workspace, arm.tcp_pose())
         else:
-            drawn = draw_fingers(before.scene, ws, tcp, cell.gripper.width_m())
+            drawn = draw_fingers(
+                before.scene, cell.workspace, arm.tcp_pose(), cell.gripper.width_m()
+            )
         flag = 1 if primitive is Primitive.PRE_PUSH else int(result.contact)
-        return Observation(drawn, flag, before.scene, fingers=_pixel_under(ws, tcp))
+        return Observation(drawn, flag, before.scene)
     hm = cell.heightmap()  # Place, Push, Drag end at home: the camera sees the scene
     return Observation(hm, 0, hm)
-
-
-def _pixel_under(ws: Workspace, tcp: Pose) -> tuple[int, int]:
-    """The heightmap pixel under the TCP; a real arm's report a mm past the edge is the edge's."""
-    x = min(max(tcp.x_m, ws.x_min_m), ws.x_min_m + ws.size_m - ws.resolution_m / 2)
-    y = min(max(tcp.y_m, ws.y_min_m), ws.y_min_m + ws.size_m - ws.resolution_m / 2)
-    return ws.world_to_pixel(x, y)
 
 
 def six_dof_grasp(step: Step) -> tuple[float, float, float] | None:
@@ -189,8 +181,6 @@ def transition(step: Step, reward: float, done: bool) -> Transition:
         done=done,
         primitive=primitive_code(step.primitive),
         pose_bins=d.pose_bins,
-        fingers=before.fingers,
-        next_fingers=after.fingers,
     )
 
 
@@ -224,7 +214,7 @@ def decide(
             tcp.z_m - cell.workspace.table_z_m,
         )
         avoid = ~ends if avoid is None else avoid | ~ends
-    decision = agent.act(obs.heightmap, obs.flag, epsilon, avoid, obs.fingers)
+    decision = agent.act(obs.heightmap, obs.flag, epsilon, avoid)
     if guarded:
         guard.record(obs.heightmap, decision.pixel)
     return primitive, decision

@@ -18,7 +18,7 @@ from tests.app.test_two_policies import Scripted
 class OnTheBlock(Scripted):
     """Picks the block at its centroid, across its long axis (a main policy that learnt)."""
 
-    def act(self, heightmap, flag, epsilon, avoid=None, fingers=None):
+    def act(self, heightmap, flag, epsilon, avoid=None):
         rows, cols = np.nonzero(heightmap > 0.01)
         if not len(rows):
             self.actions = [((64, 64), 0)]

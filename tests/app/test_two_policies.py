@@ -8,13 +8,12 @@ import pytest
 from app.domains.backends import make_cell
 from app.domains.tasks import get_task
 from app.storage.runs import RunConfig
-from app.training.acting import act, observe, transition
+from app.training.acting import act, observe
 from app.training.declutter import run_episode
 from app.training.supervisor import SupportTrainer
 from learning.agent import AgentConfig, Decision
 from learning.masks.action_masks import MaskConfig
 from learning.masks.push_lines import through_objects
-from learning.replay import NO_FINGERS
 from learning.selector import ThresholdSelector
 from robot.types import Pose, Primitive, PrimitiveResult
 from sim_backend.scenes import PlanarPose
@@ -30,7 +29,7 @@ class Scripted:
         self.values = values or (lambda hm: 0.0)
         self.seen_flags = []
 
-    def act(self, heightmap, flag, epsilon, avoid=None, fingers=None):
+    def act(self, heightmap, flag, epsilon, avoid=None):
         self.seen_flags.append(flag)
         pixel, rot = self.actions.pop(0)
         return Decision(
@@ -91,14 +90,8 @@ def test_pre_push_sets_the_flag_and_draws_the_fingers_in(block_cell, workspace):
     rows, cols = np.nonzero(drawn > 0.01)
     xs, ys = workspace.pixel_to_world(rows, cols)
     assert abs(xs.mean() - 0.5) < 0.005 and abs(ys.mean() + 0.06) < 0.005  # at the fingers
-    # where they stand, for the finger plane, and what the Pre-Push's transition keeps of it
-    (r, c), (r0, c0) = pre.after.fingers, _pixel(workspace, 0.5, -0.06)
-    assert before.fingers == NO_FINGERS and max(abs(r - r0), abs(c - c0)) <= 1
-    assert transition(pre, 0.0, False).next_fingers == pre.after.fingers
     push = act(agent, spec, pre.after, block_cell, block_cell.support_arm, 0.0)
     assert push.primitive is Primitive.PUSH and push.after.flag == 0 and push.ends_sequence
-    assert push.after.fingers == NO_FINGERS
-    assert transition(push, 0.0, True).fingers == pre.after.fingers
     ((pos, _),) = block_cell.object_poses()
     assert pos[1] > 0.05  # pushed along +y
 
@@ -291,7 +284,7 @@ def test_evaluation_hands_over_at_the_sigma_it_is_given(block_cell, workspace):
     from app.training.declutter import evaluate
 
     class OnTheBlock(Scripted):  # picks the block where it lies and puts it back there
-        def act(self, heightmap, flag, epsilon, avoid=None, fingers=None):
+        def act(self, heightmap, flag, epsilon, avoid=None):
             rows, cols = np.nonzero(heightmap > 0.01)
             if len(rows):  # while it is held the heightmap is empty: the last pixel again
                 self.pixel = (int(rows.mean()), int(cols.mean()))
@@ -315,7 +308,7 @@ class Preferring(Scripted):
         super().__init__()
         self.spots, self.push_to, self.tried = spots, push_to, []
 
-    def act(self, heightmap, flag, epsilon, avoid=None, fingers=None):
+    def act(self, heightmap, flag, epsilon, avoid=None):
         if flag == 0:
             pixel = next(p for p in self.spots if avoid is None or not avoid[p])
             self.tried.append(pixel)
@@ -358,7 +351,7 @@ def test_a_push_may_only_end_on_a_line_from_the_fingers_through_an_object(block_
             super().__init__(actions)
             self.avoids = []
 
-        def act(self, heightmap, flag, epsilon, avoid=None, fingers=None):
+        def act(self, heightmap, flag, epsilon, avoid=None):
             self.avoids.append(avoid)
             return super().act(heightmap, flag, epsilon, avoid)
 

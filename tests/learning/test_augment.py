@@ -227,30 +227,3 @@ def test_a_6dof_grasp_s_tilts_turn_and_mirror_with_the_scene():
             assert bins2[0, 0] == bins[0, 0]  # the height stays
             flipped += not np.array_equal(bins2[0, 1:], bins[0, 1:])
     assert flipped > 100  # the tilts did change where they had to
-
-
-def test_the_drawn_fingers_move_with_the_scene_and_none_stay_none():
-    """The finger plane's pixel (NetConfig.finger_plane) under each transform: a spike drawn
-    at the fingers is still under them; a state with none drawn keeps (-1, -1)."""
-    rng = np.random.default_rng(5)
-    batch = batch_of(rng)
-    n = len(batch.rewards)
-    fingers = np.array([[20, 100], [-1, -1], [70, 3]])[:n]
-    hm, nxt = np.zeros_like(batch.heightmaps), np.zeros_like(batch.next_heightmaps)
-    for i, (r, c) in enumerate(fingers):
-        if r >= 0:
-            hm[i, r, c] = nxt[i, c, r] = 0.07
-    batch = replace(
-        batch, heightmaps=hm, next_heightmaps=nxt, fingers=fingers, next_fingers=fingers[:, ::-1]
-    )
-    for out in (augmented(batch, BINS), transformed(batch, BINS, rng)):
-        for j in range(len(out.rewards)):
-            for maps, at in (
-                (out.heightmaps, out.fingers),
-                (out.next_heightmaps, out.next_fingers),
-            ):
-                r, c = at[j]
-                if fingers[j % n, 0] < 0:
-                    assert (r, c) == (-1, -1)
-                else:
-                    assert maps[j, r, c] == np.float32(0.07)

@@ -168,51 +168,11 @@ def test_the_radial_plane_is_the_distance_from_the_heightmap_s_centre():
     for border in (0, 8):
         net = QNetwork(NetConfig(rotations=1, radial_plane=True, border_px=border))
         hm = torch.zeros(1, 128 + 2 * border, 128 + 2 * border)
-        radius = net._input(hm, torch.zeros(1), None, border)[0, 2]
+        radius = net._input(hm, torch.zeros(1), 128)[0, 2]
         c = border + 63  # pixel (63, 63) is half a pixel from the centre of the 128 x 128 map
         assert radius[c, c].item() == pytest.approx(np.hypot(0.5, 0.5) / 64)
         assert radius[c, border].item() == pytest.approx(np.hypot(0.5, 63.5) / 64)  # the edge
         assert torch.equal(radius, torch.rot90(radius, 1))
-
-
-def test_the_finger_plane_is_the_distance_from_the_drawn_fingers_and_zero_without_them():
-    from learning.networks import NetConfig
-
-    for border in (0, 8):
-        net = QNetwork(
-            NetConfig(rotations=1, radial_plane=True, finger_plane=True, border_px=border)
-        )
-        hm = torch.zeros(2, 128 + 2 * border, 128 + 2 * border)
-        fingers = torch.tensor([[20, 100], [-1, -1]])
-        plane = net._input(hm, torch.tensor([1.0, 0.0]), fingers, border)[:, 3]
-        r, c = border + 20, border + 100
-        assert plane[0, r, c].item() == 0.0
-        assert plane[0, r, border].item() == pytest.approx(100 / 64)  # the map's own edge
-        assert plane[0, border + 127, c].item() == pytest.approx(107 / 64)
-        assert torch.count_nonzero(plane[1]) == 0  # no fingers drawn: the plane is level
-
-
-def test_q1_with_the_finger_plane_turns_with_the_heightmap_and_its_fingers():
-    """Exact C4 equivariance: the fingers' pixel turns with the map, (r, c) -> (W-1-c, r)
-    for np.rot90 / torch.rot90 by a quarter turn; and the map depends on where they are."""
-    from learning.networks import NetConfig
-
-    torch.manual_seed(3)
-    net = QNetwork(NetConfig(rotations=1, radial_plane=True, finger_plane=True, border_px=8)).eval()
-    x, flags = _random_scene(11, b=2), torch.tensor([1.0, 1.0])
-    fingers = torch.tensor([[20, 100], [90, 7]])
-    with torch.no_grad():
-        q = net.q1_map(x, flags, fingers)
-        for k in (1, 2, 3):
-            turned = fingers.clone()
-            for _ in range(k):
-                turned = torch.stack([127 - turned[:, 1], turned[:, 0]], 1)
-            qk = net.q1_map(torch.rot90(x, k, dims=(-2, -1)), flags, turned)
-            assert torch.allclose(qk, torch.rot90(q, k, dims=(-2, -1)), atol=TOL)
-        moved = net.q1_map(x, flags, torch.tensor([[100, 20], [90, 7]]))
-    far = (slice(60, 68), slice(60, 68))  # 40 px and more from either place
-    assert not torch.allclose(moved[0][far], q[0][far], atol=1e-4)
-    assert torch.equal(moved[1], q[1])
 
 
 @pytest.mark.slow
