@@ -38,6 +38,7 @@ from robot.workspace import Workspace
 BLOCK_HALF_PX = (16.0, 5.5)  # sim_backend.scenes.BLOCK_SIZE_M at 3.125 mm/px
 BLOCK_HEIGHT_M = 0.035
 PRE_PUSH_Z_M = 0.01  # app.domains.tasks.PRE_PRIMITIVE_Z_M
+FINGER_RADIUS_PX = 4.0  # the closed pads' half-width (robot.fingers.FingerGeometry), rounded up
 
 
 def push_state(
@@ -67,9 +68,7 @@ def push_state(
     dr, dc = rows - b[0], cols - b[1]
     bu = dr * math.cos(yaw) + dc * math.sin(yaw)
     bv = -dr * math.sin(yaw) + dc * math.cos(yaw)
-    hm = np.where(
-        (np.abs(bu) <= BLOCK_HALF_PX[0]) & (np.abs(bv) <= BLOCK_HALF_PX[1]), BLOCK_HEIGHT_M, 0.0
-    ).astype(np.float32)
+    hm = np.where(hm_block_mask(bu, bv), BLOCK_HEIGHT_M, 0.0).astype(np.float32)
     x, y = ws.pixel_to_world(float(f[0]), float(f[1]))
     hm = draw_fingers(hm, ws, Pose(x, y, ws.table_z_m + PRE_PUSH_Z_M, yaw), 0.0)
     # a push from f to each pixel e: how far along it the block's centre lies, and how close
@@ -79,11 +78,25 @@ def push_state(
     perp = np.sqrt(np.maximum(dist**2 - along**2, 0.0))
     label = (along > 0) & (perp <= hit) & (length >= along + beyond)
     if target == "block":  # the control: a local label, the block's own footprint
-        label = (np.abs(bu) <= BLOCK_HALF_PX[0]) & (np.abs(bv) <= BLOCK_HALF_PX[1])
-    return hm, label, dist, f
+        label = hm_block_mask(bu, bv)
+    # pushes whose fingers sweep only empty table: they move nothing, so what they earn is
+    # known exactly (V^M's change is 0) without trying them
+    block = np.argwhere(hm_block_mask(bu, bv)).astype(np.float32) - f  # [P, 2] from f
+    unit = np.stack([er, ec], -1).reshape(-1, 2) / length.reshape(-1, 1)
+    p_along = unit @ block.T  # [H*W, P]
+    p_perp = np.abs(unit[:, :1] * block[None, :, 1] - unit[:, 1:] * block[None, :, 0])
+    reach = length.reshape(-1, 1) + FINGER_RADIUS_PX
+    touched = (
+        (p_along >= -FINGER_RADIUS_PX) & (p_along <= reach) & (p_perp <= FINGER_RADIUS_PX)
+    ).any(1)
+    return hm, label, dist, f, ~touched.reshape(n, n)
 
 
-def scenes(rng, ws, count, args) -> tuple[torch.Tensor, torch.Tensor, np.ndarray, torch.Tensor]:
+def hm_block_mask(bu: np.ndarray, bv: np.ndarray) -> np.ndarray:
+    return (np.abs(bu) <= BLOCK_HALF_PX[0]) & (np.abs(bv) <= BLOCK_HALF_PX[1])
+
+
+def scenes(rng, ws, count, args) -> tuple[torch.Tensor, ...]:
     made = [
         push_state(rng, ws, args.near, args.far, args.hit_px, args.beyond_px, args.target)
         for _ in range(count)
@@ -91,7 +104,8 @@ def scenes(rng, ws, count, args) -> tuple[torch.Tensor, torch.Tensor, np.ndarray
     hms = torch.from_numpy(np.stack([m[0] for m in made]))
     labels = torch.from_numpy(np.stack([m[1] for m in made]).astype(np.float32))
     fingers = torch.from_numpy(np.stack([m[3] for m in made]).astype(np.float32))
-    return hms, labels, np.array([m[2] for m in made]), fingers
+    untouched = torch.from_numpy(np.stack([m[4] for m in made]))
+    return hms, labels, np.array([m[2] for m in made]), fingers, untouched
 
 
 def q1_map(net: QNetwork, hms: torch.Tensor, fingers: torch.Tensor | None) -> torch.Tensor:
@@ -124,7 +138,7 @@ def map_auc(q: torch.Tensor, label: torch.Tensor) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenes", type=int, default=300, help="training states")
-    parser.add_argument("--labels", choices=("dense", "sparse"), default="dense")
+    parser.add_argument("--labels", choices=("dense", "sparse", "sparse-null"), default="dense")
     parser.add_argument(
         "--target",
         choices=("push", "block"),
@@ -150,8 +164,8 @@ def main() -> None:
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
     ws = Workspace()
-    hms, labels, _, fingers = scenes(rng, ws, args.scenes, args)
-    test_hms, test_labels, test_dist, test_fingers = scenes(
+    hms, labels, _, fingers, untouched = scenes(rng, ws, args.scenes, args)
+    test_hms, test_labels, test_dist, test_fingers, _ = scenes(
         np.random.default_rng(10_000 + args.seed), ws, args.test_scenes, args
     )
     net = QNetwork(support_agent_config(get_task("block-push").support, "paper").net)
@@ -165,9 +179,13 @@ def main() -> None:
         q = q1_map(net, hms[idx], fingers[idx] if args.finger_plane else None)
         q = q.reshape(args.batch, -1)
         target = labels[idx].reshape(args.batch, -1)
-        if args.labels == "sparse":
-            q, target = q.gather(1, pick[idx, None]), target.gather(1, pick[idx, None])
-        loss = F.huber_loss(q, target)
+        if args.labels == "dense":
+            loss = F.huber_loss(q, target)
+        else:
+            loss = F.huber_loss(q.gather(1, pick[idx, None]), target.gather(1, pick[idx, None]))
+        if args.labels == "sparse-null":  # ... and 0 wherever the push would touch nothing
+            null = untouched[idx].reshape(args.batch, -1)
+            loss = loss + F.huber_loss(q[null], torch.zeros(int(null.sum())))
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -191,6 +209,7 @@ def main() -> None:
     out = {
         "args": vars(args),
         "positive_pixels_train": round(float(labels.mean()), 4),
+        "untouched_pixels_train": round(float(untouched.float().mean()), 4),
         "sparse_positive_labels": int(
             labels.reshape(args.scenes, -1).gather(1, pick[:, None]).sum()
         ),
