@@ -38,6 +38,7 @@ from robot.workspace import Workspace
 BLOCK_HALF_PX = (16.0, 5.5)  # sim_backend.scenes.BLOCK_SIZE_M at 3.125 mm/px
 BLOCK_HEIGHT_M = 0.035
 PRE_PUSH_Z_M = 0.01  # app.domains.tasks.PRE_PRIMITIVE_Z_M
+POLAR_LENGTHS_PX = (16, 32, 48, 64)
 FINGER_RADIUS_PX = 4.0  # the closed pads' half-width (robot.fingers.FingerGeometry), rounded up
 
 
@@ -126,6 +127,18 @@ def q1_map(net: QNetwork, hms: torch.Tensor, fingers: torch.Tensor | None) -> to
     return net.q1(torch.cat(planes, 1))[:, 0, p : p + h, p : p + w]
 
 
+def polar_pixels(fingers: torch.Tensor, n: int, directions: int, lengths: tuple[int, ...]):
+    """[N, 2] fingers -> [N, directions * len(lengths)] flat pixels: the ends of a Push
+    parameterised from its start (a direction and a length), clipped to the map."""
+    angles = torch.arange(directions) * (2 * math.pi / directions)
+    steps = torch.tensor(lengths, dtype=torch.float32)
+    dr = (torch.cos(angles)[:, None] * steps[None]).reshape(-1)
+    dc = (torch.sin(angles)[:, None] * steps[None]).reshape(-1)
+    rows = (fingers[:, :1] + dr[None]).round().clamp(0, n - 1).long()
+    cols = (fingers[:, 1:] + dc[None]).round().clamp(0, n - 1).long()
+    return rows * n + cols
+
+
 def map_auc(q: torch.Tensor, label: torch.Tensor) -> float:
     """The probability that a pixel of a push through the block outranks one that is not."""
     pos, neg = q[label > 0.5], q[label < 0.5]
@@ -150,6 +163,12 @@ def main() -> None:
         action="store_true",
         help="the third input plane is each pixel's distance from the fingers, not the centre",
     )
+    parser.add_argument(
+        "--polar",
+        action="store_true",
+        help="a Push is a direction (16) and a length (16-64 px) from the fingers: "
+        "64 ends per state, not every pixel",
+    )
     parser.add_argument("--updates", type=int, default=1500)
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--lr", type=float, default=1e-3)
@@ -173,13 +192,20 @@ def main() -> None:
     n = ws.pixels
     # sparse: each training state keeps one label, at a pixel drawn uniformly (an explored Push)
     pick = torch.from_numpy(rng.integers(0, n * n, size=args.scenes))
+    if args.polar:  # ... or one of its 64 ends from the fingers
+        ends = polar_pixels(fingers, n, 16, POLAR_LENGTHS_PX)
+        pick = ends.gather(1, torch.from_numpy(rng.integers(0, ends.shape[1], (args.scenes, 1))))[
+            :, 0
+        ]
     started = time.perf_counter()
     for _ in range(args.updates):
         idx = torch.from_numpy(rng.integers(0, args.scenes, size=args.batch))
         q = q1_map(net, hms[idx], fingers[idx] if args.finger_plane else None)
         q = q.reshape(args.batch, -1)
         target = labels[idx].reshape(args.batch, -1)
-        if args.labels == "dense":
+        if args.labels == "dense" and args.polar:
+            loss = F.huber_loss(q.gather(1, ends[idx]), target.gather(1, ends[idx]))
+        elif args.labels == "dense":
             loss = F.huber_loss(q, target)
         else:
             loss = F.huber_loss(q.gather(1, pick[idx, None]), target.gather(1, pick[idx, None]))
@@ -202,6 +228,9 @@ def main() -> None:
             ]
         )
     flat_q, flat_l = q.reshape(args.test_scenes, -1), test_labels.reshape(args.test_scenes, -1)
+    if args.polar:  # the greedy choice, the odds and the AUC over the 64 ends only
+        test_ends = polar_pixels(test_fingers, n, 16, POLAR_LENGTHS_PX)
+        flat_q, flat_l = flat_q.gather(1, test_ends), flat_l.gather(1, test_ends)
     greedy = flat_l.gather(1, flat_q.argmax(1, keepdim=True))[:, 0].numpy()
     aucs = np.array([map_auc(flat_q[i], flat_l[i]) for i in range(args.test_scenes)])
     chance = flat_l.mean(1).numpy()
