@@ -114,14 +114,16 @@ def test_console_drives_a_session(workspace, tmp_path):
             _wait(lambda: len(qmap_src()) >= 1)
             at_prompt = qmap_src()
             confirm.click()
-            _wait(lambda: len(steps) > held + 1)
-            _wait(lambda: qmap_src() != at_prompt)  # the Q-map image follows the steps
+            _wait(lambda: len(steps) > held)
+            # Pause at once: three episodes on, the next scene prompt would block the button
+            # (a loaded machine renders slower than the sim steps)
             page.get_by_role("button", name="Pause").click()
             _wait(lambda: session.state is State.PAUSED)
             thread.join(0.5)  # the step published just before the pause reaches `steps` late
             paused_at = len(steps)
             thread.join(1.0)
             assert len(steps) == paused_at and thread.is_alive()
+            _wait(lambda: qmap_src() != at_prompt)  # the Q-map image follows the steps
             page.get_by_text("state: paused").first.wait_for(timeout=10_000)
             page.get_by_role("button", name="Stop").click()
             thread.join(60)
