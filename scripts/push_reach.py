@@ -8,12 +8,15 @@ E passes within `--hit-px` of the block's centre and ends at least `--beyond-px`
 (pure geometry; no simulator, no main policy). Q1 (the product's network for Block-Push's
 paper-space support, `support_agent_config`) is fitted by Huber regression to that label,
 either on every pixel of each training state ("dense") or on one pixel per state drawn
-uniformly, as an exploring Push would ("sparse"). On held-out states: how often the greedy
-pixel is a push through the block (beside the fraction of pixels that are), and the map's
-AUC, near and far fingers apart.
+uniformly, as an exploring Push would ("sparse"; "sparse-null" adds 0 wherever the fingers
+would sweep only empty table). `--finger-plane` replaces the radial input plane by each
+pixel's distance from the fingers; `--polar` makes a Push one of 64 ends from the fingers
+(16 directions x 4 lengths); `--target block` is a local control. On held-out states: how
+often the greedy end is a push through the block (beside the fraction of ends that are),
+and the map's AUC, near and far fingers apart.
 
-    .venv/bin/python scripts/push_reach.py [--scenes 300] [--labels dense|sparse]
-        [--updates 1500] [--lr 1e-3] [--seed 0]
+    .venv/bin/python scripts/push_reach.py [--scenes 300] [--labels dense|sparse|sparse-null]
+        [--finger-plane] [--polar] [--target push|block] [--updates 1500] [--lr 1e-3]
 
 Prints one JSON object.
 """
