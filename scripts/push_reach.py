@@ -27,12 +27,13 @@ import argparse
 import json
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from app.domains.tasks import get_task, support_agent_config
+from app.domains.tasks import PRE_PRIMITIVE_Z_M, get_task, support_agent_config
 from learning.networks import QNetwork
 from robot.fingers import draw_fingers
 from robot.types import Pose
@@ -40,9 +41,17 @@ from robot.workspace import Workspace
 
 BLOCK_HALF_PX = (16.0, 5.5)  # sim_backend.scenes.BLOCK_SIZE_M at 3.125 mm/px
 BLOCK_HEIGHT_M = 0.035
-PRE_PUSH_Z_M = 0.01  # app.domains.tasks.PRE_PRIMITIVE_Z_M
 POLAR_LENGTHS_PX = (16, 32, 48, 64)
 FINGER_RADIUS_PX = 4.0  # the closed pads' half-width (robot.fingers.FingerGeometry), rounded up
+
+
+@dataclass(frozen=True)
+class PushState:
+    heightmap: np.ndarray  # [H, W] with the fingers drawn in
+    label: np.ndarray  # [H, W] bool: a push ending there goes through the block
+    dist_px: float  # the fingers' distance from the block's centre
+    fingers: np.ndarray  # (row, col)
+    untouched: np.ndarray  # [H, W] bool: a push ending there sweeps only empty table
 
 
 def push_state(
@@ -53,8 +62,7 @@ def push_state(
     hit: float,
     beyond: float,
     target: str = "push",
-) -> tuple[np.ndarray, np.ndarray, float]:
-    """(heightmap with fingers, [H, W] bool label, fingers' distance from the block in px)."""
+) -> PushState:
     n = ws.pixels
     rows, cols = np.mgrid[:n, :n].astype(np.float32)
     while True:
@@ -72,9 +80,10 @@ def push_state(
     dr, dc = rows - b[0], cols - b[1]
     bu = dr * math.cos(yaw) + dc * math.sin(yaw)
     bv = -dr * math.sin(yaw) + dc * math.cos(yaw)
-    hm = np.where(hm_block_mask(bu, bv), BLOCK_HEIGHT_M, 0.0).astype(np.float32)
+    on_block = (np.abs(bu) <= BLOCK_HALF_PX[0]) & (np.abs(bv) <= BLOCK_HALF_PX[1])
+    hm = np.where(on_block, BLOCK_HEIGHT_M, 0.0).astype(np.float32)
     x, y = ws.pixel_to_world(float(f[0]), float(f[1]))
-    hm = draw_fingers(hm, ws, Pose(x, y, ws.table_z_m + PRE_PUSH_Z_M, yaw), 0.0)
+    hm = draw_fingers(hm, ws, Pose(x, y, ws.table_z_m + PRE_PRIMITIVE_Z_M, yaw), 0.0)
     # a push from f to each pixel e: how far along it the block's centre lies, and how close
     er, ec = rows - f[0], cols - f[1]
     length = np.hypot(er, ec) + 1e-6
@@ -82,10 +91,10 @@ def push_state(
     perp = np.sqrt(np.maximum(dist**2 - along**2, 0.0))
     label = (along > 0) & (perp <= hit) & (length >= along + beyond)
     if target == "block":  # the control: a local label, the block's own footprint
-        label = hm_block_mask(bu, bv)
+        label = on_block
     # pushes whose fingers sweep only empty table: they move nothing, so what they earn is
     # known exactly (V^M's change is 0) without trying them
-    block = np.argwhere(hm_block_mask(bu, bv)).astype(np.float32) - f  # [P, 2] from f
+    block = np.argwhere(on_block).astype(np.float32) - f  # [P, 2] from f
     unit = np.stack([er, ec], -1).reshape(-1, 2) / length.reshape(-1, 1)
     p_along = unit @ block.T  # [H*W, P]
     p_perp = np.abs(unit[:, :1] * block[None, :, 1] - unit[:, 1:] * block[None, :, 0])
@@ -93,11 +102,7 @@ def push_state(
     touched = (
         (p_along >= -FINGER_RADIUS_PX) & (p_along <= reach) & (p_perp <= FINGER_RADIUS_PX)
     ).any(1)
-    return hm, label, dist, f, ~touched.reshape(n, n)
-
-
-def hm_block_mask(bu: np.ndarray, bv: np.ndarray) -> np.ndarray:
-    return (np.abs(bu) <= BLOCK_HALF_PX[0]) & (np.abs(bv) <= BLOCK_HALF_PX[1])
+    return PushState(hm, label, dist, f, ~touched.reshape(n, n))
 
 
 def scenes(rng, ws, count, args) -> tuple[torch.Tensor, ...]:
@@ -105,11 +110,11 @@ def scenes(rng, ws, count, args) -> tuple[torch.Tensor, ...]:
         push_state(rng, ws, args.near, args.far, args.hit_px, args.beyond_px, args.target)
         for _ in range(count)
     ]
-    hms = torch.from_numpy(np.stack([m[0] for m in made]))
-    labels = torch.from_numpy(np.stack([m[1] for m in made]).astype(np.float32))
-    fingers = torch.from_numpy(np.stack([m[3] for m in made]).astype(np.float32))
-    untouched = torch.from_numpy(np.stack([m[4] for m in made]))
-    return hms, labels, np.array([m[2] for m in made]), fingers, untouched
+    hms = torch.from_numpy(np.stack([m.heightmap for m in made]))
+    labels = torch.from_numpy(np.stack([m.label for m in made]).astype(np.float32))
+    fingers = torch.from_numpy(np.stack([m.fingers for m in made]).astype(np.float32))
+    untouched = torch.from_numpy(np.stack([m.untouched for m in made]))
+    return hms, labels, np.array([m.dist_px for m in made]), fingers, untouched
 
 
 def q1_map(net: QNetwork, hms: torch.Tensor, fingers: torch.Tensor | None) -> torch.Tensor:
