@@ -11,12 +11,14 @@ either on every pixel of each training state ("dense") or on one pixel per state
 uniformly, as an exploring Push would ("sparse"; "sparse-null" adds 0 wherever the fingers
 would sweep only empty table). `--finger-plane` replaces the radial input plane by each
 pixel's distance from the fingers; `--polar` makes a Push one of 64 ends from the fingers
-(16 directions x 4 lengths); `--target block` is a local control. On held-out states: how
+(16 directions x 4 lengths); `--target block` is a local control; `--width-scale` widens
+Q1 (4: the paper's widths). On held-out states: how
 often the greedy end is a push through the block (beside the fraction of ends that are),
 and the map's AUC, near and far fingers apart.
 
     .venv/bin/python scripts/push_reach.py [--scenes 300] [--labels dense|sparse|sparse-null]
-        [--finger-plane] [--polar] [--target push|block] [--updates 1500] [--lr 1e-3]
+        [--finger-plane] [--polar] [--target push|block] [--width-scale 1] [--updates 1500]
+        [--lr 1e-3]
 
 Prints one JSON object.
 """
@@ -27,7 +29,7 @@ import argparse
 import json
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -177,6 +179,12 @@ def main() -> None:
         help="a Push is a direction (16) and a length (16-64 px) from the fingers: "
         "64 ends per state, not every pixel",
     )
+    parser.add_argument(
+        "--width-scale",
+        type=int,
+        default=1,
+        help="Q1's widths times this (the product's small net is 1; the paper's is 4)",
+    )
     parser.add_argument("--updates", type=int, default=1500)
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--lr", type=float, default=1e-3)
@@ -195,7 +203,9 @@ def main() -> None:
     test_hms, test_labels, test_dist, test_fingers, _ = scenes(
         np.random.default_rng(10_000 + args.seed), ws, args.test_scenes, args
     )
-    net = QNetwork(support_agent_config(get_task("block-push").support, "paper").net)
+    net_config = support_agent_config(get_task("block-push").support, "paper").net
+    widths = tuple(w * args.width_scale for w in net_config.widths)
+    net = QNetwork(replace(net_config, widths=widths))
     opt = torch.optim.Adam(net.parameters(), lr=args.lr)
     n = ws.pixels
     # sparse: each training state keeps one label, at a pixel drawn uniformly (an explored Push)
