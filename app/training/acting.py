@@ -121,13 +121,9 @@ class Step:
 
     @property
     def missed(self) -> bool:
-        """A pre-primitive or a Pick that left the flag at 0 (a Pre-Drag that touched
-        nothing, a Pick that holds nothing): what it changed is what V^M saw change, and the
-        retry that follows is a new supporting episode."""
-        return (
-            self.primitive in (Primitive.PRE_PUSH, Primitive.PRE_DRAG, Primitive.PICK)
-            and self.after.flag == 0
-        )
+        """A pre-primitive that left the flag at 0 (a Pre-Drag that touched nothing): it
+        changed nothing, and the retry that follows is a new supporting episode."""
+        return self.primitive in (Primitive.PRE_PUSH, Primitive.PRE_DRAG) and self.after.flag == 0
 
 
 def next_observation(

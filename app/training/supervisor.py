@@ -316,10 +316,9 @@ class SupportTrainer(Trainer, EpisodeHooks[bool]):
         epsilon = s.config.support_epsilon(s.step_count)  # what the primitive explored at
         t0 = time.perf_counter()
         s.step_count += 1
-        # a missed pre-primitive or Pick is a transition's end: bootstrapped from its own
-        # retry (the same scene), or credited with the retry's return, it would be worth 0.9
-        # of the best spot wherever it missed, and the supporting map could not tell a spot
-        # that seals or holds from one that never does
+        # a missed pre-primitive is a transition's end: bootstrapped from its own retry (the
+        # same scene) it would be worth 0.9 of the best spot, wherever it missed, and the
+        # supporting map could not tell a spot that seals from one that never does
         done = ss.ends_episode or step.missed
         index = s.learner.store(transition(step, reward, done), s.counters())
         # the last transition of the episode gets the main pick's bonus when it lands

@@ -452,36 +452,3 @@ def test_a_missed_pre_drag_ends_its_transition_and_a_sealed_one_does_not(workspa
         assert items[0].reward == 0.0
     finally:
         cell.close()
-
-
-def test_a_supporting_pick_that_holds_nothing_ends_its_transition(block_cell, workspace):
-    """Block-Pick: a supporting Pick beside the block holds nothing (flag 0) and is retried on
-    the same scene. Stored as an end, its target is its own reward, not the retry's return
-    (the held block's bonus and the Place's gain, which would credit the empty spot with 0.9
-    of them); the Pick that holds the block continues into its Place."""
-    task = get_task("block-pick")
-    main = Scripted([(_pixel(workspace, 0.4, 0.0), 0)], lambda hm: 0.0)  # the support acts
-    support = Scripted(
-        [
-            (_pixel(workspace, 0.58, 0.12), 0),
-            (_pixel(workspace, 0.5, 0.0), 0),
-            (_pixel(workspace, 0.4, 0.0), 8),
-        ]
-    )
-    trainer = _support_trainer(block_cell, task, main, support, 3)
-    records = []
-    trainer.episode(records.append)
-    assert [(r.primitive, r.success) for r in records] == [
-        ("pick", False),
-        ("pick", True),
-        ("place", False),
-    ]
-    trainer.learner.wait()
-    replay = trainer.learner.replay
-    items = replay._items[:3]
-    assert [(t.next_flag, t.done) for t in items] == [(0, True), (1, False), (0, True)]
-    gamma = trainer.support.config.gamma
-    assert replay.episode_return(0, gamma) == pytest.approx(items[0].reward)
-    assert replay.episode_return(1, gamma) == pytest.approx(
-        items[1].reward + gamma * items[2].reward
-    )
