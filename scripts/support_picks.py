@@ -17,15 +17,16 @@ import statistics
 
 
 def summary(path: str, every: int) -> dict:
-    rows = [r for r in csv.DictReader(open(path)) if r["stage"] == "support"]
+    with open(path, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["stage"] == "support"]
     support = [r for r in rows if r["policy"] == "support"]
     last = max((int(r["step"]) for r in support), default=0)
     held = []
     for lo in range(0, last, every):
-        greedy = [
+        picks = [
             r for r in support if lo < int(r["step"]) <= lo + every and r["primitive"] == "pick"
         ]
-        greedy = [r for r in greedy if r["explored"] == "0"]
+        greedy = [r for r in picks if r["explored"] == "0"]
         held.append([lo + every, sum(r["success"] == "1" for r in greedy), len(greedy)])
     episodes: dict[str, dict] = {}
     for r in rows:  # a task episode: its supporting primitives, then the main policy's pick
