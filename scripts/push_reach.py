@@ -12,9 +12,9 @@ uniformly, as an exploring Push would ("sparse"; "sparse-null" adds 0 wherever t
 would sweep only empty table). `--finger-plane` replaces the radial input plane by each
 pixel's distance from the fingers; `--polar` makes a Push one of 64 ends from the fingers
 (16 directions x 4 lengths); `--target block` is a local control; `--width-scale` widens
-Q1 (4: the paper's widths). On held-out states: how
-often the greedy end is a push through the block (beside the fraction of ends that are),
-and the map's AUC, near and far fingers apart.
+Q1 (4: the paper's widths). On held-out states: how often the greedy end is a push through
+the block (beside the fraction of ends that are), and the map's AUC, near and far fingers
+apart.
 
     .venv/bin/python scripts/push_reach.py [--scenes 300] [--labels dense|sparse|sparse-null]
         [--finger-plane] [--polar] [--target push|block] [--width-scale 1] [--updates 1500]
