@@ -1,7 +1,8 @@
 """How a grasping supporting policy (Block-Pick's Pick -> Place) learnt, read from runs'
 `metrics.csv`: per block of supporting steps, how many of its greedy Picks held the block;
 per 20 supported episodes, how many ended in a successful main pick; what its Picks that held
-nothing and its Places were paid.
+nothing and its Places were paid. A task episode's main success is its last main pick (one
+pick an episode outside Drag-Pick's bins).
 
     .venv/bin/python scripts/support_picks.py RUN/metrics.csv [...] [--every 50]
 
@@ -27,7 +28,7 @@ def summary(path: str, every: int) -> dict:
             r for r in support if lo < int(r["step"]) <= lo + every and r["primitive"] == "pick"
         ]
         greedy = [r for r in picks if r["explored"] == "0"]
-        held.append([lo + every, sum(r["success"] == "1" for r in greedy), len(greedy)])
+        held.append([min(lo + every, last), sum(r["success"] == "1" for r in greedy), len(greedy)])
     episodes: dict[str, dict] = {}
     for r in rows:  # a task episode: its supporting primitives, then the main policy's pick
         e = episodes.setdefault(r["episode"], {"support": 0, "main": None, "step": 0})
@@ -49,7 +50,7 @@ def summary(path: str, every: int) -> dict:
     places = [float(r["reward"]) for r in support if r["primitive"] == "place"]
     return {
         "supporting_steps": last,
-        "greedy_picks_held": held,  # [up to step, held, greedy picks]
+        "greedy_picks_held": held,  # [up to step (the last block may be short), held, greedy]
         "supported_episodes_main_success": joint,  # [at step, successes, of 20]
         "picks_holding_nothing": {
             "count": len(missed),
