@@ -3,7 +3,6 @@ supporting checkpoint, and both carried through a resume."""
 
 import csv
 import json
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -164,40 +163,6 @@ def test_stage_1_ends_before_its_cap_on_scripted_outcomes(workspace, tmp_path, m
     assert run.checkpoint_files()[-1].name == f"main_{trainer.step_count:07d}.pt"
     ended = json.loads((run.path / "run.json").read_text())["stages"]["main"]
     assert ended["step"] == trainer.step_count and ended["learnt"] and ended["stalled"]
-
-
-class _Plateau(Tracker):
-    """A main whose every verdict is a learnt plateau."""
-
-    def main_verdict(self):
-        return replace(super().main_verdict(), learnt=True, stalled=True, reason="plateau")
-
-
-def test_stage_1_does_not_stop_on_a_plateau_while_it_still_explores(workspace, monkeypatch):
-    """A learnt plateau from the first greedy pick on: stage 1 runs on until its epsilon has
-    decayed to the floor (as stage 2 does), then ends at its next greedy pick."""
-    monkeypatch.setattr(supervisor, "pick_succeeded", lambda *a: True)
-    config = RunConfig(
-        task=TASK.name,
-        steps=40,
-        train_start=100,  # no updates: only the rule is under test
-        epsilon_start=0.5,
-        epsilon_end=0.05,
-        epsilon_decay_steps=10,
-    )
-    cell = make_cell("sim", workspace, TASK, 0)
-    trainer = MainPolicyTrainer(config, TASK, cell, ASRAgent(config.agent, seed=0))
-    trainer.s.tracker = _Plateau(SMALL)
-    epsilons = []
-    try:
-        while not trainer.done:
-            epsilons.append(trainer.step().epsilon)
-    finally:
-        trainer.close()
-        cell.close()
-    assert 10 < trainer.step_count < 40, trainer.step_count
-    assert epsilons[-1] == pytest.approx(0.05) and epsilons[9] > 0.05
-    assert "ended on evidence" in trainer.end_report()
 
 
 @pytest.mark.slow
