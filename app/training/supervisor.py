@@ -98,11 +98,7 @@ class MainPolicyTrainer(Trainer):
         elif s.tracker is not None:
             s.tracker.add(success, decision.value)
             verdict = s.tracker.main_verdict()
-            # "stopped rising" only once exploration is at its floor, as in stage 2: while
-            # epsilon decays, the greedy picks judge a policy whose data is still changing
-            # (Drag-Pick 40 and 43 stopped at 313 and 300 picks with epsilon at 0.23)
-            exploring = epsilon > cfg.epsilon_end + 1e-9
-            if cfg.stop_on_evidence and verdict.learnt and verdict.stalled and not exploring:
+            if cfg.stop_on_evidence and verdict.learnt and verdict.stalled:
                 s.ended = verdict.reason
             elif cfg.stop_on_evidence and verdict.lost and explored_for >= cfg.epsilon_decay_steps:
                 self._explore_again(verdict)
