@@ -181,18 +181,21 @@ class ASRAgent:
             rotation = int(np.argmax(np.where(fits, q2, -np.inf)))
         decision = Decision(pixel, rotation, q1, q2, value, explored)  # type: ignore[arg-type]
         if self.net.six_dof is not None:
-            decision = self._six_dof(heightmap, decision)
+            decision = self._six_dof(heightmap, decision, epsilon)
         return decision
 
-    def _six_dof(self, heightmap: np.ndarray, d: Decision) -> Decision:
+    def _six_dof(self, heightmap: np.ndarray, d: Decision, epsilon: float) -> Decision:
         """Q3 (z) on the crop aligned by (x, y, psi), then Q4 and Q5 (the tilts) on its
-        occupancy at that height; exploring when the pixel was explored."""
+        occupancy at that height; exploring when the pixel was explored, and on their own
+        draw at a greedy pixel: a random pixel seldom lands on an object, so the heads'
+        other bins went untried where a grasp could hold (Drag-Pick 43 kept one tilt)."""
+        explore = d.explored or bool(self.rng.random() < epsilon)
         hm = self._one(heightmap, 0)[0]
         at = torch.tensor([d.pixel], device=self.device)
         psi = torch.tensor([d.rotation_bin], device=self.device)
         q3 = self.net.z_values(hm, at, psi)[0].cpu().numpy()
         allowed = self.masks.z_mask(heightmap, d.pixel, self.config.net.six_dof.z_centres())
-        if d.explored:
+        if explore:
             options = np.nonzero(allowed)[0]
             z = int(options[int(self.rng.integers(len(options)))])
         else:
@@ -201,7 +204,7 @@ class ASRAgent:
             q[0].cpu().numpy()
             for q in self.net.tilt_values(hm, at, psi, torch.tensor([z], device=self.device))
         )
-        if d.explored:
+        if explore:
             phi, theta = (int(b) for b in self.rng.integers(len(q4), size=2))
         else:
             phi, theta = int(np.argmax(q4)), int(np.argmax(q5))
