@@ -145,6 +145,29 @@ def test_the_z_mask_offers_heights_at_or_below_the_grasp_s_top():
     assert SIX.z_m(d.z_bin) <= 0.05
 
 
+def test_the_heads_explore_at_a_greedy_pixel_on_their_own_draw():
+    """A random pixel seldom lands on an object, so the 6-DOF heads also explore where the
+    policy's pixel is greedy (about epsilon of the time), and never greedily."""
+    agent = ASRAgent(AgentConfig(net=NetConfig(six_dof=SIX)), seed=0)
+    hm = np.zeros((128, 128), np.float32)
+    hm[60:70, 60:70] = 0.05
+
+    def off_argmax(d) -> bool:
+        best = (
+            int(
+                np.argmax(np.where(agent.masks.z_mask(hm, d.pixel, SIX.z_centres()), d.q3, -np.inf))
+            ),
+            int(np.argmax(d.q4)),
+            int(np.argmax(d.q5)),
+        )
+        return (d.z_bin, d.phi_bin, d.theta_bin) != best
+
+    greedy = [d for d in (agent.act(hm, 0, epsilon=0.5) for _ in range(120)) if not d.explored]
+    explored_heads = sum(off_argmax(d) for d in greedy)
+    assert 0.25 * len(greedy) < explored_heads < 0.75 * len(greedy), (explored_heads, len(greedy))
+    assert not any(off_argmax(agent.act(hm, 0, epsilon=0.0)) for _ in range(20))
+
+
 def test_tilt_bins_are_symmetric_about_vertical():
     tilts = np.array([SIX.tilt_rad(k) for k in range(16)])
     assert np.allclose(tilts, -tilts[::-1]) and 0.0 not in tilts
