@@ -15,7 +15,9 @@ import json
 from collections import Counter
 from pathlib import Path
 
-MAP_PX = 128  # the heightmap's side (robot.workspace)
+from robot.workspace import Workspace
+
+MAP_PX = Workspace().pixels  # the heightmap's side
 
 
 def _yes(value: str | None) -> bool:
